@@ -1,0 +1,111 @@
+"""One LIBERO task in one MuJoCo simulator, stepped and rendered on request.
+
+Determinism: LIBERO re-places fixtures with numpy's global RNG on every reset, and a reused env's
+placement also depends on its reset history. We therefore rebuild the env for every episode and seed
+numpy and `random` before construction and again before reset, so an episode is a pure function of
+(task, init state, seed) whichever worker runs it and whatever ran before (costs ~4-5 s per episode).
+
+Rendering: camera observables are left out of robosuite (use_camera_obs=False) and cameras are rendered
+on demand with sim.render, the same call robosuite's camera sensor makes, so steps inside an action
+chunk cost physics only. Images are returned exactly as MuJoCo renders them (OpenGL origin: upside
+down); flips and resizes are the orchestrator's job.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from dataclasses import dataclass
+
+import numpy as np
+
+from .init_states import load_init_states
+from .libero_tasks import TaskInfo, suite_tasks
+
+PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
+
+
+@dataclass
+class StepResult:
+    executed: int
+    done: bool
+    reward: float
+
+
+class LiberoTask:
+    def __init__(self, suite: str, task_index: int, cameras: list[str], height: int, width: int, horizon: int):
+        tasks = suite_tasks(suite)
+        if not 0 <= task_index < len(tasks):
+            raise IndexError(f"{suite} has tasks 0..{len(tasks) - 1}, not {task_index}")
+        self.info: TaskInfo = tasks[task_index]
+        self.cameras = list(cameras)
+        self.height, self.width = height, width
+        self.horizon = horizon
+        self.init_states = load_init_states(self.info.init_states_file)
+        self.env = None
+        self.obs: dict[str, np.ndarray] = {}
+
+    def _build(self, seed: int) -> None:
+        from libero.libero.envs import OffScreenRenderEnv  # heavy import: only once a task is loaded
+
+        self.close()
+        np.random.seed(seed)
+        random.seed(seed)
+        self.env = OffScreenRenderEnv(
+            bddl_file_name=self.info.bddl_file,
+            camera_names=self.cameras or ["agentview"],
+            camera_heights=self.height,
+            camera_widths=self.width,
+            use_camera_obs=False,
+            horizon=self.horizon,
+        )
+
+    def reset(self, init_state_index: int, seed: int, init_state: np.ndarray | None = None) -> None:
+        """Official order: seed, reset, then set the fixed init state."""
+        self._build(seed)
+        assert self.env is not None
+        if init_state is None:
+            if not 0 <= init_state_index < len(self.init_states):
+                raise IndexError(f"task has init states 0..{len(self.init_states) - 1}, not {init_state_index}")
+            init_state = self.init_states[init_state_index]
+        self.env.seed(seed)
+        self.env.reset()
+        self.obs = self.env.set_init_state(init_state)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        assert self.env is not None, "reset before step"
+        executed, done, reward = 0, False, 0.0
+        for action in actions:
+            if not np.all(np.isfinite(action)):
+                raise ValueError(f"non-finite action at chunk index {executed}: {action.tolist()}")
+            self.obs, r, done, _ = self.env.step(action.tolist())
+            executed += 1
+            reward += float(r)
+            if done:
+                break
+        return StepResult(executed, bool(done), reward)
+
+    def success(self) -> bool:
+        assert self.env is not None
+        return bool(self.env.check_success())
+
+    def render(self, camera: str) -> np.ndarray:
+        assert self.env is not None
+        img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
+        return np.ascontiguousarray(img, dtype=np.uint8)
+
+    def proprio(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(self.obs[k], dtype=np.float64) for k in PROPRIO_KEYS if k in self.obs}
+
+    def sim_state(self) -> np.ndarray:
+        assert self.env is not None
+        return np.asarray(self.env.get_sim_state(), dtype=np.float64)
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+
+def render_backend() -> str:
+    return os.environ.get("MUJOCO_GL", "")

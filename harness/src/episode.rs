@@ -1,0 +1,202 @@
+//! One episode on one worker, following the official LIBERO loop: seed and reset to the fixed init
+//! state, `warmup_steps` no-op steps (their `done` ignored), then policy chunks until the BDDL
+//! success check fires or the step budget is spent.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use sha2::{Digest, Sha256};
+
+use crate::image::{Image, ResizeMethod};
+use crate::journal::{EpisodeRecord, Outcome};
+use crate::plan::EpisodePlan;
+use crate::policy::runtime::PolicyClient;
+use crate::policy::Observation;
+use crate::worker::protocol::{self, LoadTask, RawObservation};
+use crate::worker::{WorkerError, WorkerHandle};
+
+/// Settings shared by every episode of a run.
+#[derive(Debug, Clone)]
+pub struct EpisodeSettings {
+    pub warmup_steps: u32,
+    pub warmup_action: Vec<f64>,
+    pub render_size: [u32; 2],
+    pub rotate_180: bool,
+    pub resize: ResizeMethod,
+    pub replan_every: usize,
+    pub init_states: Option<Vec<Vec<f64>>>,
+    pub timeouts: Timeouts,
+}
+
+#[derive(Debug, Clone)]
+pub struct Timeouts {
+    pub load: Duration,
+    pub reset: Duration,
+    /// Per executed action, on top of `step_base`.
+    pub per_action: Duration,
+    pub step_base: Duration,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Timeouts {
+            load: Duration::from_secs(300),
+            reset: Duration::from_secs(300),
+            per_action: Duration::from_secs(5),
+            step_base: Duration::from_secs(60),
+        }
+    }
+}
+
+/// A worker plus what it currently has loaded, so consecutive episodes of a task skip `load_task`.
+pub struct WorkerSlot {
+    pub handle: WorkerHandle,
+    loaded: Option<(String, usize)>,
+}
+
+impl WorkerSlot {
+    pub fn new(handle: WorkerHandle) -> Self {
+        Self { handle, loaded: None }
+    }
+}
+
+/// Runs the episode. `Err` means the worker itself failed (crash, hang, broken socket) and the
+/// episode should be retried on a fresh worker; every other problem is an `Error` record.
+pub async fn run(
+    slot: &mut WorkerSlot,
+    plan: &EpisodePlan,
+    settings: &EpisodeSettings,
+    policy: &PolicyClient,
+    attempts: u32,
+) -> Result<EpisodeRecord, WorkerError> {
+    let started = Instant::now();
+    let mut frames = Sha256::new();
+    let mut steps = 0usize;
+    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps).await;
+    let (outcome, error, final_state) = match outcome {
+        Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
+        Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
+        Err(EpisodeError::Worker(e)) => {
+            let text = match &e {
+                WorkerError::Remote { traceback, .. } if !traceback.is_empty() => {
+                    format!("{e}\n{}", traceback.lines().rev().take(4).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n"))
+                }
+                _ => e.to_string(),
+            };
+            (Outcome::Error, Some(format!("simulator_error: {text}")), String::new())
+        }
+        Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(format!("policy_error: {e}")), String::new()),
+    };
+    Ok(EpisodeRecord {
+        suite: plan.key.suite.clone(),
+        task_index: plan.key.task_index,
+        task_name: plan.task.name.clone(),
+        instruction: plan.task.instruction.clone(),
+        trial: plan.key.trial,
+        init_state_index: plan.key.init_state_index,
+        seed: plan.key.seed,
+        outcome,
+        success: outcome == Outcome::Success,
+        steps,
+        max_steps: plan.max_steps,
+        wall_s: started.elapsed().as_secs_f64(),
+        error,
+        frames_sha256: hex::encode(frames.finalize()),
+        final_state_sha256: final_state,
+        attempts,
+        worker: slot.handle.id.clone(),
+    })
+}
+
+enum EpisodeError {
+    Worker(WorkerError),
+    Policy(String),
+}
+
+impl From<WorkerError> for EpisodeError {
+    fn from(e: WorkerError) -> Self {
+        EpisodeError::Worker(e)
+    }
+}
+
+async fn drive(
+    slot: &mut WorkerSlot,
+    plan: &EpisodePlan,
+    s: &EpisodeSettings,
+    policy: &PolicyClient,
+    frames: &mut Sha256,
+    steps: &mut usize,
+) -> Result<(bool, String), EpisodeError> {
+    let want = (plan.key.suite.clone(), plan.key.task_index);
+    if slot.loaded.as_ref() != Some(&want) {
+        slot.loaded = None;
+        let req = LoadTask {
+            suite: &plan.member.suite,
+            task_index: plan.key.task_index,
+            cameras: &policy.spec.cameras,
+            image_size: s.render_size,
+            // robosuite raises past its horizon; leave room for warm-up and the whole budget.
+            horizon: s.warmup_steps + plan.max_steps + 1,
+        };
+        protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
+        slot.loaded = Some(want);
+    }
+    let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
+    let mut obs =
+        protocol::reset(&mut slot.handle, plan.key.init_state_index, init_state, plan.key.seed, s.warmup_steps == 0, s.timeouts.reset)
+            .await?;
+    if s.warmup_steps > 0 {
+        let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
+        obs = protocol::step(&mut slot.handle, &noop, true, step_timeout(s, noop.len())).await?;
+        // Official loop: success during warm-up is not counted; the budget starts after it.
+    }
+    hash_frames(frames, &obs);
+    let budget = plan.max_steps as usize;
+    while *steps < budget {
+        let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size);
+        let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
+        let k = s.replan_every.min(chunk.len()).min(budget - *steps);
+        obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
+        *steps += obs.executed;
+        hash_frames(frames, &obs);
+        if obs.done {
+            return Ok((true, obs.state_sha256));
+        }
+        if obs.executed < k {
+            return Err(EpisodeError::Worker(WorkerError::Socket {
+                worker: slot.handle.id.clone(),
+                detail: format!("worker executed {} of {k} actions without finishing the episode", obs.executed),
+            }));
+        }
+    }
+    Ok((false, obs.state_sha256))
+}
+
+fn step_timeout(s: &EpisodeSettings, actions: usize) -> Duration {
+    s.timeouts.step_base + s.timeouts.per_action * actions as u32
+}
+
+fn hash_frames(frames: &mut Sha256, obs: &RawObservation) {
+    for (cam, digest) in &obs.image_sha256 {
+        frames.update(cam.as_bytes());
+        frames.update(digest.as_bytes());
+    }
+}
+
+fn to_policy_observation(plan: &EpisodePlan, s: &EpisodeSettings, step: usize, obs: &RawObservation, size: &[u32; 2]) -> Observation {
+    let images: BTreeMap<String, Image> = obs
+        .images
+        .iter()
+        .map(|(cam, img)| {
+            let img = if s.rotate_180 { img.rotate_180() } else { img.clone() };
+            (cam.clone(), img.resize(size[0] as usize, size[1] as usize, s.resize))
+        })
+        .collect();
+    Observation {
+        episode: plan.key.clone(),
+        step,
+        instruction: plan.task.instruction.clone(),
+        images,
+        proprio: obs.proprio.clone(),
+    }
+}

@@ -1,0 +1,220 @@
+//! Image conventions between simulator and policy: the 180° rotation of OpenGL renders and the
+//! resize to the policy's input size, with the resampling filter named explicitly (tools in the
+//! field differ here, and the difference moves success rates).
+
+use serde::{Deserialize, Serialize};
+
+/// An 8-bit RGB image, row-major, height × width × 3.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Image {
+    pub height: usize,
+    pub width: usize,
+    pub data: Vec<u8>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResizeMethod {
+    Nearest,
+    Bilinear,
+    Bicubic,
+    Lanczos,
+}
+
+impl std::str::FromStr for ResizeMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "nearest" => Ok(Self::Nearest),
+            "bilinear" => Ok(Self::Bilinear),
+            "bicubic" => Ok(Self::Bicubic),
+            "lanczos" => Ok(Self::Lanczos),
+            other => Err(format!("unknown resize method {other:?} (nearest, bilinear, bicubic, lanczos)")),
+        }
+    }
+}
+
+impl Image {
+    pub fn from_bytes(height: usize, width: usize, data: Vec<u8>) -> Self {
+        assert_eq!(data.len(), height * width * 3, "image buffer does not match {height}x{width}x3");
+        Image { height, width, data }
+    }
+
+    /// Rotating by 180° is the usual client convention for LIBERO renders (`img[::-1, ::-1]`).
+    pub fn rotate_180(&self) -> Image {
+        let mut out = Vec::with_capacity(self.data.len());
+        for px in self.data.chunks_exact(3).rev() {
+            out.extend_from_slice(px);
+        }
+        Image { height: self.height, width: self.width, data: out }
+    }
+
+    /// Separable resampling with the filter widened by the scale factor when shrinking (antialiased,
+    /// like PIL's `Image.resize`), computed in f32 and rounded once at the end.
+    pub fn resize(&self, height: usize, width: usize, method: ResizeMethod) -> Image {
+        if height == self.height && width == self.width {
+            return self.clone();
+        }
+        if method == ResizeMethod::Nearest {
+            return self.resize_nearest(height, width);
+        }
+        let horizontal = weights(self.width, width, method);
+        let vertical = weights(self.height, height, method);
+        // Horizontal pass: self.height × width.
+        let mut tmp = vec![0f32; self.height * width * 3];
+        for y in 0..self.height {
+            let row = &self.data[y * self.width * 3..(y + 1) * self.width * 3];
+            for (x, (start, ws)) in horizontal.iter().enumerate() {
+                let mut acc = [0f32; 3];
+                for (k, w) in ws.iter().enumerate() {
+                    let px = &row[(start + k) * 3..(start + k) * 3 + 3];
+                    for c in 0..3 {
+                        acc[c] += w * px[c] as f32;
+                    }
+                }
+                tmp[(y * width + x) * 3..(y * width + x) * 3 + 3].copy_from_slice(&acc);
+            }
+        }
+        let mut out = vec![0u8; height * width * 3];
+        for (y, (start, ws)) in vertical.iter().enumerate() {
+            for x in 0..width {
+                let mut acc = [0f32; 3];
+                for (k, w) in ws.iter().enumerate() {
+                    let i = ((start + k) * width + x) * 3;
+                    for c in 0..3 {
+                        acc[c] += w * tmp[i + c];
+                    }
+                }
+                for c in 0..3 {
+                    out[(y * width + x) * 3 + c] = acc[c].round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        Image { height, width, data: out }
+    }
+
+    fn resize_nearest(&self, height: usize, width: usize) -> Image {
+        let mut out = Vec::with_capacity(height * width * 3);
+        for y in 0..height {
+            let sy = ((y as f64 + 0.5) * self.height as f64 / height as f64) as usize;
+            for x in 0..width {
+                let sx = ((x as f64 + 0.5) * self.width as f64 / width as f64) as usize;
+                let i = (sy.min(self.height - 1) * self.width + sx.min(self.width - 1)) * 3;
+                out.extend_from_slice(&self.data[i..i + 3]);
+            }
+        }
+        Image { height, width, data: out }
+    }
+
+    /// Mean over all pixels and channels, for tests and sanity checks.
+    pub fn mean(&self) -> f64 {
+        self.data.iter().map(|&v| v as f64).sum::<f64>() / self.data.len().max(1) as f64
+    }
+}
+
+fn filter(method: ResizeMethod, x: f32) -> f32 {
+    let x = x.abs();
+    match method {
+        ResizeMethod::Nearest => f32::from(x < 0.5),
+        ResizeMethod::Bilinear => (1.0 - x).max(0.0),
+        ResizeMethod::Bicubic => {
+            let a = -0.5;
+            if x < 1.0 {
+                ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
+            } else if x < 2.0 {
+                (((x - 5.0) * x + 8.0) * x - 4.0) * a
+            } else {
+                0.0
+            }
+        }
+        ResizeMethod::Lanczos => {
+            if x < 3.0 {
+                sinc(x) * sinc(x / 3.0)
+            } else {
+                0.0
+            }
+        }
+    }
+}
+
+fn sinc(x: f32) -> f32 {
+    if x == 0.0 {
+        1.0
+    } else {
+        let px = std::f32::consts::PI * x;
+        px.sin() / px
+    }
+}
+
+fn support(method: ResizeMethod) -> f32 {
+    match method {
+        ResizeMethod::Nearest => 0.5,
+        ResizeMethod::Bilinear => 1.0,
+        ResizeMethod::Bicubic => 2.0,
+        ResizeMethod::Lanczos => 3.0,
+    }
+}
+
+/// For each output index: the first input index and the normalized weights from there on.
+fn weights(input: usize, output: usize, method: ResizeMethod) -> Vec<(usize, Vec<f32>)> {
+    let scale = input as f32 / output as f32;
+    let filter_scale = scale.max(1.0);
+    let radius = support(method) * filter_scale;
+    (0..output)
+        .map(|i| {
+            let center = (i as f32 + 0.5) * scale;
+            let lo = ((center - radius + 0.5).floor().max(0.0)) as usize;
+            let hi = ((center + radius + 0.5).floor() as usize).min(input);
+            let mut ws: Vec<f32> = (lo..hi).map(|j| filter(method, (j as f32 + 0.5 - center) / filter_scale)).collect();
+            let total: f32 = ws.iter().sum();
+            if total != 0.0 {
+                ws.iter_mut().for_each(|w| *w /= total);
+            }
+            (lo, ws)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(h: usize, w: usize) -> Image {
+        let mut data = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                data.extend_from_slice(&[(x * 255 / (w - 1)) as u8, (y * 255 / (h - 1)) as u8, 128]);
+            }
+        }
+        Image::from_bytes(h, w, data)
+    }
+
+    #[test]
+    fn rotate_180_maps_corners() {
+        let img = gradient(4, 5);
+        let rot = img.rotate_180();
+        assert_eq!(&rot.data[0..3], &img.data[img.data.len() - 3..]);
+        assert_eq!(rot.rotate_180(), img);
+    }
+
+    #[test]
+    fn resize_keeps_constant_images_constant() {
+        let img = Image::from_bytes(16, 16, vec![77; 16 * 16 * 3]);
+        for m in [ResizeMethod::Nearest, ResizeMethod::Bilinear, ResizeMethod::Bicubic, ResizeMethod::Lanczos] {
+            let out = img.resize(7, 9, m);
+            assert_eq!((out.height, out.width), (7, 9));
+            assert!(out.data.iter().all(|&v| v == 77), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn downscale_by_two_bilinear_averages_pairs() {
+        // Shrinking by two widens the triangle filter to radius 2, so each output blends three inputs.
+        let img = Image::from_bytes(1, 4, vec![0, 0, 0, 80, 80, 80, 160, 160, 160, 240, 240, 240]);
+        let out = img.resize(1, 2, ResizeMethod::Bilinear);
+        // Output 0: center 1.0, inputs 0..3 at distances .5,.5,1.5 scaled by 2 -> weights .75,.75,.25 (renormalized).
+        let expected0 = ((0.75 * 0.0 + 0.75 * 80.0 + 0.25 * 160.0) / 1.75f32).round() as u8;
+        assert_eq!(out.data[0], expected0);
+        assert!(out.data[3] > out.data[0]);
+    }
+}

@@ -1,0 +1,165 @@
+//! The append-only episode journal (`episodes.jsonl`): one JSON line per finished episode, written
+//! and fsynced as it finishes, so a killed run loses at most the episodes still in flight.
+
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    Success,
+    Failure,
+    /// The episode could not be evaluated (worker fault after retries, simulator exception, policy
+    /// error). Never counted as a failure: tables report errors separately.
+    Error,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub suite: String,
+    pub task_index: usize,
+    pub task_name: String,
+    pub instruction: String,
+    pub trial: u32,
+    pub init_state_index: usize,
+    pub seed: u64,
+    pub outcome: Outcome,
+    pub success: bool,
+    /// Policy steps executed (warm-up excluded).
+    pub steps: usize,
+    pub max_steps: u32,
+    pub wall_s: f64,
+    /// Why the episode did not end normally (error outcomes only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// SHA-256 over the per-frame digests of every rendered frame, in order.
+    pub frames_sha256: String,
+    /// SHA-256 of the final simulator state.
+    pub final_state_sha256: String,
+    pub attempts: u32,
+    pub worker: String,
+}
+
+impl EpisodeRecord {
+    pub fn key(&self) -> String {
+        episode_id(&self.suite, self.task_index, self.trial)
+    }
+}
+
+pub fn episode_id(suite: &str, task_index: usize, trial: u32) -> String {
+    format!("{suite}/{task_index}/{trial}")
+}
+
+pub struct Journal {
+    path: PathBuf,
+    file: File,
+}
+
+impl Journal {
+    /// Opens (creating if needed) the journal and returns the episodes already finished. A torn last
+    /// line from a killed process is cut off so the next append starts on a clean line.
+    pub fn open(path: &Path) -> Result<(Self, BTreeMap<String, EpisodeRecord>)> {
+        let mut done = BTreeMap::new();
+        if path.exists() {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            let mut valid_len = 0usize;
+            for line in text.split_inclusive('\n') {
+                if !line.ends_with('\n') {
+                    break; // torn write
+                }
+                match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
+                    Ok(rec) => {
+                        // First record wins: an episode is never counted twice.
+                        done.entry(rec.key()).or_insert(rec);
+                        valid_len += line.len();
+                    }
+                    Err(e) if valid_len + line.len() == text.len() => {
+                        eprintln!("warning: dropping a corrupt last journal line in {}: {e}", path.display());
+                        break;
+                    }
+                    Err(e) => anyhow::bail!("{} is corrupt at byte {valid_len}: {e}", path.display()),
+                }
+            }
+            if valid_len < text.len() {
+                OpenOptions::new().write(true).open(path)?.set_len(valid_len as u64)?;
+            }
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open the journal {}", path.display()))?;
+        Ok((Self { path: path.to_path_buf(), file }, done))
+    }
+
+    pub fn append(&mut self, rec: &EpisodeRecord) -> Result<()> {
+        let mut line = serde_json::to_vec(rec)?;
+        line.push(b'\n');
+        self.file.write_all(&line).with_context(|| format!("cannot append to {}", self.path.display()))?;
+        self.file.sync_data()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub fn record(task: usize, trial: u32, outcome: Outcome) -> EpisodeRecord {
+        EpisodeRecord {
+            suite: "libero_goal".into(),
+            task_index: task,
+            task_name: format!("task{task}"),
+            instruction: "do it".into(),
+            trial,
+            init_state_index: trial as usize,
+            seed: 7,
+            outcome,
+            success: outcome == Outcome::Success,
+            steps: 3,
+            max_steps: 300,
+            wall_s: 1.0,
+            error: None,
+            frames_sha256: "ab".into(),
+            final_state_sha256: "cd".into(),
+            attempts: 1,
+            worker: "w0".into(),
+        }
+    }
+
+    #[test]
+    fn torn_last_line_is_cut_and_appends_continue() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        {
+            let (mut j, done) = Journal::open(&path).unwrap();
+            assert!(done.is_empty());
+            j.append(&record(0, 0, Outcome::Success)).unwrap();
+        }
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"suite\":\"libero_go").unwrap();
+        drop(f);
+        let (mut j, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.len(), 1);
+        j.append(&record(0, 1, Outcome::Failure)).unwrap();
+        let (_, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.keys().cloned().collect::<Vec<_>>(), vec!["libero_goal/0/0", "libero_goal/0/1"]);
+    }
+
+    #[test]
+    fn duplicate_lines_count_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        let (mut j, _) = Journal::open(&path).unwrap();
+        j.append(&record(1, 0, Outcome::Success)).unwrap();
+        j.append(&record(1, 0, Outcome::Failure)).unwrap();
+        let (_, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.len(), 1);
+        assert_eq!(done["libero_goal/1/0"].outcome, Outcome::Success);
+    }
+}

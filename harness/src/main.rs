@@ -1,0 +1,255 @@
+//! fomo-eval: evaluate vision-language-action policies in MuJoCo simulators.
+
+mod catalog;
+mod doctor;
+mod episode;
+mod image;
+mod journal;
+mod manifest;
+mod paths;
+mod plan;
+mod policy;
+mod progress;
+mod results;
+mod run;
+mod stats;
+mod suite;
+mod worker;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+pub const GIT_REVISION: &str = env!("FOMO_GIT_REVISION");
+
+/// An error caused by what the user asked for (exit code 2), as opposed to a failure while running.
+#[derive(Debug, thiserror::Error)]
+#[error("{0:#}")]
+pub struct BadInput(pub anyhow::Error);
+
+impl From<anyhow::Error> for BadInput {
+    fn from(e: anyhow::Error) -> Self {
+        BadInput(e)
+    }
+}
+
+const EXIT_CODES: &str = "\
+Exit codes:
+  0    run completed, every episode evaluated
+  1    the run failed (worker could not start, I/O error, ...)
+  2    bad input: unknown suite/task/policy, bad flag value, non-empty --out without --resume
+  3    run completed but some episodes ended in an error (see episodes.jsonl `error`)
+  130  interrupted (Ctrl-C / SIGTERM); finished episodes are kept, continue with --resume";
+
+#[derive(Parser)]
+#[command(name = "fomo-eval", version, about = "Evaluate VLA policies in simulation with the official protocols", after_help = EXIT_CODES)]
+struct Cli {
+    /// Python interpreter of the simulator worker environment [default: the one `make setup` built]
+    #[arg(long, global = true, env = "FOMO_EVAL_PYTHON")]
+    python: Option<PathBuf>,
+    /// Directory of suite definitions [default: suites/ of the checkout]
+    #[arg(long, global = true, env = "FOMO_EVAL_SUITES")]
+    suites: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate a policy on a suite and write a run directory
+    #[command(after_help = "Examples:\n  fomo-eval run libero-goal --policy random:0 --trials 2 --workers 2\n  \
+        fomo-eval run libero --tasks 0,3 --max-steps 50 --out runs/smoke\n  \
+        fomo-eval run --resume runs/smoke\n\n\
+        The run directory holds run.json (config, versions, deviations), episodes.jsonl (one line per\n\
+        finished episode, appended as it finishes), results.json (rates with Wilson 95% intervals)\n\
+        and workers/*.log (each worker's stdout and stderr).")]
+    Run(RunArgs),
+    /// List suites, or the tasks of a suite
+    List {
+        #[arg(value_parser = ["suites", "tasks"])]
+        what: String,
+        /// The suite whose tasks to list
+        suite: Option<String>,
+    },
+    /// Check the Python environment, simulator import, assets and rendering; print the fix for each failure
+    Doctor {
+        #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
+        render_backend: String,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Suite to evaluate (see `fomo-eval list suites`)
+    suite: Option<String>,
+    /// Comma-separated task indices within each member suite [default: all]
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<usize>>,
+    /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's, 50]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    trials: Option<u32>,
+    /// Override every step budget (smoke runs only: recorded as a protocol deviation)
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_steps: Option<u32>,
+    /// Parallel simulator workers (each holds one env, ~2-2.6 GB of memory)
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+    workers: u64,
+    /// Policy: zero | random:SEED
+    #[arg(long)]
+    policy: Option<String>,
+    /// Environment seed, set before env construction and before every reset [default: the suite's]
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run directory [default: runs/SUITE-TIMESTAMP]
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue an interrupted run in DIR with its stored configuration
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    resume: Option<PathBuf>,
+    /// Execute K actions of each chunk open-loop before asking the policy again [default: chunk length]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    replan_every: Option<u64>,
+    /// Resize filter for policy images: nearest | bilinear | bicubic | lanczos [default: the suite's]
+    #[arg(long)]
+    resize: Option<image::ResizeMethod>,
+    /// Retries of an episode whose worker crashed or hung, each on a fresh worker
+    #[arg(long, default_value_t = 2)]
+    max_retries: u32,
+    /// Permute the episode schedule with this seed (results must not change)
+    #[arg(long)]
+    shuffle: Option<u64>,
+    /// Replace the official init states with rows of this JSON file (a deviation; for tests and studies)
+    #[arg(long, value_name = "JSON")]
+    init_states: Option<PathBuf>,
+    /// MuJoCo offscreen backend
+    #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
+    render_backend: String,
+    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1)
+    #[arg(long, value_name = "HOST")]
+    tcp: Option<String>,
+    /// Seconds a worker may take for one simulator step before it counts as hung
+    #[arg(long, default_value_t = 5.0)]
+    step_timeout: f64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let paths = paths::Paths::resolve(cli.python.clone(), cli.suites.clone());
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("tokio runtime");
+    let result = rt.block_on(async move {
+        match cli.command {
+            Command::Run(args) => run_command(args, paths).await,
+            Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
+            Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
+        }
+    });
+    rt.shutdown_timeout(std::time::Duration::from_secs(2));
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<BadInput>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
+    let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
+    let (config, out, resume) = if let Some(dir) = &args.resume {
+        let given: Vec<&str> = [
+            ("SUITE", args.suite.is_some()),
+            ("--tasks", args.tasks.is_some()),
+            ("--trials", args.trials.is_some()),
+            ("--max-steps", args.max_steps.is_some()),
+            ("--policy", args.policy.is_some()),
+            ("--seed", args.seed.is_some()),
+            ("--replan-every", args.replan_every.is_some()),
+            ("--resize", args.resize.is_some()),
+            ("--shuffle", args.shuffle.is_some()),
+            ("--init-states", args.init_states.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(name, set)| set.then_some(name))
+        .collect();
+        if !given.is_empty() {
+            return Err(BadInput(anyhow::anyhow!(
+                "--resume continues the stored configuration; {} cannot change it (start a new run instead)",
+                given.join(", ")
+            ))
+            .into());
+        }
+        let m = manifest::Manifest::load(dir).map_err(BadInput::from)?;
+        (m.config, dir.clone(), true)
+    } else {
+        let name = args.suite.clone().ok_or_else(|| BadInput(anyhow::anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`")))?;
+        let def = catalog.get(&name).map_err(BadInput::from)?.clone();
+        let config = plan::RunConfig {
+            tasks: args.tasks.clone(),
+            trials: args.trials.unwrap_or(def.defaults.trials),
+            max_steps: args.max_steps,
+            seed: args.seed.unwrap_or(def.defaults.seed),
+            policy: args.policy.clone().unwrap_or_else(|| "zero".into()),
+            replan_every: args.replan_every.map(|k| k as usize),
+            resize: args.resize.unwrap_or(def.defaults.resize),
+            init_states_file: args.init_states.clone().map(|p| std::path::absolute(&p).unwrap_or(p)),
+            shuffle: args.shuffle,
+            suite: def,
+        };
+        let out = args.out.clone().unwrap_or_else(|| {
+            let stamp = manifest::now().replace(':', "-");
+            PathBuf::from("runs").join(format!("{name}-{stamp}"))
+        });
+        (config, out, false)
+    };
+    if !(args.step_timeout.is_finite() && args.step_timeout > 0.0) {
+        return Err(BadInput(anyhow::anyhow!("--step-timeout must be a positive number of seconds")).into());
+    }
+    let timeouts = episode::Timeouts { per_action: std::time::Duration::from_secs_f64(args.step_timeout), ..Default::default() };
+    let opts = run::RunOptions {
+        out,
+        resume,
+        workers: args.workers as usize,
+        max_retries: args.max_retries,
+        render_backend: args.render_backend,
+        tcp: args.tcp,
+        paths,
+        timeouts,
+    };
+    Ok(match run::execute(config, opts).await? {
+        run::RunExit::Completed => ExitCode::SUCCESS,
+        run::RunExit::CompletedWithErrors(n) => {
+            eprintln!("{n} episode(s) ended in an error and are not counted in the rates");
+            ExitCode::from(3)
+        }
+        run::RunExit::Interrupted => ExitCode::from(130),
+    })
+}
+
+async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> anyhow::Result<()> {
+    let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
+    match (what, suite) {
+        ("suites", _) => {
+            for def in catalog.suites.values() {
+                let budgets: Vec<String> = def.members.iter().map(|m| format!("{} ({} steps)", m.suite, m.max_steps)).collect();
+                println!("{:<16} {}\n{:<16} {}", def.name, def.description, "", budgets.join(", "));
+            }
+        }
+        ("tasks", Some(name)) => {
+            let def = catalog.get(name).map_err(BadInput::from)?;
+            for m in &def.members {
+                println!("{}:", m.suite);
+                for t in catalog::suite_tasks(paths, &m.suite).await? {
+                    println!("  {:>2}  {}  ({} init states)", t.index, t.instruction, t.n_init_states);
+                }
+            }
+        }
+        _ => return Err(BadInput(anyhow::anyhow!("`list tasks` needs a SUITE")).into()),
+    }
+    Ok(())
+}

@@ -1,0 +1,195 @@
+//! The run planner: a resolved, serializable run configuration and the episode list it implies.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::catalog::TaskEntry;
+use crate::image::ResizeMethod;
+use crate::journal::episode_id;
+use crate::policy::EpisodeKey;
+use crate::suite::{Member, SuiteDef};
+
+/// Everything that determines a run's episodes and their outcomes; stored in run.json and reused
+/// verbatim by `--resume`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunConfig {
+    pub suite: SuiteDef,
+    /// Task indices to run; None = all tasks of every member suite.
+    pub tasks: Option<Vec<usize>>,
+    pub trials: u32,
+    /// Overrides every member's step budget (a deviation from the protocol).
+    pub max_steps: Option<u32>,
+    pub seed: u64,
+    pub policy: String,
+    pub replan_every: Option<usize>,
+    pub resize: ResizeMethod,
+    /// Replaces the official init states by the rows of this JSON file (an array of flattened MuJoCo
+    /// states; trial k uses row k mod rows): a deviation, used to construct known outcomes.
+    pub init_states_file: Option<PathBuf>,
+    /// Permutes the episode schedule with this seed; outcomes must not depend on it.
+    pub shuffle: Option<u64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct EpisodePlan {
+    pub key: EpisodeKey,
+    pub member: Member,
+    pub task: TaskEntry,
+    pub max_steps: u32,
+}
+
+impl EpisodePlan {
+    pub fn id(&self) -> String {
+        episode_id(&self.key.suite, self.key.task_index, self.key.trial)
+    }
+}
+
+impl RunConfig {
+    pub fn deviations(&self, policy_chunk: usize) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(m) = self.max_steps {
+            let official: Vec<String> = self.suite.members.iter().map(|x| format!("{} {}", x.suite, x.max_steps)).collect();
+            out.push(format!("max_steps overridden to {m} (official: {})", official.join(", ")));
+        }
+        if self.trials != self.suite.defaults.trials {
+            out.push(format!("{} trials per task (official: {})", self.trials, self.suite.defaults.trials));
+        }
+        if let Some(t) = &self.tasks {
+            out.push(format!("task subset {t:?}"));
+        }
+        if let Some(f) = &self.init_states_file {
+            out.push(format!("init states replaced from {}", f.display()));
+        }
+        if let Some(k) = self.replan_every {
+            if k != policy_chunk {
+                out.push(format!("replan every {k} steps (policy chunk length {policy_chunk})"));
+            }
+        }
+        out
+    }
+
+    /// Episodes in canonical order (member, task, trial), optionally permuted by `shuffle`.
+    pub fn plan(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<EpisodePlan>> {
+        let mut out = Vec::new();
+        for (member, tasks) in catalogs {
+            let selected: Vec<&TaskEntry> = match &self.tasks {
+                None => tasks.iter().collect(),
+                Some(ids) => {
+                    let mut v = Vec::new();
+                    for &i in ids {
+                        match tasks.get(i) {
+                            Some(t) => v.push(t),
+                            None => bail!("task {i} does not exist in {}: it has tasks 0..{}", member.suite, tasks.len() - 1),
+                        }
+                    }
+                    v
+                }
+            };
+            for task in selected {
+                if task.n_init_states == 0 {
+                    bail!("task {} of {} has no init states", task.index, member.suite);
+                }
+                for trial in 0..self.trials {
+                    out.push(EpisodePlan {
+                        key: EpisodeKey {
+                            suite: member.suite.clone(),
+                            task_index: task.index,
+                            trial,
+                            // LIBERO's convention: trial k uses the k-th fixed init state.
+                            init_state_index: trial as usize % task.n_init_states,
+                            seed: self.seed,
+                        },
+                        member: member.clone(),
+                        task: task.clone(),
+                        max_steps: self.max_steps.unwrap_or(member.max_steps),
+                    });
+                }
+            }
+        }
+        if let Some(seed) = self.shuffle {
+            shuffle(&mut out, seed);
+        }
+        Ok(out)
+    }
+}
+
+fn shuffle<T>(items: &mut [T], seed: u64) {
+    let mut state = seed ^ 0x5DEE_CE66_D1CE_4E5B;
+    for i in (1..items.len()).rev() {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let j = ((state >> 33) as usize) % (i + 1);
+        items.swap(i, j);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::suite::SuiteDefaults;
+
+    fn config(tasks: Option<Vec<usize>>, trials: u32, shuffle: Option<u64>) -> RunConfig {
+        RunConfig {
+            suite: SuiteDef {
+                name: "t".into(),
+                description: String::new(),
+                defaults: SuiteDefaults {
+                    trials: 50,
+                    seed: 7,
+                    warmup_steps: 10,
+                    warmup_action: vec![0.0; 7],
+                    render_size: [256, 256],
+                    rotate_180: true,
+                    resize: ResizeMethod::Bilinear,
+                },
+                members: vec![],
+            },
+            tasks,
+            trials,
+            max_steps: None,
+            seed: 7,
+            policy: "zero".into(),
+            replan_every: None,
+            resize: ResizeMethod::Bilinear,
+            init_states_file: None,
+            shuffle,
+        }
+    }
+
+    fn catalog() -> Vec<(Member, Vec<TaskEntry>)> {
+        let member = Member { benchmark: "libero".into(), suite: "libero_goal".into(), max_steps: 300 };
+        let tasks = (0..3)
+            .map(|i| TaskEntry { index: i, name: format!("t{i}"), instruction: String::new(), n_init_states: 50 })
+            .collect();
+        vec![(member, tasks)]
+    }
+
+    #[test]
+    fn trials_map_to_init_states_in_order() {
+        let plan = config(Some(vec![2]), 52, None).plan(&catalog()).unwrap();
+        assert_eq!(plan.len(), 52);
+        assert_eq!(plan[0].key.init_state_index, 0);
+        assert_eq!(plan[49].key.init_state_index, 49);
+        assert_eq!(plan[50].key.init_state_index, 0);
+        assert!(plan.iter().all(|p| p.key.task_index == 2 && p.max_steps == 300));
+    }
+
+    #[test]
+    fn shuffle_permutes_but_keeps_the_set() {
+        let a = config(None, 4, None).plan(&catalog()).unwrap();
+        let b = config(None, 4, Some(1)).plan(&catalog()).unwrap();
+        let ids = |p: &[EpisodePlan]| p.iter().map(EpisodePlan::id).collect::<Vec<_>>();
+        assert_ne!(ids(&a), ids(&b));
+        let (mut x, mut y) = (ids(&a), ids(&b));
+        x.sort();
+        y.sort();
+        assert_eq!(x, y);
+    }
+
+    #[test]
+    fn unknown_task_is_a_clear_error() {
+        let err = config(Some(vec![7]), 1, None).plan(&catalog()).unwrap_err().to_string();
+        assert!(err.contains("task 7 does not exist in libero_goal"), "{err}");
+    }
+}

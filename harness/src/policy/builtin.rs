@@ -1,0 +1,148 @@
+//! Built-in policies that need no model: a no-op baseline and a seeded random policy.
+
+use anyhow::Result;
+
+use super::{ActionChunk, EpisodeKey, Observation, Policy, PolicySpec};
+
+/// The two LIBERO cameras every published LIBERO VLA reads.
+fn libero_cameras() -> Vec<String> {
+    vec!["agentview".into(), "robot0_eye_in_hand".into()]
+}
+
+const CHUNK: usize = 8;
+const ACTION_DIM: usize = 7;
+
+/// Holds still with the gripper open: the floor any real policy must beat.
+pub struct ZeroPolicy {
+    spec: PolicySpec,
+}
+
+impl ZeroPolicy {
+    pub fn new() -> Self {
+        Self {
+            spec: PolicySpec {
+                name: "zero".into(),
+                cameras: libero_cameras(),
+                image_size: [224, 224],
+                chunk_len: CHUNK,
+                action_dim: ACTION_DIM,
+                max_batch: 64,
+            },
+        }
+    }
+}
+
+impl Policy for ZeroPolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+        let noop = vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
+        Ok(batch.iter().map(|_| vec![noop.clone(); CHUNK]).collect())
+    }
+}
+
+/// Uniform random arm deltas in [-1, 1] and a random gripper sign. The stream depends only on
+/// (seed, episode, step), never on batching or scheduling, so runs stay comparable.
+pub struct RandomPolicy {
+    seed: u64,
+    spec: PolicySpec,
+}
+
+impl RandomPolicy {
+    pub fn new(seed: u64) -> Self {
+        let mut spec = ZeroPolicy::new().spec;
+        spec.name = format!("random:{seed}");
+        Self { seed, spec }
+    }
+
+    fn chunk(&self, episode: &EpisodeKey, step: usize) -> ActionChunk {
+        let mut rng = SplitMix64::new(mix(&[
+            self.seed,
+            fnv1a(episode.suite.as_bytes()),
+            episode.task_index as u64,
+            episode.trial as u64,
+            episode.seed,
+            step as u64,
+        ]));
+        (0..CHUNK)
+            .map(|_| {
+                let mut a: Vec<f64> = (0..ACTION_DIM - 1).map(|_| rng.next_f64() * 2.0 - 1.0).collect();
+                a.push(if rng.next_f64() < 0.5 { -1.0 } else { 1.0 });
+                a
+            })
+            .collect()
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+        Ok(batch.iter().map(|o| self.chunk(&o.episode, o.step)).collect())
+    }
+}
+
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+fn mix(parts: &[u64]) -> u64 {
+    parts.iter().fold(0u64, |h, &p| SplitMix64::new(h ^ p).next_u64())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    fn obs(task: usize, step: usize) -> Observation {
+        Observation {
+            episode: EpisodeKey { suite: "libero_goal".into(), task_index: task, trial: 0, init_state_index: 0, seed: 7 },
+            step,
+            instruction: String::new(),
+            images: BTreeMap::new(),
+            proprio: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn random_is_independent_of_batching() {
+        let p = RandomPolicy::new(3);
+        let batched = p.act(&[obs(0, 0), obs(1, 8)]).unwrap();
+        assert_eq!(batched[0], p.act(&[obs(0, 0)]).unwrap()[0]);
+        assert_eq!(batched[1], p.act(&[obs(1, 8)]).unwrap()[0]);
+        assert_ne!(batched[0], batched[1]);
+        assert_ne!(RandomPolicy::new(4).act(&[obs(0, 0)]).unwrap()[0], batched[0]);
+    }
+
+    #[test]
+    fn random_actions_are_in_range() {
+        for chunk in RandomPolicy::new(1).act(&[obs(2, 16)]).unwrap() {
+            for a in chunk {
+                assert_eq!(a.len(), 7);
+                assert!(a[..6].iter().all(|v| (-1.0..=1.0).contains(v)));
+                assert!(a[6] == -1.0 || a[6] == 1.0);
+            }
+        }
+    }
+}

@@ -1,0 +1,79 @@
+//! The policy boundary: a batch of observations in, one action chunk per observation out.
+//!
+//! Every policy (built-ins here, FoMoVLA in tch, remote policy servers) implements [`Policy`]. The
+//! runtime in [`runtime`] batches requests from all workers waiting at the same time and checks
+//! every returned chunk before it reaches a simulator.
+
+pub mod builtin;
+pub mod runtime;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::image::Image;
+
+/// What the harness must provide to a policy and what it gets back.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PolicySpec {
+    /// The `--policy` spec string that built it.
+    pub name: String,
+    /// Simulator cameras the policy reads; only these are rendered.
+    pub cameras: Vec<String>,
+    /// Policy input size (height, width); renders are resized to it.
+    pub image_size: [u32; 2],
+    /// Actions per chunk (T); `--replan-every` defaults to it.
+    pub chunk_len: usize,
+    /// Action dimension (D) in the environment's convention.
+    pub action_dim: usize,
+    /// Largest batch the policy accepts in one call.
+    pub max_batch: usize,
+}
+
+/// Identifies an episode independently of which worker runs it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct EpisodeKey {
+    pub suite: String,
+    pub task_index: usize,
+    pub trial: u32,
+    pub init_state_index: usize,
+    pub seed: u64,
+}
+
+/// One observation as the policy sees it: images already rotated and resized.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    pub episode: EpisodeKey,
+    /// Policy steps executed so far in this episode (warm-up excluded).
+    pub step: usize,
+    pub instruction: String,
+    pub images: BTreeMap<String, Image>,
+    pub proprio: BTreeMap<String, Vec<f64>>,
+}
+
+/// T × D actions in the environment's convention (LIBERO: OSC_POSE deltas, gripper -1 open / +1 closed).
+pub type ActionChunk = Vec<Vec<f64>>;
+
+pub trait Policy: Send + Sync {
+    fn spec(&self) -> &PolicySpec;
+    /// Must return exactly one chunk per observation, in order.
+    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>>;
+}
+
+/// Builds a policy from its `--policy` spec.
+pub fn from_spec(spec: &str) -> Result<Arc<dyn Policy>> {
+    let (kind, arg) = spec.split_once(':').map_or((spec, None), |(k, a)| (k, Some(a)));
+    match kind {
+        "zero" if arg.is_none() => Ok(Arc::new(builtin::ZeroPolicy::new())),
+        "random" => {
+            let seed = match arg {
+                None => 0,
+                Some(s) => s.parse::<u64>().map_err(|_| anyhow::anyhow!("random:SEED needs an integer seed, got {s:?}"))?,
+            };
+            Ok(Arc::new(builtin::RandomPolicy::new(seed)))
+        }
+        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED"),
+    }
+}

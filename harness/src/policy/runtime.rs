@@ -1,0 +1,102 @@
+//! Runs a policy for all workers: requests that arrive while the policy is busy are served together
+//! in the next batch, so a GPU policy sees batch sizes up to the number of workers.
+
+use std::sync::Arc;
+
+use anyhow::{anyhow, bail, Result};
+use tokio::sync::{mpsc, oneshot};
+
+use super::{ActionChunk, Observation, Policy, PolicySpec};
+
+struct Request {
+    obs: Observation,
+    reply: oneshot::Sender<Result<ActionChunk, String>>,
+}
+
+#[derive(Clone)]
+pub struct PolicyClient {
+    tx: mpsc::Sender<Request>,
+    pub spec: PolicySpec,
+}
+
+impl PolicyClient {
+    pub async fn act(&self, obs: Observation) -> Result<ActionChunk> {
+        let (reply, rx) = oneshot::channel();
+        self.tx.send(Request { obs, reply }).await.map_err(|_| anyhow!("policy runtime has stopped"))?;
+        rx.await.map_err(|_| anyhow!("policy runtime dropped the request"))?.map_err(|e| anyhow!(e))
+    }
+}
+
+/// Starts the batching loop; it ends when every client is dropped.
+pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
+    let spec = policy.spec().clone();
+    let (tx, mut rx) = mpsc::channel::<Request>(1024);
+    let max_batch = spec.max_batch.max(1);
+    let action_dim = spec.action_dim;
+    tokio::spawn(async move {
+        while let Some(first) = rx.recv().await {
+            let mut batch = vec![first];
+            while batch.len() < max_batch {
+                match rx.try_recv() {
+                    Ok(r) => batch.push(r),
+                    Err(_) => break,
+                }
+            }
+            let (observations, replies): (Vec<Observation>, Vec<_>) = batch.into_iter().map(|r| (r.obs, r.reply)).unzip();
+            let p = policy.clone();
+            let result = tokio::task::spawn_blocking(move || {
+                let chunks = p.act(&observations)?;
+                if chunks.len() != observations.len() {
+                    bail!("policy returned {} chunks for {} observations", chunks.len(), observations.len());
+                }
+                Ok(chunks)
+            })
+            .await
+            .map_err(|e| anyhow!("policy panicked: {e}"))
+            .and_then(|r| r);
+            match result {
+                Ok(chunks) => {
+                    for (chunk, reply) in chunks.into_iter().zip(replies) {
+                        let _ = reply.send(check_chunk(action_dim, chunk));
+                    }
+                }
+                Err(e) => {
+                    for reply in replies {
+                        let _ = reply.send(Err(format!("{e:#}")));
+                    }
+                }
+            }
+        }
+    });
+    PolicyClient { tx, spec }
+}
+
+/// A chunk that is empty, has the wrong width or holds NaN/inf never reaches a simulator.
+pub fn check_chunk(action_dim: usize, chunk: ActionChunk) -> Result<ActionChunk, String> {
+    if chunk.is_empty() {
+        return Err("policy returned an empty action chunk".into());
+    }
+    for (t, a) in chunk.iter().enumerate() {
+        if a.len() != action_dim {
+            return Err(format!("policy returned an action of dimension {} at chunk index {t}, expected {action_dim}", a.len()));
+        }
+        if let Some(d) = a.iter().position(|v| !v.is_finite()) {
+            return Err(format!("policy returned a non-finite action (value {} at chunk index {t}, dim {d})", a[d]));
+        }
+    }
+    Ok(chunk)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_actions_are_rejected() {
+        let err = check_chunk(2, vec![vec![0.0, f64::NAN]]).unwrap_err();
+        assert!(err.contains("non-finite") && err.contains("dim 1"), "{err}");
+        assert!(check_chunk(2, vec![vec![0.0]]).unwrap_err().contains("dimension 1"));
+        assert!(check_chunk(2, vec![]).is_err());
+        assert!(check_chunk(2, vec![vec![0.1, -1.0]]).is_ok());
+    }
+}

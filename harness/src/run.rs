@@ -1,0 +1,359 @@
+//! The orchestrator: plans a run, keeps N workers busy, journals every finished episode, retries
+//! episodes whose worker crashed or hung, and writes the manifest and tables.
+//!
+//! Dispatcher/executor split: this module only schedules; `episode` runs one episode, `worker`
+//! owns the processes, `policy::runtime` batches inference across workers.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde_json::Value;
+use tokio::task::JoinSet;
+
+use crate::catalog;
+use crate::episode::{self, EpisodeSettings, Timeouts, WorkerSlot};
+use crate::journal::{EpisodeRecord, Journal, Outcome};
+use crate::manifest::{self, Machine, Manifest, Session};
+use crate::paths::Paths;
+use crate::plan::{EpisodePlan, RunConfig};
+use crate::policy::{self, runtime::PolicyClient};
+use crate::progress::Progress;
+use crate::results;
+use crate::worker::{WorkerError, WorkerHandle, WorkerLaunch};
+use crate::BadInput;
+
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub resume: bool,
+    pub workers: usize,
+    pub max_retries: u32,
+    pub render_backend: String,
+    pub tcp: Option<String>,
+    pub paths: Paths,
+    pub timeouts: Timeouts,
+}
+
+#[derive(Debug, PartialEq, Eq)]
+pub enum RunExit {
+    Completed,
+    CompletedWithErrors(usize),
+    Interrupted,
+}
+
+struct Shared {
+    queue: Mutex<VecDeque<EpisodePlan>>,
+    journal: Mutex<Journal>,
+    progress: Mutex<Progress>,
+    finished: Mutex<Vec<EpisodeRecord>>,
+    simulator: Mutex<Option<Value>>,
+}
+
+impl Shared {
+    fn record(&self, rec: EpisodeRecord) -> Result<()> {
+        self.journal.lock().unwrap().append(&rec)?;
+        self.progress.lock().unwrap().finished(&rec);
+        self.finished.lock().unwrap().push(rec);
+        Ok(())
+    }
+
+    fn status(&self, worker: usize, text: &str) {
+        self.progress.lock().unwrap().worker(worker, text);
+    }
+}
+
+pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
+    let policy = policy::from_spec(&config.policy).map_err(BadInput::from)?;
+    let spec = policy.spec().clone();
+    let init_states = match &config.init_states_file {
+        None => None,
+        Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
+    };
+    let mut catalogs = Vec::new();
+    for member in &config.suite.members {
+        catalogs.push((member.clone(), catalog::suite_tasks(&opts.paths, &member.suite).await?));
+    }
+    let plan = config.plan(&catalogs).map_err(BadInput::from)?;
+
+    prepare_out_dir(&opts.out, opts.resume)?;
+    let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
+    let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
+    if let Some(stray) = done.keys().find(|k| !planned_ids.contains_key(*k)) {
+        bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
+    }
+    let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
+
+    let mut manifest = if opts.resume {
+        let mut m = Manifest::load(&opts.out)?;
+        if m.config != config {
+            bail!(BadInput(anyhow!("the configuration differs from the one stored in {}/run.json", opts.out.display())));
+        }
+        m.status = "running".into();
+        m.ended_at = None;
+        m
+    } else {
+        Manifest {
+            fomo_eval_version: crate::VERSION.into(),
+            git_revision: crate::GIT_REVISION.into(),
+            deviations: config.deviations(spec.chunk_len),
+            policy: spec.clone(),
+            config: config.clone(),
+            render_backend: opts.render_backend.clone(),
+            simulator: Value::Null,
+            machine: Machine::detect(),
+            started_at: manifest::now(),
+            ended_at: None,
+            status: "running".into(),
+            sessions: Vec::new(),
+        }
+    };
+    manifest.sessions.push(Session { started_at: manifest::now(), workers: opts.workers, ended_at: None, status: "running".into() });
+    manifest.save(&opts.out)?;
+
+    let n_workers = opts.workers.min(remaining.len()).max(1);
+    let mut progress = Progress::new(plan.len(), done.len(), n_workers);
+    progress.seed_counts(done.values());
+    if !done.is_empty() {
+        progress.note(&format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
+    }
+    let sock_dir = private_socket_dir()?;
+    let launch = WorkerLaunch {
+        paths: opts.paths.clone(),
+        sock_dir: sock_dir.clone(),
+        log_dir: opts.out.join("workers"),
+        render_backend: opts.render_backend.clone(),
+        tcp: opts.tcp.clone(),
+        startup_timeout: Duration::from_secs(180),
+    };
+    let settings = Arc::new(EpisodeSettings {
+        warmup_steps: config.suite.defaults.warmup_steps,
+        warmup_action: config.suite.defaults.warmup_action.clone(),
+        render_size: config.suite.defaults.render_size,
+        rotate_180: config.suite.defaults.rotate_180,
+        resize: config.resize,
+        replan_every: config.replan_every.unwrap_or(spec.chunk_len),
+        init_states,
+        timeouts: opts.timeouts.clone(),
+    });
+    let shared = Arc::new(Shared {
+        queue: Mutex::new(remaining),
+        journal: Mutex::new(journal),
+        progress: Mutex::new(progress),
+        finished: Mutex::new(Vec::new()),
+        simulator: Mutex::new(None),
+    });
+
+    let client = policy::runtime::start(policy);
+    let mut tasks = JoinSet::new();
+    if !shared.queue.lock().unwrap().is_empty() {
+        for index in 0..n_workers {
+            tasks.spawn(worker_loop(index, launch.clone(), shared.clone(), client.clone(), settings.clone(), opts.max_retries));
+        }
+    }
+    drop(client);
+
+    let outcome = tokio::select! {
+        r = join_all(&mut tasks) => r.map(|_| false),
+        _ = interrupted() => Ok(true),
+    };
+    // Aborting drops every WorkerHandle, which kills its process (kill_on_drop); in-flight
+    // episodes are simply not journaled and will run again on --resume.
+    tasks.abort_all();
+    while tasks.join_next().await.is_some() {}
+    let _ = std::fs::remove_dir_all(&sock_dir);
+    shared.progress.lock().unwrap().finish();
+
+    let mut all: BTreeMap<String, EpisodeRecord> = done;
+    for r in shared.finished.lock().unwrap().drain(..) {
+        all.entry(r.key()).or_insert(r);
+    }
+    let ordered: Vec<&EpisodeRecord> = {
+        let mut v: Vec<&EpisodeRecord> = all.values().collect();
+        v.sort_by_key(|r| (member_rank(&config, &r.suite), r.task_index, r.trial));
+        v
+    };
+    let suite_order: Vec<String> = config.suite.members.iter().map(|m| m.suite.clone()).collect();
+    let table = results::aggregate(ordered.iter().copied(), &suite_order, plan.len());
+    manifest::write_json_atomic(&opts.out.join("results.json"), &table)?;
+
+    if manifest.simulator.is_null() {
+        if let Some(v) = shared.simulator.lock().unwrap().take() {
+            manifest.simulator = v;
+        }
+    }
+    let status = match &outcome {
+        Ok(false) => "completed",
+        Ok(true) => "interrupted",
+        Err(_) => "failed",
+    };
+    manifest.status = status.into();
+    manifest.ended_at = Some(manifest::now());
+    if let Some(s) = manifest.sessions.last_mut() {
+        s.ended_at = manifest.ended_at.clone();
+        s.status = status.into();
+    }
+    manifest.save(&opts.out)?;
+
+    print!("{}", results::render_table(&table));
+    println!("run directory: {}", opts.out.display());
+    match outcome {
+        Err(e) => Err(e),
+        Ok(true) => {
+            eprintln!("interrupted: finished episodes are in the journal; continue with `fomo-eval run --resume {}`", opts.out.display());
+            Ok(RunExit::Interrupted)
+        }
+        Ok(false) => {
+            let errors = all.values().filter(|r| r.outcome == Outcome::Error).count();
+            Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed })
+        }
+    }
+}
+
+fn member_rank(config: &RunConfig, suite: &str) -> usize {
+    config.suite.members.iter().position(|m| m.suite == suite).unwrap_or(usize::MAX)
+}
+
+async fn join_all(tasks: &mut JoinSet<Result<()>>) -> Result<()> {
+    while let Some(r) = tasks.join_next().await {
+        r.map_err(|e| anyhow!("worker task failed: {e}"))??;
+    }
+    Ok(())
+}
+
+async fn interrupted() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+async fn worker_loop(
+    index: usize,
+    launch: WorkerLaunch,
+    shared: Arc<Shared>,
+    client: PolicyClient,
+    settings: Arc<EpisodeSettings>,
+    max_retries: u32,
+) -> Result<()> {
+    let mut generation = 0u32;
+    let mut slot: Option<WorkerSlot> = None;
+    loop {
+        let Some(plan) = shared.queue.lock().unwrap().pop_front() else { break };
+        let mut attempt = 0u32;
+        let record = loop {
+            attempt += 1;
+            if slot.is_none() {
+                shared.status(index, "starting worker");
+                let handle = WorkerHandle::spawn(&launch, index, generation).await.map_err(|e| match e {
+                    WorkerError::VersionMismatch { .. } => anyhow!("{e}"),
+                    other => anyhow!("{other}\n  fix: run `fomo-eval doctor`"),
+                })?;
+                generation += 1;
+                shared.simulator.lock().unwrap().get_or_insert_with(|| {
+                    let mut v = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
+                    if let Some(b) = handle.hello.header.get("render_backend") {
+                        v["render_backend"] = b.clone();
+                    }
+                    v
+                });
+                slot = Some(WorkerSlot::new(handle));
+            }
+            let current = slot.as_mut().expect("worker slot is filled above");
+            let pid = current.handle.pid().unwrap_or(0);
+            shared.status(
+                index,
+                &format!("pid {pid}: {} task {} trial {} (attempt {attempt})", plan.key.suite, plan.key.task_index, plan.key.trial),
+            );
+            match episode::run(current, &plan, &settings, &client, attempt).await {
+                Ok(rec) => break rec,
+                Err(fault) => {
+                    shared.progress.lock().unwrap().note(&format!(
+                        "worker w{index} failed on {} (attempt {attempt} of {}): {fault}",
+                        plan.id(),
+                        max_retries + 1
+                    ));
+                    if let Some(dead) = slot.take() {
+                        dead.handle.kill().await;
+                    }
+                    if attempt > max_retries {
+                        break error_record(&plan, &fault, attempt, index);
+                    }
+                }
+            }
+        };
+        shared.record(record)?;
+    }
+    shared.status(index, "done");
+    if let Some(s) = slot {
+        s.handle.shutdown(Duration::from_secs(5)).await;
+    }
+    Ok(())
+}
+
+fn error_record(plan: &EpisodePlan, fault: &WorkerError, attempts: u32, worker: usize) -> EpisodeRecord {
+    EpisodeRecord {
+        suite: plan.key.suite.clone(),
+        task_index: plan.key.task_index,
+        task_name: plan.task.name.clone(),
+        instruction: plan.task.instruction.clone(),
+        trial: plan.key.trial,
+        init_state_index: plan.key.init_state_index,
+        seed: plan.key.seed,
+        outcome: Outcome::Error,
+        success: false,
+        steps: 0,
+        max_steps: plan.max_steps,
+        wall_s: 0.0,
+        error: Some(format!("worker_fault after {attempts} attempts: {fault}")),
+        frames_sha256: String::new(),
+        final_state_sha256: String::new(),
+        attempts,
+        worker: format!("w{worker}"),
+    }
+}
+
+fn prepare_out_dir(out: &Path, resume: bool) -> Result<()> {
+    if resume {
+        if !out.join("run.json").exists() {
+            bail!(BadInput(anyhow!("{} is not a fomo-eval run directory (no run.json)", out.display())));
+        }
+        return Ok(());
+    }
+    if out.exists() && std::fs::read_dir(out)?.next().is_some() {
+        bail!(BadInput(anyhow!(
+            "{} already exists and is not empty; continue it with `--resume {}` or choose another --out",
+            out.display(),
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    Ok(())
+}
+
+/// ipc socket paths are limited to ~107 bytes, so they live under /tmp rather than the run
+/// directory, in a directory only this user can enter.
+fn private_socket_dir() -> Result<PathBuf> {
+    let base = std::env::temp_dir().join(format!("fomo-eval-{}", unsafe { libc::getuid() }));
+    std::fs::create_dir_all(&base)?;
+    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o700))?;
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let dir = base.join(format!("{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))?;
+    Ok(dir)
+}
+
+fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read init states {}", path.display()))?;
+    let rows: Vec<Vec<f64>> =
+        serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON array of state vectors", path.display()))?;
+    if rows.is_empty() || rows.iter().any(|r| r.is_empty() || r.iter().any(|v| !v.is_finite())) {
+        bail!("{}: init states must be non-empty rows of finite numbers", path.display());
+    }
+    Ok(rows)
+}

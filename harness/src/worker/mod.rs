@@ -1,0 +1,10 @@
+//! Simulator workers: Python processes that each own one simulator, spoken to over ZeroMQ.
+//!
+//! `wire` is the framing, `process` starts and supervises one worker, `protocol` holds the
+//! typed requests and replies of docs/protocol.md.
+
+pub mod process;
+pub mod protocol;
+pub mod wire;
+
+pub use process::{WorkerError, WorkerHandle, WorkerLaunch};

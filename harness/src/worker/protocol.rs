@@ -1,0 +1,120 @@
+//! Typed requests and replies on top of the wire framing (docs/protocol.md).
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use serde_json::{json, Value};
+
+use super::process::{WorkerError, WorkerHandle};
+use super::wire::{Blob, DType, Message};
+use crate::image::Image;
+
+/// What the worker reports about a loaded task.
+#[derive(Debug, Clone)]
+pub struct TaskLoaded {
+    pub task_name: String,
+    pub instruction: String,
+    pub n_init_states: usize,
+}
+
+/// One observation as the worker sends it: raw renders (OpenGL origin) and proprioception.
+#[derive(Debug, Clone)]
+pub struct RawObservation {
+    pub executed: usize,
+    pub done: bool,
+    pub success: bool,
+    pub images: BTreeMap<String, Image>,
+    pub image_sha256: BTreeMap<String, String>,
+    pub state_sha256: String,
+    pub proprio: BTreeMap<String, Vec<f64>>,
+}
+
+pub struct LoadTask<'a> {
+    pub suite: &'a str,
+    pub task_index: usize,
+    pub cameras: &'a [String],
+    pub image_size: [u32; 2],
+    pub horizon: u32,
+}
+
+pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask<'_>, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
+    let msg = Message::new("load_task")
+        .with("suite", req.suite)
+        .with("task_index", req.task_index)
+        .with("cameras", json!(req.cameras))
+        .with("image_size", json!(req.image_size))
+        .with("horizon", req.horizon);
+    let reply = w.request(msg, timeout).await?;
+    let text = |k: &str| reply.header.get(k).and_then(Value::as_str).unwrap_or_default().to_string();
+    Ok(TaskLoaded {
+        task_name: text("task_name"),
+        instruction: text("instruction"),
+        n_init_states: reply.header.get("n_init_states").and_then(Value::as_u64).unwrap_or(0) as usize,
+    })
+}
+
+pub async fn reset(
+    w: &mut WorkerHandle,
+    init_state_index: usize,
+    init_state: Option<&[f64]>,
+    seed: u64,
+    render: bool,
+    timeout: Duration,
+) -> Result<RawObservation, WorkerError> {
+    let mut msg = Message::new("reset").with("init_state_index", init_state_index).with("seed", seed).with("render", render);
+    if let Some(state) = init_state {
+        msg.blobs.push(Blob::f64s("init_state", vec![state.len()], state));
+    }
+    let reply = w.request(msg, timeout).await?;
+    parse_observation(w, reply)
+}
+
+pub async fn step(
+    w: &mut WorkerHandle,
+    actions: &[Vec<f64>],
+    render: bool,
+    timeout: Duration,
+) -> Result<RawObservation, WorkerError> {
+    let dim = actions.first().map_or(0, Vec::len);
+    let flat: Vec<f64> = actions.iter().flatten().copied().collect();
+    let mut msg = Message::new("step").with("render", render);
+    msg.blobs.push(Blob::f64s("actions", vec![actions.len(), dim], &flat));
+    let reply = w.request(msg, timeout).await?;
+    parse_observation(w, reply)
+}
+
+fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation, WorkerError> {
+    let bad = |detail: String| WorkerError::Socket { worker: w.id.clone(), detail };
+    if reply.kind() != "observation" {
+        return Err(bad(format!("expected an observation, got `{}`", reply.kind())));
+    }
+    let h = &reply.header;
+    let image_sha256: BTreeMap<String, String> = h
+        .get("image_sha256")
+        .and_then(Value::as_object)
+        .map(|m| m.iter().map(|(k, v)| (k.clone(), v.as_str().unwrap_or_default().to_string())).collect())
+        .unwrap_or_default();
+    let mut images = BTreeMap::new();
+    let mut proprio = BTreeMap::new();
+    for blob in reply.blobs {
+        match (blob.dtype, blob.shape.as_slice()) {
+            (DType::Uint8, [hgt, wid, 3]) => {
+                images.insert(blob.name.clone(), Image::from_bytes(*hgt, *wid, blob.data.to_vec()));
+            }
+            (DType::Float64 | DType::Float32, _) => {
+                let values = blob.to_f64s().map_err(|e| bad(e.to_string()))?;
+                proprio.insert(blob.name.clone(), values);
+            }
+            (dtype, shape) => return Err(bad(format!("unexpected blob {} {:?} {:?}", blob.name, dtype, shape))),
+        }
+    }
+    Ok(RawObservation {
+        executed: h.get("executed").and_then(Value::as_u64).unwrap_or(0) as usize,
+        done: h.get("done").and_then(Value::as_bool).unwrap_or(false),
+        success: h.get("success").and_then(Value::as_bool).unwrap_or(false),
+        images,
+        image_sha256,
+        state_sha256: h.get("state_sha256").and_then(Value::as_str).unwrap_or_default().to_string(),
+        proprio,
+    })
+}
