@@ -37,16 +37,6 @@ pub struct Timeouts {
     pub step_base: Duration,
 }
 
-impl Default for Timeouts {
-    fn default() -> Self {
-        Timeouts {
-            load: Duration::from_secs(300),
-            reset: Duration::from_secs(300),
-            per_action: Duration::from_secs(5),
-            step_base: Duration::from_secs(60),
-        }
-    }
-}
 
 /// A worker plus what it currently has loaded, so consecutive episodes of a task skip `load_task`.
 pub struct WorkerSlot {
@@ -138,7 +128,20 @@ async fn drive(
             // robosuite raises past its horizon; leave room for warm-up and the whole budget.
             horizon: s.warmup_steps + plan.max_steps + 1,
         };
-        protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
+        let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
+        // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.
+        if loaded.task_name != plan.task.name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
+            return Err(EpisodeError::Worker(WorkerError::Remote {
+                worker: slot.handle.id.clone(),
+                request: "load_task".into(),
+                error_type: "CatalogMismatch".into(),
+                message: format!(
+                    "worker loaded {:?} ({} init states), the plan expected {:?} ({} init states)",
+                    loaded.task_name, loaded.n_init_states, plan.task.name, plan.task.n_init_states
+                ),
+                traceback: String::new(),
+            }));
+        }
         slot.loaded = Some(want);
     }
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());

@@ -106,10 +106,6 @@ impl Image {
         Image { height, width, data: out }
     }
 
-    /// Mean over all pixels and channels, for tests and sanity checks.
-    pub fn mean(&self) -> f64 {
-        self.data.iter().map(|&v| v as f64).sum::<f64>() / self.data.len().max(1) as f64
-    }
 }
 
 fn filter(method: ResizeMethod, x: f32) -> f32 {

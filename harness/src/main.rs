@@ -129,9 +129,12 @@ struct RunArgs {
     /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1)
     #[arg(long, value_name = "HOST")]
     tcp: Option<String>,
-    /// Seconds a worker may take for one simulator step before it counts as hung
+    /// Seconds a worker may take per simulator step (plus 30 s per request) before it counts as hung
     #[arg(long, default_value_t = 5.0)]
     step_timeout: f64,
+    /// Seconds a worker may take to load a task or build and reset its env before it counts as hung
+    #[arg(long, default_value_t = 300.0)]
+    reset_timeout: f64,
 }
 
 fn main() -> ExitCode {
@@ -207,10 +210,20 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         });
         (config, out, false)
     };
-    if !(args.step_timeout.is_finite() && args.step_timeout > 0.0) {
-        return Err(BadInput(anyhow::anyhow!("--step-timeout must be a positive number of seconds")).into());
-    }
-    let timeouts = episode::Timeouts { per_action: std::time::Duration::from_secs_f64(args.step_timeout), ..Default::default() };
+    let seconds = |name: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(std::time::Duration::from_secs_f64(v))
+        } else {
+            Err(BadInput(anyhow::anyhow!("{name} must be a positive number of seconds, got {v}")))
+        }
+    };
+    let reset = seconds("--reset-timeout", args.reset_timeout)?;
+    let timeouts = episode::Timeouts {
+        per_action: seconds("--step-timeout", args.step_timeout)?,
+        step_base: std::time::Duration::from_secs(30),
+        load: reset,
+        reset,
+    };
     let opts = run::RunOptions {
         out,
         resume,

@@ -15,7 +15,10 @@ pub fn wilson(successes: u64, n: u64, z: f64) -> (f64, f64) {
     let denom = 1.0 + z2 / n;
     let center = (p + z2 / (2.0 * n)) / denom;
     let half = z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / denom;
-    ((center - half).max(0.0), (center + half).min(1.0))
+    // At 0 and n the bounds are exactly 0 and 1; say so instead of leaving rounding residue.
+    let lo = if successes == 0 { 0.0 } else { (center - half).max(0.0) };
+    let hi = if successes as f64 == n { 1.0 } else { (center + half).min(1.0) };
+    (lo, hi)
 }
 
 #[cfg(test)]

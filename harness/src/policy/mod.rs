@@ -43,7 +43,9 @@ pub struct EpisodeKey {
 }
 
 /// One observation as the policy sees it: images already rotated and resized.
+/// (The built-in policies ignore the content; model policies read all of it.)
 #[derive(Debug, Clone)]
+#[allow(dead_code)]
 pub struct Observation {
     pub episode: EpisodeKey,
     /// Policy steps executed so far in this episode (warm-up excluded).

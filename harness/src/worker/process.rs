@@ -132,10 +132,6 @@ impl WorkerHandle {
         self.child.id()
     }
 
-    pub fn log_path(&self) -> &std::path::Path {
-        &self.log_path
-    }
-
     /// Sends one request and waits for its reply; only one request is ever in flight.
     pub async fn request(&mut self, mut msg: Message, timeout: Duration) -> Result<Message, WorkerError> {
         let request = msg.kind().to_string();

@@ -22,7 +22,6 @@ pub struct TaskLoaded {
 pub struct RawObservation {
     pub executed: usize,
     pub done: bool,
-    pub success: bool,
     pub images: BTreeMap<String, Image>,
     pub image_sha256: BTreeMap<String, String>,
     pub state_sha256: String,
@@ -111,7 +110,6 @@ fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation,
     Ok(RawObservation {
         executed: h.get("executed").and_then(Value::as_u64).unwrap_or(0) as usize,
         done: h.get("done").and_then(Value::as_bool).unwrap_or(false),
-        success: h.get("success").and_then(Value::as_bool).unwrap_or(false),
         images,
         image_sha256,
         state_sha256: h.get("state_sha256").and_then(Value::as_str).unwrap_or_default().to_string(),

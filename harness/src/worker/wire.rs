@@ -85,6 +85,7 @@ impl Message {
         self.header.get("type").and_then(Value::as_str).unwrap_or("")
     }
 
+    #[cfg(test)]
     pub fn blob(&self, name: &str) -> Option<&Blob> {
         self.blobs.iter().find(|b| b.name == name)
     }

@@ -1,0 +1,124 @@
+//! Helpers for the end-to-end tests: run the real `fomo-eval` binary, find its worker processes,
+//! read the run directory.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_fomo-eval");
+
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
+}
+
+pub fn python() -> PathBuf {
+    repo().join(".venv/bin/python")
+}
+
+pub fn fomo(args: &[&str]) -> Command {
+    let mut cmd = Command::new(BIN);
+    cmd.args(args).stdin(Stdio::null());
+    cmd
+}
+
+/// Runs to completion (or fails the test after `limit`).
+pub fn run(args: &[&str], limit: Duration) -> Output {
+    let child = fomo(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    wait_output(child, limit)
+}
+
+pub fn wait_output(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("fomo-eval did not finish within {limit:?}\nstderr:\n{}", String::from_utf8_lossy(&out.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+pub fn text(o: &Output) -> String {
+    format!("--- stdout\n{}\n--- stderr\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+pub fn episodes(dir: &Path) -> Vec<Value> {
+    let path = dir.join("episodes.jsonl");
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+pub fn json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// The fields of an episode record that must not depend on the schedule.
+pub fn deterministic_view(rec: &Value) -> Value {
+    let mut v = serde_json::Map::new();
+    for k in [
+        "suite",
+        "task_index",
+        "task_name",
+        "instruction",
+        "trial",
+        "init_state_index",
+        "seed",
+        "outcome",
+        "success",
+        "steps",
+        "max_steps",
+        "frames_sha256",
+        "final_state_sha256",
+    ] {
+        v.insert(k.into(), rec[k].clone());
+    }
+    Value::Object(v)
+}
+
+pub fn by_key(records: &[Value]) -> std::collections::BTreeMap<String, Value> {
+    records
+        .iter()
+        .map(|r| (format!("{}/{}/{}", r["suite"].as_str().unwrap(), r["task_index"], r["trial"]), deterministic_view(r)))
+        .collect()
+}
+
+/// PIDs of live worker processes started by the orchestrator `parent`.
+pub fn worker_pids(parent: u32) -> Vec<u32> {
+    let needle = format!("--parent-pid\0{parent}\0");
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+        let zombie = stat.rsplit(')').next().is_some_and(|s| s.trim_start().starts_with('Z'));
+        if !zombie && String::from_utf8_lossy(&cmdline).contains(&needle) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+pub fn wait_until(limit: Duration, what: &str, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(start.elapsed() < limit, "timed out after {limit:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+pub fn signal(pid: u32, sig: &str) {
+    let status = Command::new("kill").args([&format!("-{sig}"), &pid.to_string()]).status().unwrap();
+    assert!(status.success(), "kill -{sig} {pid}");
+}

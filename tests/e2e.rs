@@ -1,0 +1,264 @@
+//! End-to-end tests: the real `fomo-eval` binary, real Python workers over real ZeroMQ sockets,
+//! the real LIBERO simulator rendering offscreen. Budgets are small so the suite fits in CI.
+
+mod common;
+
+use std::process::Stdio;
+use std::time::Duration;
+
+use common::*;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn out_dir(tmp: &tempfile::TempDir, name: &str) -> String {
+    tmp.path().join(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn two_tasks_two_workers_write_a_complete_run_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let o = run(
+        &["run", "libero-goal", "--tasks", "0,1", "--trials", "1", "--max-steps", "8", "--workers", "2", "--policy", "random:1", "--out", &out],
+        5 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let dir = std::path::Path::new(&out);
+
+    let eps = episodes(dir);
+    assert_eq!(eps.len(), 2, "{}", text(&o));
+    for e in &eps {
+        assert_eq!(e["suite"], "libero_goal");
+        assert_eq!(e["outcome"], "failure", "{e}");
+        assert_eq!(e["steps"], 8, "the budget counts policy steps only: {e}");
+        assert_eq!(e["init_state_index"], 0);
+        assert_eq!(e["seed"], 7);
+        assert_eq!(e["frames_sha256"].as_str().unwrap().len(), 64);
+        assert!(e["wall_s"].as_f64().unwrap() > 0.0);
+    }
+    let names: Vec<&str> = eps.iter().map(|e| e["task_name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"open_the_middle_drawer_of_the_cabinet") && names.contains(&"put_the_bowl_on_the_stove"), "{names:?}");
+
+    let manifest = json(&dir.join("run.json"));
+    assert_eq!(manifest["status"], "completed");
+    assert_eq!(manifest["config"]["max_steps"], 8);
+    assert!(manifest["deviations"].to_string().contains("max_steps overridden to 8"), "{}", manifest["deviations"]);
+    assert_eq!(manifest["simulator"]["mujoco"], "3.3.7", "{}", manifest["simulator"]);
+    assert_eq!(manifest["simulator"]["robosuite"], "1.4.1");
+    assert_eq!(manifest["render_backend"], "egl");
+    assert_eq!(manifest["policy"]["cameras"], serde_json::json!(["agentview", "robot0_eye_in_hand"]));
+
+    let results = json(&dir.join("results.json"));
+    assert_eq!(results["overall"]["n"], 2);
+    assert_eq!(results["overall"]["successes"], 0);
+    assert_eq!(results["suites"][0]["tasks"].as_array().unwrap().len(), 2);
+    let hi = results["overall"]["ci95"][1].as_f64().unwrap();
+    assert!((hi - 0.6576).abs() < 1e-3, "Wilson upper bound for 0/2: {hi}");
+    assert!(dir.join("workers/w0.log").exists() && dir.join("workers/w1.log").exists());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("overall"), "{}", text(&o));
+}
+
+#[test]
+fn outcomes_and_frames_do_not_depend_on_worker_count_or_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (out_dir(&tmp, "one-worker"), out_dir(&tmp, "two-workers-shuffled"));
+    let common = ["run", "libero-goal", "--tasks", "0,1", "--trials", "2", "--max-steps", "16", "--policy", "random:3"];
+    let oa = run(&[&common[..], &["--workers", "1", "--out", &a]].concat(), 8 * MIN);
+    assert!(oa.status.success(), "{}", text(&oa));
+    let ob = run(&[&common[..], &["--workers", "2", "--shuffle", "5", "--out", &b]].concat(), 8 * MIN);
+    assert!(ob.status.success(), "{}", text(&ob));
+
+    let (ea, eb) = (episodes(a.as_ref()), episodes(b.as_ref()));
+    let order = |e: &[serde_json::Value]| e.iter().map(|r| format!("{}/{}", r["task_index"], r["trial"])).collect::<Vec<_>>();
+    assert_ne!(order(&ea), order(&eb), "the second run must really run in another order");
+    let (ka, kb) = (by_key(&ea), by_key(&eb));
+    assert_eq!(ka.len(), 4);
+    assert_eq!(ka, kb, "episode records differ between schedules");
+    // The hashes are not trivially equal: other init states and other tasks render other frames.
+    let hashes: std::collections::BTreeSet<&str> = ka.values().map(|v| v["frames_sha256"].as_str().unwrap()).collect();
+    assert_eq!(hashes.len(), 4, "{ka:#?}");
+    assert_eq!(json(&format!("{a}/results.json").as_ref()), json(&format!("{b}/results.json").as_ref()));
+}
+
+#[test]
+fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (reference, killed) = (out_dir(&tmp, "reference"), out_dir(&tmp, "killed"));
+    let common = ["run", "libero-goal", "--tasks", "2,3", "--trials", "2", "--max-steps", "8", "--policy", "random:9", "--workers", "1"];
+
+    let child = fomo(&[&common[..], &["--out", &killed]].concat()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let orchestrator = child.id();
+    let mut child = child;
+    wait_until(5 * MIN, "the first journaled episode", || episodes(killed.as_ref()).len() >= 1);
+    let workers = worker_pids(orchestrator);
+    assert!(!workers.is_empty(), "no worker process found for orchestrator {orchestrator}");
+    signal(orchestrator, "KILL");
+    let _ = child.wait();
+    wait_until(Duration::from_secs(20), "workers to exit after their orchestrator died", || worker_pids(orchestrator).is_empty());
+    let finished_before = episodes(killed.as_ref()).len();
+    assert!(finished_before < 4, "the kill came too late to test anything");
+
+    let o = run(&["run", "--resume", &killed], 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains(&format!("resuming: {finished_before} of 4")), "{}", text(&o));
+    let resumed = episodes(killed.as_ref());
+    assert_eq!(resumed.len(), 4, "every episode exactly once: {resumed:#?}");
+    let manifest = json(&format!("{killed}/run.json").as_ref());
+    assert_eq!(manifest["status"], "completed");
+    assert_eq!(manifest["sessions"].as_array().unwrap().len(), 2);
+
+    let o = run(&[&common[..], &["--out", &reference]].concat(), 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(json(&format!("{killed}/results.json").as_ref()), json(&format!("{reference}/results.json").as_ref()));
+    assert_eq!(by_key(&resumed), by_key(&episodes(reference.as_ref())));
+
+    // A finished run resumed again runs nothing and changes nothing.
+    let o = run(&["run", "--resume", &killed], 2 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(episodes(killed.as_ref()).len(), 4);
+}
+
+#[test]
+fn a_killed_worker_is_replaced_and_its_episode_retried() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let child = fomo(&["run", "libero-goal", "--tasks", "4", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--out", &out])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let orchestrator = child.id();
+    let mut first = Vec::new();
+    wait_until(2 * MIN, "a worker process", || {
+        first = worker_pids(orchestrator);
+        !first.is_empty()
+    });
+    // Let it get into the episode (import, env construction, reset), then kill it.
+    std::thread::sleep(Duration::from_secs(4));
+    signal(first[0], "KILL");
+    let o = wait_output(child, 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(out.as_ref());
+    assert_eq!(eps.len(), 2, "{}", text(&o));
+    let retried: Vec<_> = eps.iter().filter(|e| e["attempts"] == 2).collect();
+    assert_eq!(retried.len(), 1, "exactly the interrupted episode is retried: {eps:#?}");
+    assert!(eps.iter().all(|e| e["outcome"] == "failure"), "a crash is never recorded as the episode's outcome: {eps:#?}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("killed by signal 9"), "{}", text(&o));
+}
+
+#[test]
+fn a_hung_worker_times_out_and_is_replaced() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let child = fomo(&[
+        "run", "libero-goal", "--tasks", "5", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--reset-timeout", "40", "--out", &out,
+    ])
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let orchestrator = child.id();
+    wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
+    let pids = worker_pids(orchestrator);
+    assert_eq!(pids.len(), 1);
+    signal(pids[0], "STOP"); // a worker that no longer answers, but whose process is alive
+    let o = wait_output(child, 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(out.as_ref());
+    assert_eq!(eps.len(), 2);
+    assert_eq!(eps[1]["attempts"], 2, "{eps:#?}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("did not answer"), "{}", text(&o));
+    assert!(worker_pids(orchestrator).is_empty());
+}
+
+#[test]
+fn ctrl_c_flushes_stops_workers_and_exits_130() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let child = fomo(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let orchestrator = child.id();
+    wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
+    signal(orchestrator, "INT");
+    let o = wait_output(child, MIN);
+    assert_eq!(o.status.code(), Some(130), "{}", text(&o));
+    assert!(worker_pids(orchestrator).is_empty());
+    let manifest = json(&format!("{out}/run.json").as_ref());
+    assert_eq!(manifest["status"], "interrupted");
+    let n = episodes(out.as_ref()).len();
+    assert!((1..3).contains(&n));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"), "{}", text(&o));
+}
+
+#[test]
+fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
+    let tmp = tempfile::tempdir().unwrap();
+    let states = tmp.path().join("goal_state.json");
+    let gen = std::process::Command::new(python())
+        .arg(repo().join("tests/support/goal_state.py"))
+        .arg(&states)
+        .env("PYTHONPATH", repo().join("bridge_py"))
+        .output()
+        .unwrap();
+    assert!(gen.status.success(), "{}", String::from_utf8_lossy(&gen.stderr));
+    let out = out_dir(&tmp, "run");
+    let o = run(
+        &["run", "libero-goal", "--tasks", "8", "--trials", "1", "--max-steps", "20", "--init-states", states.to_str().unwrap(), "--out", &out],
+        3 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(out.as_ref());
+    assert_eq!(eps[0]["outcome"], "success", "{eps:#?}");
+    assert_eq!(eps[0]["steps"], 1, "the BDDL check runs after every action; the first one already succeeds: {eps:#?}");
+    let manifest = json(&format!("{out}/run.json").as_ref());
+    assert!(manifest["deviations"].to_string().contains("init states replaced"), "{}", manifest["deviations"]);
+    assert_eq!(json(&format!("{out}/results.json").as_ref())["overall"]["successes"], 1);
+}
+
+#[test]
+fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
+    let o = run(&["run", "libero-nope"], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown suite \"libero-nope\"; known suites: libero, libero-10"), "{}", text(&o));
+
+    let o = run(&["run", "libero-goal", "--policy", "telepathy"], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown policy"), "{}", text(&o));
+
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run(&["run", "libero-goal", "--tasks", "12", "--out", &out_dir(&tmp, "x")], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("task 12 does not exist in libero_goal: it has tasks 0..9"), "{}", text(&o));
+
+    std::fs::write(tmp.path().join("stray.txt"), "x").unwrap();
+    let o = run(&["run", "libero-goal", "--out", tmp.path().to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("already exists and is not empty"), "{}", text(&o));
+
+    let o = run(&["run", "libero-goal", "--workers", "0"], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+
+    let o = run(&["run", "--resume", tmp.path().to_str().unwrap(), "--trials", "3"], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--trials cannot change it"), "{}", text(&o));
+
+    let o = run(&["--python", "/nonexistent/python", "run", "libero-goal", "--out", &out_dir(&tmp, "y")], MIN);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("make setup"), "{}", text(&o));
+}
+
+#[test]
+fn doctor_reports_a_working_setup() {
+    let o = run(&["doctor"], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for check in ["worker python", "simulator import", "LIBERO assets", "rendering", "libtorch"] {
+        assert!(stdout.lines().any(|l| l.starts_with("ok") && l.contains(check)), "{check}: {stdout}");
+    }
+    let o = run(&["--python", "/nonexistent/python", "doctor"], MIN);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("fix: run `make setup`"), "{}", text(&o));
+}
