@@ -49,8 +49,10 @@ impl Image {
         Image { height: self.height, width: self.width, data: out }
     }
 
-    /// Separable resampling with the filter widened by the scale factor when shrinking (antialiased,
-    /// like PIL's `Image.resize`), computed in f32 and rounded once at the end.
+    /// Separable resampling with the filter widened by the scale factor when shrinking (antialiased),
+    /// horizontal pass first with its result rounded to 8 bits, then vertical: the order and rounding
+    /// of Pillow's `Image.resize`, which the field's LIBERO clients use (checked against Pillow in
+    /// the tests, tests/fixtures/pil_resize.json).
     pub fn resize(&self, height: usize, width: usize, method: ResizeMethod) -> Image {
         if height == self.height && width == self.width {
             return self.clone();
@@ -60,33 +62,34 @@ impl Image {
         }
         let horizontal = weights(self.width, width, method);
         let vertical = weights(self.height, height, method);
-        // Horizontal pass: self.height × width.
-        let mut tmp = vec![0f32; self.height * width * 3];
+        let mut tmp = vec![0u8; self.height * width * 3];
         for y in 0..self.height {
             let row = &self.data[y * self.width * 3..(y + 1) * self.width * 3];
             for (x, (start, ws)) in horizontal.iter().enumerate() {
-                let mut acc = [0f32; 3];
-                for (k, w) in ws.iter().enumerate() {
+                let mut acc = [ROUND_HALF; 3];
+                for (k, &w) in ws.iter().enumerate() {
                     let px = &row[(start + k) * 3..(start + k) * 3 + 3];
                     for c in 0..3 {
-                        acc[c] += w * px[c] as f32;
+                        acc[c] += w * px[c] as i64;
                     }
                 }
-                tmp[(y * width + x) * 3..(y * width + x) * 3 + 3].copy_from_slice(&acc);
+                for c in 0..3 {
+                    tmp[(y * width + x) * 3 + c] = clip8(acc[c]);
+                }
             }
         }
         let mut out = vec![0u8; height * width * 3];
         for (y, (start, ws)) in vertical.iter().enumerate() {
             for x in 0..width {
-                let mut acc = [0f32; 3];
-                for (k, w) in ws.iter().enumerate() {
+                let mut acc = [ROUND_HALF; 3];
+                for (k, &w) in ws.iter().enumerate() {
                     let i = ((start + k) * width + x) * 3;
                     for c in 0..3 {
-                        acc[c] += w * tmp[i + c];
+                        acc[c] += w * tmp[i + c] as i64;
                     }
                 }
                 for c in 0..3 {
-                    out[(y * width + x) * 3 + c] = acc[c].round().clamp(0.0, 255.0) as u8;
+                    out[(y * width + x) * 3 + c] = clip8(acc[c]);
                 }
             }
         }
@@ -94,24 +97,47 @@ impl Image {
     }
 
     fn resize_nearest(&self, height: usize, width: usize) -> Image {
+        let rows = nearest_indices(self.height, height);
+        let cols = nearest_indices(self.width, width);
         let mut out = Vec::with_capacity(height * width * 3);
-        for y in 0..height {
-            let sy = ((y as f64 + 0.5) * self.height as f64 / height as f64) as usize;
-            for x in 0..width {
-                let sx = ((x as f64 + 0.5) * self.width as f64 / width as f64) as usize;
-                let i = (sy.min(self.height - 1) * self.width + sx.min(self.width - 1)) * 3;
+        for &sy in &rows {
+            for &sx in &cols {
+                let i = (sy * self.width + sx) * 3;
                 out.extend_from_slice(&self.data[i..i + 3]);
             }
         }
         Image { height, width, data: out }
     }
-
 }
 
-fn filter(method: ResizeMethod, x: f32) -> f32 {
+/// Pillow walks the sample position by repeated addition of the scale (ImagingScaleAffine); the
+/// accumulated float error decides which pixel wins where a sample lands on a boundary, so we walk
+/// the same way to match it pixel for pixel.
+fn nearest_indices(input: usize, output: usize) -> Vec<usize> {
+    let scale = input as f64 / output as f64;
+    let mut pos = 0.5 * scale;
+    (0..output)
+        .map(|_| {
+            let i = (pos as usize).min(input - 1);
+            pos += scale;
+            i
+        })
+        .collect()
+}
+
+/// Weights are fixed point with 22 fractional bits and sums start at one half, as in Pillow, so
+/// results agree with it bit for bit rather than within float rounding.
+const PRECISION_BITS: u32 = 22;
+const ROUND_HALF: i64 = 1 << (PRECISION_BITS - 1);
+
+fn clip8(acc: i64) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+fn filter(method: ResizeMethod, x: f64) -> f64 {
     let x = x.abs();
     match method {
-        ResizeMethod::Nearest => f32::from(x < 0.5),
+        ResizeMethod::Nearest => f64::from(u8::from(x < 0.5)),
         ResizeMethod::Bilinear => (1.0 - x).max(0.0),
         ResizeMethod::Bicubic => {
             let a = -0.5;
@@ -133,16 +159,16 @@ fn filter(method: ResizeMethod, x: f32) -> f32 {
     }
 }
 
-fn sinc(x: f32) -> f32 {
+fn sinc(x: f64) -> f64 {
     if x == 0.0 {
         1.0
     } else {
-        let px = std::f32::consts::PI * x;
+        let px = std::f64::consts::PI * x;
         px.sin() / px
     }
 }
 
-fn support(method: ResizeMethod) -> f32 {
+fn support(method: ResizeMethod) -> f64 {
     match method {
         ResizeMethod::Nearest => 0.5,
         ResizeMethod::Bilinear => 1.0,
@@ -151,22 +177,27 @@ fn support(method: ResizeMethod) -> f32 {
     }
 }
 
-/// For each output index: the first input index and the normalized weights from there on.
-fn weights(input: usize, output: usize, method: ResizeMethod) -> Vec<(usize, Vec<f32>)> {
-    let scale = input as f32 / output as f32;
+/// For each output index: the first input index and the fixed-point weights from there on.
+fn weights(input: usize, output: usize, method: ResizeMethod) -> Vec<(usize, Vec<i64>)> {
+    let scale = input as f64 / output as f64;
     let filter_scale = scale.max(1.0);
     let radius = support(method) * filter_scale;
     (0..output)
         .map(|i| {
-            let center = (i as f32 + 0.5) * scale;
-            let lo = ((center - radius + 0.5).floor().max(0.0)) as usize;
-            let hi = ((center + radius + 0.5).floor() as usize).min(input);
-            let mut ws: Vec<f32> = (lo..hi).map(|j| filter(method, (j as f32 + 0.5 - center) / filter_scale)).collect();
-            let total: f32 = ws.iter().sum();
-            if total != 0.0 {
-                ws.iter_mut().for_each(|w| *w /= total);
-            }
-            (lo, ws)
+            let center = (i as f64 + 0.5) * scale;
+            let lo = ((center - radius + 0.5).max(0.0)) as usize;
+            let hi = ((center + radius + 0.5) as usize).min(input);
+            let ws: Vec<f64> = (lo..hi).map(|j| filter(method, (j as f64 + 0.5 - center) / filter_scale)).collect();
+            let total: f64 = ws.iter().sum();
+            let norm = if total == 0.0 { 1.0 } else { total };
+            let fixed = ws
+                .iter()
+                .map(|w| {
+                    let v = w / norm * (1u64 << PRECISION_BITS) as f64;
+                    (if v < 0.0 { v - 0.5 } else { v + 0.5 }) as i64
+                })
+                .collect();
+            (lo, fixed)
         })
         .collect()
 }
@@ -183,6 +214,23 @@ mod tests {
             }
         }
         Image::from_bytes(h, w, data)
+    }
+
+    #[test]
+    fn matches_pillow() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/pil_resize.json");
+        let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let dim = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap() as usize;
+        let input = Image::from_bytes(dim(&doc, "height"), dim(&doc, "width"), hex::decode(doc["hex"].as_str().unwrap()).unwrap());
+        for case in doc["cases"].as_array().unwrap() {
+            let method: ResizeMethod = case["filter"].as_str().unwrap().parse().unwrap();
+            let want = hex::decode(case["hex"].as_str().unwrap()).unwrap();
+            let got = input.resize(dim(case, "height"), dim(case, "width"), method);
+            let diffs: Vec<i32> = got.data.iter().zip(&want).map(|(&a, &b)| (a as i32 - b as i32).abs()).collect();
+            let max = diffs.iter().copied().max().unwrap();
+            let off = diffs.iter().filter(|&&d| d > 0).count();
+            assert!(max == 0, "{} {}x{}: max diff {max}, {off} of {} values differ", case["filter"], case["height"], case["width"], diffs.len());
+        }
     }
 
     #[test]
@@ -209,7 +257,7 @@ mod tests {
         let img = Image::from_bytes(1, 4, vec![0, 0, 0, 80, 80, 80, 160, 160, 160, 240, 240, 240]);
         let out = img.resize(1, 2, ResizeMethod::Bilinear);
         // Output 0: center 1.0, inputs 0..3 at distances .5,.5,1.5 scaled by 2 -> weights .75,.75,.25 (renormalized).
-        let expected0 = ((0.75 * 0.0 + 0.75 * 80.0 + 0.25 * 160.0) / 1.75f32).round() as u8;
+        let expected0 = ((0.75 * 0.0 + 0.75 * 80.0 + 0.25 * 160.0) / 1.75f64).round() as u8;
         assert_eq!(out.data[0], expected0);
         assert!(out.data[3] > out.data[0]);
     }

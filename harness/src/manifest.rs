@@ -33,6 +33,8 @@ pub struct Manifest {
 pub struct Session {
     pub started_at: String,
     pub workers: usize,
+    /// LP_NUM_THREADS each worker rendered with.
+    pub render_threads: String,
     pub ended_at: Option<String>,
     pub status: String,
 }

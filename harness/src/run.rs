@@ -110,10 +110,16 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             sessions: Vec::new(),
         }
     };
-    manifest.sessions.push(Session { started_at: manifest::now(), workers: opts.workers, ended_at: None, status: "running".into() });
+    let n_workers = opts.workers.min(remaining.len()).max(1);
+    manifest.sessions.push(Session {
+        started_at: manifest::now(),
+        workers: n_workers,
+        render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(n_workers).to_string()),
+        ended_at: None,
+        status: "running".into(),
+    });
     manifest.save(&opts.out)?;
 
-    let n_workers = opts.workers.min(remaining.len()).max(1);
     let mut progress = Progress::new(plan.len(), done.len(), n_workers);
     progress.seed_counts(done.values());
     if !done.is_empty() {
@@ -127,6 +133,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         render_backend: opts.render_backend.clone(),
         tcp: opts.tcp.clone(),
         startup_timeout: Duration::from_secs(180),
+        render_threads: render_threads(n_workers),
     };
     let settings = Arc::new(EpisodeSettings {
         warmup_steps: config.suite.defaults.warmup_steps,
@@ -210,6 +217,14 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed })
         }
     }
+}
+
+/// llvmpipe renders with one thread per core by default; with several workers that oversubscribes
+/// the machine, so the cores are shared out instead (the images do not depend on the thread count:
+/// the schedule-independence test runs 1 and 2 workers and compares frame hashes).
+fn render_threads(workers: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (cores / workers.max(1)).max(1)
 }
 
 fn member_rank(config: &RunConfig, suite: &str) -> usize {

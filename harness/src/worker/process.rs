@@ -48,6 +48,8 @@ pub struct WorkerLaunch {
     pub render_backend: String,
     pub tcp: Option<String>,
     pub startup_timeout: Duration,
+    /// Mesa llvmpipe rasterizer threads per worker (LP_NUM_THREADS), unless the user set it.
+    pub render_threads: usize,
 }
 
 pub struct WorkerHandle {
@@ -93,6 +95,7 @@ impl WorkerHandle {
         ]);
         cmd.env("MUJOCO_GL", &launch.render_backend)
             .env("PYOPENGL_PLATFORM", &launch.render_backend)
+            .env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
             .stdin(Stdio::null())
             .stdout(Stdio::from(log))
             .stderr(Stdio::from(log_err))
