@@ -19,6 +19,8 @@ pub enum ResizeMethod {
     Bilinear,
     Bicubic,
     Lanczos,
+    /// OpenCV's INTER_AREA (pixel-area averaging), what StarVLA's LIBERO client uses to shrink.
+    Area,
 }
 
 impl std::str::FromStr for ResizeMethod {
@@ -29,7 +31,8 @@ impl std::str::FromStr for ResizeMethod {
             "bilinear" => Ok(Self::Bilinear),
             "bicubic" => Ok(Self::Bicubic),
             "lanczos" => Ok(Self::Lanczos),
-            other => Err(format!("unknown resize method {other:?} (nearest, bilinear, bicubic, lanczos)")),
+            "area" => Ok(Self::Area),
+            other => Err(format!("unknown resize method {other:?} (nearest, bilinear, bicubic, lanczos, area)")),
         }
     }
 }
@@ -59,6 +62,9 @@ impl Image {
         }
         if method == ResizeMethod::Nearest {
             return self.resize_nearest(height, width);
+        }
+        if method == ResizeMethod::Area && height <= self.height && width <= self.width {
+            return self.resize_area(height, width);
         }
         let horizontal = weights(self.width, width, method);
         let vertical = weights(self.height, height, method);
@@ -110,6 +116,94 @@ impl Image {
     }
 }
 
+impl Image {
+    /// OpenCV's INTER_AREA when shrinking: each output pixel is the area-weighted mean of the input
+    /// pixels its footprint covers. Rows are resampled horizontally, then accumulated with their
+    /// vertical weights, in f32 and in OpenCV's order, and rounded half to even like `cvRound`.
+    fn resize_area(&self, height: usize, width: usize) -> Image {
+        if self.height % height == 0 && self.width % width == 0 {
+            return self.resize_area_integer(height, width);
+        }
+        let xs = area_taps(self.width, width);
+        let ys = area_taps(self.height, height);
+        let mut out = vec![0u8; height * width * 3];
+        let mut row = vec![0f32; width * 3];
+        let mut sum = vec![0f32; width * 3];
+        for (dy, taps) in ys.iter().enumerate() {
+            sum.iter_mut().for_each(|v| *v = 0.0);
+            for &(sy, beta) in taps {
+                row.iter_mut().for_each(|v| *v = 0.0);
+                let src = &self.data[sy * self.width * 3..(sy + 1) * self.width * 3];
+                for (dx, xt) in xs.iter().enumerate() {
+                    for &(sx, alpha) in xt {
+                        for c in 0..3 {
+                            row[dx * 3 + c] += src[sx * 3 + c] as f32 * alpha;
+                        }
+                    }
+                }
+                for (s, r) in sum.iter_mut().zip(&row) {
+                    *s += beta * r;
+                }
+            }
+            for (o, s) in out[dy * width * 3..(dy + 1) * width * 3].iter_mut().zip(&sum) {
+                *o = s.round_ties_even().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Image { height, width, data: out }
+    }
+}
+
+impl Image {
+    /// OpenCV's fast path for whole-number factors: integer block sums; 2×2 blocks round half up
+    /// (its vectorised `(sum + 2) >> 2`), other sizes round `sum * (1/area)` half to even.
+    fn resize_area_integer(&self, height: usize, width: usize) -> Image {
+        let (fy, fx) = (self.height / height, self.width / width);
+        let area = (fy * fx) as u32;
+        let inv = 1.0f32 / area as f32;
+        let mut out = Vec::with_capacity(height * width * 3);
+        for dy in 0..height {
+            for dx in 0..width {
+                for c in 0..3 {
+                    let mut sum = 0u32;
+                    for y in dy * fy..(dy + 1) * fy {
+                        for x in dx * fx..(dx + 1) * fx {
+                            sum += self.data[(y * self.width + x) * 3 + c] as u32;
+                        }
+                    }
+                    out.push(if area == 4 { ((sum + 2) >> 2) as u8 } else { (sum as f32 * inv).round_ties_even().min(255.0) as u8 });
+                }
+            }
+        }
+        Image { height, width, data: out }
+    }
+}
+
+/// For each output index, the (input index, weight) pairs of its footprint (OpenCV's
+/// computeResizeAreaTab).
+fn area_taps(input: usize, output: usize) -> Vec<Vec<(usize, f32)>> {
+    let scale = input as f64 / output as f64;
+    (0..output)
+        .map(|d| {
+            let f1 = d as f64 * scale;
+            let f2 = f1 + scale;
+            let s1 = f1.ceil() as usize;
+            let s2 = (f2.floor() as usize).min(input);
+            let cell = scale.min(input as f64 - f1);
+            let mut taps = Vec::new();
+            if s1 as f64 - f1 > 1e-3 {
+                taps.push((s1 - 1, ((s1 as f64 - f1) / cell) as f32));
+            }
+            for s in s1..s2 {
+                taps.push((s, (1.0 / cell) as f32));
+            }
+            if f2 - s2 as f64 > 1e-3 && s2 < input {
+                taps.push((s2, ((f2 - s2 as f64).min(1.0).min(cell) / cell) as f32));
+            }
+            taps
+        })
+        .collect()
+}
+
 /// Pillow walks the sample position by repeated addition of the scale (ImagingScaleAffine); the
 /// accumulated float error decides which pixel wins where a sample lands on a boundary, so we walk
 /// the same way to match it pixel for pixel.
@@ -138,7 +232,7 @@ fn filter(method: ResizeMethod, x: f64) -> f64 {
     let x = x.abs();
     match method {
         ResizeMethod::Nearest => f64::from(u8::from(x < 0.5)),
-        ResizeMethod::Bilinear => (1.0 - x).max(0.0),
+        ResizeMethod::Bilinear | ResizeMethod::Area => (1.0 - x).max(0.0),
         ResizeMethod::Bicubic => {
             let a = -0.5;
             if x < 1.0 {
@@ -171,7 +265,8 @@ fn sinc(x: f64) -> f64 {
 fn support(method: ResizeMethod) -> f64 {
     match method {
         ResizeMethod::Nearest => 0.5,
-        ResizeMethod::Bilinear => 1.0,
+        // Area only reaches the separable path when enlarging, where OpenCV interpolates linearly.
+        ResizeMethod::Bilinear | ResizeMethod::Area => 1.0,
         ResizeMethod::Bicubic => 2.0,
         ResizeMethod::Lanczos => 3.0,
     }
@@ -230,6 +325,21 @@ mod tests {
             let max = diffs.iter().copied().max().unwrap();
             let off = diffs.iter().filter(|&&d| d > 0).count();
             assert!(max == 0, "{} {}x{}: max diff {max}, {off} of {} values differ", case["filter"], case["height"], case["width"], diffs.len());
+        }
+    }
+
+    #[test]
+    fn area_matches_opencv() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/cv2_area.json");
+        let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let dim = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap() as usize;
+        let input = Image::from_bytes(dim(&doc, "height"), dim(&doc, "width"), hex::decode(doc["hex"].as_str().unwrap()).unwrap());
+        for case in doc["cases"].as_array().unwrap() {
+            let want = hex::decode(case["hex"].as_str().unwrap()).unwrap();
+            let got = input.resize(dim(case, "height"), dim(case, "width"), ResizeMethod::Area);
+            let off = got.data.iter().zip(&want).filter(|(a, b)| a != b).count();
+            let max = got.data.iter().zip(&want).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap();
+            assert!(max == 0, "{}x{}: max diff {max}, {off} of {} values differ", case["height"], case["width"], want.len());
         }
     }
 

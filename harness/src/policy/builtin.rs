@@ -36,9 +36,9 @@ impl Policy for ZeroPolicy {
     fn spec(&self) -> &PolicySpec {
         &self.spec
     }
-    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
         let noop = vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
-        Ok(batch.iter().map(|_| vec![noop.clone(); CHUNK]).collect())
+        batch.iter().map(|_| Ok(vec![noop.clone(); CHUNK])).collect()
     }
 }
 
@@ -79,8 +79,8 @@ impl Policy for RandomPolicy {
     fn spec(&self) -> &PolicySpec {
         &self.spec
     }
-    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
-        Ok(batch.iter().map(|o| self.chunk(&o.episode, o.step)).collect())
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        batch.iter().map(|o| Ok(self.chunk(&o.episode, o.step))).collect()
     }
 }
 
@@ -128,16 +128,16 @@ mod tests {
     #[test]
     fn random_is_independent_of_batching() {
         let p = RandomPolicy::new(3);
-        let batched = p.act(&[obs(0, 0), obs(1, 8)]).unwrap();
-        assert_eq!(batched[0], p.act(&[obs(0, 0)]).unwrap()[0]);
-        assert_eq!(batched[1], p.act(&[obs(1, 8)]).unwrap()[0]);
+        let batched: Vec<ActionChunk> = p.act(&[obs(0, 0), obs(1, 8)]).into_iter().map(Result::unwrap).collect();
+        assert_eq!(batched[0], p.act(&[obs(0, 0)]).remove(0).unwrap());
+        assert_eq!(batched[1], p.act(&[obs(1, 8)]).remove(0).unwrap());
         assert_ne!(batched[0], batched[1]);
-        assert_ne!(RandomPolicy::new(4).act(&[obs(0, 0)]).unwrap()[0], batched[0]);
+        assert_ne!(RandomPolicy::new(4).act(&[obs(0, 0)]).remove(0).unwrap(), batched[0]);
     }
 
     #[test]
     fn random_actions_are_in_range() {
-        for chunk in RandomPolicy::new(1).act(&[obs(2, 16)]).unwrap() {
+        for chunk in RandomPolicy::new(1).act(&[obs(2, 16)]).into_iter().map(Result::unwrap) {
             for a in chunk {
                 assert_eq!(a.len(), 7);
                 assert!(a[..6].iter().all(|v| (-1.0..=1.0).contains(v)));

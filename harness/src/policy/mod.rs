@@ -60,8 +60,13 @@ pub type ActionChunk = Vec<Vec<f64>>;
 
 pub trait Policy: Send + Sync {
     fn spec(&self) -> &PolicySpec;
-    /// Must return exactly one chunk per observation, in order.
-    fn act(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>>;
+    /// Must return exactly one result per observation, in order. A failed observation fails only
+    /// its own episode (a remote server may reject one request and answer the others).
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>>;
+    /// What the run manifest should record about this policy beyond its spec (presets, servers).
+    fn describe(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
 }
 
 /// Builds a policy from its `--policy` spec.

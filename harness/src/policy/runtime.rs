@@ -45,9 +45,9 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
             let (observations, replies): (Vec<Observation>, Vec<_>) = batch.into_iter().map(|r| (r.obs, r.reply)).unzip();
             let p = policy.clone();
             let result = tokio::task::spawn_blocking(move || {
-                let chunks = p.act(&observations)?;
+                let chunks = p.act(&observations);
                 if chunks.len() != observations.len() {
-                    bail!("policy returned {} chunks for {} observations", chunks.len(), observations.len());
+                    bail!("policy returned {} results for {} observations", chunks.len(), observations.len());
                 }
                 Ok(chunks)
             })
@@ -57,7 +57,7 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
             match result {
                 Ok(chunks) => {
                     for (chunk, reply) in chunks.into_iter().zip(replies) {
-                        let _ = reply.send(check_chunk(action_dim, chunk));
+                        let _ = reply.send(chunk.map_err(|e| format!("{e:#}")).and_then(|c| check_chunk(action_dim, c)));
                     }
                 }
                 Err(e) => {
