@@ -96,9 +96,19 @@ struct RunArgs {
     /// Parallel simulator workers (each holds one env, ~2-2.6 GB of memory)
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
     workers: u64,
-    /// Policy: zero | random:SEED
+    /// Policy: zero | random:SEED | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT | gr00t+zmq://HOST:PORT
+    /// (see docs/policy-servers.md) [default: zero]
     #[arg(long)]
     policy: Option<String>,
+    /// TOML overriding a policy-server client's preset (cameras, keys, image size, replanning, gripper, ...)
+    #[arg(long, value_name = "TOML")]
+    policy_config: Option<PathBuf>,
+    /// Seconds to wait for a policy server to come up (and to come back after a restart)
+    #[arg(long, default_value_t = 60.0)]
+    connect_timeout: f64,
+    /// Seconds a policy server may take to answer one request
+    #[arg(long, default_value_t = 60.0)]
+    request_timeout: f64,
     /// Environment seed, set before env construction and before every reset [default: the suite's]
     #[arg(long)]
     seed: Option<u64>,
@@ -111,7 +121,8 @@ struct RunArgs {
     /// Execute K actions of each chunk open-loop before asking the policy again [default: chunk length]
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     replan_every: Option<u64>,
-    /// Resize filter for policy images: nearest | bilinear | bicubic | lanczos [default: the suite's]
+    /// Resize filter for policy images: nearest | bilinear | bicubic | lanczos | area
+    /// [default: the policy client's convention, else the suite's]
     #[arg(long)]
     resize: Option<image::ResizeMethod>,
     /// Retries of an episode whose worker crashed or hung, each on a fresh worker
@@ -171,6 +182,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             ("--trials", args.trials.is_some()),
             ("--max-steps", args.max_steps.is_some()),
             ("--policy", args.policy.is_some()),
+            ("--policy-config", args.policy_config.is_some()),
             ("--seed", args.seed.is_some()),
             ("--replan-every", args.replan_every.is_some()),
             ("--resize", args.resize.is_some()),
@@ -199,7 +211,8 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             seed: args.seed.unwrap_or(def.defaults.seed),
             policy: args.policy.clone().unwrap_or_else(|| "zero".into()),
             replan_every: args.replan_every.map(|k| k as usize),
-            resize: args.resize.unwrap_or(def.defaults.resize),
+            resize: args.resize,
+            policy_config: args.policy_config.clone().map(|p| std::path::absolute(&p).unwrap_or(p)),
             init_states_file: args.init_states.clone().map(|p| std::path::absolute(&p).unwrap_or(p)),
             shuffle: args.shuffle,
             suite: def,
@@ -226,6 +239,8 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
     };
     let opts = run::RunOptions {
         out,
+        connect_timeout: seconds("--connect-timeout", args.connect_timeout)?,
+        request_timeout: seconds("--request-timeout", args.request_timeout)?,
         resume,
         workers: args.workers as usize,
         max_retries: args.max_retries,

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::plan::RunConfig;
+use crate::image::ResizeMethod;
 use crate::policy::PolicySpec;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -16,6 +17,10 @@ pub struct Manifest {
     pub git_revision: String,
     pub config: RunConfig,
     pub policy: PolicySpec,
+    /// What the policy itself reports: a remote client's server, preset and server metadata.
+    pub policy_details: Value,
+    /// The resize filter the episodes used (`--resize`, else the policy's, else the suite's).
+    pub resize: ResizeMethod,
     pub deviations: Vec<String>,
     pub render_backend: String,
     /// Versions the worker reported in its handshake (Python, MuJoCo, robosuite, LIBERO, numpy).

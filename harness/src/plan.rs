@@ -24,7 +24,11 @@ pub struct RunConfig {
     pub seed: u64,
     pub policy: String,
     pub replan_every: Option<usize>,
-    pub resize: ResizeMethod,
+    /// `--resize`; None = the policy's own convention, else the suite's default.
+    pub resize: Option<ResizeMethod>,
+    /// `--policy-config`: overrides of a policy-server client's preset.
+    #[serde(default)]
+    pub policy_config: Option<PathBuf>,
     /// Replaces the official init states by the rows of this JSON file (an array of flattened MuJoCo
     /// states; trial k uses row k mod rows): a deviation, used to construct known outcomes.
     pub init_states_file: Option<PathBuf>,
@@ -47,6 +51,11 @@ impl EpisodePlan {
 }
 
 impl RunConfig {
+    /// The resize filter episodes use: the user's, else the policy's convention, else the suite's.
+    pub fn effective_resize(&self, policy: Option<ResizeMethod>) -> ResizeMethod {
+        self.resize.or(policy).unwrap_or(self.suite.defaults.resize)
+    }
+
     pub fn deviations(&self, policy_chunk: usize) -> Vec<String> {
         let mut out = Vec::new();
         if let Some(m) = self.max_steps {
@@ -151,7 +160,8 @@ mod tests {
             seed: 7,
             policy: "zero".into(),
             replan_every: None,
-            resize: ResizeMethod::Bilinear,
+            resize: None,
+            policy_config: None,
             init_states_file: None,
             shuffle,
         }

@@ -28,6 +28,8 @@ use crate::BadInput;
 
 pub struct RunOptions {
     pub out: PathBuf,
+    pub connect_timeout: Duration,
+    pub request_timeout: Duration,
     pub resume: bool,
     pub workers: usize,
     pub max_retries: u32,
@@ -66,8 +68,20 @@ impl Shared {
 }
 
 pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
-    let policy = policy::from_spec(&config.policy).map_err(BadInput::from)?;
+    let policy = {
+        let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
+        let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
+        tokio::task::spawn_blocking(move || {
+            let popts = policy::PolicyOptions { workers, config: config_file.as_deref(), connect_timeout, request_timeout };
+            policy::from_spec(&spec, &popts)
+        })
+        .await
+        .map_err(|e| anyhow!("policy set-up panicked: {e}"))?
+        .map_err(BadInput::from)?
+    };
     let spec = policy.spec().clone();
+    let policy_details = policy.describe();
+    let resize = config.effective_resize(spec.resize);
     let init_states = match &config.init_states_file {
         None => None,
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
@@ -100,6 +114,8 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             git_revision: crate::GIT_REVISION.into(),
             deviations: config.deviations(spec.chunk_len),
             policy: spec.clone(),
+            policy_details,
+            resize,
             config: config.clone(),
             render_backend: opts.render_backend.clone(),
             simulator: Value::Null,
@@ -140,7 +156,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         warmup_action: config.suite.defaults.warmup_action.clone(),
         render_size: config.suite.defaults.render_size,
         rotate_180: config.suite.defaults.rotate_180,
-        resize: config.resize,
+        resize,
         replan_every: config.replan_every.unwrap_or(spec.chunk_len),
         init_states,
         timeouts: opts.timeouts.clone(),

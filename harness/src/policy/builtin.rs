@@ -27,6 +27,7 @@ impl ZeroPolicy {
                 chunk_len: CHUNK,
                 action_dim: ACTION_DIM,
                 max_batch: 64,
+                resize: None,
             },
         }
     }

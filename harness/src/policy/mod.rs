@@ -5,6 +5,7 @@
 //! every returned chunk before it reaches a simulator.
 
 pub mod builtin;
+pub mod remote;
 pub mod runtime;
 
 use std::collections::BTreeMap;
@@ -13,7 +14,7 @@ use std::sync::Arc;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::image::Image;
+use crate::image::{Image, ResizeMethod};
 
 /// What the harness must provide to a policy and what it gets back.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -30,6 +31,9 @@ pub struct PolicySpec {
     pub action_dim: usize,
     /// Largest batch the policy accepts in one call.
     pub max_batch: usize,
+    /// The resize filter the policy's own client uses, if it has a convention (`--resize` wins).
+    #[serde(default)]
+    pub resize: Option<ResizeMethod>,
 }
 
 /// Identifies an episode independently of which worker runs it.
@@ -69,8 +73,31 @@ pub trait Policy: Send + Sync {
     }
 }
 
-/// Builds a policy from its `--policy` spec.
-pub fn from_spec(spec: &str) -> Result<Arc<dyn Policy>> {
+/// What building a policy may depend on besides its spec.
+pub struct PolicyOptions<'a> {
+    pub workers: usize,
+    /// `--policy-config`: a TOML that overrides a remote client's preset.
+    pub config: Option<&'a std::path::Path>,
+    pub connect_timeout: std::time::Duration,
+    pub request_timeout: std::time::Duration,
+}
+
+/// Builds a policy from its `--policy` spec. Remote clients connect here (blocking), so call it
+/// off the async threads.
+pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
+    if let Some(remote) = remote::parse_spec(spec) {
+        let (protocol, url) = remote?;
+        let ropts = remote::RemoteOptions {
+            workers: opts.workers,
+            config: opts.config,
+            connect_timeout: opts.connect_timeout,
+            request_timeout: opts.request_timeout,
+        };
+        return Ok(Arc::new(remote::RemotePolicy::connect(spec, protocol, url, &ropts)?));
+    }
+    if opts.config.is_some() {
+        bail!("--policy-config applies to policy-server clients (openpi+ws://, starvla+ws://, gr00t+zmq://), not {spec:?}");
+    }
     let (kind, arg) = spec.split_once(':').map_or((spec, None), |(k, a)| (k, Some(a)));
     match kind {
         "zero" if arg.is_none() => Ok(Arc::new(builtin::ZeroPolicy::new())),
@@ -81,6 +108,6 @@ pub fn from_spec(spec: &str) -> Result<Arc<dyn Policy>> {
             };
             Ok(Arc::new(builtin::RandomPolicy::new(seed)))
         }
-        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED"),
+        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
     }
 }

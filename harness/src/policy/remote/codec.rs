@@ -27,10 +27,6 @@ impl NdArray {
         NdArray { dtype: "<f8".into(), shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
     }
 
-    pub fn f32(shape: Vec<usize>, values: &[f64]) -> Self {
-        NdArray { dtype: "<f4".into(), shape, data: values.iter().flat_map(|v| (*v as f32).to_le_bytes()).collect() }
-    }
-
     fn item_size(dtype: &str) -> Result<usize> {
         let size = dtype.get(2..).and_then(|s| s.parse::<usize>().ok()).ok_or_else(|| anyhow!("unsupported dtype {dtype:?}"))?;
         Ok(size)
@@ -178,7 +174,7 @@ pub mod gr00t {
         if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
             bail!("not an .npy payload");
         }
-        let (hlen, start) = match b[6] {
+        let (hlen, start): (usize, usize) = match b[6] {
             1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10),
             2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
             v => bail!("unsupported .npy version {v}"),
@@ -246,7 +242,8 @@ mod tests {
 
     #[test]
     fn openpi_array_round_trip() {
-        let a = NdArray::f32(vec![2, 3], &[1.0, -2.0, 0.5, 0.0, 3.0, 4.0]);
+        let data: Vec<u8> = [1.0f32, -2.0, 0.5, 0.0, 3.0, 4.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let a = NdArray { dtype: "<f4".into(), shape: vec![2, 3], data };
         let back = openpi::decode_array(&decode(&encode(&openpi::encode_array(&a))).unwrap()).unwrap();
         assert_eq!(back, a);
         assert_eq!(back.to_f64().unwrap(), vec![1.0, -2.0, 0.5, 0.0, 3.0, 4.0]);

@@ -1,0 +1,307 @@
+//! Clients for the policy servers the field already runs, each a [`Policy`]:
+//! `openpi+ws://HOST:PORT`, `starvla+ws://HOST:PORT`, `gr00t+zmq://HOST:PORT`.
+//!
+//! What each sends and how its actions map to the env comes from a [`preset::Preset`] that mirrors
+//! that project's own LIBERO client (docs/policy-servers.md). Connections: one per worker for
+//! servers that take one observation per request (openpi), one batched request otherwise.
+
+pub mod codec;
+pub mod messages;
+pub mod preset;
+pub mod transport;
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use rmpv::Value;
+
+use self::preset::{Gripper, Preset, Protocol};
+use self::transport::{CallError, Timeouts, Ws, ZmqReq};
+use super::{ActionChunk, Observation, Policy, PolicySpec};
+
+enum Conn {
+    Ws(Ws),
+    Zmq(ZmqReq),
+}
+
+pub struct RemotePolicy {
+    spec: PolicySpec,
+    preset: Preset,
+    url: String,
+    timeouts: Timeouts,
+    pool: Vec<Mutex<Option<Conn>>>,
+    unnormalize: Option<Unnormalizer>,
+    server_metadata: Value,
+}
+
+/// Recognizes `KIND+SCHEME://HOST:PORT`; None when the spec is not a remote policy.
+pub fn parse_spec(spec: &str) -> Option<Result<(Protocol, String)>> {
+    let (kind, url) = spec.split_once('+')?;
+    let parsed = match kind {
+        "openpi" | "starvla" => url
+            .strip_prefix("ws://")
+            .map(|hp| (if kind == "openpi" { Protocol::Openpi } else { Protocol::Starvla }, format!("ws://{hp}")))
+            .ok_or_else(|| anyhow!("{kind} servers speak websocket: use {kind}+ws://HOST:PORT, not {spec:?}")),
+        "gr00t" => url
+            .strip_prefix("zmq://")
+            .or_else(|| url.strip_prefix("tcp://"))
+            .map(|hp| (Protocol::Gr00t, format!("tcp://{hp}")))
+            .ok_or_else(|| anyhow!("GR00T servers speak ZeroMQ: use gr00t+zmq://HOST:PORT, not {spec:?}")),
+        _ => return None,
+    };
+    Some(parsed.and_then(|(p, u)| {
+        let hostport = u.split("://").nth(1).unwrap_or_default().trim_end_matches('/');
+        if hostport.rsplit_once(':').and_then(|(_, port)| port.parse::<u16>().ok()).is_none() {
+            bail!("{spec:?} needs a HOST:PORT");
+        }
+        Ok((p, u))
+    }))
+}
+
+pub struct RemoteOptions<'a> {
+    pub workers: usize,
+    pub config: Option<&'a std::path::Path>,
+    pub connect_timeout: Duration,
+    pub request_timeout: Duration,
+}
+
+impl RemotePolicy {
+    /// Loads the preset and connects once, so a wrong address fails the run before any episode.
+    pub fn connect(spec: &str, protocol: Protocol, url: String, opts: &RemoteOptions) -> Result<Self> {
+        let preset = Preset::load(protocol, opts.config)?;
+        let unnormalize = match (&preset.starvla, protocol) {
+            (Some(s), Protocol::Starvla) if !s.statistics.is_empty() => Some(Unnormalizer::load(s)?),
+            _ => None,
+        };
+        let timeouts = Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
+        let pool_size = if protocol == Protocol::Openpi { opts.workers.max(1) } else { 1 };
+        let pool: Vec<Mutex<Option<Conn>>> = (0..pool_size).map(|_| Mutex::new(None)).collect();
+        let first = open(protocol, &url, preset.api_key.as_deref(), &timeouts).map_err(|e| anyhow!("{e}"))?;
+        let server_metadata = match &first {
+            Conn::Ws(ws) => ws.metadata.clone(),
+            Conn::Zmq(_) => Value::Nil,
+        };
+        *pool[0].lock().unwrap() = Some(first);
+        let spec = PolicySpec {
+            name: spec.to_string(),
+            cameras: preset.cameras.iter().map(|(cam, _)| cam.clone()).collect(),
+            image_size: preset.image_size,
+            chunk_len: preset.replan_every,
+            action_dim: preset.action_dim,
+            max_batch: opts.workers.max(1),
+            resize: Some(preset.resize),
+        };
+        Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata })
+    }
+
+    /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
+    fn call(&self, slot: usize, payload: &[u8]) -> Result<Value, CallError> {
+        let mut guard = self.pool[slot].lock().unwrap();
+        for attempt in 0..2 {
+            if guard.is_none() {
+                *guard = Some(open(self.preset.protocol, &self.url, self.preset.api_key.as_deref(), &self.timeouts)?);
+            }
+            let result = match guard.as_mut().expect("connected above") {
+                Conn::Ws(ws) => ws.call(payload.to_vec(), self.timeouts.request),
+                Conn::Zmq(z) => z.call(payload.to_vec(), self.timeouts.request),
+            };
+            match result {
+                Ok(bytes) => return codec::decode(&bytes).map_err(|e| CallError::Server(format!("unreadable reply: {e:#}"))),
+                Err(e) => {
+                    // Any failure leaves the connection in an unknown state (a REQ socket waiting for
+                    // a reply, a websocket the server closed after its error frame): start afresh.
+                    *guard = None;
+                    if !(e.retryable() && attempt == 0) {
+                        return Err(e);
+                    }
+                }
+            }
+        }
+        unreachable!("the loop returns on its second attempt")
+    }
+
+    fn act_openpi(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = batch
+                .iter()
+                .enumerate()
+                .map(|(i, obs)| {
+                    scope.spawn(move || -> Result<ActionChunk> {
+                        let request = messages::openpi_request(&self.preset, obs)?;
+                        let reply = self.call(i % self.pool.len(), &codec::encode(&request))?;
+                        self.finish(messages::openpi_reply(&self.preset, &reply)?)
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("openpi client thread panicked")))).collect()
+        })
+    }
+
+    fn act_starvla(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+        let request = messages::starvla_request(&self.preset, batch)?;
+        let reply = self.call(0, &codec::encode(&request))?;
+        let (chunks, normalized) = messages::starvla_reply(&self.preset, &reply, batch.len())?;
+        chunks
+            .into_iter()
+            .map(|chunk| {
+                let chunk = if normalized {
+                    let u = self.unnormalize.as_ref().ok_or_else(|| {
+                        anyhow!("the server returns normalized_actions; give its dataset_statistics.json as [starvla] statistics in --policy-config")
+                    })?;
+                    u.apply(chunk)
+                } else {
+                    chunk
+                };
+                self.finish(chunk)
+            })
+            .collect()
+    }
+
+    fn act_gr00t(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+        let request = messages::gr00t_request(&self.preset, batch)?;
+        let reply = self.call(0, &codec::encode(&request))?;
+        messages::gr00t_reply(&self.preset, &reply, batch.len())?.into_iter().map(|c| self.finish(c)).collect()
+    }
+
+    /// Gripper convention last, so every client hands the env the same convention.
+    fn finish(&self, mut chunk: ActionChunk) -> Result<ActionChunk> {
+        if chunk.is_empty() {
+            bail!("the server returned an empty action chunk");
+        }
+        let g = self.preset.action_dim - 1;
+        for a in &mut chunk {
+            if a.len() != self.preset.action_dim {
+                bail!("the server returned {}-d actions, the preset expects {}", a.len(), self.preset.action_dim);
+            }
+            a[g] = match self.preset.gripper {
+                Gripper::AsIs => a[g],
+                Gripper::Open01ToEnv => 1.0 - 2.0 * f64::from(u8::from(a[g] > 0.5)),
+                Gripper::Close01ToEnv => 2.0 * f64::from(u8::from(a[g] > 0.5)) - 1.0,
+            };
+        }
+        Ok(chunk)
+    }
+}
+
+impl Policy for RemotePolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        let fan_out = |r: Result<Vec<ActionChunk>>| match r {
+            Ok(chunks) => chunks.into_iter().map(Ok).collect(),
+            Err(e) => batch.iter().map(|_| Err(anyhow!("{e:#}"))).collect(),
+        };
+        match self.preset.protocol {
+            Protocol::Openpi => self.act_openpi(batch),
+            Protocol::Starvla => fan_out(self.act_starvla(batch)),
+            Protocol::Gr00t => fan_out(self.act_gr00t(batch)),
+        }
+    }
+
+    fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "server": self.url,
+            "preset": self.preset,
+            "server_metadata": self.server_metadata.to_string(),
+            "connections": self.pool.len(),
+            "connect_timeout_s": self.timeouts.connect.as_secs_f64(),
+            "request_timeout_s": self.timeouts.request.as_secs_f64(),
+        })
+    }
+}
+
+fn open(protocol: Protocol, url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Conn, CallError> {
+    Ok(match protocol {
+        Protocol::Openpi | Protocol::Starvla => Conn::Ws(Ws::connect(url, api_key, t)?),
+        Protocol::Gr00t => Conn::Zmq(ZmqReq::connect(url, t)?),
+    })
+}
+
+/// StarVLA's client-side un-normalization (BaseModelClient.unnormalize_actions).
+struct Unnormalizer {
+    high: Vec<f64>,
+    low: Vec<f64>,
+    mask: Vec<bool>,
+}
+
+impl Unnormalizer {
+    fn load(s: &preset::StarvlaSettings) -> Result<Self> {
+        let text = std::fs::read_to_string(&s.statistics).with_context(|| format!("cannot read {}", s.statistics))?;
+        let all: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", s.statistics))?;
+        let obj = all.as_object().ok_or_else(|| anyhow!("{} is not a JSON object", s.statistics))?;
+        let key = if s.unnorm_key.is_empty() {
+            if obj.len() != 1 {
+                bail!("{} holds several datasets ({}); set [starvla] unnorm_key", s.statistics, obj.keys().cloned().collect::<Vec<_>>().join(", "));
+            }
+            obj.keys().next().unwrap().clone()
+        } else {
+            s.unnorm_key.clone()
+        };
+        let entry = obj.get(&key).ok_or_else(|| anyhow!("{} has no dataset {key:?}", s.statistics))?;
+        let stats = entry.get("abs").and_then(|a| a.get("action")).or_else(|| entry.get("action")).ok_or_else(|| anyhow!("{key}: no action statistics"))?;
+        let (hi, lo) = match s.normalization.as_str() {
+            "min_max" => ("max", "min"),
+            "q99" => ("q99", "q01"),
+            other => bail!("unknown normalization {other:?} (min_max, q99)"),
+        };
+        let vec = |k: &str| -> Result<Vec<f64>> {
+            stats.get(k).and_then(|v| v.as_array()).ok_or_else(|| anyhow!("{key}: statistics lack {k}"))?.iter().map(|x| x.as_f64().ok_or_else(|| anyhow!("{key}.{k} holds a non-number"))).collect()
+        };
+        let (high, low) = (vec(hi)?, vec(lo)?);
+        let mask = match stats.get("mask").and_then(|m| m.as_array()) {
+            Some(m) => m.iter().map(|b| b.as_bool().unwrap_or(true)).collect(),
+            None => vec![true; high.len()],
+        };
+        if low.len() != high.len() || mask.len() != high.len() {
+            bail!("{key}: statistics have inconsistent lengths");
+        }
+        Ok(Unnormalizer { high, low, mask })
+    }
+
+    fn apply(&self, chunk: ActionChunk) -> ActionChunk {
+        let g = self.high.len().saturating_sub(1);
+        chunk
+            .into_iter()
+            .map(|a| {
+                a.iter()
+                    .enumerate()
+                    .map(|(d, &v)| {
+                        let mut n = v.clamp(-1.0, 1.0);
+                        if d == g {
+                            n = if n < 0.5 { 0.0 } else { 1.0 };
+                        }
+                        if d < self.high.len() && self.mask[d] {
+                            0.5 * (n + 1.0) * (self.high[d] - self.low[d]) + self.low[d]
+                        } else {
+                            n
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_parse() {
+        assert_eq!(parse_spec("openpi+ws://127.0.0.1:8000").unwrap().unwrap(), (Protocol::Openpi, "ws://127.0.0.1:8000".into()));
+        assert_eq!(parse_spec("gr00t+zmq://localhost:5555").unwrap().unwrap(), (Protocol::Gr00t, "tcp://localhost:5555".into()));
+        assert!(parse_spec("openpi+http://x:1").unwrap().is_err());
+        assert!(parse_spec("starvla+ws://nohost").unwrap().is_err());
+        assert!(parse_spec("zero").is_none());
+    }
+
+    #[test]
+    fn unnormalize_like_starvla() {
+        let u = Unnormalizer { high: vec![1.0, 2.0, 1.0], low: vec![-1.0, 0.0, 0.0], mask: vec![true, true, false] };
+        let out = u.apply(vec![vec![0.5, -1.5, 0.7]]);
+        assert_eq!(out, vec![vec![0.5, 0.0, 1.0]]);
+    }
+}

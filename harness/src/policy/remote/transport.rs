@@ -1,0 +1,179 @@
+//! Blocking transports to policy servers, used from the policy runtime's blocking threads.
+//!
+//! - [`Ws`]: openpi's and StarVLA's websocket protocol: the server speaks first with msgpack
+//!   metadata; each request is one binary frame answered by one binary frame; a server error is a
+//!   text frame (the traceback) followed by close code 1011.
+//! - [`ZmqReq`]: GR00T's ZeroMQ REQ/REP.
+//!
+//! Both wait for a server that is not up yet (retrying with backoff until the connect timeout) and
+//! report each failure as a [`CallError`] that says whether a retry on a fresh connection can help.
+
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+use tungstenite::client::IntoClientRequest;
+use tungstenite::protocol::WebSocketConfig;
+use tungstenite::{Message, WebSocket};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CallError {
+    /// The server answered with an error; the request itself failed (not retried).
+    #[error("the policy server reported an error: {0}")]
+    Server(String),
+    /// No answer within the request timeout (not retried: the server may still be computing).
+    #[error("the policy server did not answer within {0:?}")]
+    Timeout(Duration),
+    /// The connection broke (server restarted, network); a fresh connection may succeed.
+    #[error("connection to the policy server lost: {0}")]
+    Connection(String),
+    /// Could not connect at all within the connect timeout.
+    #[error("cannot reach the policy server at {addr} within {waited:?}: {last}")]
+    Unreachable { addr: String, waited: Duration, last: String },
+}
+
+impl CallError {
+    pub fn retryable(&self) -> bool {
+        matches!(self, CallError::Connection(_))
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Timeouts {
+    pub connect: Duration,
+    pub request: Duration,
+}
+
+/// Retries `attempt` with exponential backoff (0.1 s doubling to 2 s) until it succeeds or `limit`
+/// has passed.
+fn with_backoff<T>(addr: &str, limit: Duration, mut attempt: impl FnMut() -> Result<T, String>) -> Result<T, CallError> {
+    let start = Instant::now();
+    let mut delay = Duration::from_millis(100);
+    loop {
+        match attempt() {
+            Ok(v) => return Ok(v),
+            Err(last) => {
+                if start.elapsed() + delay > limit {
+                    return Err(CallError::Unreachable { addr: addr.to_string(), waited: start.elapsed(), last });
+                }
+                std::thread::sleep(delay);
+                delay = (delay * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+}
+
+pub struct Ws {
+    socket: WebSocket<TcpStream>,
+    /// The server's metadata frame, decoded.
+    pub metadata: rmpv::Value,
+}
+
+impl Ws {
+    pub fn connect(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Ws, CallError> {
+        let hostport = url.trim_start_matches("ws://").split('/').next().unwrap_or_default().to_string();
+        with_backoff(url, t.connect, || {
+            let addr = hostport
+                .to_socket_addrs()
+                .map_err(|e| format!("cannot resolve {hostport}: {e}"))?
+                .next()
+                .ok_or_else(|| format!("{hostport} resolves to no address"))?;
+            let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
+            stream.set_read_timeout(Some(t.request)).map_err(|e| e.to_string())?;
+            stream.set_write_timeout(Some(t.request)).map_err(|e| e.to_string())?;
+            stream.set_nodelay(true).map_err(|e| e.to_string())?;
+            let mut request = url.into_client_request().map_err(|e| e.to_string())?;
+            if let Some(key) = api_key {
+                let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
+                request.headers_mut().insert("Authorization", value);
+            }
+            let config = WebSocketConfig::default().max_message_size(Some(256 << 20)).max_frame_size(Some(256 << 20));
+            let (mut socket, _) =
+                tungstenite::client::client_with_config(request, stream, Some(config)).map_err(|e| format!("websocket handshake: {e}"))?;
+            let first = socket.read().map_err(|e| format!("waiting for the metadata frame: {e}"))?;
+            let metadata = match first {
+                Message::Binary(b) => super::codec::decode(&b).map_err(|e| format!("metadata frame: {e:#}"))?,
+                other => return Err(format!("expected a binary metadata frame, got {}", kind(&other))),
+            };
+            Ok(Ws { socket, metadata })
+        })
+    }
+
+    pub fn call(&mut self, payload: Vec<u8>, timeout: Duration) -> Result<Vec<u8>, CallError> {
+        self.socket.send(Message::Binary(payload.into())).map_err(|e| io_error(e, timeout))?;
+        loop {
+            match self.socket.read().map_err(|e| io_error(e, timeout))? {
+                Message::Binary(b) => return Ok(b.to_vec()),
+                Message::Text(t) => return Err(CallError::Server(t.to_string())),
+                Message::Close(frame) => {
+                    let why = frame.map(|f| format!("code {}: {}", u16::from(f.code), f.reason)).unwrap_or_else(|| "no reason".into());
+                    return Err(CallError::Connection(format!("server closed the connection ({why})")));
+                }
+                Message::Ping(_) | Message::Pong(_) | Message::Frame(_) => continue,
+            }
+        }
+    }
+}
+
+fn kind(m: &Message) -> &'static str {
+    match m {
+        Message::Text(_) => "a text frame",
+        Message::Binary(_) => "a binary frame",
+        Message::Close(_) => "a close frame",
+        _ => "a control frame",
+    }
+}
+
+fn io_error(e: tungstenite::Error, timeout: Duration) -> CallError {
+    match &e {
+        tungstenite::Error::Io(io) if matches!(io.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+            CallError::Timeout(timeout)
+        }
+        _ => CallError::Connection(e.to_string()),
+    }
+}
+
+/// GR00T's REQ socket. The zeromq crate is async; the blocking policy thread drives it on the
+/// runtime it was spawned from. A REQ socket that missed a reply is unusable, so every failure
+/// drops it and the next call connects afresh.
+pub struct ZmqReq {
+    socket: zeromq::ReqSocket,
+    handle: tokio::runtime::Handle,
+}
+
+impl ZmqReq {
+    pub fn connect(endpoint: &str, t: &Timeouts) -> Result<ZmqReq, CallError> {
+        use zeromq::Socket;
+        let handle = tokio::runtime::Handle::try_current()
+            .map_err(|_| CallError::Connection("the GR00T client needs the tokio runtime".into()))?;
+        with_backoff(endpoint, t.connect, || {
+            handle.block_on(async {
+                let mut socket = zeromq::ReqSocket::new();
+                match tokio::time::timeout(Duration::from_secs(2), socket.connect(endpoint)).await {
+                    Ok(Ok(())) => Ok(ZmqReq { socket, handle: handle.clone() }),
+                    Ok(Err(e)) => Err(e.to_string()),
+                    Err(_) => Err("connect timed out".into()),
+                }
+            })
+        })
+    }
+
+    pub fn call(&mut self, payload: Vec<u8>, timeout: Duration) -> Result<Vec<u8>, CallError> {
+        use zeromq::{SocketRecv, SocketSend};
+        let socket = &mut self.socket;
+        self.handle.block_on(async {
+            tokio::time::timeout(timeout, socket.send(zeromq::ZmqMessage::from(payload)))
+                .await
+                .map_err(|_| CallError::Timeout(timeout))?
+                .map_err(|e| CallError::Connection(e.to_string()))?;
+            let reply = tokio::time::timeout(timeout, socket.recv())
+                .await
+                .map_err(|_| CallError::Timeout(timeout))?
+                .map_err(|e| CallError::Connection(e.to_string()))?;
+            let frames = reply.into_vec();
+            if frames.len() != 1 {
+                return Err(CallError::Connection(format!("expected one reply frame, got {}", frames.len())));
+            }
+            Ok(frames[0].to_vec())
+        })
+    }
+}
