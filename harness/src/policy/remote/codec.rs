@@ -160,8 +160,9 @@ pub mod gr00t {
             _ => format!("({})", a.shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")),
         };
         let mut header = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}", a.dtype);
+        // numpy pads with 64 - (len % 64) spaces: a full 64 when already aligned.
         let unpadded = 10 + header.len() + 1;
-        header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+        header.push_str(&" ".repeat(64 - unpadded % 64));
         header.push('\n');
         let mut out = b"\x93NUMPY\x01\x00".to_vec();
         out.extend_from_slice(&(header.len() as u16).to_le_bytes());

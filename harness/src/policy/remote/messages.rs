@@ -252,4 +252,145 @@ mod tests {
         assert_eq!(quat_to_axis_angle(&[0.0, 0.0, 0.0, 1.0]).unwrap(), [0.0; 3]);
     }
 
+
+    use std::collections::BTreeMap;
+
+    use crate::image::Image;
+    use crate::policy::remote::preset::Protocol;
+    use crate::policy::EpisodeKey;
+
+    fn fixture() -> serde_json::Value {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/policy_wire.json");
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    }
+
+    fn observations(doc: &serde_json::Value) -> Vec<Observation> {
+        doc["observations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|o| {
+                let images: BTreeMap<String, Image> = o["images"]
+                    .as_object()
+                    .unwrap()
+                    .iter()
+                    .map(|(k, v)| (k.clone(), Image::from_bytes(4, 4, hex::decode(v.as_str().unwrap()).unwrap())))
+                    .collect();
+                let proprio = o["proprio"]
+                    .as_object()
+                    .unwrap()
+                    .iter()
+                    .map(|(k, v)| (k.clone(), v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()))
+                    .collect();
+                Observation {
+                    episode: EpisodeKey { suite: "libero_goal".into(), task_index: 0, trial: 0, init_state_index: 0, seed: 7 },
+                    step: 0,
+                    instruction: o["instruction"].as_str().unwrap().into(),
+                    images,
+                    proprio,
+                }
+            })
+            .collect()
+    }
+
+    fn bytes(doc: &serde_json::Value, proto: &str, which: &str) -> Vec<u8> {
+        hex::decode(doc[proto][which].as_str().unwrap()).unwrap()
+    }
+
+    /// The fixture's actions are float32 values printed as decimals; compare at float32 precision
+    /// (serde_json's default float parsing may differ from Python's repr in the last f64 digit).
+    fn floats(v: &serde_json::Value) -> Vec<Vec<f32>> {
+        v.as_array().unwrap().iter().map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()).collect()
+    }
+
+    fn f32s(chunk: &[Vec<f64>]) -> Vec<Vec<f32>> {
+        chunk.iter().map(|r| r.iter().map(|&x| x as f32).collect()).collect()
+    }
+
+    /// The bytes must be exactly what the reference codecs produce: an encoding drift fails here.
+    #[test]
+    fn golden_openpi() {
+        let doc = fixture();
+        let obs = observations(&doc);
+        let preset = Preset::load(Protocol::Openpi, None).unwrap();
+        let req = codec::encode(&openpi_request(&preset, &obs[0]).unwrap());
+        assert_eq!(hex::encode(&req), hex::encode(bytes(&doc, "openpi", "request")));
+        let reply = codec::decode(&bytes(&doc, "openpi", "reply")).unwrap();
+        let chunk = openpi_reply(&preset, &reply).unwrap();
+        assert_eq!(f32s(&chunk), floats(&doc["openpi"]["actions"]));
+    }
+
+    #[test]
+    fn golden_starvla() {
+        let doc = fixture();
+        let obs = observations(&doc);
+        let preset = Preset::load(Protocol::Starvla, None).unwrap();
+        let req = codec::encode(&starvla_request(&preset, &obs).unwrap());
+        assert_eq!(hex::encode(&req), hex::encode(bytes(&doc, "starvla", "request")));
+        let reply = codec::decode(&bytes(&doc, "starvla", "reply")).unwrap();
+        let (chunks, normalized) = starvla_reply(&preset, &reply, 2).unwrap();
+        assert!(normalized);
+        let flat: Vec<Vec<f64>> = chunks.into_iter().flatten().collect();
+        let want: Vec<Vec<f32>> = doc["starvla"]["normalized_actions"].as_array().unwrap().iter().flat_map(floats).collect();
+        assert_eq!(f32s(&flat), want);
+    }
+
+    #[test]
+    fn golden_gr00t() {
+        let doc = fixture();
+        let obs = observations(&doc);
+        let preset = Preset::load(Protocol::Gr00t, None).unwrap();
+        let req = codec::encode(&gr00t_request(&preset, &obs).unwrap());
+        assert_eq!(hex::encode(&req), hex::encode(bytes(&doc, "gr00t", "request")));
+        let reply = codec::decode(&bytes(&doc, "gr00t", "reply")).unwrap();
+        let chunks = gr00t_reply(&preset, &reply, 2).unwrap();
+        let want: Vec<Vec<Vec<f32>>> = doc["gr00t"]["actions"].as_array().unwrap().iter().map(floats).collect();
+        assert_eq!(chunks.iter().map(|c| f32s(c)).collect::<Vec<_>>(), want);
+    }
+
+    /// Malformed frames (truncated, bit-flipped, spliced, random) must come back as errors, never
+    /// as a panic: a fuzz loop over mutations of every golden reply plus random bytes.
+    #[test]
+    fn fuzzed_replies_never_panic() {
+        let doc = fixture();
+        let presets: Vec<(Preset, Vec<u8>)> = [(Protocol::Openpi, "openpi"), (Protocol::Starvla, "starvla"), (Protocol::Gr00t, "gr00t")]
+            .into_iter()
+            .map(|(p, name)| (Preset::load(p, None).unwrap(), bytes(&doc, name, "reply")))
+            .collect();
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut decoded = 0;
+        for round in 0..6000 {
+            for (preset, golden) in &presets {
+                let mut frame = golden.clone();
+                match round % 4 {
+                    0 => frame.truncate((next() as usize) % (frame.len() + 1)),
+                    1 => {
+                        for _ in 0..1 + next() % 8 {
+                            let i = (next() as usize) % frame.len();
+                            frame[i] ^= 1 << (next() % 8);
+                        }
+                    }
+                    2 => {
+                        let i = (next() as usize) % frame.len();
+                        let junk: Vec<u8> = (0..next() % 16).map(|_| next() as u8).collect();
+                        frame.splice(i..i, junk);
+                    }
+                    _ => frame = (0..next() % 64).map(|_| next() as u8).collect(),
+                }
+                if let Ok(v) = codec::decode(&frame) {
+                    decoded += 1;
+                    let _ = openpi_reply(preset, &v);
+                    let _ = starvla_reply(preset, &v, 2);
+                    let _ = gr00t_reply(preset, &v, 2);
+                }
+            }
+        }
+        assert!(decoded > 100, "the mutations should still reach the reply parsers sometimes ({decoded})");
+    }
 }

@@ -1,0 +1,83 @@
+"""A policy server that speaks openpi's protocol (openpi.serving.websocket_policy_server) with the
+real `openpi-client` codec: metadata frame first, msgpack observations in, {"actions": [H, D]} out;
+on an exception a text frame with the traceback, then close code 1011.
+
+Its policy checks the LIBERO element openpi's examples/libero/main.py sends.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+import traceback
+
+import numpy as np
+import websockets.asyncio.server
+import websockets.frames
+from openpi_client import msgpack_numpy
+
+from common import Faults, announce, describe_array, fault_args, log_request, main_guard, require
+
+HORIZON = 10
+
+
+def policy(obs: dict, mode: str) -> dict:
+    for key in ("observation/image", "observation/wrist_image"):
+        img = obs[key]
+        require(img.dtype == np.uint8 and img.shape == (224, 224, 3), f"{key}: {img.dtype} {img.shape}")
+    state = obs["observation/state"]
+    require(state.shape == (8,), f"observation/state shape {state.shape}")
+    require(isinstance(obs["prompt"], str) and obs["prompt"], "prompt must be a non-empty string")
+    if mode == "fail":
+        raise RuntimeError("injected policy failure")
+    actions = np.zeros((HORIZON, 7))
+    actions[:, 6] = -1.0  # env convention: open
+    actions[:, 0] = 0.01 * np.arange(HORIZON)
+    if mode == "nan":
+        actions[3, 2] = np.nan
+    if mode == "bad_shape":
+        actions = np.zeros((HORIZON, 5))
+    return {"actions": actions}
+
+
+async def main(args) -> None:
+    faults = Faults(args)
+    stop_serving = asyncio.Event()
+
+    async def handler(ws):
+        packer = msgpack_numpy.Packer()
+        await ws.send(packer.pack({"server": "fomo-eval openpi test server", "action_horizon": HORIZON}))
+        while True:
+            try:
+                obs = msgpack_numpy.unpackb(await ws.recv())
+                mode = faults.next()
+                log_request(args.log, {k: describe_array(v) if isinstance(v, np.ndarray) else v for k, v in obs.items()})
+                if mode == "hang":
+                    await asyncio.sleep(args.hang_seconds)
+                start = time.monotonic()
+                action = policy(obs, mode)
+                action["server_timing"] = {"infer_ms": 1000 * (time.monotonic() - start)}
+                await ws.send(packer.pack(action))
+                if faults.restart_due():
+                    stop_serving.set()
+            except websockets.ConnectionClosed:
+                break
+            except Exception:
+                await ws.send(traceback.format_exc())
+                await ws.close(code=websockets.frames.CloseCode.INTERNAL_ERROR, reason="Internal server error. Traceback included in previous frame.")
+                raise
+
+    port = args.port
+    while True:
+        async with websockets.asyncio.server.serve(handler, "127.0.0.1", port, compression=None, max_size=None) as server:
+            port = server.sockets[0].getsockname()[1]
+            announce(port)
+            await stop_serving.wait()
+        # "Restart": every connection and the listener are gone for a moment, then back on the same port.
+        stop_serving.clear()
+        args.restart_after = 0
+        await asyncio.sleep(1.0)
+
+
+if __name__ == "__main__":
+    main_guard(lambda: asyncio.run(main(fault_args(__doc__).parse_args())))
