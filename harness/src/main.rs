@@ -9,6 +9,7 @@ mod manifest;
 mod paths;
 mod plan;
 mod policy;
+mod probe;
 mod progress;
 mod results;
 mod run;
@@ -73,10 +74,34 @@ enum Command {
         /// The suite whose tasks to list
         suite: Option<String>,
     },
+    /// Work with policies directly (no simulator)
+    #[command(subcommand)]
+    Policy(PolicyCommand),
     /// Check the Python environment, simulator import, assets and rendering; print the fix for each failure
     Doctor {
         #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
         render_backend: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum PolicyCommand {
+    /// Connect to a policy (e.g. a policy server) and time requests with synthetic LIBERO observations
+    #[command(after_help = "Example:\n  fomo-eval policy probe openpi+ws://127.0.0.1:8000 --requests 100")]
+    Probe {
+        /// Policy spec, as for `run --policy`
+        spec: String,
+        #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
+        requests: u64,
+        /// Observations per request (connections for openpi)
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+        batch: u64,
+        #[arg(long, value_name = "TOML")]
+        policy_config: Option<PathBuf>,
+        #[arg(long, default_value_t = 10.0)]
+        connect_timeout: f64,
+        #[arg(long, default_value_t = 60.0)]
+        request_timeout: f64,
     },
 }
 
@@ -157,6 +182,17 @@ fn main() -> ExitCode {
             Command::Run(args) => run_command(args, paths).await,
             Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
+            Command::Policy(PolicyCommand::Probe { spec, requests, batch, policy_config, connect_timeout, request_timeout }) => {
+                let args = probe::ProbeArgs {
+                    spec,
+                    requests: requests as usize,
+                    batch: batch as usize,
+                    options_config: policy_config,
+                    connect_timeout: std::time::Duration::from_secs_f64(connect_timeout.max(0.001)),
+                    request_timeout: std::time::Duration::from_secs_f64(request_timeout.max(0.001)),
+                };
+                tokio::task::spawn_blocking(move || probe::run(&args)).await?.map(|_| ExitCode::SUCCESS)
+            }
         }
     });
     rt.shutdown_timeout(std::time::Duration::from_secs(2));

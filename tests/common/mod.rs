@@ -122,3 +122,58 @@ pub fn signal(pid: u32, sig: &str) {
     let status = Command::new("kill").args([&format!("-{sig}"), &pid.to_string()]).status().unwrap();
     assert!(status.success(), "kill -{sig} {pid}");
 }
+
+/// A test policy server from tests/servers/, killed when dropped.
+pub struct Server {
+    child: Child,
+    pub port: u16,
+    pub log: PathBuf,
+}
+
+impl Server {
+    pub fn start(script: &str, args: &[&str], dir: &Path) -> Server {
+        use std::io::BufRead;
+        let log = dir.join(format!("{script}.requests.jsonl"));
+        let mut child = Command::new(python())
+            .arg(repo().join("tests/servers").join(script))
+            .args(["--log", log.to_str().unwrap()])
+            .args(args)
+            .current_dir(repo().join("tests/servers"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(std::fs::File::create(dir.join(format!("{script}.stderr"))).unwrap()))
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+                if let Some(p) = line.strip_prefix("PORT ") {
+                    let _ = tx.send(p.trim().parse::<u16>().unwrap());
+                }
+            }
+        });
+        let port = rx.recv_timeout(Duration::from_secs(60)).unwrap_or_else(|_| panic!("{script} did not announce its port"));
+        Server { child, port, log }
+    }
+
+    pub fn requests(&self) -> Vec<Value> {
+        std::fs::read_to_string(&self.log)
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A loopback port nothing listens on.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}

@@ -1,0 +1,152 @@
+//! fomo-eval against the policy servers the field runs: real test servers built on each project's
+//! public protocol (tests/servers/), real sockets, the real simulator.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn eval(policy: &str, extra: &[&str], out: &str) -> std::process::Output {
+    let base = ["run", "libero-goal", "--tasks", "0", "--policy", policy, "--out", out];
+    run(&[&base[..], extra].concat(), 5 * MIN)
+}
+
+fn outcomes(out: &str) -> Vec<String> {
+    let mut eps = episodes(out.as_ref());
+    eps.sort_by_key(|e| e["trial"].as_u64());
+    eps.iter().map(|e| e["outcome"].as_str().unwrap().to_string()).collect()
+}
+
+#[test]
+fn openpi_server_evaluates_a_libero_run_with_one_connection_per_worker() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = Server::start("openpi_server.py", &[], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "10", "--workers", "2"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    assert!(episodes(out.as_ref()).iter().all(|e| e["steps"] == 10));
+    // openpi replans every 5 steps: 10 steps = 2 requests per episode, each shaped like openpi's
+    // LIBERO client's element.
+    let reqs = server.requests();
+    assert_eq!(reqs.len(), 4, "{reqs:#?}");
+    for r in &reqs {
+        assert_eq!(r["observation/image"], serde_json::json!({"dtype": "uint8", "shape": [224, 224, 3]}));
+        assert_eq!(r["observation/wrist_image"]["shape"], serde_json::json!([224, 224, 3]));
+        assert_eq!(r["observation/state"], serde_json::json!({"dtype": "float64", "shape": [8]}));
+        assert_eq!(r["prompt"], "open the middle drawer of the cabinet");
+    }
+    let m = json(&format!("{out}/run.json").as_ref());
+    assert_eq!(m["policy_details"]["connections"], 2);
+    assert_eq!(m["policy_details"]["preset"]["replan_every"], 5);
+    assert!(m["policy_details"]["server_metadata"].as_str().unwrap().contains("openpi test server"));
+    assert_eq!(m["resize"], "bilinear");
+}
+
+#[test]
+fn openpi_server_errors_fail_only_their_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Request 1 raises in the policy (text frame + close 1011), request 3 answers NaN.
+    let server = Server::start("openpi_server.py", &["--fail-on", "1", "--nan-on", "3"], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "3", "--max-steps", "10"], &out);
+    assert_eq!(o.status.code(), Some(3), "episodes with errors exit 3: {}", text(&o));
+    assert_eq!(outcomes(&out), ["error", "error", "failure"]);
+    let eps = episodes(out.as_ref());
+    let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
+    assert!(error(0).contains("injected policy failure") && error(0).contains("policy_error"), "{}", error(0));
+    assert!(error(1).contains("non-finite"), "{}", error(1));
+    let results = json(&format!("{out}/results.json").as_ref());
+    assert_eq!(results["overall"]["n"], 1, "errors are not failures");
+    assert_eq!(results["overall"]["errors"], 2);
+}
+
+#[test]
+fn openpi_server_restart_and_hang_are_survived() {
+    let tmp = tempfile::tempdir().unwrap();
+    // After its first reply the server drops every connection and listens again a second later:
+    // the client reconnects and sends the step again.
+    let server = Server::start("openpi_server.py", &["--restart-after", "1"], tmp.path());
+    let out = tmp.path().join("restart").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "1", "--max-steps", "10"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure"]);
+    // Two steps reached the server (a third is possible: the second request can race the shutdown).
+    let n = server.requests().len();
+    assert!((2..=3).contains(&n), "{n} requests");
+    drop(server);
+
+    // A request that is never answered times out; that episode errors, the next one runs.
+    let server = Server::start("openpi_server.py", &["--hang-on", "1", "--hang-seconds", "60"], tmp.path());
+    let out = tmp.path().join("hang").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "5", "--request-timeout", "3"], &out);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["error", "failure"]);
+    let eps = episodes(out.as_ref());
+    assert!(eps.iter().any(|e| e["error"].as_str().unwrap_or("").contains("did not answer within 3s")), "{eps:#?}");
+}
+
+#[test]
+fn an_unreachable_server_is_a_clear_error_before_any_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{port}"), &["--connect-timeout", "1"], &out);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains(&format!("cannot reach the policy server at ws://127.0.0.1:{port}")), "{}", text(&o));
+    assert!(episodes(out.as_ref()).is_empty());
+}
+
+#[test]
+fn starvla_server_gets_batches_and_actions_are_unnormalized_like_its_client() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = Server::start("starvla_server.py", &[], tmp.path());
+    // min_max statistics: x in [-0.5, 1.5] (normalized 0.5 -> 1.0), gripper unnormalized (mask false).
+    let stats = tmp.path().join("dataset_statistics.json");
+    std::fs::write(
+        &stats,
+        r#"{"libero_goal": {"action": {"min": [-0.5, -1, -1, -1, -1, -1, 0], "max": [1.5, 1, 1, 1, 1, 1, 1],
+            "mask": [true, true, true, true, true, true, false]}}}"#,
+    )
+    .unwrap();
+    let config = tmp.path().join("starvla.toml");
+    std::fs::write(&config, format!("[starvla]\nstatistics = {:?}\n", stats.to_str().unwrap())).unwrap();
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let spec = format!("starvla+ws://127.0.0.1:{}", server.port);
+    let o = eval(&spec, &["--trials", "2", "--max-steps", "8", "--workers", "2", "--policy-config", config.to_str().unwrap()], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    let reqs = server.requests();
+    assert!(!reqs.is_empty() && reqs.iter().map(|r| r["batch"].as_u64().unwrap()).sum::<u64>() == 2, "{reqs:#?}");
+    assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "use_ddim"]));
+    assert_eq!(reqs[0]["lang"], "open the middle drawer of the cabinet");
+    let m = json(&format!("{out}/run.json").as_ref());
+    assert_eq!(m["resize"], "area", "StarVLA's client shrinks with INTER_AREA");
+
+    // Without the statistics the normalized actions cannot be used: each episode says so.
+    let out = tmp.path().join("nostats").to_string_lossy().into_owned();
+    let o = eval(&spec, &["--trials", "1", "--max-steps", "8"], &out);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    let eps = episodes(out.as_ref());
+    assert!(eps[0]["error"].as_str().unwrap().contains("dataset_statistics.json"), "{eps:#?}");
+}
+
+#[test]
+fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = Server::start("gr00t_server.py", &["--fail-on", "3"], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "16"], &out);
+    // 16 steps at 8 per request = 2 requests per episode; the third request fails.
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "error"]);
+    let eps = episodes(out.as_ref());
+    assert!(eps.iter().any(|e| e["error"].as_str().unwrap_or("").contains("GR00T server error: injected policy failure")), "{eps:#?}");
+    let reqs = server.requests();
+    assert_eq!(reqs[0]["video.image"], serde_json::json!({"dtype": "uint8", "shape": [1, 1, 256, 256, 3]}));
+    assert_eq!(reqs[0]["state.gripper"]["shape"], serde_json::json!([1, 1, 2]));
+    assert_eq!(reqs[0]["annotation.human.action.task_description"], serde_json::json!(["open the middle drawer of the cabinet"]));
+}
