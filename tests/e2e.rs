@@ -122,11 +122,7 @@ fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
 fn a_killed_worker_is_replaced_and_its_episode_retried() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let child = fomo(&["run", "libero-goal", "--tasks", "4", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--out", &out])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_piped(&["run", "libero-goal", "--tasks", "4", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
     let mut first = Vec::new();
     wait_until(2 * MIN, "a worker process", || {
@@ -150,13 +146,9 @@ fn a_killed_worker_is_replaced_and_its_episode_retried() {
 fn a_hung_worker_times_out_and_is_replaced() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let child = fomo(&[
+    let child = spawn_piped(&[
         "run", "libero-goal", "--tasks", "5", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--reset-timeout", "40", "--out", &out,
-    ])
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+    ]);
     let orchestrator = child.id();
     wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
     let pids = worker_pids(orchestrator);
@@ -175,11 +167,7 @@ fn a_hung_worker_times_out_and_is_replaced() {
 fn ctrl_c_flushes_stops_workers_and_exits_130() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let child = fomo(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_piped(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
     wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
     signal(orchestrator, "INT");

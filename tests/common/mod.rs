@@ -25,10 +25,14 @@ pub fn fomo(args: &[&str]) -> Command {
     cmd
 }
 
+/// Starts the binary with stdout and stderr captured, for tests that act on it while it runs.
+pub fn spawn_piped(args: &[&str]) -> Child {
+    fomo(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
 /// Runs to completion (or fails the test after `limit`).
 pub fn run(args: &[&str], limit: Duration) -> Output {
-    let child = fomo(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    wait_output(child, limit)
+    wait_output(spawn_piped(args), limit)
 }
 
 pub fn wait_output(mut child: Child, limit: Duration) -> Output {

@@ -62,6 +62,17 @@ def describe_array(a) -> dict:
     return {"dtype": str(a.dtype), "shape": list(a.shape)}
 
 
+async def send_traceback_and_close(ws) -> None:
+    """openpi's (and StarVLA's) server behaviour on an exception: the traceback as a text frame,
+    then close code 1011."""
+    import traceback
+
+    import websockets.frames
+
+    await ws.send(traceback.format_exc())
+    await ws.close(code=websockets.frames.CloseCode.INTERNAL_ERROR, reason="Internal server error. Traceback included in previous frame.")
+
+
 def main_guard(fn) -> None:
     try:
         fn()

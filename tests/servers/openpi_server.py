@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import asyncio
 import time
-import traceback
 
 import numpy as np
 import websockets.asyncio.server
-import websockets.frames
 from openpi_client import msgpack_numpy
 
-from common import Faults, announce, describe_array, fault_args, log_request, main_guard, require
+from common import Faults, announce, describe_array, fault_args, log_request, main_guard, require, send_traceback_and_close
 
 HORIZON = 10
 
@@ -63,8 +61,7 @@ async def main(args) -> None:
             except websockets.ConnectionClosed:
                 break
             except Exception:
-                await ws.send(traceback.format_exc())
-                await ws.close(code=websockets.frames.CloseCode.INTERNAL_ERROR, reason="Internal server error. Traceback included in previous frame.")
+                await send_traceback_and_close(ws)
                 raise
 
     port = args.port

@@ -10,14 +10,12 @@ data.normalized_actions [B, T, 7] in [-1, 1], gripper open in [0, 1], like StarV
 from __future__ import annotations
 
 import asyncio
-import traceback
 
 import numpy as np
 import websockets.asyncio.server
-import websockets.frames
 from openpi_client import msgpack_numpy
 
-from common import Faults, announce, describe_array, fault_args, log_request, main_guard, require
+from common import Faults, announce, describe_array, fault_args, log_request, main_guard, require, send_traceback_and_close
 
 CHUNK = 8
 
@@ -74,8 +72,7 @@ async def main(args) -> None:
             except websockets.ConnectionClosed:
                 break
             except Exception:
-                await ws.send(traceback.format_exc())
-                await ws.close(code=websockets.frames.CloseCode.INTERNAL_ERROR, reason="Internal server error. Traceback included in previous frame.")
+                await send_traceback_and_close(ws)
                 raise
 
     async with websockets.asyncio.server.serve(handler, "127.0.0.1", args.port, compression=None, max_size=None) as server:

@@ -8,9 +8,9 @@ Usage: .venv/bin/python tests/support/policy_wire_fixture.py
 
 from __future__ import annotations
 
-import io
 import json
 import os
+import sys
 
 import msgpack
 import numpy as np
@@ -18,14 +18,8 @@ from openpi_client import msgpack_numpy
 from robosuite.utils.transform_utils import quat2axisangle
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def gr00t_encode(obj):
-    if isinstance(obj, np.ndarray):
-        buf = io.BytesIO()
-        np.save(buf, obj, allow_pickle=False)
-        return {"__ndarray_class__": True, "as_npy": buf.getvalue()}
-    return obj
+sys.path.insert(0, os.path.join(ROOT, "tests", "servers"))
+from gr00t_server import encode as gr00t_encode  # noqa: E402  (GR00T's MsgSerializer scheme)
 
 
 def observation(seed: int, instruction: str) -> dict:
