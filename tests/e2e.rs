@@ -250,3 +250,26 @@ fn doctor_reports_a_working_setup() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stdout).contains("fix: run `make setup`"), "{}", text(&o));
 }
+
+#[test]
+fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A real worker whose protocol constant says 99, as an older or newer bridge would.
+    let wrapper = tmp.path().join("python");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\n# called as: python -m fomo_bridge ARGS\nshift 2\nexec {} -c 'import sys, fomo_bridge; fomo_bridge.PROTOCOL_VERSION = 99; \
+             from fomo_bridge.__main__ import main; sys.exit(main(sys.argv[1:]))' \"$@\"\n",
+            python().display()
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&wrapper, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let out = out_dir(&tmp, "run");
+    let o = run(&["--python", wrapper.to_str().unwrap(), "run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "2", "--out", &out], 3 * MIN);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("protocol version mismatch") && stderr.contains("protocol 1") && stderr.contains("protocol 99"), "{}", text(&o));
+    assert!(episodes(out.as_ref()).is_empty(), "nothing is journaled by a worker that was refused");
+}

@@ -33,6 +33,13 @@ fn openpi_server_evaluates_a_libero_run_with_one_connection_per_worker() {
     // LIBERO client's element.
     let reqs = server.requests();
     assert_eq!(reqs.len(), 4, "{reqs:#?}");
+    // --replan-every overrides it (and is recorded as a deviation): 10 steps at 2 = 5 requests.
+    let again = tmp.path().join("replan2").to_string_lossy().into_owned();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "1", "--max-steps", "10", "--replan-every", "2"], &again);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(server.requests().len(), 4 + 5);
+    let m = json(&format!("{again}/run.json").as_ref());
+    assert!(m["deviations"].to_string().contains("replan every 2 steps (policy chunk length 5)"), "{}", m["deviations"]);
     for r in &reqs {
         assert_eq!(r["observation/image"], serde_json::json!({"dtype": "uint8", "shape": [224, 224, 3]}));
         assert_eq!(r["observation/wrist_image"]["shape"], serde_json::json!([224, 224, 3]));

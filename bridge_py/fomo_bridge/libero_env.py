@@ -51,14 +51,17 @@ class LiberoTask:
         self.close()
         np.random.seed(seed)
         random.seed(seed)
-        self.env = OffScreenRenderEnv(
-            bddl_file_name=self.info.bddl_file,
-            camera_names=self.cameras or ["agentview"],
-            camera_heights=self.height,
-            camera_widths=self.width,
-            use_camera_obs=False,
-            horizon=self.horizon,
-        )
+        try:
+            self.env = OffScreenRenderEnv(
+                bddl_file_name=self.info.bddl_file,
+                camera_names=self.cameras or ["agentview"],
+                camera_heights=self.height,
+                camera_widths=self.width,
+                use_camera_obs=False,
+                horizon=self.horizon,
+            )
+        except Exception as exc:
+            raise explain_render_failure(exc) from exc
 
     def reset(self, init_state_index: int, seed: int, init_state: np.ndarray | None = None) -> None:
         """Official order: seed, reset, then set the fixed init state."""
@@ -91,7 +94,10 @@ class LiberoTask:
 
     def render(self, camera: str) -> np.ndarray:
         assert self.env is not None
-        img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
+        try:
+            img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
+        except Exception as exc:
+            raise explain_render_failure(exc) from exc
         return np.ascontiguousarray(img, dtype=np.uint8)
 
     def proprio(self) -> dict[str, np.ndarray]:
@@ -109,3 +115,23 @@ class LiberoTask:
 
 def render_backend() -> str:
     return os.environ.get("MUJOCO_GL", "")
+
+
+_RENDER_PACKAGES = {
+    "egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libopengl0",
+    "osmesa": "libosmesa6",
+}
+
+
+def explain_render_failure(exc: BaseException) -> BaseException:
+    """Turns an OpenGL/EGL/OSMesa failure into an error that names the Debian packages to install."""
+    text = f"{type(exc).__name__}: {exc}"
+    if not any(word in text for word in ("EGL", "OSMesa", "osmesa", "OpenGL", "GLError", "libGL", "gladLoadGL")):
+        return exc
+    backend = render_backend() or "egl"
+    other = "osmesa" if backend == "egl" else "egl"
+    return RuntimeError(
+        f"MuJoCo cannot render offscreen with MUJOCO_GL={backend} ({text}). "
+        f"Install the Debian packages: apt-get install {_RENDER_PACKAGES.get(backend, _RENDER_PACKAGES['egl'])} "
+        f"(or try --render-backend {other}); `fomo-eval doctor` checks this."
+    )

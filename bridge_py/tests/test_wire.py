@@ -35,3 +35,13 @@ def test_frame_count_and_size_are_checked():
 def test_unsupported_dtype_is_refused():
     with pytest.raises(ValueError, match="unsupported dtype"):
         encode(Message({"type": "x"}, {"a": np.zeros(3, dtype=np.int64)}))
+
+
+def test_render_failures_name_the_debian_packages(monkeypatch):
+    from fomo_bridge.libero_env import explain_render_failure
+
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    err = explain_render_failure(RuntimeError("Failed to initialize OpenGL (EGL_NOT_INITIALIZED)"))
+    assert "apt-get install libegl1" in str(err) and "--render-backend osmesa" in str(err)
+    other = ValueError("unrelated")
+    assert explain_render_failure(other) is other
