@@ -5,6 +5,7 @@
 //! every returned chunk before it reaches a simulator.
 
 pub mod builtin;
+pub mod fomovla;
 pub mod remote;
 pub mod runtime;
 
