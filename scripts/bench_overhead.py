@@ -105,7 +105,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", default="libero_spatial", choices=sorted(SUITE_NAMES))
     ap.add_argument("--task", type=int, default=0)
-    ap.add_argument("--episodes", type=int, default=4)
+    ap.add_argument("--episodes", type=int, default=4, help="use a multiple of 2, or the 2-worker run idles at the end")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved repetitions; medians are reported")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--plain-only", action="store_true", help=argparse.SUPPRESS)
