@@ -311,36 +311,31 @@ mod tests {
         Image::from_bytes(h, w, data)
     }
 
-    #[test]
-    fn matches_pillow() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/pil_resize.json");
+    /// Checks every case of a reference fixture (input image + expected resizes, hex-encoded) for
+    /// byte-for-byte equality; `method` is the case's filter, or the fixed one given.
+    fn check_fixture(file: &str, fixed: Option<ResizeMethod>) {
+        let path = format!("{}/../tests/fixtures/{file}", env!("CARGO_MANIFEST_DIR"));
         let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let dim = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap() as usize;
         let input = Image::from_bytes(dim(&doc, "height"), dim(&doc, "width"), hex::decode(doc["hex"].as_str().unwrap()).unwrap());
         for case in doc["cases"].as_array().unwrap() {
-            let method: ResizeMethod = case["filter"].as_str().unwrap().parse().unwrap();
+            let method = fixed.unwrap_or_else(|| case["filter"].as_str().unwrap().parse().unwrap());
             let want = hex::decode(case["hex"].as_str().unwrap()).unwrap();
             let got = input.resize(dim(case, "height"), dim(case, "width"), method);
-            let diffs: Vec<i32> = got.data.iter().zip(&want).map(|(&a, &b)| (a as i32 - b as i32).abs()).collect();
-            let max = diffs.iter().copied().max().unwrap();
-            let off = diffs.iter().filter(|&&d| d > 0).count();
-            assert!(max == 0, "{} {}x{}: max diff {max}, {off} of {} values differ", case["filter"], case["height"], case["width"], diffs.len());
+            let off = got.data.iter().zip(&want).filter(|(a, b)| a != b).count();
+            let max = got.data.iter().zip(&want).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap();
+            assert!(max == 0, "{method:?} {}x{}: max diff {max}, {off} of {} values differ", case["height"], case["width"], want.len());
         }
     }
 
     #[test]
+    fn matches_pillow() {
+        check_fixture("pil_resize.json", None);
+    }
+
+    #[test]
     fn area_matches_opencv() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/cv2_area.json");
-        let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-        let dim = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap() as usize;
-        let input = Image::from_bytes(dim(&doc, "height"), dim(&doc, "width"), hex::decode(doc["hex"].as_str().unwrap()).unwrap());
-        for case in doc["cases"].as_array().unwrap() {
-            let want = hex::decode(case["hex"].as_str().unwrap()).unwrap();
-            let got = input.resize(dim(case, "height"), dim(case, "width"), ResizeMethod::Area);
-            let off = got.data.iter().zip(&want).filter(|(a, b)| a != b).count();
-            let max = got.data.iter().zip(&want).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap();
-            assert!(max == 0, "{}x{}: max diff {max}, {off} of {} values differ", case["height"], case["width"], want.len());
-        }
+        check_fixture("cv2_area.json", Some(ResizeMethod::Area));
     }
 
     #[test]

@@ -23,6 +23,16 @@ mod tests {
         Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/dit"))
     }
 
+    /// The fixture's head, built from its config, and the checkpoint's tensors (not yet loaded).
+    fn fixture_head() -> (nn::VarStore, FlowMatchingHead, std::collections::BTreeMap<String, Tensor>) {
+        let dir = fixture_dir();
+        let config: ActionHeadConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = FlowMatchingHead::new(vs.root() / "action_model", &config);
+        let tensors = weights::read_tensors(&[&dir.join("model.safetensors")]).unwrap();
+        (vs, head, tensors)
+    }
+
     fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
         (a - b).abs().max().double_value(&[])
     }
@@ -31,15 +41,11 @@ mod tests {
     /// step and the final action chunk, to 1e-4 in fp32.
     #[test]
     fn dit_head_matches_the_pytorch_reference() {
-        let dir = fixture_dir();
-        let config: ActionHeadConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-        let mut vs = nn::VarStore::new(Device::Cpu);
-        let head = FlowMatchingHead::new(vs.root() / "action_model", &config);
-        let tensors = weights::read_tensors(&[&dir.join("model.safetensors")]).unwrap();
+        let (mut vs, head, tensors) = fixture_head();
         weights::load_strict(&mut vs, &tensors).unwrap();
-        let io = weights::read_tensors(&[&dir.join("io.safetensors")]).unwrap();
+        let io = weights::read_tensors(&[&fixture_dir().join("io.safetensors")]).unwrap();
         let out = head.denoise(&io["vl_embs"], &io["noise"], None);
-        assert_eq!(out.velocities.len(), config.num_inference_timesteps);
+        assert_eq!(out.velocities.len(), head.config.num_inference_timesteps);
         for (k, v) in out.velocities.iter().enumerate() {
             let err = max_abs(v, &io[&format!("velocity_{k}")]);
             eprintln!("Euler step {k}: velocity max abs error {err:e}");
@@ -51,11 +57,7 @@ mod tests {
 
     #[test]
     fn checkpoint_mismatches_are_listed_together() {
-        let dir = fixture_dir();
-        let config: ActionHeadConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-        let mut vs = nn::VarStore::new(Device::Cpu);
-        let _head = FlowMatchingHead::new(vs.root() / "action_model", &config);
-        let mut tensors = weights::read_tensors(&[&dir.join("model.safetensors")]).unwrap();
+        let (mut vs, _head, mut tensors) = fixture_head();
         tensors.remove("action_model.action_decoder.layer2.bias");
         tensors.insert("action_model.model.proj_out_2.weight".into(), Tensor::zeros([3, 3], (tch::Kind::Float, Device::Cpu)));
         tensors.insert("action_model.extra.weight".into(), Tensor::zeros([1], (tch::Kind::Float, Device::Cpu)));
