@@ -280,11 +280,7 @@ async fn worker_loop(
             attempt += 1;
             if slot.is_none() {
                 shared.status(index, "starting worker");
-                let handle = WorkerHandle::spawn(&launch, index, generation).await.map_err(|e| match e {
-                    WorkerError::VersionMismatch { .. } => anyhow!("{e}"),
-                    other => anyhow!("{other}\n  fix: run `fomo-eval doctor`"),
-                })?;
-                generation += 1;
+                let handle = spawn_with_retries(&launch, index, &mut generation, max_retries, &shared).await?;
                 shared.simulator.lock().unwrap().get_or_insert_with(|| {
                     let mut v = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
                     if let Some(b) = handle.hello.header.get("render_backend") {
@@ -324,6 +320,31 @@ async fn worker_loop(
         s.handle.shutdown(Duration::from_secs(5)).await;
     }
     Ok(())
+}
+
+/// A worker that dies or hangs while starting is started again (it may have been killed, or the
+/// machine briefly overloaded); one that cannot start at all, or speaks another protocol, stops the run.
+async fn spawn_with_retries(
+    launch: &WorkerLaunch,
+    index: usize,
+    generation: &mut u32,
+    max_retries: u32,
+    shared: &Shared,
+) -> Result<WorkerHandle> {
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        let result = WorkerHandle::spawn(launch, index, *generation).await;
+        *generation += 1;
+        match result {
+            Ok(handle) => return Ok(handle),
+            Err(e) if e.is_worker_fault() && tries <= max_retries => {
+                shared.progress.lock().unwrap().note(&format!("worker w{index} failed to start (try {tries}): {e}"));
+            }
+            Err(e @ WorkerError::VersionMismatch { .. }) => return Err(anyhow!("{e}")),
+            Err(e) => return Err(anyhow!("{e}\n  fix: run `fomo-eval doctor`")),
+        }
+    }
 }
 
 fn error_record(plan: &EpisodePlan, fault: &WorkerError, attempts: u32, worker: usize) -> EpisodeRecord {
