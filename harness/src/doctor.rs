@@ -40,7 +40,7 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
             "osmesa" => "apt-get install libosmesa6 (or use --render-backend egl)",
             _ => "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libopengl0 (or use --render-backend osmesa)",
         };
-        checks.push(Check { name: &"rendering", result: ok_or("render", render_fix).map(|_| format!("ok (MUJOCO_GL={backend})")) });
+        checks.push(Check { name: "rendering", result: ok_or("render", render_fix).map(|_| format!("ok (MUJOCO_GL={backend})")) });
         if let Some(v) = report.get("versions") {
             checks.push(Check { name: "versions", result: Ok(v.to_string()) });
         }

@@ -78,23 +78,12 @@ pub async fn run(
         Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(format!("policy_error: {e}")), String::new()),
     };
     Ok(EpisodeRecord {
-        suite: plan.key.suite.clone(),
-        task_index: plan.key.task_index,
-        task_name: plan.task.name.clone(),
-        instruction: plan.task.instruction.clone(),
-        trial: plan.key.trial,
-        init_state_index: plan.key.init_state_index,
-        seed: plan.key.seed,
-        outcome,
-        success: outcome == Outcome::Success,
         steps,
-        max_steps: plan.max_steps,
         wall_s: started.elapsed().as_secs_f64(),
         error,
         frames_sha256: hex::encode(frames.finalize()),
         final_state_sha256: final_state,
-        attempts,
-        worker: slot.handle.id.clone(),
+        ..plan.record(outcome, attempts, slot.handle.id.clone())
     })
 }
 

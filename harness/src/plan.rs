@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::catalog::TaskEntry;
 use crate::image::ResizeMethod;
-use crate::journal::episode_id;
+use crate::journal::{episode_id, EpisodeRecord, Outcome};
 use crate::policy::EpisodeKey;
 use crate::suite::{Member, SuiteDef};
 
@@ -47,6 +47,29 @@ pub struct EpisodePlan {
 impl EpisodePlan {
     pub fn id(&self) -> String {
         episode_id(&self.key.suite, self.key.task_index, self.key.trial)
+    }
+
+    /// The journal record of this episode with its identity filled in and no measurements yet.
+    pub fn record(&self, outcome: Outcome, attempts: u32, worker: String) -> EpisodeRecord {
+        EpisodeRecord {
+            suite: self.key.suite.clone(),
+            task_index: self.key.task_index,
+            task_name: self.task.name.clone(),
+            instruction: self.task.instruction.clone(),
+            trial: self.key.trial,
+            init_state_index: self.key.init_state_index,
+            seed: self.key.seed,
+            outcome,
+            success: outcome == Outcome::Success,
+            steps: 0,
+            max_steps: self.max_steps,
+            wall_s: 0.0,
+            error: None,
+            frames_sha256: String::new(),
+            final_state_sha256: String::new(),
+            attempts,
+            worker,
+        }
     }
 }
 

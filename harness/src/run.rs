@@ -308,7 +308,10 @@ async fn worker_loop(
                         dead.handle.kill().await;
                     }
                     if attempt > max_retries {
-                        break error_record(&plan, &fault, attempt, index);
+                        break EpisodeRecord {
+                            error: Some(format!("worker_fault after {attempt} attempts: {fault}")),
+                            ..plan.record(Outcome::Error, attempt, format!("w{index}"))
+                        };
                     }
                 }
             }
@@ -344,28 +347,6 @@ async fn spawn_with_retries(
             Err(e @ WorkerError::VersionMismatch { .. }) => return Err(anyhow!("{e}")),
             Err(e) => return Err(anyhow!("{e}\n  fix: run `fomo-eval doctor`")),
         }
-    }
-}
-
-fn error_record(plan: &EpisodePlan, fault: &WorkerError, attempts: u32, worker: usize) -> EpisodeRecord {
-    EpisodeRecord {
-        suite: plan.key.suite.clone(),
-        task_index: plan.key.task_index,
-        task_name: plan.task.name.clone(),
-        instruction: plan.task.instruction.clone(),
-        trial: plan.key.trial,
-        init_state_index: plan.key.init_state_index,
-        seed: plan.key.seed,
-        outcome: Outcome::Error,
-        success: false,
-        steps: 0,
-        max_steps: plan.max_steps,
-        wall_s: 0.0,
-        error: Some(format!("worker_fault after {attempts} attempts: {fault}")),
-        frames_sha256: String::new(),
-        final_state_sha256: String::new(),
-        attempts,
-        worker: format!("w{worker}"),
     }
 }
 

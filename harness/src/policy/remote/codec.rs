@@ -44,13 +44,12 @@ impl NdArray {
     /// The values as f64, for the numeric dtypes a policy may answer with.
     pub fn to_f64(&self) -> Result<Vec<f64>> {
         self.check()?;
-        let little = |c: &[u8], n: usize| -> Vec<u8> { c[..n].to_vec() };
         let vals: Vec<f64> = match self.dtype.as_str() {
-            "<f8" => self.data.chunks_exact(8).map(|c| f64::from_le_bytes(little(c, 8).try_into().unwrap())).collect(),
-            "<f4" => self.data.chunks_exact(4).map(|c| f32::from_le_bytes(little(c, 4).try_into().unwrap()) as f64).collect(),
+            "<f8" => self.data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
+            "<f4" => self.data.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
             "<f2" => self.data.chunks_exact(2).map(|c| half_to_f64(u16::from_le_bytes([c[0], c[1]]))).collect(),
-            "<i8" => self.data.chunks_exact(8).map(|c| i64::from_le_bytes(little(c, 8).try_into().unwrap()) as f64).collect(),
-            "<i4" => self.data.chunks_exact(4).map(|c| i32::from_le_bytes(little(c, 4).try_into().unwrap()) as f64).collect(),
+            "<i8" => self.data.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+            "<i4" => self.data.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
             "|u1" => self.data.iter().map(|&v| v as f64).collect(),
             other => bail!("cannot read an action array of dtype {other:?}"),
         };
