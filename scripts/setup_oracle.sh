@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The Python "oracle" environment used only to regenerate parity fixtures (tests/fixtures/dit/):
-# PyTorch and diffusers from PyPI. CI does not need it: the fixtures are committed and the Rust
+# The Python "oracle" environment used only to regenerate parity fixtures (tests/fixtures/dit/, tests/fixtures/fomovla/):
+# PyTorch, diffusers and HF transformers from PyPI. CI does not need it: the fixtures are committed and the Rust
 # tests read them with libtorch alone. ~3 GB download (PyPI's Linux torch pulls its CUDA wheels).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,5 +9,5 @@ if [ ! -x .venv-oracle/bin/python ]; then
 fi
 WHEELS=()
 [ -d .deps/oracle-wheels ] && WHEELS=(--find-links .deps/oracle-wheels)
-.venv-oracle/bin/python -m pip install -q "${WHEELS[@]}" torch==2.15.0 diffusers==0.42.1 safetensors==0.8.0 numpy
-echo "oracle ready: .venv-oracle/bin/python tests/support/make_dit_fixture.py"
+.venv-oracle/bin/python -m pip install -q "${WHEELS[@]}" torch==2.15.0 diffusers==0.42.1 transformers==5.23.0 tokenizers==0.23.3 safetensors==0.8.0 numpy pillow
+echo "oracle ready: .venv-oracle/bin/python tests/support/make_dit_fixture.py; .venv-oracle/bin/python tests/support/make_fomovla_fixture.py"
