@@ -141,7 +141,7 @@ CONFIG = {
         "dataset": "libero_spatial_no_noops",
         "normalization": ["min_max", "min_max", "min_max", "min_max", "min_max", "min_max", "none"],
         "gripper_index": 6,
-        "gripper": "open_high_to_env",
+        "gripper": "open01_to_env",
     },
     "cameras": ["agentview"],
 }
@@ -168,8 +168,12 @@ def randomize(model: torch.nn.Module, gen: torch.Generator) -> None:
     with torch.no_grad():
         for name, p in model.named_parameters():
             if p.ndim >= 2:
-                fan_in = int(np.prod(p.shape[1:])) if "embed" not in name else 1
-                p.copy_(torch.randn(p.shape, generator=gen) / np.sqrt(fan_in) * (0.5 if "embed" in name else 1.0))
+                table = name.endswith(("embed_tokens.weight", "pos_embed.weight"))
+                fan_in = 1 if table else int(np.prod(p.shape[1:]))
+                # Vision blocks write into the residual stream at half scale, so its magnitude stays
+                # O(1) and an fp32 comparison at 1e-4 stays meaningful.
+                scale = 0.5 if (table or ".blocks." in name) else 1.0
+                p.copy_(torch.randn(p.shape, generator=gen) / np.sqrt(fan_in) * scale)
             elif "norm" in name and name.endswith("weight"):
                 p.copy_(1.0 + 0.1 * torch.randn(p.shape, generator=gen))
             else:

@@ -58,14 +58,7 @@ impl RandomPolicy {
     }
 
     fn chunk(&self, episode: &EpisodeKey, step: usize) -> ActionChunk {
-        let mut rng = SplitMix64::new(mix(&[
-            self.seed,
-            fnv1a(episode.suite.as_bytes()),
-            episode.task_index as u64,
-            episode.trial as u64,
-            episode.seed,
-            step as u64,
-        ]));
+        let mut rng = observation_rng(self.seed, episode, step);
         (0..CHUNK)
             .map(|_| {
                 let mut a: Vec<f64> = (0..ACTION_DIM - 1).map(|_| rng.next_f64() * 2.0 - 1.0).collect();
@@ -85,21 +78,33 @@ impl Policy for RandomPolicy {
     }
 }
 
-struct SplitMix64(u64);
+/// A random stream for one policy call that depends only on (seed, episode, step), never on
+/// batching or scheduling: the random policy's actions and FoMoVLA's flow-matching noise use it.
+pub fn observation_rng(seed: u64, episode: &EpisodeKey, step: usize) -> SplitMix64 {
+    SplitMix64::new(mix(&[seed, fnv1a(episode.suite.as_bytes()), episode.task_index as u64, episode.trial as u64, episode.seed, step as u64]))
+}
+
+pub struct SplitMix64(u64);
 
 impl SplitMix64 {
-    fn new(seed: u64) -> Self {
+    pub fn new(seed: u64) -> Self {
         Self(seed)
     }
-    fn next_u64(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     }
-    fn next_f64(&mut self) -> f64 {
+    pub fn next_f64(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// A standard normal sample (Box-Muller).
+    pub fn next_normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 }
 

@@ -4,6 +4,7 @@
 //! runtime in [`runtime`] batches requests from all workers waiting at the same time and checks
 //! every returned chunk before it reaches a simulator.
 
+pub mod actions;
 pub mod builtin;
 pub mod fomovla;
 pub mod remote;

@@ -1,6 +1,13 @@
-//! The action head's configuration, with StarVLA's names (`framework.action_model` in its YAML).
+//! A FoMoVLA / StarVLA-GR00T checkpoint's `config.json`: every dimension, the token layout, the
+//! prompt segments, the processor settings, the action head (StarVLA's names, `framework.action_model`
+//! in its YAML) and how actions are un-normalized. Unknown keys are errors, so a typo never falls
+//! back to a default silently.
 
+use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
+
+use crate::image::ResizeMethod;
+use crate::policy::actions::{Gripper, NormMode};
 
 /// StarVLA's `diffusion_model_cfg` merged with the `DiT-B`/`DiT-L` preset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,5 +72,230 @@ fn default_buckets() -> usize {
 impl DitConfig {
     pub fn inner_dim(&self) -> usize {
         self.num_attention_heads * self.attention_head_dim
+    }
+}
+
+pub const FORMAT: &str = "fomo-eval/fomovla-v1";
+
+/// Qwen3-VL's vision tower (`vision_config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionConfig {
+    pub depth: usize,
+    pub hidden_size: usize,
+    pub intermediate_size: usize,
+    pub num_heads: usize,
+    #[serde(default = "three")]
+    pub in_channels: usize,
+    pub patch_size: usize,
+    pub temporal_patch_size: usize,
+    pub spatial_merge_size: usize,
+    /// Width of the merged image tokens (the LM's hidden size).
+    pub out_hidden_size: usize,
+    /// Rows of the learned position table (a square grid, bilinearly resampled per image).
+    pub num_position_embeddings: usize,
+    /// Blocks whose outputs are merged and added to the LM states after decoder layers 0, 1, ...
+    pub deepstack_visual_indexes: Vec<usize>,
+    #[serde(default = "vision_theta")]
+    pub rope_theta: f64,
+}
+
+fn three() -> usize {
+    3
+}
+
+fn vision_theta() -> f64 {
+    10000.0
+}
+
+/// Qwen3-VL's language model (`text_config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TextConfig {
+    pub vocab_size: usize,
+    pub hidden_size: usize,
+    pub intermediate_size: usize,
+    pub num_hidden_layers: usize,
+    pub num_attention_heads: usize,
+    pub num_key_value_heads: usize,
+    pub head_dim: usize,
+    pub rms_norm_eps: f64,
+    pub rope_theta: f64,
+    /// Interleaved M-RoPE: frequencies given to the (t, h, w) axes; sums to head_dim / 2.
+    pub mrope_section: [usize; 3],
+    /// Whether the LM head shares the embedding matrix (only matters for parameter counts: the head
+    /// is never run).
+    #[serde(default)]
+    pub tie_word_embeddings: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Segment {
+    Instruction,
+    Image,
+    Foresight,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionLayout {
+    /// Plain causal (vanilla StarVLA-GR00T).
+    Causal,
+    /// Causal, except that the foresight tokens see each other both ways (FoMoVLA).
+    ForesightBidirectional,
+}
+
+/// The order of the user turn's segments, the number of foresight tokens and the attention mask.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LayoutConfig {
+    pub order: Vec<Segment>,
+    pub num_foresight_tokens: usize,
+    pub attention: AttentionLayout,
+}
+
+/// The chat template written out as segments: prefix, then the segments in layout order, then suffix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PromptConfig {
+    pub prefix: String,
+    /// Text of the instruction segment; `{instruction}` is replaced (StarVLA's `CoT_prompt`).
+    pub instruction: String,
+    pub suffix: String,
+    pub image_token: String,
+    pub vision_start_token: String,
+    pub vision_end_token: String,
+    pub foresight_token: String,
+    pub pad_token: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessorConfig {
+    /// The policy's input image (height, width); the harness resizes renders to it.
+    pub input_size: [u32; 2],
+    /// The filter the harness uses for that resize (StarVLA's LIBERO client: PIL bilinear).
+    #[serde(default = "bilinear")]
+    pub client_resize: ResizeMethod,
+    /// Qwen-VL's pixel bounds (`shortest_edge` / `longest_edge`): a 224x224 input becomes 256x256.
+    pub min_pixels: usize,
+    pub max_pixels: usize,
+    pub image_mean: [f64; 3],
+    pub image_std: [f64; 3],
+}
+
+fn bilinear() -> ResizeMethod {
+    ResizeMethod::Bilinear
+}
+
+/// From normalized model output to env actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionsConfig {
+    /// Key in `dataset_statistics.json`.
+    pub dataset: String,
+    /// One mode per action dimension.
+    pub normalization: Vec<NormMode>,
+    /// The gripper dimension: binarized at 0.5 and converted to the env's sign convention.
+    pub gripper_index: Option<usize>,
+    pub gripper: Gripper,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Architecture {
+    Fomovla,
+    StarvlaGr00t,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FomoVlaConfig {
+    pub format: String,
+    pub architecture: Architecture,
+    pub vision: VisionConfig,
+    pub text: TextConfig,
+    pub layout: LayoutConfig,
+    pub prompt: PromptConfig,
+    pub processor: ProcessorConfig,
+    pub action_model: ActionHeadConfig,
+    pub actions: ActionsConfig,
+    /// Simulator cameras whose images the model reads, in prompt order.
+    pub cameras: Vec<String>,
+}
+
+impl FomoVlaConfig {
+    pub fn from_json(text: &str) -> Result<Self> {
+        let c: FomoVlaConfig = serde_json::from_str(text)?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Every inconsistency at once.
+    pub fn validate(&self) -> Result<()> {
+        let mut p = Vec::new();
+        let (v, t, l, a) = (&self.vision, &self.text, &self.layout, &self.action_model);
+        if self.format != FORMAT {
+            p.push(format!("format is {:?}, this build reads {FORMAT:?}", self.format));
+        }
+        if v.hidden_size % v.num_heads != 0 || (v.hidden_size / v.num_heads) % 4 != 0 {
+            p.push(format!("vision hidden_size {} must split into {} heads of a multiple of 4", v.hidden_size, v.num_heads));
+        }
+        let side = (v.num_position_embeddings as f64).sqrt() as usize;
+        if side * side != v.num_position_embeddings {
+            p.push(format!("vision num_position_embeddings {} is not a square", v.num_position_embeddings));
+        }
+        if v.out_hidden_size != t.hidden_size {
+            p.push(format!("vision out_hidden_size {} != text hidden_size {}", v.out_hidden_size, t.hidden_size));
+        }
+        if let Some(&i) = v.deepstack_visual_indexes.iter().find(|&&i| i >= v.depth) {
+            p.push(format!("deepstack index {i} is not a vision block (depth {})", v.depth));
+        }
+        if v.deepstack_visual_indexes.len() > t.num_hidden_layers {
+            p.push("more DeepStack taps than decoder layers".into());
+        }
+        if t.mrope_section.iter().sum::<usize>() * 2 != t.head_dim {
+            p.push(format!("mrope_section {:?} must sum to head_dim / 2 = {}", t.mrope_section, t.head_dim / 2));
+        }
+        if t.num_key_value_heads == 0 || t.num_attention_heads % t.num_key_value_heads != 0 {
+            p.push(format!("{} attention heads do not group over {} kv heads", t.num_attention_heads, t.num_key_value_heads));
+        }
+        let count = |s: Segment| l.order.iter().filter(|&&x| x == s).count();
+        if count(Segment::Instruction) != 1 || count(Segment::Image) != 1 || count(Segment::Foresight) > 1 {
+            p.push(format!("layout.order {:?} needs instruction and image once, foresight at most once", l.order));
+        }
+        if (count(Segment::Foresight) == 1) != (l.num_foresight_tokens > 0) {
+            p.push("layout: a foresight segment needs num_foresight_tokens > 0 and vice versa".into());
+        }
+        if l.attention == AttentionLayout::ForesightBidirectional && l.num_foresight_tokens == 0 {
+            p.push("attention foresight_bidirectional without foresight tokens".into());
+        }
+        if self.architecture == Architecture::StarvlaGr00t && l.num_foresight_tokens > 0 {
+            p.push("architecture starvla-gr00t has no foresight tokens".into());
+        }
+        if a.dit.cross_attention_dim != t.hidden_size {
+            p.push(format!("action_model.dit.cross_attention_dim {} != text hidden_size {}", a.dit.cross_attention_dim, t.hidden_size));
+        }
+        if self.actions.normalization.len() != a.action_dim {
+            p.push(format!("actions.normalization has {} modes for action_dim {}", self.actions.normalization.len(), a.action_dim));
+        }
+        if self.actions.gripper_index.is_some_and(|g| g >= a.action_dim) {
+            p.push("actions.gripper_index is outside the action".into());
+        }
+        if self.cameras.is_empty() {
+            p.push("cameras is empty".into());
+        }
+        let [h, w] = self.processor.input_size;
+        if h == 0 || w == 0 {
+            p.push("processor.input_size must be positive".into());
+        }
+        if !self.prompt.instruction.contains("{instruction}") {
+            p.push("prompt.instruction must contain {instruction}".into());
+        }
+        if !p.is_empty() {
+            bail!("invalid FoMoVLA config:\n  {}", p.join("\n  "));
+        }
+        Ok(())
     }
 }

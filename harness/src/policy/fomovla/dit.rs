@@ -72,14 +72,18 @@ impl Attention {
         }
     }
 
-    fn forward(&self, x: &Tensor, context: &Tensor) -> Tensor {
+    /// `key_mask`: [B, M] bool, false for context positions to ignore (padding).
+    fn forward(&self, x: &Tensor, context: &Tensor, key_mask: Option<&Tensor>) -> Tensor {
         let (b, n, _) = x.size3().expect("attention input is [B, N, D]");
         let m = context.size()[1];
         let split = |t: Tensor, len: i64| t.view([b, len, self.heads, self.head_dim]).transpose(1, 2);
         let q = split(self.to_q.forward(x), n);
         let k = split(self.to_k.forward(context), m);
         let v = split(self.to_v.forward(context), m);
-        let scores = q.matmul(&k.transpose(-2, -1)) / (self.head_dim as f64).sqrt();
+        let mut scores = q.matmul(&k.transpose(-2, -1)) / (self.head_dim as f64).sqrt();
+        if let Some(mask) = key_mask {
+            scores = scores.masked_fill(&mask.logical_not().view([b, 1, 1, m]), f64::NEG_INFINITY);
+        }
         let out = scores.softmax(-1, Kind::Float).matmul(&v);
         self.to_out.forward(&out.transpose(1, 2).contiguous().view([b, n, self.heads * self.head_dim]))
     }
@@ -112,7 +116,7 @@ impl Block {
         }
     }
 
-    fn forward(&self, x: &Tensor, context: &Tensor, temb: &Tensor) -> Tensor {
+    fn forward(&self, x: &Tensor, context: &Tensor, context_mask: Option<&Tensor>, temb: &Tensor) -> Tensor {
         // AdaLayerNorm: (scale, shift) in that order.
         let mod_ = self.ada_norm.forward(&temb.silu());
         let parts = mod_.chunk(2, 1);
@@ -120,7 +124,7 @@ impl Block {
         let h = self.norm1.forward(x) * (scale.unsqueeze(1) + 1.0) + shift.unsqueeze(1);
         let n = h.size()[1];
         let h = h + self.pos.narrow(0, 0, n).to_device(x.device()).unsqueeze(0);
-        let attn = if self.cross { self.attn.forward(&h, context) } else { self.attn.forward(&h, &h) };
+        let attn = if self.cross { self.attn.forward(&h, context, context_mask) } else { self.attn.forward(&h, &h, None) };
         let x = attn + x;
         let ff = self.ff_out.forward(&self.ff_in.forward(&self.norm3.forward(&x)).gelu("tanh"));
         ff + x
@@ -153,12 +157,13 @@ impl Dit {
         }
     }
 
-    /// `x`: [B, N, D] tokens, `context`: [B, S, C] VLM states, `t`: [B] discretized flow time.
-    pub fn forward(&self, x: &Tensor, context: &Tensor, t: &Tensor) -> Tensor {
+    /// `x`: [B, N, D] tokens, `context`: [B, S, C] VLM states (`context_mask` [B, S]: real
+    /// tokens), `t`: [B] discretized flow time.
+    pub fn forward(&self, x: &Tensor, context: &Tensor, context_mask: Option<&Tensor>, t: &Tensor) -> Tensor {
         let temb = self.t_lin2.forward(&self.t_lin1.forward(&timestep_projection(t, 256)).silu());
         let mut h = x.shallow_clone();
         for block in &self.blocks {
-            h = block.forward(&h, context, &temb);
+            h = block.forward(&h, context, context_mask, &temb);
         }
         // Output modulation: (shift, scale) in this order, unlike AdaLayerNorm.
         let parts = self.proj_out_1.forward(&temb.silu()).chunk(2, 1);
@@ -237,8 +242,9 @@ impl FlowMatchingHead {
 
     /// Euler integration from `noise` ([B, T, action_dim]) at t = 0 to t = 1 in
     /// `num_inference_timesteps` steps, time buckets t·num_timestep_buckets, conditioned on the VLM
-    /// states `vl_embs` ([B, S, C]) and an optional state ([B, 1, state_dim]).
-    pub fn denoise(&self, vl_embs: &Tensor, noise: &Tensor, state: Option<&Tensor>) -> Denoised {
+    /// states `vl_embs` ([B, S, C]; `vl_mask` [B, S] marks real tokens so a left-padded batch gives
+    /// each sample what it would get alone) and an optional state ([B, 1, state_dim]).
+    pub fn denoise(&self, vl_embs: &Tensor, vl_mask: Option<&Tensor>, noise: &Tensor, state: Option<&Tensor>) -> Denoised {
         tch::no_grad(|| {
             let b = vl_embs.size()[0];
             let steps = self.config.num_inference_timesteps;
@@ -261,7 +267,7 @@ impl FlowMatchingHead {
                 seq.push(&future);
                 seq.push(&action_tokens);
                 let tokens = Tensor::cat(&seq, 1);
-                let out = self.decoder.forward(&self.dit.forward(&tokens, vl_embs, &t));
+                let out = self.decoder.forward(&self.dit.forward(&tokens, vl_embs, vl_mask, &t));
                 let horizon = self.config.action_horizon as i64;
                 let n = out.size()[1];
                 let velocity = out.narrow(1, n - horizon, horizon);

@@ -1,69 +1,195 @@
-//! FoMoVLA / StarVLA-GR00T natively in tch. So far: the flow-matching DiT action head
-//! (`dit`), its configuration and strict safetensors loading, proven against a PyTorch reference
-//! built from diffusers' own modules (tests/support/make_dit_fixture.py).
-
-// Not yet reachable from the CLI: `--policy fomovla:DIR` arrives with the VLM backbone.
-#![allow(dead_code)]
+//! FoMoVLA / StarVLA-GR00T natively in tch: Qwen3-VL (vision tower with DeepStack, M-RoPE decoder),
+//! the foresight tokens and their attention mask, and the GR00T flow-matching DiT action head.
+//! Each stage is proven against HF transformers and a PyTorch DiT reference
+//! (tests/support/make_fomovla_fixture.py, tests/support/make_dit_fixture.py).
 
 pub mod config;
 pub mod dit;
+pub mod layout;
+pub mod model;
+pub mod processor;
+pub mod prompt;
+pub mod text;
+pub mod vision;
 pub mod weights;
 
 #[cfg(test)]
 mod tests {
-    use std::path::Path;
+    use std::path::{Path, PathBuf};
 
-    use tch::{nn, Device, Tensor};
+    use tch::{nn, Device, Kind, Tensor};
 
     use super::config::ActionHeadConfig;
     use super::dit::FlowMatchingHead;
-    use super::weights;
+    use super::model::FomoVla;
+    use super::processor::{smart_resize, ImageProcessor};
+    use super::weights::{self, Checkpoint};
+    use crate::image::Image;
 
-    fn fixture_dir() -> &'static Path {
-        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/dit"))
-    }
-
-    /// The fixture's head, built from its config, and the checkpoint's tensors (not yet loaded).
-    fn fixture_head() -> (nn::VarStore, FlowMatchingHead, std::collections::BTreeMap<String, Tensor>) {
-        let dir = fixture_dir();
-        let config: ActionHeadConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-        let vs = nn::VarStore::new(Device::Cpu);
-        let head = FlowMatchingHead::new(vs.root() / "action_model", &config);
-        let tensors = weights::read_tensors(&[&dir.join("model.safetensors")]).unwrap();
-        (vs, head, tensors)
+    fn fixtures() -> PathBuf {
+        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures")).to_path_buf()
     }
 
     fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
-        (a - b).abs().max().double_value(&[])
+        assert_eq!(a.size(), b.size(), "shapes differ");
+        (a.to_kind(Kind::Double) - b.to_kind(Kind::Double)).abs().max().double_value(&[])
+    }
+
+    fn close(what: &str, a: &Tensor, b: &Tensor) {
+        let err = max_abs(a, b);
+        eprintln!("{what}: max abs error {err:e}");
+        assert!(err <= 1e-4, "{what}: max abs error {err}");
+    }
+
+    /// The DiT fixture's head, built from its config.
+    fn dit_head() -> (nn::VarStore, FlowMatchingHead) {
+        let dir = fixtures().join("dit");
+        let config: ActionHeadConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = FlowMatchingHead::new(vs.root() / "action_model", &config);
+        (vs, head)
     }
 
     /// The native head reproduces the PyTorch reference step by step: the velocity of every Euler
     /// step and the final action chunk, to 1e-4 in fp32.
     #[test]
     fn dit_head_matches_the_pytorch_reference() {
-        let (mut vs, head, tensors) = fixture_head();
-        weights::load_strict(&mut vs, &tensors).unwrap();
-        let io = weights::read_tensors(&[&fixture_dir().join("io.safetensors")]).unwrap();
-        let out = head.denoise(&io["vl_embs"], &io["noise"], None);
+        let (mut vs, head) = dit_head();
+        let dir = fixtures().join("dit");
+        Checkpoint::open_dir(&dir).unwrap().load_strict(&mut vs).unwrap();
+        let io = weights::read_tensors(&[&dir.join("io.safetensors")]).unwrap();
+        let out = head.denoise(&io["vl_embs"], None, &io["noise"], None);
         assert_eq!(out.velocities.len(), head.config.num_inference_timesteps);
         for (k, v) in out.velocities.iter().enumerate() {
-            let err = max_abs(v, &io[&format!("velocity_{k}")]);
-            eprintln!("Euler step {k}: velocity max abs error {err:e}");
-            assert!(err <= 1e-4, "velocity of step {k}: max abs error {err}");
+            close(&format!("Euler step {k} velocity"), v, &io[&format!("velocity_{k}")]);
         }
-        let err = max_abs(&out.actions, &io["actions"]);
-        assert!(err <= 1e-4, "final actions: max abs error {err}");
+        close("final actions", &out.actions, &io["actions"]);
     }
 
     #[test]
     fn checkpoint_mismatches_are_listed_together() {
-        let (mut vs, _head, mut tensors) = fixture_head();
-        tensors.remove("action_model.action_decoder.layer2.bias");
-        tensors.insert("action_model.model.proj_out_2.weight".into(), Tensor::zeros([3, 3], (tch::Kind::Float, Device::Cpu)));
-        tensors.insert("action_model.extra.weight".into(), Tensor::zeros([1], (tch::Kind::Float, Device::Cpu)));
-        let err = weights::load_strict(&mut vs, &tensors).unwrap_err().to_string();
+        let (mut vs, _head) = dit_head();
+        let dir = fixtures().join("dit");
+        let mut tensors: Vec<(String, Tensor)> = weights::read_tensors(&[&dir.join("model.safetensors")]).unwrap().into_iter().collect();
+        tensors.retain(|(n, _)| n != "action_model.action_decoder.layer2.bias");
+        for (n, t) in tensors.iter_mut() {
+            if n == "action_model.model.proj_out_2.weight" {
+                *t = Tensor::zeros([3, 3], (Kind::Float, Device::Cpu));
+            }
+            if n == "action_model.action_encoder.layer1.bias" {
+                *t = t.to_kind(Kind::Int64);
+            }
+        }
+        tensors.push(("action_model.extra.weight".into(), Tensor::zeros([1], (Kind::Float, Device::Cpu))));
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("model.safetensors");
+        Tensor::write_safetensors(&tensors, &file).unwrap();
+        let err = Checkpoint::open_dir(tmp.path()).unwrap().load_strict(&mut vs).unwrap_err().to_string();
         assert!(err.contains("missing tensor action_model.action_decoder.layer2.bias"), "{err}");
-        assert!(err.contains("wrong shape for action_model.model.proj_out_2.weight"), "{err}");
+        assert!(err.contains("wrong shape for action_model.model.proj_out_2.weight: expected [40, 32], found [3, 3]"), "{err}");
+        assert!(err.contains("unsupported dtype I64 for action_model.action_encoder.layer1.bias"), "{err}");
         assert!(err.contains("unexpected tensor action_model.extra.weight"), "{err}");
+        assert!(err.contains("(4 problems)"), "{err}");
+    }
+
+    struct Fixture {
+        model: FomoVla,
+        io: std::collections::BTreeMap<String, Tensor>,
+        expected: serde_json::Value,
+    }
+
+    fn fomovla_fixture() -> Fixture {
+        let dir = fixtures().join("fomovla");
+        let model = FomoVla::load(&dir, Device::Cpu, Kind::Float).unwrap();
+        let io = weights::read_tensors(&[&dir.join("io.safetensors")]).unwrap();
+        let expected = serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
+        Fixture { model, io, expected }
+    }
+
+    fn image(t: &Tensor) -> Image {
+        let (h, w, _) = t.size3().unwrap();
+        Image::from_bytes(h as usize, w as usize, Vec::<u8>::try_from(t.flatten(0, -1)).unwrap())
+    }
+
+    fn instructions(f: &Fixture) -> Vec<String> {
+        f.expected["instructions"].as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect()
+    }
+
+    /// Every stage of the native model against HF transformers' Qwen3-VL and the DiT reference:
+    /// token ids, M-RoPE position ids, the FoMoVLA mask, vision and DeepStack features, each decoder
+    /// layer, the velocity of every Euler step and the final chunk, for a left-padded batch of two.
+    #[test]
+    fn fomovla_matches_transformers_stage_by_stage() {
+        let f = fomovla_fixture();
+        let imgs = f.io["images"].shallow_clone();
+        let images: Vec<Image> = (0..2).map(|b| image(&imgs.get(b))).collect();
+        let sets: Vec<Vec<&Image>> = images.iter().map(|i| vec![i]).collect();
+        let ins = instructions(&f);
+        let ins: Vec<&str> = ins.iter().map(String::as_str).collect();
+        let out = f.model.forward(&sets, &ins, &f.io["noise"]).unwrap();
+        let io = &f.io;
+        assert!(out.batch.input_ids.equal(&io["input_ids"]), "token ids differ from the HF tokenizer's");
+        assert!(out.batch.attention.to_kind(Kind::Int64).equal(&io["attention_mask"]), "padding differs");
+        assert!(out.batch.position_ids.equal(&io["position_ids"]), "M-RoPE position ids differ from get_rope_index");
+        assert!(out.batch.mask.to_kind(Kind::Uint8).equal(&io["mask"]), "attention mask differs");
+        close("vision merged tokens", &out.vision.merged.reshape([-1, 48]), &io["vision_merged"]);
+        close("vision last block", &out.vision.last.reshape([-1, 32]), &io["vision_last"]);
+        for (k, d) in out.vision.deepstack.iter().enumerate() {
+            close(&format!("DeepStack tap {k}"), &d.reshape([-1, 48]), &io[&format!("deepstack_{k}")]);
+        }
+        for (k, h) in out.text.layers.iter().enumerate() {
+            close(&format!("decoder layer {k}"), h, &io[&format!("layer_{k}")]);
+        }
+        close("decoder last hidden (normed)", &out.text.last_hidden, &io["last_hidden"]);
+        for (k, v) in out.denoised.velocities.iter().enumerate() {
+            close(&format!("Euler step {k} velocity"), v, &io[&format!("velocity_{k}")]);
+        }
+        close("final normalized actions", &out.denoised.actions, &io["actions"]);
+    }
+
+    /// Each sample gives the same chunk alone as in a padded batch.
+    #[test]
+    fn batching_does_not_change_a_sample() {
+        let f = fomovla_fixture();
+        let imgs = f.io["images"].shallow_clone();
+        let images: Vec<Image> = (0..2).map(|b| image(&imgs.get(b))).collect();
+        let ins = instructions(&f);
+        let both = f.model.forward(&[vec![&images[0]], vec![&images[1]]], &[&ins[0], &ins[1]], &f.io["noise"]).unwrap();
+        let alone = f.model.forward(&[vec![&images[0]]], &[&ins[0]], &f.io["noise"].narrow(0, 0, 1)).unwrap();
+        close("padded sample vs alone", &both.denoised.actions.narrow(0, 0, 1), &alone.denoised.actions);
+    }
+
+    #[test]
+    fn prompt_text_is_the_chat_template() {
+        let f = fomovla_fixture();
+        let per_image = f.model.tokens_per_image().unwrap();
+        for (ins, want) in instructions(&f).iter().zip(f.expected["prompts"].as_array().unwrap()) {
+            assert_eq!(f.model.prompt.text(ins, 1, per_image), want.as_str().unwrap());
+        }
+        let err = f.model.prompt.encode("put the <|image_pad|> down", 1, per_image).unwrap_err().to_string();
+        assert!(err.contains("special-token text"), "{err}");
+    }
+
+    #[test]
+    fn processor_matches_qwen_vl() {
+        let f = fomovla_fixture();
+        for case in f.expected["smart_resize"].as_array().unwrap() {
+            let v: Vec<usize> = case.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect();
+            assert_eq!(smart_resize(v[0], v[1], 32, 65536, 16777216).unwrap(), (v[2], v[3]), "smart_resize({}, {})", v[0], v[1]);
+        }
+        // A non-square image with small pixel bounds: resize, normalization and patch order.
+        let mut pc = f.model.config.processor.clone();
+        pc.min_pixels = f.expected["small_min_pixels"].as_u64().unwrap() as usize;
+        pc.max_pixels = f.expected["small_max_pixels"].as_u64().unwrap() as usize;
+        let proc = ImageProcessor::new(&f.model.config.vision, &pc);
+        let out = proc.process(&image(&f.io["small_image"])).unwrap();
+        let grid = &f.io["small_grid_thw"];
+        assert_eq!((out.grid_h as i64, out.grid_w as i64), (grid.int64_value(&[0, 1]), grid.int64_value(&[0, 2])));
+        close("small image pixel values", &out.pixel_values, &f.io["small_pixel_values"]);
+        // The main path: 224x224 becomes 256x256, 64 merged tokens.
+        let main = f.model.config.processor.clone();
+        let p = ImageProcessor::new(&f.model.config.vision, &main).process(&image(&f.io["images"].get(0))).unwrap();
+        assert_eq!((p.grid_h, p.grid_w), (16, 16));
+        close("first pixel rows", &p.pixel_values.narrow(0, 0, 4), &f.io["pixel_values_row0"]);
     }
 }

@@ -13,11 +13,12 @@ pub mod transport;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use rmpv::Value;
 
-use self::preset::{Gripper, Preset, Protocol};
+use self::preset::{Preset, Protocol};
 use self::transport::{CallError, Timeouts, Ws, ZmqReq};
+use super::actions::{self, ActionStats, NormMode, Unnormalizer};
 use super::{ActionChunk, Observation, Policy, PolicySpec};
 
 enum Conn {
@@ -71,7 +72,7 @@ impl RemotePolicy {
     pub fn connect(spec: &str, protocol: Protocol, url: String, opts: &RemoteOptions) -> Result<Self> {
         let preset = Preset::load(protocol, opts.config)?;
         let unnormalize = match (&preset.starvla, protocol) {
-            (Some(s), Protocol::Starvla) if !s.statistics.is_empty() => Some(Unnormalizer::load(s)?),
+            (Some(s), Protocol::Starvla) if !s.statistics.is_empty() => Some(starvla_unnormalizer(s)?),
             _ => None,
         };
         let timeouts = Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
@@ -149,7 +150,7 @@ impl RemotePolicy {
                     let u = self.unnormalize.as_ref().ok_or_else(|| {
                         anyhow!("the server returns normalized_actions; give its dataset_statistics.json as [starvla] statistics in --policy-config")
                     })?;
-                    u.apply(chunk)
+                    u.apply(chunk)?
                 } else {
                     chunk
                 };
@@ -174,12 +175,8 @@ impl RemotePolicy {
             if a.len() != self.preset.action_dim {
                 bail!("the server returned {}-d actions, the preset expects {}", a.len(), self.preset.action_dim);
             }
-            a[g] = match self.preset.gripper {
-                Gripper::AsIs => a[g],
-                Gripper::Open01ToEnv => 1.0 - 2.0 * f64::from(u8::from(a[g] > 0.5)),
-                Gripper::Close01ToEnv => 2.0 * f64::from(u8::from(a[g] > 0.5)) - 1.0,
-            };
         }
+        actions::gripper_to_env(&mut chunk, g, self.preset.gripper);
         Ok(chunk)
     }
 }
@@ -220,69 +217,11 @@ fn open(protocol: Protocol, url: &str, api_key: Option<&str>, t: &Timeouts) -> R
     })
 }
 
-/// StarVLA's client-side un-normalization (BaseModelClient.unnormalize_actions).
-struct Unnormalizer {
-    high: Vec<f64>,
-    low: Vec<f64>,
-    mask: Vec<bool>,
-}
-
-impl Unnormalizer {
-    fn load(s: &preset::StarvlaSettings) -> Result<Self> {
-        let text = std::fs::read_to_string(&s.statistics).with_context(|| format!("cannot read {}", s.statistics))?;
-        let all: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", s.statistics))?;
-        let obj = all.as_object().ok_or_else(|| anyhow!("{} is not a JSON object", s.statistics))?;
-        let key = if s.unnorm_key.is_empty() {
-            if obj.len() != 1 {
-                bail!("{} holds several datasets ({}); set [starvla] unnorm_key", s.statistics, obj.keys().cloned().collect::<Vec<_>>().join(", "));
-            }
-            obj.keys().next().unwrap().clone()
-        } else {
-            s.unnorm_key.clone()
-        };
-        let entry = obj.get(&key).ok_or_else(|| anyhow!("{} has no dataset {key:?}", s.statistics))?;
-        let stats = entry.get("abs").and_then(|a| a.get("action")).or_else(|| entry.get("action")).ok_or_else(|| anyhow!("{key}: no action statistics"))?;
-        let (hi, lo) = match s.normalization.as_str() {
-            "min_max" => ("max", "min"),
-            "q99" => ("q99", "q01"),
-            other => bail!("unknown normalization {other:?} (min_max, q99)"),
-        };
-        let vec = |k: &str| -> Result<Vec<f64>> {
-            stats.get(k).and_then(|v| v.as_array()).ok_or_else(|| anyhow!("{key}: statistics lack {k}"))?.iter().map(|x| x.as_f64().ok_or_else(|| anyhow!("{key}.{k} holds a non-number"))).collect()
-        };
-        let (high, low) = (vec(hi)?, vec(lo)?);
-        let mask = match stats.get("mask").and_then(|m| m.as_array()) {
-            Some(m) => m.iter().map(|b| b.as_bool().unwrap_or(true)).collect(),
-            None => vec![true; high.len()],
-        };
-        if low.len() != high.len() || mask.len() != high.len() {
-            bail!("{key}: statistics have inconsistent lengths");
-        }
-        Ok(Unnormalizer { high, low, mask })
-    }
-
-    fn apply(&self, chunk: ActionChunk) -> ActionChunk {
-        let g = self.high.len().saturating_sub(1);
-        chunk
-            .into_iter()
-            .map(|a| {
-                a.iter()
-                    .enumerate()
-                    .map(|(d, &v)| {
-                        let mut n = v.clamp(-1.0, 1.0);
-                        if d == g {
-                            n = if n < 0.5 { 0.0 } else { 1.0 };
-                        }
-                        if d < self.high.len() && self.mask[d] {
-                            0.5 * (n + 1.0) * (self.high[d] - self.low[d]) + self.low[d]
-                        } else {
-                            n
-                        }
-                    })
-                    .collect()
-            })
-            .collect()
-    }
+/// StarVLA's client-side un-normalization (`BaseModelClient.unnormalize_actions`).
+fn starvla_unnormalizer(s: &preset::StarvlaSettings) -> Result<Unnormalizer> {
+    let stats = ActionStats::load(std::path::Path::new(&s.statistics), Some(&s.unnorm_key))?;
+    let mode: NormMode = s.normalization.parse()?;
+    Unnormalizer::starvla(&stats, mode)
 }
 
 #[cfg(test)]
@@ -296,12 +235,5 @@ mod tests {
         assert!(parse_spec("openpi+http://x:1").unwrap().is_err());
         assert!(parse_spec("starvla+ws://nohost").unwrap().is_err());
         assert!(parse_spec("zero").is_none());
-    }
-
-    #[test]
-    fn unnormalize_like_starvla() {
-        let u = Unnormalizer { high: vec![1.0, 2.0, 1.0], low: vec![-1.0, 0.0, 0.0], mask: vec![true, true, false] };
-        let out = u.apply(vec![vec![0.5, -1.5, 0.7]]);
-        assert_eq!(out, vec![vec![0.5, 0.0, 1.0]]);
     }
 }

@@ -27,16 +27,7 @@ pub enum StatePart {
     JointPos,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Gripper {
-    /// The server already speaks the env's convention (-1 open, +1 close).
-    AsIs,
-    /// The server predicts open in [0, 1] (1 = open): env = 1 - 2 * (v > 0.5).
-    Open01ToEnv,
-    /// The server predicts close in [0, 1] (1 = close): env = 2 * (v > 0.5) - 1.
-    Close01ToEnv,
-}
+pub use crate::policy::actions::Gripper;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

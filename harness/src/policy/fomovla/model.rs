@@ -1,0 +1,174 @@
+//! The whole FoMoVLA / StarVLA-GR00T inference path: images through the processor and vision tower,
+//! the prompt through the tokenizer, image features and foresight tokens placed into the token
+//! embeddings, the decoder under the layout's mask with DeepStack, and the flow-matching head on
+//! the decoder's last states.
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context, Result};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::config::FomoVlaConfig;
+use super::dit::{Denoised, FlowMatchingHead};
+use super::layout::{self, Batch};
+use super::processor::ImageProcessor;
+use super::prompt::PromptBuilder;
+use super::text::{TextModel, TextOutput};
+use super::vision::{VisionOutput, VisionTower};
+use super::weights::Checkpoint;
+use crate::image::Image;
+use crate::policy::actions::{self, ActionStats, Unnormalizer};
+use crate::policy::ActionChunk;
+
+/// The VLM's variables live under StarVLA's prefix; see docs/fomovla.md for the full name map.
+pub const VLM_PREFIX: &str = "qwen_vl_interface.model.model";
+pub const FORESIGHT: &str = "foresight_tokens";
+pub const ACTION_MODEL: &str = "action_model";
+
+pub struct FomoVla {
+    pub config: FomoVlaConfig,
+    pub vs: nn::VarStore,
+    vision: VisionTower,
+    text: TextModel,
+    foresight: Option<Tensor>,
+    head: FlowMatchingHead,
+    processor: ImageProcessor,
+    pub prompt: PromptBuilder,
+    unnormalizer: Unnormalizer,
+    pub device: Device,
+    /// The VLM's compute dtype (the action head always runs in float32, as StarVLA does).
+    pub kind: Kind,
+}
+
+/// Every stage's output of one batch, for parity tests and debugging.
+pub struct Forward {
+    pub batch: Batch,
+    pub vision: VisionOutput,
+    pub text: TextOutput,
+    pub denoised: Denoised,
+}
+
+impl FomoVla {
+    /// Builds the (uninitialized) model for a config; `load` and `init-demo` fill it.
+    pub fn build(config: FomoVlaConfig, prompt: PromptBuilder, stats: &ActionStats, device: Device) -> Result<Self> {
+        config.validate()?;
+        if prompt.vocab_size() > config.text.vocab_size {
+            bail!("the tokenizer has {} tokens, the embedding only {}", prompt.vocab_size(), config.text.vocab_size);
+        }
+        let unnormalizer = Unnormalizer::per_dimension(stats, &config.actions.normalization, config.actions.gripper_index)
+            .with_context(|| format!("dataset statistics {:?}", stats.dataset))?;
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let mut vlm = root.clone();
+        for part in VLM_PREFIX.split('.') {
+            vlm = &vlm / part;
+        }
+        let vision = VisionTower::new(&vlm / "visual", &config.vision);
+        let text = TextModel::new(&vlm / "language_model", &config.text);
+        let k = config.layout.num_foresight_tokens as i64;
+        let foresight = (k > 0).then(|| (&root / FORESIGHT).var("weight", &[k, config.text.hidden_size as i64], nn::Init::Const(0.0)));
+        let head = FlowMatchingHead::new(&root / ACTION_MODEL, &config.action_model);
+        let processor = ImageProcessor::new(&config.vision, &config.processor);
+        Ok(FomoVla { config, vs, vision, text, foresight, head, processor, prompt, unnormalizer, device, kind: Kind::Float })
+    }
+
+    /// Loads a checkpoint directory: config.json, tokenizer.json, dataset_statistics.json and the
+    /// safetensors weights (memory-mapped, strict).
+    pub fn load(dir: &Path, device: Device, kind: Kind) -> Result<Self> {
+        let read = |name: &str| std::fs::read_to_string(dir.join(name)).with_context(|| format!("cannot read {}", dir.join(name).display()));
+        let config = FomoVlaConfig::from_json(&read("config.json")?).with_context(|| format!("{}", dir.join("config.json").display()))?;
+        let prompt = PromptBuilder::load(&dir.join("tokenizer.json"), &config.prompt, &config.layout)?;
+        let stats = ActionStats::load(&dir.join("dataset_statistics.json"), Some(&config.actions.dataset))?;
+        let mut model = Self::build(config, prompt, &stats, device)?;
+        let ckpt = Checkpoint::open_dir(dir)?;
+        ckpt.load_strict(&mut model.vs).with_context(|| format!("loading {}", dir.display()))?;
+        model.set_kind(kind)?;
+        Ok(model)
+    }
+
+    /// Casts the VLM to `kind` (float32 or bfloat16); the action head stays float32.
+    pub fn set_kind(&mut self, kind: Kind) -> Result<()> {
+        if !matches!(kind, Kind::Float | Kind::BFloat16 | Kind::Half) {
+            bail!("unsupported compute dtype {kind:?} (float32, bfloat16, float16)");
+        }
+        tch::no_grad(|| {
+            for (name, mut var) in self.vs.variables() {
+                if !name.starts_with(ACTION_MODEL) {
+                    var.set_data(&var.to_kind(kind));
+                }
+            }
+        });
+        self.kind = kind;
+        Ok(())
+    }
+
+    pub fn tokens_per_image(&self) -> Result<usize> {
+        self.processor.tokens_per_image()
+    }
+
+    /// `images[b]`: the sample's camera images in `config.cameras` order; `noise`: [B, T, D].
+    pub fn forward(&self, images: &[Vec<&Image>], instructions: &[&str], noise: &Tensor) -> Result<Forward> {
+        let b = images.len();
+        if instructions.len() != b || noise.size()[0] != b as i64 {
+            bail!("{b} image sets, {} instructions, noise for {}", instructions.len(), noise.size()[0]);
+        }
+        let cams = self.config.cameras.len();
+        let mut pixels = Vec::with_capacity(b * cams);
+        let mut grid = None;
+        for set in images {
+            if set.len() != cams {
+                bail!("{} images for {} cameras", set.len(), cams);
+            }
+            for img in set {
+                let p = self.processor.process(img)?;
+                if *grid.get_or_insert((p.grid_h, p.grid_w)) != (p.grid_h, p.grid_w) {
+                    bail!("images of one batch must share a size");
+                }
+                pixels.push(p.pixel_values);
+            }
+        }
+        let (gh, gw) = grid.ok_or_else(|| anyhow!("empty batch"))?;
+        let m = self.config.vision.spatial_merge_size;
+        let per_image = (gh / m) * (gw / m);
+        let seqs = instructions.iter().map(|i| self.prompt.encode(i, cams, per_image)).collect::<Result<Vec<_>>>()?;
+        let batch = layout::build(&seqs, self.prompt.ids, (gh / m, gw / m), self.config.layout.attention).to_device(self.device);
+        tch::no_grad(|| {
+            let pixel_values = Tensor::stack(&pixels, 0).to_device(self.device);
+            let vision = self.vision.forward(&pixel_values, gh, gw);
+            let hidden = self.config.text.hidden_size as i64;
+            let mut embeds = self.text.embed(&batch.input_ids);
+            let visual = batch.visual.unsqueeze(-1);
+            embeds = embeds.masked_scatter(&visual, &vision.merged.reshape([-1, hidden]).to_kind(embeds.kind()));
+            if let Some(fs) = &self.foresight {
+                let rows = fs.repeat([b as i64, 1]);
+                embeds = embeds.masked_scatter(&batch.foresight.unsqueeze(-1), &rows);
+            }
+            let deepstack: Vec<Tensor> = vision.deepstack.iter().map(|d| d.reshape([-1, hidden])).collect();
+            let text = self.text.forward(&embeds, &batch.position_ids, &batch.mask, &batch.visual, &deepstack);
+            let states = text.last_hidden.to_kind(Kind::Float);
+            let denoised = self.head.denoise(&states, Some(&batch.attention), &noise.to_device(self.device).to_kind(Kind::Float), None);
+            Ok(Forward { batch, vision, text, denoised })
+        })
+    }
+
+    /// Env-ready action chunks: un-normalized, gripper converted; non-finite output is an error.
+    pub fn act(&self, images: &[Vec<&Image>], instructions: &[&str], noise: &Tensor) -> Result<Vec<Result<ActionChunk>>> {
+        let out = self.forward(images, instructions, noise)?;
+        let actions = out.denoised.actions.to_device(Device::Cpu).to_kind(Kind::Double);
+        let (b, t, d) = actions.size3()?;
+        let flat = Vec::<f64>::try_from(actions.flatten(0, -1))?;
+        Ok((0..b as usize)
+            .map(|s| {
+                let chunk: ActionChunk = (0..t as usize).map(|k| flat[(s * t as usize + k) * d as usize..][..d as usize].to_vec()).collect();
+                if chunk.iter().flatten().any(|v| !v.is_finite()) {
+                    bail!("the model produced a non-finite action for {:?}", instructions[s]);
+                }
+                let mut env = self.unnormalizer.apply(chunk)?;
+                if let Some(g) = self.config.actions.gripper_index {
+                    actions::gripper_to_env(&mut env, g, self.config.actions.gripper);
+                }
+                Ok(env)
+            })
+            .collect())
+    }
+}
