@@ -102,6 +102,49 @@ enum PolicyCommand {
         connect_timeout: f64,
         #[arg(long, default_value_t = 60.0)]
         request_timeout: f64,
+        /// Device of an in-process model: cpu | cuda | cuda:N | auto
+        #[arg(long)]
+        device: Option<String>,
+        /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16
+        #[arg(long)]
+        dtype: Option<String>,
+    },
+    /// Write a tiny FoMoVLA checkpoint with deterministic RANDOM weights (real format, real inference
+    /// path, meaningless actions) for trying the harness without a trained model
+    #[command(name = "init-demo", after_help = "Example:\n  fomo-eval policy init-demo runs/demo-fomovla\n  \
+        fomo-eval run libero-spatial --policy fomovla:runs/demo-fomovla --trials 1")]
+    InitDemo {
+        dir: PathBuf,
+        /// Seed of the random weights
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Describe a FoMoVLA / StarVLA-GR00T checkpoint without loading it: config, layout, parameters
+    /// per module (checkpoint vs config), dtypes, optional training-only heads
+    #[command(after_help = "Examples:\n  fomo-eval policy info runs/demo-fomovla\n  \
+        fomo-eval policy info --config harness/presets/fomovla/paper.json   # paper size, no weights")]
+    Info {
+        dir: Option<PathBuf>,
+        /// Count a config.json alone (e.g. the paper-size preset) instead of a checkpoint
+        #[arg(long, value_name = "JSON", conflicts_with = "dir")]
+        config: Option<PathBuf>,
+    },
+    /// Time a FoMoVLA checkpoint (or any policy spec) on synthetic observations per batch size
+    #[command(after_help = "Example:\n  fomo-eval policy bench runs/demo-fomovla --batch 1,2,4,8 --dtype bf16")]
+    Bench {
+        /// Checkpoint directory (or a full policy spec such as fomovla:DIR)
+        target: String,
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
+        batch: Vec<usize>,
+        /// Timed calls per batch size
+        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+        calls: u64,
+        #[arg(long, default_value_t = 3)]
+        warmup: u64,
+        #[arg(long)]
+        device: Option<String>,
+        #[arg(long)]
+        dtype: Option<String>,
     },
 }
 
@@ -121,13 +164,19 @@ struct RunArgs {
     /// Parallel simulator workers (each holds one env, ~2-2.6 GB of memory)
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
     workers: u64,
-    /// Policy: zero | random:SEED | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT | gr00t+zmq://HOST:PORT
-    /// (see docs/policy-servers.md) [default: zero]
+    /// Policy: zero | random:SEED | fomovla:DIR | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT |
+    /// gr00t+zmq://HOST:PORT (see docs/fomovla.md, docs/policy-servers.md) [default: zero]
     #[arg(long)]
     policy: Option<String>,
     /// TOML overriding a policy-server client's preset (cameras, keys, image size, replanning, gripper, ...)
     #[arg(long, value_name = "TOML")]
     policy_config: Option<PathBuf>,
+    /// Device of an in-process model (fomovla:DIR): cpu | cuda | cuda:N | auto [default: cpu]
+    #[arg(long)]
+    device: Option<String>,
+    /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16 (the action head stays f32) [default: f32]
+    #[arg(long)]
+    dtype: Option<String>,
     /// Seconds to wait for a policy server to come up (and to come back after a restart)
     #[arg(long, default_value_t = 60.0)]
     connect_timeout: f64,
@@ -182,17 +231,7 @@ fn main() -> ExitCode {
             Command::Run(args) => run_command(args, paths).await,
             Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
-            Command::Policy(PolicyCommand::Probe { spec, requests, batch, policy_config, connect_timeout, request_timeout }) => {
-                let args = probe::ProbeArgs {
-                    spec,
-                    requests: requests as usize,
-                    batch: batch as usize,
-                    options_config: policy_config,
-                    connect_timeout: std::time::Duration::from_secs_f64(connect_timeout.max(0.001)),
-                    request_timeout: std::time::Duration::from_secs_f64(request_timeout.max(0.001)),
-                };
-                tokio::task::spawn_blocking(move || probe::run(&args)).await?.map(|_| ExitCode::SUCCESS)
-            }
+            Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
         }
     });
     rt.shutdown_timeout(std::time::Duration::from_secs(2));
@@ -219,6 +258,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             ("--max-steps", args.max_steps.is_some()),
             ("--policy", args.policy.is_some()),
             ("--policy-config", args.policy_config.is_some()),
+            ("--dtype", args.dtype.is_some()),
             ("--seed", args.seed.is_some()),
             ("--replan-every", args.replan_every.is_some()),
             ("--resize", args.resize.is_some()),
@@ -236,7 +276,12 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             .into());
         }
         let m = manifest::Manifest::load(dir).map_err(BadInput::from)?;
-        (m.config, dir.clone(), true)
+        let mut config = m.config;
+        if args.device.is_some() {
+            // Where the model runs may change between sessions; what it computes may not.
+            config.policy_device = args.device.clone();
+        }
+        (config, dir.clone(), true)
     } else {
         let name = args.suite.clone().ok_or_else(|| BadInput(anyhow::anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`")))?;
         let def = catalog.get(&name).map_err(BadInput::from)?.clone();
@@ -245,12 +290,14 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             trials: args.trials.unwrap_or(def.defaults.trials),
             max_steps: args.max_steps,
             seed: args.seed.unwrap_or(def.defaults.seed),
-            policy: args.policy.clone().unwrap_or_else(|| "zero".into()),
+            policy: absolute_policy_dir(args.policy.clone().unwrap_or_else(|| "zero".into())),
             replan_every: args.replan_every.map(|k| k as usize),
             resize: args.resize,
             policy_config: args.policy_config.clone().map(|p| std::path::absolute(&p).unwrap_or(p)),
             init_states_file: args.init_states.clone().map(|p| std::path::absolute(&p).unwrap_or(p)),
             shuffle: args.shuffle,
+            policy_device: args.device.clone(),
+            policy_dtype: args.dtype.clone(),
             suite: def,
         };
         let out = args.out.clone().unwrap_or_else(|| {
@@ -293,6 +340,53 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         }
         run::RunExit::Interrupted => ExitCode::from(130),
     })
+}
+
+fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
+    use policy::fomovla;
+    let probe_args = |spec: String, requests: u64, batch: u64, device, dtype| probe::ProbeArgs {
+        spec,
+        requests: requests as usize,
+        batch: batch as usize,
+        options_config: None,
+        connect_timeout: std::time::Duration::from_secs(10),
+        request_timeout: std::time::Duration::from_secs(60),
+        device,
+        dtype,
+    };
+    match cmd {
+        PolicyCommand::Probe { spec, requests, batch, policy_config, connect_timeout, request_timeout, device, dtype } => {
+            let args = probe::ProbeArgs {
+                options_config: policy_config,
+                connect_timeout: std::time::Duration::from_secs_f64(connect_timeout.max(0.001)),
+                request_timeout: std::time::Duration::from_secs_f64(request_timeout.max(0.001)),
+                ..probe_args(spec, requests, batch, device, dtype)
+            };
+            probe::run(&args)
+        }
+        PolicyCommand::InitDemo { dir, seed } => {
+            fomovla::demo::init_demo(&dir, seed).map_err(BadInput::from)?;
+            println!("wrote a demo FoMoVLA checkpoint (random weights) to {}", dir.display());
+            println!("try: fomo-eval run libero-spatial --policy fomovla:{} --tasks 0 --trials 1", dir.display());
+            Ok(())
+        }
+        PolicyCommand::Info { dir, config } => fomovla::info::run(dir.as_deref(), config.as_deref()).map_err(|e| BadInput(e).into()),
+        PolicyCommand::Bench { target, batch, calls, warmup, device, dtype } => {
+            if batch.is_empty() || batch.contains(&0) {
+                return Err(BadInput(anyhow::anyhow!("--batch takes positive sizes, e.g. 1,2,4,8")).into());
+            }
+            let spec = if target.contains(':') { target } else { format!("fomovla:{target}") };
+            probe::bench(&probe_args(spec, calls, 1, device, dtype), &batch, warmup as usize)
+        }
+    }
+}
+
+/// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
+fn absolute_policy_dir(spec: String) -> String {
+    match spec.strip_prefix("fomovla:") {
+        Some(dir) => format!("fomovla:{}", std::path::absolute(dir).map(|p| p.display().to_string()).unwrap_or_else(|_| dir.to_string())),
+        None => spec,
+    }
 }
 
 async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> anyhow::Result<()> {

@@ -34,6 +34,12 @@ pub struct RunConfig {
     pub init_states_file: Option<PathBuf>,
     /// Permutes the episode schedule with this seed; outcomes must not depend on it.
     pub shuffle: Option<u64>,
+    /// `--device` for in-process models (cpu, cuda, cuda:N, auto); None = cpu.
+    #[serde(default)]
+    pub policy_device: Option<String>,
+    /// `--dtype` for in-process models (f32, bf16, f16); None = f32.
+    #[serde(default)]
+    pub policy_dtype: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -185,6 +191,8 @@ mod tests {
             replan_every: None,
             resize: None,
             policy_config: None,
+            policy_device: None,
+            policy_dtype: None,
             init_states_file: None,
             shuffle,
         }

@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Result};
 
 use crate::image::Image;
-use crate::policy::{self, EpisodeKey, Observation, PolicyOptions};
+use crate::policy::{self, EpisodeKey, Observation, Policy, PolicyOptions, PolicySpec};
 
+#[derive(Clone)]
 pub struct ProbeArgs {
     pub spec: String,
     pub requests: usize,
@@ -16,24 +17,28 @@ pub struct ProbeArgs {
     pub options_config: Option<std::path::PathBuf>,
     pub connect_timeout: Duration,
     pub request_timeout: Duration,
+    pub device: Option<String>,
+    pub dtype: Option<String>,
 }
 
-pub fn run(args: &ProbeArgs) -> Result<()> {
-    let opts = PolicyOptions {
+fn options(args: &ProbeArgs) -> PolicyOptions<'_> {
+    PolicyOptions {
         workers: args.batch,
         config: args.options_config.as_deref(),
         connect_timeout: args.connect_timeout,
         request_timeout: args.request_timeout,
-    };
-    let policy = policy::from_spec(&args.spec, &opts).map_err(crate::BadInput::from)?;
-    let spec = policy.spec().clone();
-    println!("policy: {}", spec.name);
-    println!("details: {}", policy.describe());
+        device: args.device.as_deref(),
+        dtype: args.dtype.as_deref(),
+    }
+}
+
+/// `n` LIBERO-shaped observations of distinct episodes for the policy's cameras and image size.
+fn synthetic_batch(spec: &PolicySpec, n: usize) -> Vec<Observation> {
     let [h, w] = spec.image_size;
-    let batch: Vec<Observation> = (0..args.batch)
+    (0..n)
         .map(|i| {
-            // A mid-grey frame with a gradient so compression (if any) has work to do.
-            let data: Vec<u8> = (0..(h * w * 3) as usize).map(|k| (k % 251) as u8).collect();
+            // A gradient so compression (if any) has work to do.
+            let data: Vec<u8> = (0..(h * w * 3) as usize).map(|k| ((k + 37 * i) % 251) as u8).collect();
             let images: BTreeMap<String, Image> =
                 spec.cameras.iter().map(|c| (c.clone(), Image::from_bytes(h as usize, w as usize, data.clone()))).collect();
             let proprio = BTreeMap::from([
@@ -50,27 +55,73 @@ pub fn run(args: &ProbeArgs) -> Result<()> {
                 proprio,
             }
         })
-        .collect();
-    let mut times = Vec::with_capacity(args.requests);
-    for _ in 0..args.requests {
+        .collect()
+}
+
+/// Milliseconds per call, sorted.
+fn time_calls(policy: &dyn Policy, batch: &[Observation], calls: usize) -> Result<Vec<f64>> {
+    let mut times = Vec::with_capacity(calls);
+    for _ in 0..calls {
         let start = Instant::now();
-        for r in policy.act(&batch) {
+        for r in policy.act(batch) {
             r.map_err(|e| anyhow!("request failed: {e:#}"))?;
         }
         times.push(start.elapsed().as_secs_f64() * 1000.0);
     }
     times.sort_by(f64::total_cmp);
-    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+    Ok(times)
+}
+
+fn pct(times: &[f64], p: f64) -> f64 {
+    times[((times.len() - 1) as f64 * p).round() as usize]
+}
+
+pub fn run(args: &ProbeArgs) -> Result<()> {
+    let policy = policy::from_spec(&args.spec, &options(args)).map_err(crate::BadInput::from)?;
+    let spec = policy.spec().clone();
+    println!("policy: {}", spec.name);
+    println!("details: {}", policy.describe());
+    let [h, w] = spec.image_size;
+    let batch = synthetic_batch(&spec, args.batch);
+    let times = time_calls(policy.as_ref(), &batch, args.requests)?;
     println!(
         "{} requests of batch {}: p50 {:.2} ms, p90 {:.2} ms, max {:.2} ms (images {}x{}, {} cameras)",
         times.len(),
         args.batch,
-        pct(0.5),
-        pct(0.9),
+        pct(&times, 0.5),
+        pct(&times, 0.9),
         times[times.len() - 1],
         h,
         w,
         spec.cameras.len()
     );
+    Ok(())
+}
+
+/// `fomo-eval policy bench`: latency and throughput per batch size, and the gain of one batched
+/// call over as many single calls.
+pub fn bench(args: &ProbeArgs, batches: &[usize], warmup: usize) -> Result<()> {
+    let largest = batches.iter().copied().max().unwrap_or(1);
+    let args = ProbeArgs { batch: largest, ..args.clone() };
+    let policy = policy::from_spec(&args.spec, &options(&args)).map_err(crate::BadInput::from)?;
+    let spec = policy.spec().clone();
+    println!("policy: {}", spec.name);
+    println!("details: {}", policy.describe());
+    println!("torch threads: {}, {} calls per batch size after {warmup} warm-up calls", tch::get_num_threads(), args.requests);
+    println!("{:>6} {:>12} {:>12} {:>16}", "batch", "p50 ms", "p90 ms", "observations/s");
+    let mut p50 = BTreeMap::new();
+    for &b in batches {
+        let obs = synthetic_batch(&spec, b);
+        time_calls(policy.as_ref(), &obs, warmup)?;
+        let times = time_calls(policy.as_ref(), &obs, args.requests)?;
+        let m = pct(&times, 0.5);
+        p50.insert(b, m);
+        println!("{b:>6} {m:>12.2} {:>12.2} {:>16.1}", pct(&times, 0.9), b as f64 * 1000.0 / m);
+    }
+    if let (Some(&one), Some(&big)) = (p50.get(&1), p50.get(&largest)) {
+        if largest > 1 {
+            println!("batch {largest} vs {largest} single calls: {:.2}x throughput", largest as f64 * one / big);
+        }
+    }
     Ok(())
 }

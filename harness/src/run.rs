@@ -70,9 +70,17 @@ impl Shared {
 pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
     let policy = {
         let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
+        let (device, dtype) = (config.policy_device.clone(), config.policy_dtype.clone());
         let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
         tokio::task::spawn_blocking(move || {
-            let popts = policy::PolicyOptions { workers, config: config_file.as_deref(), connect_timeout, request_timeout };
+            let popts = policy::PolicyOptions {
+                workers,
+                config: config_file.as_deref(),
+                connect_timeout,
+                request_timeout,
+                device: device.as_deref(),
+                dtype: dtype.as_deref(),
+            };
             policy::from_spec(&spec, &popts)
         })
         .await

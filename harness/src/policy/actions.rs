@@ -145,10 +145,6 @@ impl Unnormalizer {
         Self::per_dimension(stats, &modes, modes.len().checked_sub(1))
     }
 
-    pub fn dim(&self) -> usize {
-        self.rules.len()
-    }
-
     pub fn apply(&self, chunk: ActionChunk) -> Result<ActionChunk> {
         chunk
             .into_iter()

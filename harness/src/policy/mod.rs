@@ -82,6 +82,9 @@ pub struct PolicyOptions<'a> {
     pub config: Option<&'a std::path::Path>,
     pub connect_timeout: std::time::Duration,
     pub request_timeout: std::time::Duration,
+    /// In-process models: device (cpu, cuda, cuda:N, auto) and compute dtype (f32, bf16, f16).
+    pub device: Option<&'a str>,
+    pub dtype: Option<&'a str>,
 }
 
 /// Builds a policy from its `--policy` spec. Remote clients connect here (blocking), so call it
@@ -97,6 +100,21 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
         };
         return Ok(Arc::new(remote::RemotePolicy::connect(spec, protocol, url, &ropts)?));
     }
+    if let Some(dir) = spec.strip_prefix("fomovla:") {
+        if opts.config.is_some() {
+            bail!("--policy-config applies to policy-server clients; a FoMoVLA checkpoint carries its own config.json");
+        }
+        let ropts = fomovla::policy::RuntimeOptions {
+            device: fomovla::policy::parse_device(opts.device.unwrap_or("cpu"))?,
+            kind: fomovla::policy::parse_dtype(opts.dtype.unwrap_or("f32"))?,
+            max_batch: opts.workers.max(1),
+            ..Default::default()
+        };
+        return Ok(Arc::new(fomovla::policy::FomoVlaPolicy::load(std::path::Path::new(dir), ropts)?));
+    }
+    if opts.device.is_some() || opts.dtype.is_some() {
+        bail!("--device and --dtype apply to in-process models (fomovla:DIR), not {spec:?}");
+    }
     if opts.config.is_some() {
         bail!("--policy-config applies to policy-server clients (openpi+ws://, starvla+ws://, gr00t+zmq://), not {spec:?}");
     }
@@ -110,6 +128,6 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             };
             Ok(Arc::new(builtin::RandomPolicy::new(seed)))
         }
-        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
+        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
     }
 }

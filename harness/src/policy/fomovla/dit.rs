@@ -200,7 +200,8 @@ pub struct FlowMatchingHead {
     position_embedding: Option<Tensor>,
 }
 
-/// Everything one denoising run produced, for parity tests and debugging.
+/// Everything one denoising run produced; the velocities exist for the parity tests.
+#[cfg_attr(not(test), allow(dead_code))]
 pub struct Denoised {
     pub actions: Tensor,
     /// Predicted velocity of each Euler step, [steps] × [B, T, action_dim].

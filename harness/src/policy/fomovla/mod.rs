@@ -4,9 +4,13 @@
 //! (tests/support/make_fomovla_fixture.py, tests/support/make_dit_fixture.py).
 
 pub mod config;
+pub mod demo;
 pub mod dit;
+pub mod info;
 pub mod layout;
 pub mod model;
+pub mod params;
+pub mod policy;
 pub mod processor;
 pub mod prompt;
 pub mod text;

@@ -40,7 +40,8 @@ pub struct FomoVla {
     pub kind: Kind,
 }
 
-/// Every stage's output of one batch, for parity tests and debugging.
+/// Every stage's output of one batch; the intermediates exist for the parity tests.
+#[cfg_attr(not(test), allow(dead_code))]
 pub struct Forward {
     pub batch: Batch,
     pub vision: VisionOutput,
@@ -102,6 +103,7 @@ impl FomoVla {
         Ok(())
     }
 
+    #[cfg(test)]
     pub fn tokens_per_image(&self) -> Result<usize> {
         self.processor.tokens_per_image()
     }

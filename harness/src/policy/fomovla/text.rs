@@ -106,6 +106,7 @@ pub struct TextModel {
 
 /// The decoder's outputs: the final (normed) states the action head reads, and each layer's
 /// output before DeepStack for parity tests.
+#[cfg_attr(not(test), allow(dead_code))]
 pub struct TextOutput {
     pub last_hidden: Tensor,
     pub layers: Vec<Tensor>,

@@ -141,6 +141,7 @@ pub struct VisionTower {
 }
 
 /// What the tower gives the language model, per image, in merged-token order.
+#[cfg_attr(not(test), allow(dead_code))]
 pub struct VisionOutput {
     /// [B, tokens, out_hidden]
     pub merged: Tensor,

@@ -11,10 +11,20 @@ use anyhow::{anyhow, bail, Context, Result};
 use safetensors::tensor::{Dtype, SafeTensors};
 use tch::{nn, Kind, Tensor};
 
-/// Tensors a checkpoint may carry that are recomputed here rather than loaded: diffusers stores
-/// its sinusoidal tables as buffers, and the LM head only generates text, which a policy never does.
+/// FoMoVLA's training-only branches (track projector, visibility head, FCCA, foresight MAE
+/// decoder). A checkpoint may carry them; inference neither loads nor runs them, so its cost is the
+/// same with or without them. `policy info` lists which are present.
+pub const OPTIONAL_HEADS: [&str; 4] = ["track_projector", "visibility_head", "fcca", "foresight_decoder"];
+
+pub fn optional_head(name: &str) -> Option<&'static str> {
+    OPTIONAL_HEADS.iter().copied().find(|h| name.split('.').next() == Some(*h))
+}
+
+/// Tensors a checkpoint may carry that are not loaded: diffusers stores its sinusoidal tables as
+/// buffers (recomputed here), the LM head only generates text, which a policy never does, and the
+/// optional training-only heads.
 pub fn is_ignored(name: &str) -> bool {
-    name.ends_with(".pos_embed.pe") || name.ends_with("lm_head.weight")
+    name.ends_with(".pos_embed.pe") || name.ends_with("lm_head.weight") || optional_head(name).is_some()
 }
 
 #[derive(Debug, Clone)]
@@ -95,16 +105,6 @@ impl Checkpoint {
         Ok(Tensor::from_data_size(view.data(), &info.shape, kind))
     }
 
-    /// Parameters per top-level prefix up to `depth` dot-separated parts.
-    pub fn count_by_prefix(&self, depth: usize) -> BTreeMap<String, i64> {
-        let mut out = BTreeMap::new();
-        for (name, t) in &self.tensors {
-            let key: Vec<&str> = name.split('.').take(depth).collect();
-            *out.entry(key.join(".")).or_insert(0) += t.shape.iter().product::<i64>();
-        }
-        out
-    }
-
     /// Checks every name, shape and dtype against `vs`, then copies the tensors in one by one.
     pub fn load_strict(&self, vs: &mut nn::VarStore) -> Result<()> {
         let vars = vs.variables();
@@ -137,6 +137,7 @@ impl Checkpoint {
 }
 
 /// Every tensor of small safetensors files (test fixtures), read into memory.
+#[cfg(test)]
 pub fn read_tensors(files: &[&Path]) -> Result<BTreeMap<String, Tensor>> {
     let mut out = BTreeMap::new();
     for f in files {

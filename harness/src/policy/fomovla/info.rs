@@ -1,0 +1,162 @@
+//! `fomo-eval policy info DIR`: what a checkpoint is, read from its config and the safetensors
+//! headers alone (nothing is loaded): dimensions, layout, parameters per module against what the
+//! config implies, dtypes and which optional training-only heads it carries.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+use super::config::FomoVlaConfig;
+use super::model::{ACTION_MODEL, FORESIGHT, VLM_PREFIX};
+use super::params;
+use super::processor::ImageProcessor;
+use super::weights::{optional_head, Checkpoint};
+
+/// An enum as its config spelling.
+fn spelled<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_value(v).map(|j| j.to_string().trim_matches('"').to_string()).unwrap_or_default()
+}
+
+fn millions(n: u64) -> String {
+    format!("{:>10.3} M", n as f64 / 1e6)
+}
+
+fn module_of(name: &str) -> String {
+    if let Some(h) = optional_head(name) {
+        return format!("6 optional head: {h}");
+    }
+    let key = if name.starts_with(&format!("{VLM_PREFIX}.visual")) {
+        "1 vision tower"
+    } else if name.starts_with(&format!("{VLM_PREFIX}.language_model")) {
+        "2 language model"
+    } else if name.starts_with(FORESIGHT) {
+        "3 foresight tokens"
+    } else if name.starts_with(ACTION_MODEL) {
+        "4 action model"
+    } else if name.ends_with("lm_head.weight") {
+        "5 lm_head (not run)"
+    } else {
+        "7 other"
+    };
+    key.to_string()
+}
+
+pub fn describe_config(c: &FomoVlaConfig) -> Result<String> {
+    let (v, t, a) = (&c.vision, &c.text, &c.action_model);
+    let [h, w] = c.processor.input_size;
+    let proc = ImageProcessor::new(v, &c.processor);
+    let (th, tw) = proc.target_size(h as usize, w as usize)?;
+    let order: Vec<String> = c.layout.order.iter().map(spelled).collect();
+    let norm: Vec<String> = c.actions.normalization.iter().map(spelled).collect();
+    Ok(format!(
+        "architecture: {}   format: {}\n\
+         layout: {} | foresight tokens K={} | attention {}\n\
+         cameras: {} | input {h}x{w} -> processor {th}x{tw} ({} tokens per image)\n\
+         vision: {} blocks, width {}, {} heads, patch {}, merge {}x{}, DeepStack taps after blocks {:?}\n\
+         language model: {} layers, width {}, {} q / {} kv heads of {}, MLP {}, M-RoPE sections {:?}, theta {}\n\
+         action model: DiT {} blocks x {} ({} heads), {} cross-attending to width {}, chunk {}x{}, {} Euler steps\n\
+         actions: statistics {:?}, normalization [{}], gripper dim {} -> {}",
+        spelled(&c.architecture),
+        c.format,
+        order.join(" -> "),
+        c.layout.num_foresight_tokens,
+        spelled(&c.layout.attention),
+        c.cameras.join(", "),
+        proc.tokens_per_image()?,
+        v.depth,
+        v.hidden_size,
+        v.num_heads,
+        v.patch_size,
+        v.spatial_merge_size,
+        v.spatial_merge_size,
+        v.deepstack_visual_indexes,
+        t.num_hidden_layers,
+        t.hidden_size,
+        t.num_attention_heads,
+        t.num_key_value_heads,
+        t.head_dim,
+        t.intermediate_size,
+        t.mrope_section,
+        t.rope_theta,
+        a.dit.num_layers,
+        a.dit.inner_dim(),
+        a.dit.num_attention_heads,
+        if a.dit.interleave_self_attention { "even blocks" } else { "all blocks" },
+        a.dit.cross_attention_dim,
+        a.action_horizon,
+        a.action_dim,
+        a.num_inference_timesteps,
+        c.actions.dataset,
+        norm.join(", "),
+        c.actions.gripper_index.map_or("none".into(), |g| g.to_string()),
+        spelled(&c.actions.gripper),
+    ))
+}
+
+fn print_counts(expected: &BTreeMap<&'static str, u64>, found: Option<&BTreeMap<String, u64>>) {
+    println!("\nparameters{}:", if found.is_some() { " (checkpoint headers | expected from config.json)" } else { " (from the config)" });
+    let mut keys: Vec<String> = expected.keys().map(|k| k.to_string()).collect();
+    if let Some(f) = found {
+        keys.extend(f.keys().cloned());
+    }
+    keys.sort();
+    keys.dedup();
+    for k in &keys {
+        let want = expected.get(k.as_str()).copied();
+        let label = &k[2..];
+        match found {
+            Some(f) => {
+                let got = f.get(k).copied().unwrap_or(0);
+                let mark = match want {
+                    Some(w) if w == got => "",
+                    Some(_) => "   <- differs",
+                    None => "",
+                };
+                println!("  {label:<28} {} | {}{mark}", millions(got), want.map_or("         -".into(), millions));
+            }
+            None => println!("  {label:<28} {}", millions(want.unwrap_or(0))),
+        }
+    }
+    let run: u64 = expected.iter().filter(|(k, _)| !k.starts_with('5')).map(|(_, v)| v).sum();
+    let foresight = expected.get("3 foresight tokens").copied().unwrap_or(0);
+    println!("  {:<28} {}   (vanilla layout without foresight: {})", "deployed (run at inference)", millions(run), millions(run - foresight));
+}
+
+pub fn run(dir: Option<&Path>, config_file: Option<&Path>) -> Result<()> {
+    let (config_path, dir) = match (dir, config_file) {
+        (_, Some(f)) => (f.to_path_buf(), None),
+        (Some(d), None) => (d.join("config.json"), Some(d)),
+        (None, None) => anyhow::bail!("give a checkpoint DIR or --config FILE"),
+    };
+    let text = std::fs::read_to_string(&config_path).with_context(|| format!("cannot read {}", config_path.display()))?;
+    let config = FomoVlaConfig::from_json(&text).with_context(|| format!("{}", config_path.display()))?;
+    if let Some(d) = dir {
+        println!("checkpoint: {}", d.display());
+    }
+    println!("{}", describe_config(&config)?);
+    let expected = params::by_module(&config);
+    match dir {
+        None => print_counts(&expected, None),
+        Some(d) => {
+            let ckpt = Checkpoint::open_dir(d)?;
+            let mut found: BTreeMap<String, u64> = BTreeMap::new();
+            let mut dtypes: BTreeMap<String, usize> = BTreeMap::new();
+            for (name, t) in &ckpt.tensors {
+                if name.ends_with(".pos_embed.pe") {
+                    continue; // a recomputed buffer, not a parameter
+                }
+                *found.entry(module_of(name)).or_default() += t.shape.iter().product::<i64>() as u64;
+                *dtypes.entry(format!("{:?}", t.dtype)).or_default() += 1;
+            }
+            print_counts(&expected, Some(&found));
+            let heads: Vec<&str> = found.keys().filter_map(|k| k.strip_prefix("6 optional head: ")).collect();
+            println!("\ntensor dtypes: {dtypes:?}");
+            println!(
+                "optional training-only heads: {}",
+                if heads.is_empty() { "none".to_string() } else { format!("{} (present, not run at inference)", heads.join(", ")) }
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,137 @@
+//! `--policy fomovla:DIR`: the native model behind the harness's [`Policy`] boundary.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Result};
+use tch::{Device, Kind, Tensor};
+
+use super::model::FomoVla;
+use crate::image::Image;
+use crate::policy::builtin::observation_rng;
+use crate::policy::{ActionChunk, Observation, Policy, PolicySpec};
+
+/// Where and how the model runs.
+#[derive(Debug, Clone)]
+pub struct RuntimeOptions {
+    pub device: Device,
+    pub kind: Kind,
+    /// Seeds the flow-matching noise; each observation's noise depends only on (seed, episode, step).
+    pub noise_seed: u64,
+    pub max_batch: usize,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        RuntimeOptions { device: Device::Cpu, kind: Kind::Float, noise_seed: 0, max_batch: 8 }
+    }
+}
+
+pub fn parse_device(s: &str) -> Result<Device> {
+    Ok(match s {
+        "cpu" => Device::Cpu,
+        "cuda" => Device::Cuda(0),
+        "auto" => Device::cuda_if_available(),
+        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(n) => Device::Cuda(n),
+            None => bail!("unknown device {other:?} (cpu, cuda, cuda:N, auto)"),
+        },
+    })
+    .and_then(|d| match d {
+        Device::Cuda(n) if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize => {
+            bail!("device {s} requested but this libtorch sees {} CUDA device(s)", if tch::Cuda::is_available() { tch::Cuda::device_count() } else { 0 })
+        }
+        d => Ok(d),
+    })
+}
+
+pub fn parse_dtype(s: &str) -> Result<Kind> {
+    Ok(match s {
+        "f32" | "fp32" | "float32" => Kind::Float,
+        "bf16" | "bfloat16" => Kind::BFloat16,
+        "f16" | "fp16" | "float16" => Kind::Half,
+        other => bail!("unknown dtype {other:?} (f32, bf16, f16)"),
+    })
+}
+
+pub struct FomoVlaPolicy {
+    /// libtorch tensors may move between threads but not be shared; the runtime calls one batch
+    /// at a time anyway.
+    model: std::sync::Mutex<FomoVla>,
+    spec: PolicySpec,
+    dir: PathBuf,
+    opts: RuntimeOptions,
+}
+
+impl FomoVlaPolicy {
+    pub fn load(dir: &Path, opts: RuntimeOptions) -> Result<Self> {
+        if !dir.is_dir() {
+            bail!("FoMoVLA checkpoint directory {} does not exist (make one with `fomo-eval policy init-demo DIR`)", dir.display());
+        }
+        let model = FomoVla::load(dir, opts.device, opts.kind)?;
+        let c = model.config.clone();
+        let spec = PolicySpec {
+            name: format!("fomovla:{}", dir.display()),
+            cameras: c.cameras.clone(),
+            image_size: c.processor.input_size,
+            chunk_len: c.action_model.action_horizon,
+            action_dim: c.action_model.action_dim,
+            max_batch: opts.max_batch.max(1),
+            resize: Some(c.processor.client_resize),
+        };
+        Ok(FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts })
+    }
+
+    fn noise(&self, batch: &[Observation]) -> Tensor {
+        let (t, d) = (self.spec.chunk_len, self.spec.action_dim);
+        let mut values = Vec::with_capacity(batch.len() * t * d);
+        for o in batch {
+            let mut rng = observation_rng(self.opts.noise_seed, &o.episode, o.step);
+            values.extend((0..t * d).map(|_| rng.next_normal() as f32));
+        }
+        Tensor::from_slice(&values).view([batch.len() as i64, t as i64, d as i64])
+    }
+
+    fn run(&self, batch: &[Observation]) -> Result<Vec<Result<ActionChunk>>> {
+        let images: Vec<Vec<&Image>> = batch
+            .iter()
+            .map(|o| {
+                self.spec.cameras.iter().map(|c| o.images.get(c).ok_or_else(|| anyhow!("observation lacks camera {c:?}"))).collect::<Result<Vec<_>>>()
+            })
+            .collect::<Result<_>>()?;
+        let instructions: Vec<&str> = batch.iter().map(|o| o.instruction.as_str()).collect();
+        let model = self.model.lock().map_err(|_| anyhow!("a previous call panicked inside the model"))?;
+        model.act(&images, &instructions, &self.noise(batch))
+    }
+}
+
+impl Policy for FomoVlaPolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    /// A batch that fails as a whole (one bad instruction, say) is retried one observation at a
+    /// time, so only the bad observation's episode fails.
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        match self.run(batch) {
+            Ok(chunks) => chunks,
+            Err(_) if batch.len() > 1 => batch.iter().map(|o| self.run(std::slice::from_ref(o)).and_then(|mut r| r.remove(0))).collect(),
+            Err(e) => vec![Err(e)],
+        }
+    }
+
+    fn describe(&self) -> serde_json::Value {
+        let Ok(model) = self.model.lock() else { return serde_json::Value::Null };
+        let c = &model.config;
+        serde_json::json!({
+            "checkpoint": self.dir,
+            "architecture": c.architecture,
+            "layout": c.layout,
+            "device": format!("{:?}", self.opts.device),
+            "dtype": format!("{:?}", model.kind),
+            "noise_seed": self.opts.noise_seed,
+            "flow_steps": c.action_model.num_inference_timesteps,
+            "statistics": c.actions.dataset,
+            "parameters": model.vs.variables().values().map(|t| t.numel() as u64).sum::<u64>(),
+        })
+    }
+}
