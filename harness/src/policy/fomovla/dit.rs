@@ -72,19 +72,26 @@ impl Attention {
         }
     }
 
+    fn split(&self, t: Tensor) -> Tensor {
+        let (b, len, _) = t.size3().expect("attention input is [B, N, D]");
+        t.view([b, len, self.heads, self.head_dim]).transpose(1, 2)
+    }
+
+    /// Keys and values of `context`, split into heads: [B, heads, M, head_dim] each.
+    fn keys_values(&self, context: &Tensor) -> (Tensor, Tensor) {
+        (self.split(self.to_k.forward(context)), self.split(self.to_v.forward(context)))
+    }
+
     /// `key_mask`: [B, M] bool, false for context positions to ignore (padding).
-    fn forward(&self, x: &Tensor, context: &Tensor, key_mask: Option<&Tensor>) -> Tensor {
+    fn attend(&self, x: &Tensor, (k, v): &(Tensor, Tensor), key_mask: Option<&Tensor>) -> Tensor {
         let (b, n, _) = x.size3().expect("attention input is [B, N, D]");
-        let m = context.size()[1];
-        let split = |t: Tensor, len: i64| t.view([b, len, self.heads, self.head_dim]).transpose(1, 2);
-        let q = split(self.to_q.forward(x), n);
-        let k = split(self.to_k.forward(context), m);
-        let v = split(self.to_v.forward(context), m);
+        let m = k.size()[2];
+        let q = self.split(self.to_q.forward(x));
         let mut scores = q.matmul(&k.transpose(-2, -1)) / (self.head_dim as f64).sqrt();
         if let Some(mask) = key_mask {
             scores = scores.masked_fill(&mask.logical_not().view([b, 1, 1, m]), f64::NEG_INFINITY);
         }
-        let out = scores.softmax(-1, Kind::Float).matmul(&v);
+        let out = scores.softmax(-1, Kind::Float).matmul(v);
         self.to_out.forward(&out.transpose(1, 2).contiguous().view([b, n, self.heads * self.head_dim]))
     }
 }
@@ -116,7 +123,8 @@ impl Block {
         }
     }
 
-    fn forward(&self, x: &Tensor, context: &Tensor, context_mask: Option<&Tensor>, temb: &Tensor) -> Tensor {
+    /// `context_kv`: this block's keys and values of the VLM states (cross-attention blocks only).
+    fn forward(&self, x: &Tensor, context_kv: Option<&(Tensor, Tensor)>, context_mask: Option<&Tensor>, temb: &Tensor) -> Tensor {
         // AdaLayerNorm: (scale, shift) in that order.
         let mod_ = self.ada_norm.forward(&temb.silu());
         let parts = mod_.chunk(2, 1);
@@ -124,7 +132,10 @@ impl Block {
         let h = self.norm1.forward(x) * (scale.unsqueeze(1) + 1.0) + shift.unsqueeze(1);
         let n = h.size()[1];
         let h = h + self.pos.narrow(0, 0, n).to_device(x.device()).unsqueeze(0);
-        let attn = if self.cross { self.attn.forward(&h, context, context_mask) } else { self.attn.forward(&h, &h, None) };
+        let attn = match context_kv {
+            Some(kv) => self.attn.attend(&h, kv, context_mask),
+            None => self.attn.attend(&h, &self.attn.keys_values(&h), None),
+        };
         let x = attn + x;
         let ff = self.ff_out.forward(&self.ff_in.forward(&self.norm3.forward(&x)).gelu("tanh"));
         ff + x
@@ -157,13 +168,19 @@ impl Dit {
         }
     }
 
-    /// `x`: [B, N, D] tokens, `context`: [B, S, C] VLM states (`context_mask` [B, S]: real
-    /// tokens), `t`: [B] discretized flow time.
-    pub fn forward(&self, x: &Tensor, context: &Tensor, context_mask: Option<&Tensor>, t: &Tensor) -> Tensor {
+    /// Keys and values of the VLM states for every cross-attending block. They do not change
+    /// between Euler steps, so one denoising run computes them once.
+    pub fn context_kv(&self, context: &Tensor) -> Vec<Option<(Tensor, Tensor)>> {
+        self.blocks.iter().map(|b| b.cross.then(|| b.attn.keys_values(context))).collect()
+    }
+
+    /// `x`: [B, N, D] tokens, `context_kv`: from [`Dit::context_kv`] of the VLM states
+    /// (`context_mask` [B, S]: real tokens), `t`: [B] discretized flow time.
+    pub fn forward(&self, x: &Tensor, context_kv: &[Option<(Tensor, Tensor)>], context_mask: Option<&Tensor>, t: &Tensor) -> Tensor {
         let temb = self.t_lin2.forward(&self.t_lin1.forward(&timestep_projection(t, 256)).silu());
         let mut h = x.shallow_clone();
-        for block in &self.blocks {
-            h = block.forward(&h, context, context_mask, &temb);
+        for (block, kv) in self.blocks.iter().zip(context_kv) {
+            h = block.forward(&h, kv.as_ref(), context_mask, &temb);
         }
         // Output modulation: (shift, scale) in this order, unlike AdaLayerNorm.
         let parts = self.proj_out_1.forward(&temb.silu()).chunk(2, 1);
@@ -255,6 +272,7 @@ impl FlowMatchingHead {
                 _ => None,
             };
             let future = self.future_tokens.unsqueeze(0).expand([b, -1, -1], false);
+            let context_kv = self.dit.context_kv(vl_embs);
             let mut actions = noise.shallow_clone();
             let mut velocities = Vec::with_capacity(steps);
             for k in 0..steps {
@@ -268,7 +286,7 @@ impl FlowMatchingHead {
                 seq.push(&future);
                 seq.push(&action_tokens);
                 let tokens = Tensor::cat(&seq, 1);
-                let out = self.decoder.forward(&self.dit.forward(&tokens, vl_embs, vl_mask, &t));
+                let out = self.decoder.forward(&self.dit.forward(&tokens, &context_kv, vl_mask, &t));
                 let horizon = self.config.action_horizon as i64;
                 let n = out.size()[1];
                 let velocity = out.narrow(1, n - horizon, horizon);
