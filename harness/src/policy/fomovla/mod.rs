@@ -163,6 +163,29 @@ mod tests {
         close("padded sample vs alone", &both.denoised.actions.narrow(0, 0, 1), &alone.denoised.actions);
     }
 
+    /// bf16: the VLM's weights and activations in bfloat16, the action head in float32 (as in
+    /// StarVLA); the result stays near the fp32 one.
+    #[test]
+    fn bf16_runs_the_vlm_in_bfloat16_and_the_head_in_float32() {
+        let dir = fixtures().join("fomovla");
+        let f = fomovla_fixture();
+        let model = FomoVla::load(&dir, Device::Cpu, Kind::BFloat16).unwrap();
+        for (name, t) in model.vs.variables() {
+            let want = if name.starts_with(super::model::ACTION_MODEL) { Kind::Float } else { Kind::BFloat16 };
+            assert_eq!(t.kind(), want, "{name}");
+        }
+        let imgs = f.io["images"].shallow_clone();
+        let images: Vec<Image> = (0..2).map(|b| image(&imgs.get(b))).collect();
+        let ins = instructions(&f);
+        let out = model.forward(&[vec![&images[0]], vec![&images[1]]], &[&ins[0], &ins[1]], &f.io["noise"]).unwrap();
+        assert_eq!(out.text.last_hidden.kind(), Kind::BFloat16);
+        let valid = f.io["attention_mask"].to_kind(Kind::Bool).unsqueeze(-1);
+        let err = (out.text.last_hidden.to_kind(Kind::Float) - &f.io["last_hidden"]).abs().masked_select(&valid).max().double_value(&[]);
+        eprintln!("bf16 decoder states: max abs error {err:e}; actions {:e}", max_abs(&out.denoised.actions, &f.io["actions"]));
+        assert!(err < 0.15, "bf16 decoder states drift {err}");
+        assert!(max_abs(&out.denoised.actions, &f.io["actions"]) < 0.05);
+    }
+
     #[test]
     fn prompt_text_is_the_chat_template() {
         let f = fomovla_fixture();
