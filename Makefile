@@ -6,10 +6,14 @@ BIN := target/release/fomo-eval
 setup:
 	bash scripts/setup.sh
 
-# Main job: the official LIBERO-Spatial protocol (full 220-step budget, both cameras) on all ten tasks,
-# one trial each, with the built-in random policy, on two workers (~3 min on 2 cores).
+DEMO := runs/demo-fomovla
+
+# Main job: the official LIBERO-Spatial protocol (full 220-step budget) on all ten tasks, one trial
+# each, on two workers, with the native FoMoVLA policy loaded from a DEMO checkpoint whose weights are
+# RANDOM (written by `fomo-eval policy init-demo`; expect 0% success) until a trained one exists.
 run: setup
-	$(BIN) run libero-spatial --trials 1 --policy random:0 --workers 2 --out runs/main-$$(date +%Y%m%d-%H%M%S)
+	test -f $(DEMO)/model.safetensors || $(BIN) policy init-demo $(DEMO)
+	$(BIN) run libero-spatial --trials 1 --policy fomovla:$(DEMO) --workers 2 --out runs/main-$$(date +%Y%m%d-%H%M%S)
 
 test: setup
 	cargo test --release --locked

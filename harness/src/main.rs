@@ -130,9 +130,11 @@ enum PolicyCommand {
         config: Option<PathBuf>,
     },
     /// Time a FoMoVLA checkpoint (or any policy spec) on synthetic observations per batch size
-    #[command(after_help = "Example:\n  fomo-eval policy bench runs/demo-fomovla --batch 1,2,4,8 --dtype bf16")]
+    #[command(after_help = "Examples:\n  fomo-eval policy bench runs/demo-fomovla --batch 1,2,4,8\n  \
+        fomo-eval policy bench harness/presets/fomovla/paper.json --batch 1 --device cuda --dtype bf16")]
     Bench {
-        /// Checkpoint directory (or a full policy spec such as fomovla:DIR)
+        /// Checkpoint directory, a config.json (timed with random weights, e.g. the paper-size
+        /// preset harness/presets/fomovla/paper.json), or any policy spec
         target: String,
         #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
         batch: Vec<usize>,
@@ -375,7 +377,11 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             if batch.is_empty() || batch.contains(&0) {
                 return Err(BadInput(anyhow::anyhow!("--batch takes positive sizes, e.g. 1,2,4,8")).into());
             }
-            let spec = if target.contains(':') { target } else { format!("fomovla:{target}") };
+            let spec = match target {
+                t if t.contains(':') => t,
+                t if t.ends_with(".json") => format!("fomovla-random:{t}"),
+                t => format!("fomovla:{t}"),
+            };
             probe::bench(&probe_args(spec, calls, 1, device, dtype), &batch, warmup as usize)
         }
     }

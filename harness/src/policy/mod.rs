@@ -100,7 +100,8 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
         };
         return Ok(Arc::new(remote::RemotePolicy::connect(spec, protocol, url, &ropts)?));
     }
-    if let Some(dir) = spec.strip_prefix("fomovla:") {
+    let native = spec.strip_prefix("fomovla:").map(|d| (d, false)).or_else(|| spec.strip_prefix("fomovla-random:").map(|f| (f, true)));
+    if let Some((path, random)) = native {
         if opts.config.is_some() {
             bail!("--policy-config applies to policy-server clients; a FoMoVLA checkpoint carries its own config.json");
         }
@@ -110,7 +111,8 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             max_batch: opts.workers.max(1),
             ..Default::default()
         };
-        return Ok(Arc::new(fomovla::policy::FomoVlaPolicy::load(std::path::Path::new(dir), ropts)?));
+        let path = std::path::Path::new(path);
+        return Ok(Arc::new(if random { fomovla::policy::FomoVlaPolicy::random(path, ropts)? } else { fomovla::policy::FomoVlaPolicy::load(path, ropts)? }));
     }
     if opts.device.is_some() || opts.dtype.is_some() {
         bail!("--device and --dtype apply to in-process models (fomovla:DIR), not {spec:?}");

@@ -78,16 +78,29 @@ fn init_value(name: &str, shape: &[i64], seed: u64) -> Tensor {
     Tensor::from_slice(&values).view(shape)
 }
 
+/// A model of `config` with deterministic random weights (on `device`), the demo tokenizer and
+/// placeholder statistics: for the demo checkpoint and for timing paper-size configs without weights.
+pub fn random_model(config: FomoVlaConfig, device: tch::Device, seed: u64) -> Result<FomoVla> {
+    let stats = demo_statistics(&config);
+    let prompt = demo_prompt(&config)?;
+    let model = FomoVla::build(config, prompt, &stats, device)?;
+    tch::no_grad(|| {
+        for (name, mut var) in model.vs.variables() {
+            var.copy_(&init_value(&name, &var.size(), seed).to_device(device));
+        }
+    });
+    Ok(model)
+}
+
 pub fn init_demo(dir: &Path, seed: u64) -> Result<()> {
     if dir.exists() && std::fs::read_dir(dir)?.next().is_some() {
         bail!("{} exists and is not empty; choose a new directory", dir.display());
     }
     let config = FomoVlaConfig::from_json(DEMO_CONFIG)?;
     let stats = demo_statistics(&config);
-    let model = FomoVla::build(config.clone(), demo_prompt(&config)?, &stats, tch::Device::Cpu)?;
-    let mut vars: Vec<(String, Tensor)> = model.vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let weights: Vec<(String, Tensor)> = vars.iter().map(|(n, t)| (n.clone(), init_value(n, &t.size(), seed))).collect();
+    let model = random_model(config, tch::Device::Cpu, seed)?;
+    let mut weights: Vec<(String, Tensor)> = model.vs.variables().into_iter().collect();
+    weights.sort_by(|a, b| a.0.cmp(&b.0));
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let tmp = dir.join("model.safetensors.partial");
     Tensor::write_safetensors(&weights, &tmp)?;
@@ -97,4 +110,25 @@ pub fn init_demo(dir: &Path, seed: u64) -> Result<()> {
     std::fs::write(dir.join("dataset_statistics.json"), serde_json::to_string_pretty(&statistics_json(&stats))?)?;
     std::fs::write(dir.join("README.txt"), README)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    /// The same seed writes the same bytes; the checkpoint loads strictly and acts.
+    #[test]
+    fn demo_checkpoint_is_deterministic_and_loads() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+        super::init_demo(&a, 3).unwrap();
+        super::init_demo(&b, 3).unwrap();
+        assert_eq!(std::fs::read(a.join("model.safetensors")).unwrap(), std::fs::read(b.join("model.safetensors")).unwrap());
+        assert!(super::init_demo(&a, 3).unwrap_err().to_string().contains("not empty"));
+        let model = super::FomoVla::load(&a, tch::Device::Cpu, tch::Kind::Float).unwrap();
+        let img = crate::image::Image::from_bytes(224, 224, vec![128; 224 * 224 * 3]);
+        let noise = tch::Tensor::zeros([1, 8, 7], (tch::Kind::Float, tch::Device::Cpu));
+        let out = model.act(&[vec![&img]], &["put the bowl on the plate"], &noise).unwrap();
+        let chunk = out[0].as_ref().unwrap();
+        assert_eq!((chunk.len(), chunk[0].len()), (8, 7));
+        assert!(chunk.iter().all(|a| a[6] == -1.0 || a[6] == 1.0), "gripper in the env's convention: {chunk:?}");
+    }
 }

@@ -212,11 +212,13 @@ mod tests {
         let out = proc.process(&image(&f.io["small_image"])).unwrap();
         let grid = &f.io["small_grid_thw"];
         assert_eq!((out.grid_h as i64, out.grid_w as i64), (grid.int64_value(&[0, 1]), grid.int64_value(&[0, 2])));
-        close("small image pixel values", &out.pixel_values, &f.io["small_pixel_values"]);
+        // HF repeats the frame in both temporal taps of each patch; the native processor keeps one.
+        let one_frame = |t: &Tensor| t.view([t.size()[0], 3, 2, 16 * 16]).select(2, 0).reshape([t.size()[0], -1]);
+        close("small image pixel values", &out.pixel_values, &one_frame(&f.io["small_pixel_values"]));
         // The main path: 224x224 becomes 256x256, 64 merged tokens.
         let main = f.model.config.processor.clone();
         let p = ImageProcessor::new(&f.model.config.vision, &main).process(&image(&f.io["images"].get(0))).unwrap();
         assert_eq!((p.grid_h, p.grid_w), (16, 16));
-        close("first pixel rows", &p.pixel_values.narrow(0, 0, 4), &f.io["pixel_values_row0"]);
+        close("first pixel rows", &p.pixel_values.narrow(0, 0, 4), &one_frame(&f.io["pixel_values_row0"]));
     }
 }

@@ -115,19 +115,17 @@ impl FomoVla {
             bail!("{b} image sets, {} instructions, noise for {}", instructions.len(), noise.size()[0]);
         }
         let cams = self.config.cameras.len();
-        let mut pixels = Vec::with_capacity(b * cams);
+        if let Some(set) = images.iter().find(|s| s.len() != cams) {
+            bail!("{} images for {} cameras", set.len(), cams);
+        }
+        let flat: Vec<&Image> = images.iter().flatten().copied().collect();
+        let mut pixels = Vec::with_capacity(flat.len());
         let mut grid = None;
-        for set in images {
-            if set.len() != cams {
-                bail!("{} images for {} cameras", set.len(), cams);
+        for p in self.processor.process_all(&flat)? {
+            if *grid.get_or_insert((p.grid_h, p.grid_w)) != (p.grid_h, p.grid_w) {
+                bail!("images of one batch must share a size");
             }
-            for img in set {
-                let p = self.processor.process(img)?;
-                if *grid.get_or_insert((p.grid_h, p.grid_w)) != (p.grid_h, p.grid_w) {
-                    bail!("images of one batch must share a size");
-                }
-                pixels.push(p.pixel_values);
-            }
+            pixels.push(p.pixel_values);
         }
         let (gh, gw) = grid.ok_or_else(|| anyhow!("empty batch"))?;
         let m = self.config.vision.spatial_merge_size;

@@ -68,9 +68,22 @@ impl FomoVlaPolicy {
             bail!("FoMoVLA checkpoint directory {} does not exist (make one with `fomo-eval policy init-demo DIR`)", dir.display());
         }
         let model = FomoVla::load(dir, opts.device, opts.kind)?;
+        Ok(Self::from_model(model, format!("fomovla:{}", dir.display()), dir, opts))
+    }
+
+    /// A config with random weights (`policy bench CONFIG.json`): for timing sizes no checkpoint exists for.
+    pub fn random(config_file: &Path, opts: RuntimeOptions) -> Result<Self> {
+        let text = std::fs::read_to_string(config_file).map_err(|e| anyhow!("cannot read {}: {e}", config_file.display()))?;
+        let config = super::config::FomoVlaConfig::from_json(&text)?;
+        let mut model = super::demo::random_model(config, opts.device, opts.noise_seed)?;
+        model.set_kind(opts.kind)?;
+        Ok(Self::from_model(model, format!("fomovla-random:{}", config_file.display()), config_file, opts))
+    }
+
+    fn from_model(model: FomoVla, name: String, dir: &Path, opts: RuntimeOptions) -> Self {
         let c = model.config.clone();
         let spec = PolicySpec {
-            name: format!("fomovla:{}", dir.display()),
+            name,
             cameras: c.cameras.clone(),
             image_size: c.processor.input_size,
             chunk_len: c.action_model.action_horizon,
@@ -78,7 +91,7 @@ impl FomoVlaPolicy {
             max_batch: opts.max_batch.max(1),
             resize: Some(c.processor.client_resize),
         };
-        Ok(FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts })
+        FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts }
     }
 
     fn noise(&self, batch: &[Observation]) -> Tensor {

@@ -1,9 +1,13 @@
 //! Qwen3-VL's image processor: the pixel-bounds resize rule (`smart_resize`), bicubic resampling
-//! as PIL does it, rescale + normalize, and the patch order the vision tower expects
-//! (merge blocks of 2x2 patches, each patch flattened as channel, temporal copy, row, column).
+//! as PIL does it, rescale + normalize, and the patch order the vision tower expects (merge blocks
+//! of 2x2 patches, each patch flattened as channel, row, column).
+//!
+//! Qwen's processor repeats a still image `temporal_patch_size` times inside every patch; the
+//! vision tower folds that repetition into its patch-embedding weights instead (the sum over the
+//! temporal taps), which is the same linear map at half the work.
 
 use anyhow::{bail, Result};
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::config::{ProcessorConfig, VisionConfig};
 use crate::image::{Image, ResizeMethod};
@@ -35,7 +39,7 @@ pub fn smart_resize(height: usize, width: usize, factor: usize, min_pixels: usiz
 
 /// What one image becomes: flattened patches and the patch grid.
 pub struct Processed {
-    /// [grid_h * grid_w, C * temporal * patch * patch], float32.
+    /// [grid_h * grid_w, C * patch * patch], float32 (one frame; see the module doc).
     pub pixel_values: Tensor,
     pub grid_h: usize,
     pub grid_w: usize,
@@ -64,17 +68,31 @@ impl ImageProcessor {
         Ok((th / cell) * (tw / cell))
     }
 
+    /// Processes images on all cores (the model's threads are idle meanwhile).
+    pub fn process_all(&self, images: &[&Image]) -> Result<Vec<Processed>> {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(images.len()).max(1);
+        let per = images.len().div_ceil(threads);
+        std::thread::scope(|s| {
+            let jobs: Vec<_> = images.chunks(per).map(|chunk| s.spawn(move || chunk.iter().map(|i| self.process(i)).collect::<Result<Vec<_>>>())).collect();
+            let mut out = Vec::with_capacity(images.len());
+            for j in jobs {
+                out.extend(j.join().map_err(|_| anyhow::anyhow!("image processing panicked"))??);
+            }
+            Ok(out)
+        })
+    }
+
     pub fn process(&self, image: &Image) -> Result<Processed> {
         let (th, tw) = self.target_size(image.height, image.width)?;
         let resized = if (th, tw) == (image.height, image.width) { image.clone() } else { image.resize(th, tw, ResizeMethod::Bicubic) };
-        let (p, m, t, c) = (self.vision.patch_size, self.vision.spatial_merge_size, self.vision.temporal_patch_size, self.vision.in_channels);
+        let (p, m, c) = (self.vision.patch_size, self.vision.spatial_merge_size, self.vision.in_channels);
         if c != 3 {
             bail!("the processor reads RGB images; in_channels is {c}");
         }
         let (gh, gw) = (th / p, tw / p);
         // Per channel: x / 255, then (x - mean) / std, in float32 as the processor does.
         let scale: Vec<(f32, f32)> = (0..3).map(|ch| (self.config.image_mean[ch] as f32, self.config.image_std[ch] as f32)).collect();
-        let patch_len = c * t * p * p;
+        let patch_len = c * p * p;
         let mut out = vec![0f32; gh * gw * patch_len];
         let mut row = 0;
         for bh in 0..gh / m {
@@ -85,12 +103,11 @@ impl ImageProcessor {
                         let base = row * patch_len;
                         for ch in 0..c {
                             let (mean, std) = scale[ch];
-                            for tt in 0..t {
-                                for y in 0..p {
-                                    for x in 0..p {
-                                        let v = resized.data[((py + y) * tw + px + x) * 3 + ch] as f32 * (1.0 / 255.0);
-                                        out[base + ((ch * t + tt) * p + y) * p + x] = (v - mean) / std;
-                                    }
+                            for y in 0..p {
+                                let src = &resized.data[((py + y) * tw + px) * 3..];
+                                let dst = &mut out[base + (ch * p + y) * p..][..p];
+                                for (x, d) in dst.iter_mut().enumerate() {
+                                    *d = (src[x * 3 + ch] as f32 * (1.0 / 255.0) - mean) / std;
                                 }
                             }
                         }
@@ -99,7 +116,7 @@ impl ImageProcessor {
                 }
             }
         }
-        let pixel_values = Tensor::from_slice(&out).view([(gh * gw) as i64, patch_len as i64]).to_kind(Kind::Float);
+        let pixel_values = Tensor::from_slice(&out).view([(gh * gw) as i64, patch_len as i64]);
         Ok(Processed { pixel_values, grid_h: gh, grid_w: gw })
     }
 }

@@ -207,12 +207,13 @@ impl VisionTower {
         (f.cos(), f.sin())
     }
 
-    /// `pixel_values`: [B, gh * gw, patch_len] for B images of the same grid.
+    /// `pixel_values`: [B, gh * gw, C * patch * patch] (one frame) for B images of the same grid.
     pub fn forward(&self, pixel_values: &Tensor, gh: usize, gw: usize) -> VisionOutput {
         let (b, n, len) = pixel_values.size3().unwrap();
         let kind = self.patch_weight.kind();
         let d = self.config.hidden_size as i64;
-        let w = self.patch_weight.view([d, len]);
+        // A still image repeats in every temporal tap of the Conv3d: sum the taps once.
+        let w = self.patch_weight.sum_dim_intlist([2i64].as_slice(), false, kind).view([d, len]);
         let x = pixel_values.to_kind(kind).matmul(&w.tr()) + &self.patch_bias;
         let x = x + self.position_embeddings(gh, gw).to_kind(kind).unsqueeze(0);
         // [N, head_dim] broadcasts against [B, heads, N, head_dim].
