@@ -305,6 +305,26 @@ def main() -> None:
             for k, vel in enumerate(vs):
                 velocities[k].append(vel[0])
 
+    # --- the vanilla StarVLA-GR00T layout with the same weights: image first, causal, no foresight ---
+    vanilla_prompts = [
+        p["prefix"] + p["vision_start_token"] + p["image_token"] * n_image + p["vision_end_token"]
+        + p["instruction"].format(instruction=ins) + p["suffix"]
+        for ins in INSTRUCTIONS
+    ]
+    venc = fast(vanilla_prompts, padding=True, return_tensors="pt")
+    v_ids, v_attn = venc["input_ids"], venc["attention_mask"]
+    with torch.no_grad():
+        v_image_mask = v_ids == ids["<|image_pad|>"]
+        v_embeds = vm.language_model.embed_tokens(v_ids)
+        v_embeds[v_image_mask] = vis.pooler_output
+        v_pos, _ = vm.get_rope_index(v_ids, v_image_mask.int(), grid, attention_mask=v_attn)
+        v_allowed = fomovla_mask(v_ids, v_attn, -1)  # no foresight token: plain causal + padding
+        v_mask4d = torch.zeros(v_allowed.shape).masked_fill(~v_allowed, torch.finfo(torch.float32).min)[:, None]
+        v_last = vm.language_model(inputs_embeds=v_embeds, attention_mask=v_mask4d, position_ids=v_pos,
+                                   visual_pos_masks=v_image_mask,
+                                   deepstack_visual_embeds=list(vis.deepstack_features)).last_hidden_state
+        v_actions = torch.stack([head.denoise(v_last[b, v_attn[b].bool()][None], noise[b:b + 1])[0][0] for b in range(2)])
+
     # --- checkpoint ------------------------------------------------------------------------------
     state = {f"qwen_vl_interface.model.{k}": x.contiguous() for k, x in vlm.state_dict().items()}
     state.update({f"action_model.{k}": x.contiguous() for k, x in head.state_dict().items()})
@@ -335,6 +355,11 @@ def main() -> None:
         "last_hidden": last_hidden.contiguous(),
         "noise": noise.contiguous(),
         "actions": torch.stack(actions).contiguous(),
+        "vanilla_input_ids": v_ids.contiguous(),
+        "vanilla_position_ids": v_pos.contiguous(),
+        "vanilla_mask": v_allowed.to(torch.uint8).contiguous(),
+        "vanilla_last_hidden": v_last.contiguous(),
+        "vanilla_actions": v_actions.contiguous(),
     }
     for k, feat in enumerate(vis.deepstack_features):
         io[f"deepstack_{k}"] = feat.contiguous()
@@ -346,6 +371,7 @@ def main() -> None:
     expected = {
         "instructions": INSTRUCTIONS,
         "prompts": prompts,
+        "vanilla_prompts": vanilla_prompts,
         "special_token_ids": ids,
         "smart_resize": resize_cases,
         "small_min_pixels": 2048,

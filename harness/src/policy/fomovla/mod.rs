@@ -151,6 +151,43 @@ mod tests {
         close("final normalized actions", &out.denoised.actions, &io["actions"]);
     }
 
+    /// The vanilla StarVLA-GR00T layout is the same code with another config: image first, plain
+    /// causal mask, no foresight tokens, against transformers with the same weights.
+    #[test]
+    fn vanilla_starvla_layout_matches_transformers() {
+        use super::config::{Architecture, AttentionLayout, FomoVlaConfig, Segment};
+        let src = fixtures().join("fomovla");
+        let tmp = tempfile::tempdir().unwrap();
+        let mut config: FomoVlaConfig = serde_json::from_str(&std::fs::read_to_string(src.join("config.json")).unwrap()).unwrap();
+        config.architecture = Architecture::StarvlaGr00t;
+        config.layout.order = vec![Segment::Image, Segment::Instruction];
+        config.layout.num_foresight_tokens = 0;
+        config.layout.attention = AttentionLayout::Causal;
+        std::fs::write(tmp.path().join("config.json"), serde_json::to_string(&config).unwrap()).unwrap();
+        for f in ["tokenizer.json", "dataset_statistics.json"] {
+            std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
+        }
+        let tensors: Vec<(String, Tensor)> =
+            weights::read_tensors(&[&src.join("model.safetensors")]).unwrap().into_iter().filter(|(n, _)| !n.starts_with("foresight_tokens")).collect();
+        Tensor::write_safetensors(&tensors, tmp.path().join("model.safetensors")).unwrap();
+        let model = FomoVla::load(tmp.path(), Device::Cpu, Kind::Float).unwrap();
+
+        let f = fomovla_fixture();
+        let imgs = f.io["images"].shallow_clone();
+        let images: Vec<Image> = (0..2).map(|b| image(&imgs.get(b))).collect();
+        let ins = instructions(&f);
+        let per_image = model.tokens_per_image().unwrap();
+        for (i, want) in ins.iter().zip(f.expected["vanilla_prompts"].as_array().unwrap()) {
+            assert_eq!(model.prompt.text(i, 1, per_image), want.as_str().unwrap());
+        }
+        let out = model.forward(&[vec![&images[0]], vec![&images[1]]], &[&ins[0], &ins[1]], &f.io["noise"]).unwrap();
+        assert!(out.batch.input_ids.equal(&f.io["vanilla_input_ids"]));
+        assert!(out.batch.position_ids.equal(&f.io["vanilla_position_ids"]));
+        assert!(out.batch.mask.to_kind(Kind::Uint8).equal(&f.io["vanilla_mask"]));
+        close("vanilla decoder last hidden", &out.text.last_hidden, &f.io["vanilla_last_hidden"]);
+        close("vanilla final actions", &out.denoised.actions, &f.io["vanilla_actions"]);
+    }
+
     /// Each sample gives the same chunk alone as in a padded batch.
     #[test]
     fn batching_does_not_change_a_sample() {
