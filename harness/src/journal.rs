@@ -55,6 +55,37 @@ pub fn episode_id(suite: &str, task_index: usize, trial: u32) -> String {
     format!("{suite}/{task_index}/{trial}")
 }
 
+/// The finished episodes of a journal, read-only (reports, comparisons): the first record of an
+/// episode wins and a torn last line is ignored, exactly as a resumed run would see them.
+pub fn read(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
+    Ok(parse(path)?.0)
+}
+
+/// Records by episode id, the length of the valid prefix, the file length.
+fn parse(path: &Path) -> Result<(BTreeMap<String, EpisodeRecord>, usize, usize)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut done = BTreeMap::new();
+    let mut valid_len = 0usize;
+    for line in text.split_inclusive('\n') {
+        if !line.ends_with('\n') {
+            break; // torn write
+        }
+        match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
+            Ok(rec) => {
+                // First record wins: an episode is never counted twice.
+                done.entry(rec.key()).or_insert(rec);
+                valid_len += line.len();
+            }
+            Err(e) if valid_len + line.len() == text.len() => {
+                eprintln!("warning: dropping a corrupt last journal line in {}: {e}", path.display());
+                break;
+            }
+            Err(e) => anyhow::bail!("{} is corrupt at byte {valid_len}: {e}", path.display()),
+        }
+    }
+    Ok((done, valid_len, text.len()))
+}
+
 pub struct Journal {
     path: PathBuf,
     file: File,
@@ -66,26 +97,9 @@ impl Journal {
     pub fn open(path: &Path) -> Result<(Self, BTreeMap<String, EpisodeRecord>)> {
         let mut done = BTreeMap::new();
         if path.exists() {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            let mut valid_len = 0usize;
-            for line in text.split_inclusive('\n') {
-                if !line.ends_with('\n') {
-                    break; // torn write
-                }
-                match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
-                    Ok(rec) => {
-                        // First record wins: an episode is never counted twice.
-                        done.entry(rec.key()).or_insert(rec);
-                        valid_len += line.len();
-                    }
-                    Err(e) if valid_len + line.len() == text.len() => {
-                        eprintln!("warning: dropping a corrupt last journal line in {}: {e}", path.display());
-                        break;
-                    }
-                    Err(e) => anyhow::bail!("{} is corrupt at byte {valid_len}: {e}", path.display()),
-                }
-            }
-            if valid_len < text.len() {
+            let (records, valid_len, len) = parse(path)?;
+            done = records;
+            if valid_len < len {
                 OpenOptions::new().write(true).open(path)?.set_len(valid_len as u64)?;
             }
         }

@@ -1,6 +1,7 @@
 //! fomo-eval: evaluate vision-language-action policies in MuJoCo simulators.
 
 mod catalog;
+mod compare;
 mod doctor;
 mod episode;
 mod image;
@@ -11,6 +12,7 @@ mod plan;
 mod policy;
 mod probe;
 mod progress;
+mod report;
 mod results;
 mod run;
 mod stats;
@@ -73,6 +75,41 @@ enum Command {
         what: String,
         /// The suite whose tasks to list
         suite: Option<String>,
+    },
+    /// Write tables and pages from run directories: Markdown, self-contained HTML, LaTeX (booktabs,
+    /// one row per run), CSV. Several runs make a comparison.
+    #[command(after_help = "Examples:\n  fomo-eval report runs/main-20261214 --out reports/main\n  \
+        fomo-eval report runs/a runs/b --labels baseline,candidate --format latex,md")]
+    Report {
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Comma-separated: md, html, latex, csv
+        #[arg(long, value_delimiter = ',', default_value = "md,html,latex,csv")]
+        format: Vec<report::Format>,
+        /// Method names for the tables, one per run [default: the policy specs]
+        #[arg(long, value_delimiter = ',')]
+        labels: Vec<String>,
+        /// Output directory [default: RUN/report for one run, ./report for several]
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Regression gate: compare a candidate run with a baseline run of the same protocol and
+    /// instances, per task and suite, with Fisher's exact test
+    #[command(after_help = "Verdicts per cell: REGRESSED / IMPROVED (p < alpha and |change| >= min effect),
+        UNDERPOWERED (too few episodes for any outcome to reach p < alpha), UNCHANGED.
+
+        Exit codes:\n  0  no cell regressed\n  1  at least one cell regressed\n  2  bad input: unreadable runs, or runs that are not comparable (each difference is named)")]
+    Compare {
+        baseline: PathBuf,
+        candidate: PathBuf,
+        #[arg(long, default_value_t = 0.05)]
+        alpha: f64,
+        /// Smallest change in success rate (0..1) that counts as a regression or improvement
+        #[arg(long, default_value_t = 0.0)]
+        min_effect: f64,
+        /// Also write the comparison as JSON
+        #[arg(long, value_name = "FILE")]
+        json: Option<PathBuf>,
     },
     /// Work with policies directly (no simulator)
     #[command(subcommand)]
@@ -233,6 +270,26 @@ fn main() -> ExitCode {
             Command::Run(args) => run_command(args, paths).await,
             Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
+            Command::Report { runs, format, labels, out } => {
+                let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("report") } else { PathBuf::from("report") });
+                let files = report::write(&runs, &labels, &format, &out).map_err(BadInput::from)?;
+                for f in files {
+                    println!("wrote {}", f.display());
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::Compare { baseline, candidate, alpha, min_effect, json } => {
+                if !(alpha > 0.0 && alpha < 1.0) || !(0.0..=1.0).contains(&min_effect) {
+                    return Err(BadInput(anyhow::anyhow!("--alpha must be in (0, 1) and --min-effect in [0, 1]")).into());
+                }
+                let o = compare::Options { alpha, min_effect };
+                let rows = compare::run(&baseline, &candidate, o)?;
+                print!("{}", compare::render(&rows, o));
+                if let Some(path) = json {
+                    manifest::write_json_atomic(&path, &rows)?;
+                }
+                Ok(if rows.iter().any(|r| r.verdict == compare::Verdict::Regressed) { ExitCode::from(1) } else { ExitCode::SUCCESS })
+            }
             Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
         }
     });

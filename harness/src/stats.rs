@@ -21,9 +21,59 @@ pub fn wilson(successes: u64, n: u64, z: f64) -> (f64, f64) {
     (lo, hi)
 }
 
+fn ln_choose(ln_fact: &[f64], n: u64, k: u64) -> f64 {
+    ln_fact[n as usize] - ln_fact[k as usize] - ln_fact[(n - k) as usize]
+}
+
+/// Two-sided Fisher exact test of the 2x2 table (successes, failures) of two samples: the total
+/// probability, under a common rate, of every table with the same margins that is at most as likely
+/// as the observed one (scipy's and R's definition, with their relative tolerance of 1e-7).
+pub fn fisher_exact(s1: u64, f1: u64, s2: u64, f2: u64) -> f64 {
+    let (n1, n2) = (s1 + f1, s2 + f2);
+    let (k, n) = (s1 + s2, n1 + n2);
+    if n1 == 0 || n2 == 0 {
+        return 1.0;
+    }
+    let mut ln_fact = vec![0.0f64; n as usize + 1];
+    for i in 1..=n as usize {
+        ln_fact[i] = ln_fact[i - 1] + (i as f64).ln();
+    }
+    let ln_total = ln_choose(&ln_fact, n, k);
+    let p = |x: u64| (ln_choose(&ln_fact, n1, x) + ln_choose(&ln_fact, n2, k - x) - ln_total).exp();
+    let observed = p(s1);
+    let (lo, hi) = (k.saturating_sub(n2), k.min(n1));
+    let total: f64 = (lo..=hi).map(p).filter(|&q| q <= observed * (1.0 + 1e-7)).sum();
+    total.min(1.0)
+}
+
+/// The smallest two-sided Fisher p-value any outcome could reach with these sample sizes (all
+/// successes in one sample, none in the other): above alpha, no result can be significant.
+pub fn fisher_min_p(n1: u64, n2: u64) -> f64 {
+    fisher_exact(n1, 0, 0, n2).min(fisher_exact(0, n1, n2, 0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fisher_matches_exact_reference_values() {
+        // Reference: exact rational arithmetic (Python's math.comb), the definition scipy uses.
+        for (t, want) in [
+            ((8, 2, 1, 5), 0.03496503496503496),
+            ((45, 5, 30, 20), 0.0009668432030628979),
+            ((0, 10, 0, 10), 1.0),
+            ((10, 0, 0, 10), 1.082508822446903e-05),
+            ((3, 0, 0, 3), 0.1),
+            ((20, 30, 35, 15), 0.004635020180798909),
+            ((50, 0, 47, 3), 0.24242424242424243),
+        ] {
+            let got = fisher_exact(t.0, t.1, t.2, t.3);
+            assert!((got - want).abs() <= 1e-9 * want.max(1e-3), "{t:?}: {got} vs {want}");
+        }
+        assert_eq!(fisher_min_p(3, 3), fisher_exact(3, 0, 0, 3));
+        assert!(fisher_min_p(1, 1) >= 0.99);
+    }
 
     #[test]
     fn wilson_matches_reference_values() {

@@ -1,0 +1,187 @@
+//! `fomo-eval compare BASELINE CANDIDATE`: the regression gate. Two runs of the same protocol on the
+//! same instances are compared cell by cell (overall, per suite, per task) with Fisher's exact test.
+//!
+//! Verdicts per cell: REGRESSED / IMPROVED when p < alpha and the rate moved by at least
+//! `min_effect` in that direction; UNDERPOWERED when the cell has so few episodes that no outcome
+//! could reach p < alpha; UNCHANGED otherwise. Each cell is tested at `alpha` on its own (no
+//! correction for the number of cells: a gate errs on the side of flagging).
+
+use std::collections::BTreeSet;
+
+use anyhow::Result;
+use serde::Serialize;
+
+use crate::report::RunData;
+use crate::results::Cell;
+use crate::stats::{fisher_exact, fisher_min_p};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum Verdict {
+    Regressed,
+    Improved,
+    Unchanged,
+    Underpowered,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct CellComparison {
+    /// "overall", "SUITE" or "SUITE/TASK: name".
+    pub scope: String,
+    pub baseline: Cell,
+    pub candidate: Cell,
+    /// Candidate rate minus baseline rate.
+    pub difference: f64,
+    pub p_value: f64,
+    pub verdict: Verdict,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Options {
+    pub alpha: f64,
+    pub min_effect: f64,
+}
+
+/// What makes two runs incomparable, every difference named; empty when comparable.
+pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
+    let (ma, mb) = (&a.manifest, &b.manifest);
+    let mut d = Vec::new();
+    let mut check = |what: &str, x: String, y: String| {
+        if x != y {
+            d.push(format!("{what}: baseline {x}, candidate {y}"));
+        }
+    };
+    check("suite", ma.config.suite.name.clone(), mb.config.suite.name.clone());
+    let budgets = |m: &crate::manifest::Manifest| {
+        m.config.suite.members.iter().map(|x| format!("{}={}", x.suite, m.config.max_steps.unwrap_or(x.max_steps))).collect::<Vec<_>>().join(",")
+    };
+    check("step budgets", budgets(ma), budgets(mb));
+    check("seed", ma.config.seed.to_string(), mb.config.seed.to_string());
+    let defaults = |m: &crate::manifest::Manifest| serde_json::to_string(&m.config.suite.defaults).unwrap_or_default();
+    check("suite protocol (warm-up, render size, ...)", defaults(ma), defaults(mb));
+    check("image resize", format!("{:?}", ma.resize), format!("{:?}", mb.resize));
+    check("init states", format!("{:?}", ma.config.init_states_file), format!("{:?}", mb.config.init_states_file));
+    let replan = |m: &crate::manifest::Manifest| m.config.replan_every.unwrap_or(m.policy.chunk_len).to_string();
+    check("actions executed per chunk", replan(ma), replan(mb));
+    let ka: BTreeSet<String> = a.records.iter().map(|r| r.key()).collect();
+    let kb: BTreeSet<String> = b.records.iter().map(|r| r.key()).collect();
+    if ka != kb {
+        let only = |x: &BTreeSet<String>, y: &BTreeSet<String>, side: &str| {
+            let v: Vec<&str> = x.difference(y).map(String::as_str).collect();
+            let more = if v.len() > 5 { ", ..." } else { "" };
+            match v.len() {
+                0 => format!("none only in the {side}"),
+                n => format!("{n} only in the {side} ({}{more})", v[..n.min(5)].join(", ")),
+            }
+        };
+        d.push(format!("instance sets differ: {}; {}", only(&ka, &kb, "baseline"), only(&kb, &ka, "candidate")));
+    }
+    d
+}
+
+fn compare_cell(scope: String, a: &Cell, b: &Cell, o: Options) -> CellComparison {
+    let p = fisher_exact(a.successes, a.n - a.successes, b.successes, b.n - b.successes);
+    let diff = b.success_rate - a.success_rate;
+    let verdict = if a.n == 0 || b.n == 0 || fisher_min_p(a.n, b.n) >= o.alpha {
+        Verdict::Underpowered
+    } else if p < o.alpha && diff <= -o.min_effect && diff < 0.0 {
+        Verdict::Regressed
+    } else if p < o.alpha && diff >= o.min_effect && diff > 0.0 {
+        Verdict::Improved
+    } else {
+        Verdict::Unchanged
+    };
+    CellComparison { scope, baseline: a.clone(), candidate: b.clone(), difference: diff, p_value: p, verdict }
+}
+
+/// Every cell, overall first. Call only for runs without [`differences`].
+pub fn compare(a: &RunData, b: &RunData, o: Options) -> Vec<CellComparison> {
+    let mut out = vec![compare_cell("overall".into(), &a.results.overall, &b.results.overall, o)];
+    for sa in &a.results.suites {
+        let Some(sb) = b.suite(&sa.suite) else { continue };
+        out.push(compare_cell(sa.suite.clone(), &sa.cell, &sb.cell, o));
+        for ta in &sa.tasks {
+            if let Some(tb) = b.task(&sa.suite, ta.task_index) {
+                out.push(compare_cell(format!("{}/{}: {}", sa.suite, ta.task_index, ta.task_name), &ta.cell, &tb.cell, o));
+            }
+        }
+    }
+    out
+}
+
+pub fn render(rows: &[CellComparison], o: Options) -> String {
+    let mut s = format!("{:<64} {:>9} {:>9} {:>8} {:>9}  verdict\n", "cell", "baseline", "candidate", "change", "p");
+    for r in rows {
+        s.push_str(&format!(
+            "{:<64} {:>9} {:>9} {:>+7.1}% {:>9.2e}  {}\n",
+            r.scope.chars().take(64).collect::<String>(),
+            format!("{}/{}", r.baseline.successes, r.baseline.n),
+            format!("{}/{}", r.candidate.successes, r.candidate.n),
+            100.0 * r.difference,
+            r.p_value,
+            serde_json::to_value(r.verdict).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
+        ));
+    }
+    let count = |v: Verdict| rows.iter().filter(|r| r.verdict == v).count();
+    s.push_str(&format!(
+        "\nFisher's exact test per cell, alpha {}, min effect {:.1} points: {} regressed, {} improved, {} unchanged, {} underpowered\n",
+        o.alpha,
+        100.0 * o.min_effect,
+        count(Verdict::Regressed),
+        count(Verdict::Improved),
+        count(Verdict::Unchanged),
+        count(Verdict::Underpowered)
+    ));
+    s
+}
+
+/// Loads, checks comparability (a `BadInput` error listing every difference) and compares.
+pub fn run(baseline: &std::path::Path, candidate: &std::path::Path, o: Options) -> Result<Vec<CellComparison>> {
+    let a = RunData::load(baseline).map_err(crate::BadInput::from)?;
+    let b = RunData::load(candidate).map_err(crate::BadInput::from)?;
+    let d = differences(&a, &b);
+    if !d.is_empty() {
+        return Err(crate::BadInput(anyhow::anyhow!("the runs are not comparable:\n  {}", d.join("\n  "))).into());
+    }
+    Ok(compare(&a, &b, o))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::tests::constructed_run;
+
+    const O: Options = Options { alpha: 0.05, min_effect: 0.0 };
+
+    fn verdict(rows: &[CellComparison], scope: &str) -> Verdict {
+        rows.iter().find(|r| r.scope.starts_with(scope)).unwrap_or_else(|| panic!("no cell {scope}")).verdict
+    }
+
+    #[test]
+    fn each_verdict_on_constructed_journals() {
+        let tmp = tempfile::tempdir().unwrap();
+        let base = constructed_run(&tmp.path().join("a"), "a", &[("libero_spatial", 0, 45, 5, 0), ("libero_spatial", 1, 10, 40, 0), ("libero_spatial", 2, 25, 25, 0), ("libero_spatial", 3, 2, 1, 0)]);
+        let cand = constructed_run(&tmp.path().join("b"), "b", &[("libero_spatial", 0, 30, 20, 0), ("libero_spatial", 1, 30, 20, 0), ("libero_spatial", 2, 27, 23, 0), ("libero_spatial", 3, 0, 3, 0)]);
+        assert!(differences(&base, &cand).is_empty());
+        let rows = compare(&base, &cand, O);
+        assert_eq!(verdict(&rows, "libero_spatial/0"), Verdict::Regressed, "45/50 -> 30/50, p = 9.7e-4");
+        assert!((rows.iter().find(|r| r.scope.starts_with("libero_spatial/0")).unwrap().p_value - 0.0009668432030628979).abs() < 1e-12);
+        assert_eq!(verdict(&rows, "libero_spatial/1"), Verdict::Improved);
+        assert_eq!(verdict(&rows, "libero_spatial/2"), Verdict::Unchanged);
+        assert_eq!(verdict(&rows, "libero_spatial/3"), Verdict::Underpowered, "3 vs 3 episodes can never reach p < 0.05");
+        // A minimum effect larger than the change turns a significant regression into UNCHANGED.
+        let strict = compare(&base, &cand, Options { alpha: 0.05, min_effect: 0.5 });
+        assert_eq!(verdict(&strict, "libero_spatial/0"), Verdict::Unchanged);
+    }
+
+    #[test]
+    fn incomparable_runs_name_every_difference() {
+        let tmp = tempfile::tempdir().unwrap();
+        let base = constructed_run(&tmp.path().join("a"), "a", &[("libero_spatial", 0, 5, 5, 0)]);
+        let mut cand = constructed_run(&tmp.path().join("b"), "b", &[("libero_spatial", 0, 5, 4, 0)]);
+        cand.manifest.config.seed = 0;
+        let d = differences(&base, &cand).join("\n");
+        assert!(d.contains("seed: baseline 7, candidate 0"), "{d}");
+        assert!(d.contains("instance sets differ: 1 only in the baseline (libero_spatial/0/9); none only in the candidate"), "{d}");
+    }
+}

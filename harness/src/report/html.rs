@@ -1,0 +1,152 @@
+//! `report.html`: one self-contained page (inline CSS and SVG, no script, nothing fetched at view
+//! time): the runs, per-suite and per-task success bars with Wilson whiskers, and the distribution
+//! of episode lengths.
+
+use super::{cell_text, layout, pct, suite_mean, RunData};
+use crate::results::Cell;
+
+const COLORS: [&str; 6] = ["#3b6ea8", "#d1793b", "#4f9a5b", "#a8478f", "#8c8c3b", "#5b5b5b"];
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// Horizontal bars, one group per row label, one bar per run, each with its interval whisker.
+fn bars(rows: &[(String, Vec<Option<Cell>>)]) -> String {
+    let (left, width, bar, gap) = (260.0, 420.0, 12.0, 8.0);
+    let runs = rows.first().map_or(0, |r| r.1.len()).max(1);
+    let group = bar * runs as f64 + gap;
+    let height = 30.0 + group * rows.len() as f64;
+    let mut s = format!("<svg width=\"{}\" height=\"{height}\" role=\"img\">", left + width + 80.0);
+    for tick in [0, 25, 50, 75, 100] {
+        let x = left + width * tick as f64 / 100.0;
+        s.push_str(&format!(
+            "<line x1=\"{x}\" y1=\"18\" x2=\"{x}\" y2=\"{height}\" stroke=\"#ddd\"/><text x=\"{x}\" y=\"12\" font-size=\"10\" text-anchor=\"middle\">{tick}%</text>"
+        ));
+    }
+    for (i, (label, cells)) in rows.iter().enumerate() {
+        let y0 = 22.0 + group * i as f64;
+        s.push_str(&format!(
+            "<text x=\"{}\" y=\"{}\" font-size=\"11\" text-anchor=\"end\">{}</text>",
+            left - 6.0,
+            y0 + bar * runs as f64 / 2.0 + 4.0,
+            esc(label)
+        ));
+        for (k, c) in cells.iter().enumerate() {
+            let Some(c) = c else { continue };
+            let y = y0 + bar * k as f64;
+            let w = width * c.success_rate;
+            let (lo, hi) = (left + width * c.ci95[0], left + width * c.ci95[1]);
+            let color = COLORS[k % COLORS.len()];
+            s.push_str(&format!(
+                "<rect x=\"{left}\" y=\"{y}\" width=\"{w:.1}\" height=\"{:.1}\" fill=\"{color}\"><title>{}</title></rect>",
+                bar - 2.0,
+                esc(&cell_text(c))
+            ));
+            let ym = y + (bar - 2.0) / 2.0;
+            s.push_str(&format!(
+                "<line x1=\"{lo:.1}\" y1=\"{ym}\" x2=\"{hi:.1}\" y2=\"{ym}\" stroke=\"#222\"/><line x1=\"{lo:.1}\" y1=\"{}\" x2=\"{lo:.1}\" y2=\"{}\" stroke=\"#222\"/><line x1=\"{hi:.1}\" y1=\"{}\" x2=\"{hi:.1}\" y2=\"{}\" stroke=\"#222\"/>",
+                ym - 3.0,
+                ym + 3.0,
+                ym - 3.0,
+                ym + 3.0
+            ));
+            s.push_str(&format!("<text x=\"{:.1}\" y=\"{}\" font-size=\"10\">{}</text>", left + width + 6.0, ym + 3.0, pct(c.success_rate)));
+        }
+    }
+    s.push_str("</svg>");
+    s
+}
+
+/// Histogram of episode lengths (policy steps), successes and failures stacked, per run.
+fn lengths(run: &RunData) -> String {
+    let max = run.records.iter().map(|r| r.max_steps as usize).max().unwrap_or(1).max(1);
+    let bins = 20usize;
+    let mut succ = vec![0u32; bins];
+    let mut fail = vec![0u32; bins];
+    for r in &run.records {
+        let b = (r.steps * bins / (max + 1)).min(bins - 1);
+        if r.success {
+            succ[b] += 1
+        } else {
+            fail[b] += 1
+        }
+    }
+    let top = (0..bins).map(|b| succ[b] + fail[b]).max().unwrap_or(1).max(1) as f64;
+    let (w, h, bw) = (420.0, 120.0, 420.0 / bins as f64);
+    let mut s = format!("<svg width=\"{}\" height=\"{}\" role=\"img\">", w + 40.0, h + 30.0);
+    for b in 0..bins {
+        let x = 20.0 + bw * b as f64;
+        let hs = h * succ[b] as f64 / top;
+        let hf = h * fail[b] as f64 / top;
+        s.push_str(&format!(
+            "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{hf:.1}\" fill=\"#c9c9c9\"><title>{} failures</title></rect>",
+            h - hf - hs,
+            bw - 1.0,
+            fail[b]
+        ));
+        s.push_str(&format!(
+            "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{hs:.1}\" fill=\"#4f9a5b\"><title>{} successes</title></rect>",
+            h - hs,
+            bw - 1.0,
+            succ[b]
+        ));
+    }
+    s.push_str(&format!(
+        "<text x=\"20\" y=\"{}\" font-size=\"10\">0</text><text x=\"{}\" y=\"{}\" font-size=\"10\" text-anchor=\"end\">{max} steps</text></svg>",
+        h + 14.0,
+        20.0 + w,
+        h + 14.0
+    ));
+    s
+}
+
+pub fn render(runs: &[RunData]) -> String {
+    let mut s = String::from(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval report</title><style>\
+         body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}\
+         table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;font-size:13px;text-align:left}\
+         th{background:#f3f3f3}.key span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}\
+         </style></head><body>\n<h1>fomo-eval report</h1>\n<p>Success rate in %, whiskers: Wilson 95% intervals. Episodes that ended in an error are not evaluated.</p>\n",
+    );
+    s.push_str("<p class=\"key\">");
+    for (k, r) in runs.iter().enumerate() {
+        s.push_str(&format!("<span style=\"background:{}\"></span>{}", COLORS[k % COLORS.len()], esc(&r.label)));
+    }
+    s.push_str("</p>\n<h2>Runs</h2>\n<table><tr><th>method</th><th>suite</th><th>policy</th><th>episodes</th><th>all episodes</th><th>mean of suites</th><th>status</th><th>deviations</th></tr>\n");
+    for r in runs {
+        let m = &r.manifest;
+        s.push_str(&format!(
+            "<tr><td>{}</td><td>{}</td><td><code>{}</code></td><td>{}/{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            esc(&r.label),
+            esc(&m.config.suite.name),
+            esc(&m.policy.name),
+            r.records.len(),
+            r.results.planned_episodes,
+            esc(&cell_text(&r.results.overall)),
+            suite_mean(r).map_or("-".into(), pct),
+            esc(&m.status),
+            if m.deviations.is_empty() { "none".into() } else { esc(&m.deviations.join("; ")) }
+        ));
+    }
+    s.push_str("</table>\n");
+    let suites = layout(runs);
+    let rows: Vec<(String, Vec<Option<Cell>>)> =
+        suites.iter().map(|(suite, _)| (suite.clone(), runs.iter().map(|r| r.suite(suite).map(|x| x.cell.clone())).collect())).collect();
+    s.push_str("<h2>Per suite</h2>\n");
+    s.push_str(&bars(&rows));
+    for (suite, tasks) in &suites {
+        s.push_str(&format!("<h2>{}: per task</h2>\n", esc(suite)));
+        let rows: Vec<(String, Vec<Option<Cell>>)> = tasks
+            .iter()
+            .map(|(idx, name)| (format!("{idx}: {name}"), runs.iter().map(|r| r.task(suite, *idx).map(|t| t.cell.clone())).collect()))
+            .collect();
+        s.push_str(&bars(&rows));
+    }
+    s.push_str("<h2>Episode lengths</h2>\n<p>Policy steps per episode (green: successes, grey: failures and errors).</p>\n");
+    for r in runs {
+        s.push_str(&format!("<h3>{}</h3>\n{}\n", esc(&r.label), lengths(r)));
+    }
+    s.push_str("</body></html>\n");
+    s
+}

@@ -1,0 +1,49 @@
+//! `report.md`: the runs, the overall and per-suite table, and one per-task table per suite.
+
+use super::{cell_text, layout, pct, suite_mean, RunData};
+
+fn header(runs: &[RunData]) -> String {
+    let cols: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
+    format!("| | {} |\n|---|{}\n", cols.join(" | "), "---|".repeat(cols.len()))
+}
+
+pub fn render(runs: &[RunData]) -> String {
+    let mut s = String::from("# fomo-eval report\n\nSuccess rate in %, Wilson 95% interval, (successes/evaluated). Episodes that ended in an error are not evaluated and are counted separately (`err`).\n\n## Runs\n\n");
+    s.push_str("| method | run directory | suite | policy | episodes | status | fomo-eval | deviations from the protocol |\n|---|---|---|---|---|---|---|---|\n");
+    for r in runs {
+        let m = &r.manifest;
+        let dev = if m.deviations.is_empty() { "none".to_string() } else { m.deviations.join("; ") };
+        s.push_str(&format!(
+            "| {} | `{}` | {} | `{}` | {}/{} | {} | {} ({}) | {} |\n",
+            r.label,
+            r.dir.display(),
+            m.config.suite.name,
+            m.policy.name,
+            r.records.len(),
+            r.results.planned_episodes,
+            m.status,
+            m.fomo_eval_version,
+            &m.git_revision[..m.git_revision.len().min(12)],
+            dev
+        ));
+    }
+    s.push_str("\n## Overall\n\n");
+    s.push_str(&header(runs));
+    for (suite, _) in layout(runs) {
+        let cells: Vec<String> = runs.iter().map(|r| r.suite(&suite).map_or("-".into(), |row| cell_text(&row.cell))).collect();
+        s.push_str(&format!("| {suite} | {} |\n", cells.join(" | ")));
+    }
+    let overall: Vec<String> = runs.iter().map(|r| cell_text(&r.results.overall)).collect();
+    s.push_str(&format!("| **all episodes (micro)** | {} |\n", overall.join(" | ")));
+    let means: Vec<String> = runs.iter().map(|r| suite_mean(r).map_or("-".into(), pct)).collect();
+    s.push_str(&format!("| **mean of suites (macro)** | {} |\n", means.join(" | ")));
+    for (suite, tasks) in layout(runs) {
+        s.push_str(&format!("\n## {suite}: per task\n\n"));
+        s.push_str(&header(runs));
+        for (idx, name) in tasks {
+            let cells: Vec<String> = runs.iter().map(|r| r.task(&suite, idx).map_or("-".into(), |t| cell_text(&t.cell))).collect();
+            s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
+        }
+    }
+    s
+}

@@ -1,0 +1,207 @@
+//! `fomo-eval report RUN [RUN ...]`: tables for papers and pages for people, from run directories
+//! alone (run.json + episodes.jsonl). Several runs make a comparison: one row (LaTeX) or one column
+//! (Markdown, HTML) per run.
+
+mod csv;
+mod html;
+mod latex;
+mod markdown;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+use crate::journal::{self, EpisodeRecord};
+use crate::manifest::Manifest;
+use crate::results::{self, Cell, Results};
+
+/// One run directory, read back.
+pub struct RunData {
+    pub dir: PathBuf,
+    /// The method's name in tables (`--labels`, else the policy spec).
+    pub label: String,
+    pub manifest: Manifest,
+    pub records: Vec<EpisodeRecord>,
+    pub results: Results,
+}
+
+impl RunData {
+    pub fn load(dir: &Path) -> Result<Self> {
+        let manifest = Manifest::load(dir)?;
+        let journal = dir.join("episodes.jsonl");
+        let records: Vec<EpisodeRecord> = if journal.exists() { journal::read(&journal)?.into_values().collect() } else { Vec::new() };
+        let order: Vec<String> = manifest.config.suite.members.iter().map(|m| m.suite.clone()).collect();
+        let results = results::aggregate(&records, &order, records.len());
+        Ok(RunData { dir: dir.to_path_buf(), label: manifest.policy.name.clone(), manifest, records, results })
+    }
+
+    pub fn suite(&self, suite: &str) -> Option<&results::SuiteRow> {
+        self.results.suites.iter().find(|s| s.suite == suite)
+    }
+
+    pub fn task(&self, suite: &str, task: usize) -> Option<&results::TaskRow> {
+        self.suite(suite)?.tasks.iter().find(|t| t.task_index == task)
+    }
+}
+
+/// Suites in the first run's order, then any others; tasks per suite with their names.
+pub fn layout(runs: &[RunData]) -> Vec<(String, Vec<(usize, String)>)> {
+    let mut out: Vec<(String, Vec<(usize, String)>)> = Vec::new();
+    for run in runs {
+        for s in &run.results.suites {
+            let pos = match out.iter().position(|(name, _)| name == &s.suite) {
+                Some(p) => p,
+                None => {
+                    out.push((s.suite.clone(), Vec::new()));
+                    out.len() - 1
+                }
+            };
+            for t in &s.tasks {
+                if !out[pos].1.iter().any(|(i, _)| *i == t.task_index) {
+                    out[pos].1.push((t.task_index, t.task_name.clone()));
+                }
+            }
+        }
+    }
+    for (_, tasks) in &mut out {
+        tasks.sort();
+    }
+    out
+}
+
+/// The macro mean of the suites' rates (what LIBERO papers print as "Avg."); None without suites.
+pub fn suite_mean(run: &RunData) -> Option<f64> {
+    let rates: Vec<f64> = run.results.suites.iter().filter(|s| s.cell.n > 0).map(|s| s.cell.success_rate).collect();
+    (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64)
+}
+
+pub fn pct(x: f64) -> String {
+    format!("{:.1}", 100.0 * x)
+}
+
+/// "80.0 [49.0, 94.3] (8/10)", with errors when there were any.
+pub fn cell_text(c: &Cell) -> String {
+    let errors = if c.errors > 0 { format!(", {} err", c.errors) } else { String::new() };
+    format!("{} [{}, {}] ({}/{}{errors})", pct(c.success_rate), pct(c.ci95[0]), pct(c.ci95[1]), c.successes, c.n)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Markdown,
+    Html,
+    Latex,
+    Csv,
+}
+
+impl std::str::FromStr for Format {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s {
+            "md" | "markdown" => Format::Markdown,
+            "html" => Format::Html,
+            "latex" | "tex" => Format::Latex,
+            "csv" => Format::Csv,
+            other => bail!("unknown report format {other:?} (md, html, latex, csv)"),
+        })
+    }
+}
+
+/// Writes the requested formats into `out`; returns the files written.
+pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path) -> Result<Vec<PathBuf>> {
+    if dirs.is_empty() {
+        bail!("give at least one run directory");
+    }
+    if !labels.is_empty() && labels.len() != dirs.len() {
+        bail!("{} labels for {} runs", labels.len(), dirs.len());
+    }
+    let mut runs = Vec::with_capacity(dirs.len());
+    for (i, d) in dirs.iter().enumerate() {
+        let mut run = RunData::load(d).with_context(|| format!("run {}", d.display()))?;
+        if let Some(l) = labels.get(i) {
+            run.label = l.clone();
+        }
+        runs.push(run);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut written = Vec::new();
+    for f in formats {
+        let (name, text) = match f {
+            Format::Markdown => ("report.md", markdown::render(&runs)),
+            Format::Html => ("report.html", html::render(&runs)),
+            Format::Latex => ("table.tex", latex::render(&runs)),
+            Format::Csv => ("results.csv", csv::render(&runs)),
+        };
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::journal::Outcome;
+
+    /// A run directory with a real manifest (the test fixture's) and a constructed journal:
+    /// `counts[(suite, task)] = (successes, failures, errors)`.
+    pub fn constructed_run(dir: &Path, policy: &str, counts: &[(&str, usize, u32, u32, u32)]) -> RunData {
+        std::fs::create_dir_all(dir).unwrap();
+        let mut m: serde_json::Value = serde_json::from_str(include_str!("../../../tests/fixtures/run_manifest.json")).unwrap();
+        m["policy"]["name"] = policy.into();
+        std::fs::write(dir.join("run.json"), serde_json::to_string(&m).unwrap()).unwrap();
+        let mut lines = String::new();
+        for &(suite, task, s, f, e) in counts {
+            let outcomes = std::iter::repeat_n(Outcome::Success, s as usize)
+                .chain(std::iter::repeat_n(Outcome::Failure, f as usize))
+                .chain(std::iter::repeat_n(Outcome::Error, e as usize));
+            for (trial, o) in outcomes.enumerate() {
+                let rec = EpisodeRecord {
+                    suite: suite.into(),
+                    task_index: task,
+                    task_name: format!("task_{task}"),
+                    instruction: "do it".into(),
+                    trial: trial as u32,
+                    init_state_index: trial,
+                    seed: 7,
+                    outcome: o,
+                    success: o == Outcome::Success,
+                    steps: 50 + 10 * trial,
+                    max_steps: 220,
+                    wall_s: 1.0,
+                    error: (o == Outcome::Error).then(|| "worker crashed".into()),
+                    frames_sha256: "00".into(),
+                    final_state_sha256: "00".into(),
+                    attempts: 1,
+                    worker: "w0".into(),
+                };
+                lines.push_str(&serde_json::to_string(&rec).unwrap());
+                lines.push('\n');
+            }
+        }
+        std::fs::write(dir.join("episodes.jsonl"), lines).unwrap();
+        RunData::load(dir).unwrap()
+    }
+
+    #[test]
+    fn tables_carry_the_right_numbers() {
+        let tmp = tempfile::tempdir().unwrap();
+        let a = constructed_run(&tmp.path().join("a"), "method-a", &[("libero_spatial", 0, 8, 2, 0), ("libero_spatial", 1, 0, 10, 1)]);
+        let b = constructed_run(&tmp.path().join("b"), "method-b", &[("libero_spatial", 0, 10, 0, 0), ("libero_spatial", 1, 5, 5, 0)]);
+        assert_eq!(a.results.overall.n, 20, "errors are not evaluated episodes");
+        let runs = vec![a, b];
+        let md = markdown::render(&runs);
+        assert!(md.contains("80.0 [49.0, 94.3] (8/10)"), "{md}");
+        assert!(md.contains("0.0 [0.0, 27.8] (0/10, 1 err)"), "{md}");
+        assert!(md.contains("40.0 [21.9, 61.3] (8/20, 1 err)"), "{md}");
+        let tex = latex::render(&runs);
+        assert!(tex.contains("\\toprule") && tex.contains("method-a & 40.0 & 40.0 \\\\"), "{tex}");
+        assert!(tex.contains("method-b & 75.0 & 75.0 \\\\"), "{tex}");
+        let csv = csv::render(&runs);
+        assert!(csv.lines().any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318"), "{csv}");
+        assert!(csv.lines().any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138"), "{csv}");
+        let html = html::render(&runs);
+        assert!(html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"), "self-contained");
+        assert!(html.contains("method-b") && html.contains("75.0"));
+    }
+}
