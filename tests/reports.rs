@@ -85,3 +85,68 @@ fn report_writes_every_format_for_a_comparison() {
     let o = run(&["report", a.to_str().unwrap(), "--format", "pdf"], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
+
+/// A real nightly plan (tiny: one episode of 4 steps) through the binary: the first night becomes
+/// the accepted baseline, the second is compared with it and, being identical, accepted too.
+#[test]
+fn nightly_plan_runs_registers_and_gates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let plan = tmp.path().join("plan.toml");
+    let runs = tmp.path().join("nightly");
+    std::fs::write(
+        &plan,
+        format!("suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\n", runs.display()),
+    )
+    .unwrap();
+    let first = run(&["nightly", plan.to_str().unwrap()], 5 * MIN);
+    assert!(first.status.success(), "{}", text(&first));
+    assert!(String::from_utf8_lossy(&first.stdout).contains("first baseline"), "{}", text(&first));
+    let second = run(&["nightly", plan.to_str().unwrap()], 5 * MIN);
+    assert!(second.status.success(), "{}", text(&second));
+    assert!(String::from_utf8_lossy(&second.stdout).contains("new accepted baseline"), "{}", text(&second));
+    let hist = run(&["history", "--db", runs.join("history.sqlite").to_str().unwrap()], MIN);
+    assert!(hist.status.success(), "{}", text(&hist));
+    let shown = String::from_utf8_lossy(&hist.stdout);
+    assert_eq!(shown.matches("yes").count(), 2, "{shown}");
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "suite = \"libero-spatial\"\npolicy = \"zero\"\ntrails = 1\n").unwrap();
+    let o = run(&["nightly", bad.to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
+
+/// Registrations killed at random points leave a consistent history: SQLite's integrity check
+/// passes and every registered run has all its cells (a registration is one transaction).
+#[test]
+fn the_history_survives_a_killed_registration() {
+    let tmp = tempfile::tempdir().unwrap();
+    let db = tmp.path().join("history.sqlite");
+    let dirs: Vec<String> = (0..30)
+        .map(|i| {
+            let d = tmp.path().join(format!("run{i}"));
+            run_dir(&d, 7, &[(0, i % 5, 5 - i % 5), (1, 1, 1)]);
+            d.to_str().unwrap().to_string()
+        })
+        .collect();
+    for delay_ms in [0u64, 3, 8, 15, 30, 60] {
+        let mut args = vec!["history", "--db", db.to_str().unwrap(), "--register"];
+        args.extend(dirs.iter().map(String::as_str));
+        let child = fomo(&args).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        signal(child.id(), "KILL");
+        let _ = wait_output(child, MIN);
+        let conn = rusqlite::Connection::open(&db).unwrap();
+        let ok: String = conn.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
+        assert_eq!(ok, "ok");
+        let tables: i64 = conn.query_row("SELECT COUNT(*) FROM sqlite_master WHERE name = 'runs'", [], |r| r.get(0)).unwrap();
+        if tables == 0 {
+            continue; // killed before the schema was written: an empty history
+        }
+        let bad: i64 = conn
+            .query_row("SELECT COUNT(*) FROM runs r WHERE (SELECT COUNT(*) FROM cells c WHERE c.run_id = r.id) != 3", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(bad, 0, "a run without all its cells after a kill at {delay_ms} ms");
+    }
+    // And the history still takes registrations afterwards.
+    let o = run(&["history", "--db", db.to_str().unwrap(), "--register", &dirs[0]], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+}

@@ -4,9 +4,11 @@ mod catalog;
 mod compare;
 mod doctor;
 mod episode;
+mod history;
 mod image;
 mod journal;
 mod manifest;
+mod nightly;
 mod paths;
 mod plan;
 mod policy;
@@ -111,6 +113,25 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         json: Option<PathBuf>,
     },
+    /// The run history (an embedded SQLite database): trends per suite across registered runs
+    #[command(after_help = "Every completed `fomo-eval run` registers itself in the history next to its run directory\n\
+        (RUN_PARENT/history.sqlite) unless --history / FOMO_EVAL_HISTORY names another.\n\nExamples:\n  \
+        fomo-eval history --db runs/history.sqlite --suite libero-spatial\n  fomo-eval history --db runs/history.sqlite --register runs/old-run")]
+    History {
+        #[arg(long, env = "FOMO_EVAL_HISTORY", default_value = history::DEFAULT_DB)]
+        db: PathBuf,
+        #[arg(long)]
+        suite: Option<String>,
+        /// Register (or re-register) these run directories first
+        #[arg(long, num_args = 1..)]
+        register: Vec<PathBuf>,
+    },
+    /// Run a fixed plan, compare with the last accepted run, write the report, exit with the gate's code
+    #[command(after_help = "See docs/nightly.md for the plan format, a cron line and a CI job.\n\n\
+        Exit codes:\n  0    no regression (the run becomes the accepted baseline; the first run always does)\n  \
+        1    a cell regressed (the run is kept but not accepted)\n  2    bad plan, or tonight's run is not comparable with the baseline\n  \
+        3    some episodes ended in an error\n  130  interrupted")]
+    Nightly { plan: PathBuf },
     /// Work with policies directly (no simulator)
     #[command(subcommand)]
     Policy(PolicyCommand),
@@ -259,6 +280,9 @@ struct RunArgs {
     /// Seconds a worker may take to load a task or build and reset its env before it counts as hung
     #[arg(long, default_value_t = 300.0)]
     reset_timeout: f64,
+    /// Run history to register the finished run in [default: history.sqlite beside the run directory]
+    #[arg(long, env = "FOMO_EVAL_HISTORY")]
+    history: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -289,6 +313,31 @@ fn main() -> ExitCode {
                     manifest::write_json_atomic(&path, &rows)?;
                 }
                 Ok(if rows.iter().any(|r| r.verdict == compare::Verdict::Regressed) { ExitCode::from(1) } else { ExitCode::SUCCESS })
+            }
+            Command::History { db, suite, register } => {
+                let mut h = history::History::open(&db)?;
+                for dir in &register {
+                    let run = report::RunData::load(dir).map_err(BadInput::from)?;
+                    h.register(&run)?;
+                    println!("registered {}", dir.display());
+                }
+                print!("{}", h.trend(suite.as_deref())?);
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::Nightly { plan } => {
+                let plan = nightly::Plan::load(&plan).map_err(BadInput::from)?;
+                let stamp = manifest::now().replace(':', "-");
+                let out = plan.runs_dir.join(format!("{}-{stamp}", plan.name));
+                let args = match Cli::try_parse_from(plan.run_args(&out)) {
+                    Ok(Cli { command: Command::Run(a), .. }) => a,
+                    Ok(_) => unreachable!("the plan builds a run command"),
+                    Err(e) => return Err(BadInput(anyhow::anyhow!("the plan does not make a valid run: {e}")).into()),
+                };
+                let code = run_command(args, paths).await?;
+                if code != ExitCode::SUCCESS {
+                    return Ok(code);
+                }
+                nightly::gate(&plan, &out)
             }
             Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
         }
@@ -379,6 +428,8 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         load: reset,
         reset,
     };
+    let history_db = args.history.clone().unwrap_or_else(|| out.parent().unwrap_or(std::path::Path::new(".")).join("history.sqlite"));
+    let run_dir = out.clone();
     let opts = run::RunOptions {
         out,
         connect_timeout: seconds("--connect-timeout", args.connect_timeout)?,
@@ -391,7 +442,15 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         paths,
         timeouts,
     };
-    Ok(match run::execute(config, opts).await? {
+    let exit = run::execute(config, opts).await?;
+    if matches!(exit, run::RunExit::Completed | run::RunExit::CompletedWithErrors(_)) {
+        // The history is a convenience: failing to write it never fails the run.
+        let registered = report::RunData::load(&run_dir).and_then(|r| history::History::open(&history_db)?.register(&r));
+        if let Err(e) = registered {
+            eprintln!("warning: could not register the run in {}: {e:#}", history_db.display());
+        }
+    }
+    Ok(match exit {
         run::RunExit::Completed => ExitCode::SUCCESS,
         run::RunExit::CompletedWithErrors(n) => {
             eprintln!("{n} episode(s) ended in an error and are not counted in the rates");

@@ -1,0 +1,257 @@
+//! The run history: an embedded SQLite database (bundled, no server) in which every finished run is
+//! registered with its manifest and aggregates, so trends and the last accepted baseline can be
+//! found without walking run directories. Registration is one transaction: a process killed
+//! half-way leaves the previous state; concurrent registrations wait for each other (WAL + busy
+//! timeout).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use rusqlite::{params, Connection, OptionalExtension};
+
+use crate::report::{pct, RunData};
+
+pub const DEFAULT_DB: &str = "runs/history.sqlite";
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY,
+    run_dir TEXT NOT NULL UNIQUE,
+    suite TEXT NOT NULL,
+    policy TEXT NOT NULL,
+    label TEXT NOT NULL,
+    status TEXT NOT NULL,
+    started_at TEXT NOT NULL,
+    registered_at TEXT NOT NULL,
+    git_revision TEXT NOT NULL,
+    evaluated INTEGER NOT NULL,
+    successes INTEGER NOT NULL,
+    errors INTEGER NOT NULL,
+    success_rate REAL NOT NULL,
+    accepted INTEGER NOT NULL DEFAULT 0,
+    manifest TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS cells (
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    suite TEXT NOT NULL,
+    task_index INTEGER,
+    task_name TEXT,
+    evaluated INTEGER NOT NULL,
+    successes INTEGER NOT NULL,
+    errors INTEGER NOT NULL,
+    success_rate REAL NOT NULL,
+    ci95_low REAL NOT NULL,
+    ci95_high REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS cells_run ON cells(run_id);
+";
+
+pub struct History {
+    conn: Connection,
+}
+
+/// One registered run, as the tests list it.
+#[cfg(test)]
+#[derive(Debug, Clone)]
+pub struct Entry {
+    pub run_dir: PathBuf,
+    pub suite: String,
+    pub label: String,
+    pub started_at: String,
+    pub evaluated: u64,
+    pub successes: u64,
+    pub accepted: bool,
+}
+
+impl History {
+    pub fn open(path: &Path) -> Result<Self> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let conn = Connection::open(path).with_context(|| format!("cannot open the run history {}", path.display()))?;
+        conn.busy_timeout(Duration::from_secs(30))?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.execute_batch(SCHEMA).with_context(|| format!("{} is not a fomo-eval run history", path.display()))?;
+        Ok(History { conn })
+    }
+
+    /// Registers (or re-registers, replacing its aggregates) a run directory; returns its id.
+    pub fn register(&mut self, run: &RunData) -> Result<i64> {
+        let dir = std::path::absolute(&run.dir).unwrap_or_else(|_| run.dir.clone());
+        let m = &run.manifest;
+        let o = &run.results.overall;
+        // IMMEDIATE: take the write lock up front; a deferred transaction that reads first cannot
+        // wait for the lock when it upgrades and fails with "database is locked" under concurrency.
+        let tx = self.conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let accepted: bool = tx.query_row("SELECT accepted FROM runs WHERE run_dir = ?1", [dir.to_string_lossy()], |r| r.get(0)).optional()?.unwrap_or(false);
+        tx.execute("DELETE FROM runs WHERE run_dir = ?1", [dir.to_string_lossy()])?;
+        tx.execute(
+            "INSERT INTO runs (run_dir, suite, policy, label, status, started_at, registered_at, git_revision, evaluated, successes, errors, success_rate, accepted, manifest)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+            params![
+                dir.to_string_lossy(),
+                m.config.suite.name,
+                m.policy.name,
+                run.label,
+                m.status,
+                m.started_at,
+                crate::manifest::now(),
+                m.git_revision,
+                o.n as i64,
+                o.successes as i64,
+                o.errors as i64,
+                o.success_rate,
+                accepted,
+                serde_json::to_string(m)?,
+            ],
+        )?;
+        let id = tx.last_insert_rowid();
+        {
+            let mut cell = tx.prepare(
+                "INSERT INTO cells (run_id, suite, task_index, task_name, evaluated, successes, errors, success_rate, ci95_low, ci95_high) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+            )?;
+            for s in &run.results.suites {
+                let c = &s.cell;
+                cell.execute(params![id, s.suite, None::<i64>, None::<String>, c.n as i64, c.successes as i64, c.errors as i64, c.success_rate, c.ci95[0], c.ci95[1]])?;
+                for t in &s.tasks {
+                    let c = &t.cell;
+                    cell.execute(params![id, s.suite, t.task_index as i64, t.task_name, c.n as i64, c.successes as i64, c.errors as i64, c.success_rate, c.ci95[0], c.ci95[1]])?;
+                }
+            }
+        }
+        tx.commit()?;
+        Ok(id)
+    }
+
+    /// Marks a registered run as the accepted baseline of its suite (a passed nightly gate).
+    pub fn accept(&mut self, run_dir: &Path) -> Result<()> {
+        let dir = std::path::absolute(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
+        let n = self.conn.execute("UPDATE runs SET accepted = 1 WHERE run_dir = ?1", [dir.to_string_lossy()])?;
+        anyhow::ensure!(n == 1, "{} is not registered in the history", dir.display());
+        Ok(())
+    }
+
+    /// Registered runs, oldest first, optionally of one suite.
+    #[cfg(test)]
+    pub fn entries(&self, suite: Option<&str>) -> Result<Vec<Entry>> {
+        let mut q = self.conn.prepare(
+            "SELECT run_dir, suite, label, started_at, evaluated, successes, accepted FROM runs WHERE (?1 IS NULL OR suite = ?1) ORDER BY started_at, id",
+        )?;
+        let rows = q.query_map([suite], |r| {
+            Ok(Entry {
+                run_dir: PathBuf::from(r.get::<_, String>(0)?),
+                suite: r.get(1)?,
+                label: r.get(2)?,
+                started_at: r.get(3)?,
+                evaluated: r.get::<_, i64>(4)? as u64,
+                successes: r.get::<_, i64>(5)? as u64,
+                accepted: r.get(6)?,
+            })
+        })?;
+        Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
+    }
+
+    /// The newest accepted run of `suite`, other than `except`.
+    pub fn last_accepted(&self, suite: &str, except: &Path) -> Result<Option<PathBuf>> {
+        let except = std::path::absolute(except).unwrap_or_else(|_| except.to_path_buf());
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT run_dir FROM runs WHERE suite = ?1 AND accepted = 1 AND run_dir != ?2 ORDER BY started_at DESC, id DESC LIMIT 1",
+                params![suite, except.to_string_lossy()],
+                |r| r.get::<_, String>(0),
+            )
+            .optional()?
+            .map(PathBuf::from))
+    }
+
+    /// Per suite, one line per registered run with its per-suite rates: the trend.
+    pub fn trend(&self, suite: Option<&str>) -> Result<String> {
+        let mut q = self.conn.prepare(
+            "SELECT r.started_at, r.label, r.accepted, c.suite, c.evaluated, c.successes, c.success_rate, c.ci95_low, c.ci95_high
+             FROM cells c JOIN runs r ON r.id = c.run_id
+             WHERE c.task_index IS NULL AND (?1 IS NULL OR r.suite = ?1 OR c.suite = ?1)
+             ORDER BY c.suite, r.started_at, r.id",
+        )?;
+        let mut out = String::new();
+        let mut current = String::new();
+        let mut rows = q.query([suite])?;
+        while let Some(r) = rows.next()? {
+            let member: String = r.get(3)?;
+            if member != current {
+                out.push_str(&format!("\n{member}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n", "started", "method", "succ/n", "rate"));
+                current = member;
+            }
+            let (started, label, accepted): (String, String, bool) = (r.get(0)?, r.get(1)?, r.get(2)?);
+            let (n, s, rate, lo, hi): (i64, i64, f64, f64, f64) = (r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?, r.get(8)?);
+            out.push_str(&format!(
+                "  {:<22} {:<40} {:>9}  {:>5}%  [{}, {}]  {}\n",
+                started,
+                label.chars().take(40).collect::<String>(),
+                format!("{s}/{n}"),
+                pct(rate),
+                pct(lo),
+                pct(hi),
+                if accepted { "yes" } else { "" }
+            ));
+        }
+        if out.is_empty() {
+            out.push_str("no runs registered yet\n");
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::tests::constructed_run;
+
+    #[test]
+    fn concurrent_registrations_all_land() {
+        let tmp = tempfile::tempdir().unwrap();
+        let db = tmp.path().join("history.sqlite");
+        History::open(&db).unwrap();
+        let runs: Vec<PathBuf> = (0..8)
+            .map(|i| {
+                let d = tmp.path().join(format!("run{i}"));
+                constructed_run(&d, &format!("p{i}"), &[("libero_spatial", 0, i, 8 - i, 0), ("libero_spatial", 1, 1, 1, 0)]);
+                d
+            })
+            .collect();
+        std::thread::scope(|s| {
+            for d in &runs {
+                let db = &db;
+                s.spawn(move || {
+                    let mut h = History::open(db).unwrap();
+                    h.register(&RunData::load(d).unwrap()).unwrap();
+                });
+            }
+        });
+        let h = History::open(&db).unwrap();
+        let entries = h.entries(Some("libero-spatial")).unwrap();
+        assert_eq!(entries.len(), 8);
+        let cells: i64 = h.conn.query_row("SELECT COUNT(*) FROM cells", [], |r| r.get(0)).unwrap();
+        assert_eq!(cells, 8 * 3, "one suite row and two task rows per run");
+        let trend = h.trend(Some("libero-spatial")).unwrap();
+        assert!(trend.contains("p3") && trend.contains("4/10"), "{trend}");
+    }
+
+    #[test]
+    fn re_registering_replaces_and_keeps_acceptance() {
+        let tmp = tempfile::tempdir().unwrap();
+        let db = tmp.path().join("h.sqlite");
+        let d = tmp.path().join("run");
+        let run = constructed_run(&d, "p", &[("libero_spatial", 0, 1, 1, 0)]);
+        let mut h = History::open(&db).unwrap();
+        h.register(&run).unwrap();
+        assert_eq!(h.last_accepted("libero-spatial", Path::new("/elsewhere")).unwrap(), None);
+        h.accept(&d).unwrap();
+        h.register(&run).unwrap();
+        assert_eq!(h.entries(None).unwrap().len(), 1);
+        assert_eq!(h.last_accepted("libero-spatial", Path::new("/elsewhere")).unwrap(), Some(std::path::absolute(&d).unwrap()));
+        assert_eq!(h.last_accepted("libero-spatial", &d).unwrap(), None, "a run is never its own baseline");
+    }
+}

@@ -1,0 +1,171 @@
+//! `fomo-eval nightly PLAN.toml`: run a fixed evaluation plan, register it in the run history,
+//! compare it with the last accepted run of the same suite, write the comparison report, accept the
+//! run when no cell regressed, and exit with the gate's code (docs/nightly.md).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{anyhow, Context, Result};
+use serde::Deserialize;
+
+use crate::compare::{self, Options, Verdict};
+use crate::history::History;
+use crate::report::{self, Format, RunData};
+use crate::BadInput;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    pub suite: String,
+    pub policy: String,
+    #[serde(default)]
+    pub tasks: Option<Vec<usize>>,
+    #[serde(default)]
+    pub trials: Option<u32>,
+    #[serde(default)]
+    pub seed: Option<u64>,
+    #[serde(default)]
+    pub max_steps: Option<u32>,
+    #[serde(default = "one")]
+    pub workers: u64,
+    #[serde(default)]
+    pub device: Option<String>,
+    #[serde(default)]
+    pub dtype: Option<String>,
+    #[serde(default)]
+    pub policy_config: Option<PathBuf>,
+    /// Where each night's run directory goes (`NAME-YYYY-MM-DDTHH-MM-SSZ`).
+    #[serde(default = "runs_dir")]
+    pub runs_dir: PathBuf,
+    /// The run history [default: RUNS_DIR/history.sqlite].
+    #[serde(default)]
+    pub history: Option<PathBuf>,
+    #[serde(default = "nightly")]
+    pub name: String,
+    #[serde(default = "alpha")]
+    pub alpha: f64,
+    #[serde(default)]
+    pub min_effect: f64,
+}
+
+fn one() -> u64 {
+    1
+}
+fn runs_dir() -> PathBuf {
+    PathBuf::from("runs/nightly")
+}
+fn nightly() -> String {
+    "nightly".into()
+}
+fn alpha() -> f64 {
+    0.05
+}
+
+impl Plan {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let plan: Plan = toml::from_str(&text).with_context(|| format!("{} is not a nightly plan", path.display()))?;
+        if !(plan.alpha > 0.0 && plan.alpha < 1.0) || !(0.0..=1.0).contains(&plan.min_effect) {
+            anyhow::bail!("{}: alpha must be in (0, 1) and min_effect in [0, 1]", path.display());
+        }
+        Ok(plan)
+    }
+
+    /// The `fomo-eval run` command line this plan stands for.
+    pub fn run_args(&self, out: &Path) -> Vec<String> {
+        let mut a: Vec<String> = ["fomo-eval", "run", &self.suite, "--policy", &self.policy, "--workers", &self.workers.to_string()].map(String::from).to_vec();
+        let mut opt = |flag: &str, v: Option<String>| {
+            if let Some(v) = v {
+                a.push(flag.into());
+                a.push(v);
+            }
+        };
+        opt("--tasks", self.tasks.as_ref().map(|t| t.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")));
+        opt("--trials", self.trials.map(|t| t.to_string()));
+        opt("--seed", self.seed.map(|s| s.to_string()));
+        opt("--max-steps", self.max_steps.map(|s| s.to_string()));
+        opt("--device", self.device.clone());
+        opt("--dtype", self.dtype.clone());
+        opt("--policy-config", self.policy_config.as_ref().map(|p| p.display().to_string()));
+        opt("--out", Some(out.display().to_string()));
+        a
+    }
+}
+
+/// After the night's run finished: register, compare with the last accepted run, report, accept.
+pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
+    let db = plan.history.clone().unwrap_or_else(|| plan.runs_dir.join("history.sqlite"));
+    let mut history = History::open(&db)?;
+    let candidate = RunData::load(run_dir)?;
+    history.register(&candidate)?;
+    let Some(baseline_dir) = history.last_accepted(&candidate.manifest.config.suite.name, run_dir)? else {
+        history.accept(run_dir)?;
+        report::write(&[run_dir.to_path_buf()], &[plan.name.clone()], &[Format::Markdown, Format::Html, Format::Csv], &run_dir.join("report"))?;
+        println!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
+        return Ok(ExitCode::SUCCESS);
+    };
+    let baseline = RunData::load(&baseline_dir).with_context(|| format!("the accepted baseline {}", baseline_dir.display()))?;
+    let diffs = compare::differences(&baseline, &candidate);
+    if !diffs.is_empty() {
+        return Err(BadInput(anyhow!(
+            "tonight's run cannot be compared with the accepted baseline {}:\n  {}\n(a changed plan needs a new baseline: accept this run with a new history file)",
+            baseline_dir.display(),
+            diffs.join("\n  ")
+        ))
+        .into());
+    }
+    let o = Options { alpha: plan.alpha, min_effect: plan.min_effect };
+    let rows = compare::compare(&baseline, &candidate, o);
+    print!("{}", compare::render(&rows, o));
+    crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
+    let labels = [format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()), plan.name.clone()];
+    report::write(&[baseline_dir.clone(), run_dir.to_path_buf()], &labels, &[Format::Markdown, Format::Html, Format::Latex, Format::Csv], &run_dir.join("report"))?;
+    if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
+        println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());
+        Ok(ExitCode::from(1))
+    } else {
+        history.accept(run_dir)?;
+        println!("no regression against {}; this run is the new accepted baseline", baseline_dir.display());
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::tests::constructed_run;
+
+    fn plan(dir: &Path) -> Plan {
+        toml::from_str(&format!("suite = \"libero-spatial\"\npolicy = \"zero\"\nruns_dir = \"{}\"\n", dir.display())).unwrap()
+    }
+
+    #[test]
+    fn the_gate_accepts_the_first_run_then_rejects_a_regression_and_keeps_the_baseline() {
+        let tmp = tempfile::tempdir().unwrap();
+        let p = plan(tmp.path());
+        let first = tmp.path().join("n1");
+        constructed_run(&first, "zero", &[("libero_spatial", 0, 45, 5, 0)]);
+        assert_eq!(gate(&p, &first).unwrap(), ExitCode::SUCCESS);
+        assert!(first.join("report/report.md").exists());
+
+        let worse = tmp.path().join("n2");
+        constructed_run(&worse, "zero", &[("libero_spatial", 0, 30, 20, 0)]);
+        assert_eq!(gate(&p, &worse).unwrap(), ExitCode::from(1));
+        assert!(worse.join("comparison.json").exists() && worse.join("report/table.tex").exists());
+
+        let fine = tmp.path().join("n3");
+        constructed_run(&fine, "zero", &[("libero_spatial", 0, 44, 6, 0)]);
+        assert_eq!(gate(&p, &fine).unwrap(), ExitCode::SUCCESS, "compared with n1, not with the rejected n2");
+        let h = History::open(&tmp.path().join("history.sqlite")).unwrap();
+        let accepted: Vec<bool> = h.entries(None).unwrap().iter().map(|e| e.accepted).collect();
+        assert_eq!(accepted, vec![true, false, true]);
+    }
+
+    #[test]
+    fn plans_reject_unknown_keys_and_build_the_run_command() {
+        assert!(toml::from_str::<Plan>("suite = \"x\"\npolicy = \"zero\"\ntrails = 3\n").is_err());
+        let p: Plan = toml::from_str("suite = \"libero-goal\"\npolicy = \"random:1\"\ntasks = [0, 2]\ntrials = 3\n").unwrap();
+        let args = p.run_args(Path::new("runs/n/x"));
+        assert_eq!(args.join(" "), "fomo-eval run libero-goal --policy random:1 --workers 1 --tasks 0,2 --trials 3 --out runs/n/x");
+    }
+}
