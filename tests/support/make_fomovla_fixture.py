@@ -39,7 +39,7 @@ from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLIm
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from make_dit_fixture import Head  # noqa: E402  (the PyTorch DiT reference)
+from make_dit_fixture import CONFIG as DIT_CONFIG, Head  # noqa: E402  (the PyTorch DiT reference)
 
 ROOT = os.path.dirname(os.path.dirname(HERE))
 OUT = os.path.join(ROOT, "tests", "fixtures", "fomovla")
@@ -117,26 +117,8 @@ CONFIG = {
         "image_mean": [0.5, 0.5, 0.5],
         "image_std": [0.5, 0.5, 0.5],
     },
-    "action_model": {
-        "dit": {
-            "num_layers": 4,
-            "num_attention_heads": 2,
-            "attention_head_dim": 16,
-            "cross_attention_dim": 48,
-            "output_dim": 40,
-            "interleave_self_attention": True,
-            "norm_eps": 1e-5,
-            "max_num_positional_embeddings": 64,
-        },
-        "action_dim": 7,
-        "action_horizon": 8,
-        "hidden_size": 40,
-        "num_target_vision_tokens": 4,
-        "max_seq_len": 32,
-        "add_pos_embed": True,
-        "num_inference_timesteps": 4,
-        "num_timestep_buckets": 1000,
-    },
+    # The action head of the DiT fixture, unchanged: its cross-attention width is this LM's hidden size.
+    "action_model": DIT_CONFIG,
     "actions": {
         "dataset": "libero_spatial_no_noops",
         "normalization": ["min_max", "min_max", "min_max", "min_max", "min_max", "min_max", "none"],

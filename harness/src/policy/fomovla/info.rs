@@ -8,10 +8,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 use super::config::FomoVlaConfig;
-use super::model::{ACTION_MODEL, FORESIGHT, VLM_PREFIX};
-use super::params;
+use super::params::{self, module_of};
 use super::processor::ImageProcessor;
-use super::weights::{optional_head, Checkpoint};
+use super::weights::Checkpoint;
 
 /// An enum as its config spelling.
 fn spelled<T: serde::Serialize>(v: &T) -> String {
@@ -20,26 +19,6 @@ fn spelled<T: serde::Serialize>(v: &T) -> String {
 
 fn millions(n: u64) -> String {
     format!("{:>10.3} M", n as f64 / 1e6)
-}
-
-fn module_of(name: &str) -> String {
-    if let Some(h) = optional_head(name) {
-        return format!("6 optional head: {h}");
-    }
-    let key = if name.starts_with(&format!("{VLM_PREFIX}.visual")) {
-        "1 vision tower"
-    } else if name.starts_with(&format!("{VLM_PREFIX}.language_model")) {
-        "2 language model"
-    } else if name.starts_with(FORESIGHT) {
-        "3 foresight tokens"
-    } else if name.starts_with(ACTION_MODEL) {
-        "4 action model"
-    } else if name.ends_with("lm_head.weight") {
-        "5 lm_head (not run)"
-    } else {
-        "7 other"
-    };
-    key.to_string()
 }
 
 pub fn describe_config(c: &FomoVlaConfig) -> Result<String> {

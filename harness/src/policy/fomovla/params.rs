@@ -46,6 +46,28 @@ pub fn action_head(c: &ActionHeadConfig) -> u64 {
     dit + encoder + decoder + state + tokens
 }
 
+/// The module a checkpoint tensor belongs to, as `by_module` and `policy info` name it.
+pub fn module_of(name: &str) -> String {
+    use super::model::{ACTION_MODEL, FORESIGHT, VLM_PREFIX};
+    if let Some(h) = super::weights::optional_head(name) {
+        return format!("6 optional head: {h}");
+    }
+    let key = if name.starts_with(&format!("{VLM_PREFIX}.visual")) {
+        "1 vision tower"
+    } else if name.starts_with(&format!("{VLM_PREFIX}.language_model")) {
+        "2 language model"
+    } else if name.starts_with(FORESIGHT) {
+        "3 foresight tokens"
+    } else if name.starts_with(ACTION_MODEL) {
+        "4 action model"
+    } else if name.ends_with("lm_head.weight") {
+        "5 lm_head (not run)"
+    } else {
+        "7 other"
+    };
+    key.to_string()
+}
+
 /// Module -> parameters, in the order `policy info` prints them.
 pub fn by_module(c: &FomoVlaConfig) -> BTreeMap<&'static str, u64> {
     let (lm, lm_head) = text(&c.text);
@@ -61,7 +83,6 @@ pub fn by_module(c: &FomoVlaConfig) -> BTreeMap<&'static str, u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::fomovla::model::{ACTION_MODEL, FORESIGHT, VLM_PREFIX};
 
     fn config(name: &str) -> FomoVlaConfig {
         use crate::policy::fomovla::demo::{DEMO_CONFIG, PAPER_CONFIG};
@@ -76,22 +97,11 @@ mod tests {
         let prompt = crate::policy::fomovla::demo::demo_prompt(&c).unwrap();
         let stats = crate::policy::fomovla::demo::demo_statistics(&c);
         let model = crate::policy::fomovla::model::FomoVla::build(c.clone(), prompt, &stats, tch::Device::Cpu).unwrap();
-        let mut built: BTreeMap<&str, u64> = BTreeMap::new();
+        let mut built: BTreeMap<String, u64> = BTreeMap::new();
         for (name, t) in model.vs.variables() {
-            let key = if name.starts_with(&format!("{VLM_PREFIX}.visual")) {
-                "1 vision tower"
-            } else if name.starts_with(&format!("{VLM_PREFIX}.language_model")) {
-                "2 language model"
-            } else if name.starts_with(FORESIGHT) {
-                "3 foresight tokens"
-            } else if name.starts_with(ACTION_MODEL) {
-                "4 action model"
-            } else {
-                panic!("unexpected variable {name}")
-            };
-            *built.entry(key).or_default() += t.numel() as u64;
+            *built.entry(module_of(&name)).or_default() += t.numel() as u64;
         }
-        let mut want = by_module(&c);
+        let mut want: BTreeMap<String, u64> = by_module(&c).into_iter().map(|(k, v)| (k.to_string(), v)).collect();
         want.remove("5 lm_head (not run)");
         assert_eq!(built, want);
     }
