@@ -77,6 +77,26 @@ impl DitConfig {
 
 pub const FORMAT: &str = "fomo-eval/fomovla-v1";
 
+/// Every key of `value` that the format does not know, as dotted paths. The known keys are those
+/// of a complete config (the paper-size preset, which sets every optional field) serialized back.
+fn unknown_keys(value: &serde_json::Value) -> Vec<String> {
+    fn walk(v: &serde_json::Value, known: &serde_json::Value, path: &str, out: &mut Vec<String>) {
+        let (Some(obj), Some(schema)) = (v.as_object(), known.as_object()) else { return };
+        for (k, sub) in obj {
+            let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+            match schema.get(k) {
+                None => out.push(p),
+                Some(s) => walk(sub, s, &p, out),
+            }
+        }
+    }
+    let complete: FomoVlaConfig = serde_json::from_str(include_str!("../../../presets/fomovla/paper.json")).expect("the paper preset parses");
+    let known = serde_json::to_value(complete).expect("a config serializes");
+    let mut out = Vec::new();
+    walk(value, &known, "", &mut out);
+    out
+}
+
 /// Qwen3-VL's vision tower (`vision_config`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -227,7 +247,12 @@ pub struct FomoVlaConfig {
 
 impl FomoVlaConfig {
     pub fn from_json(text: &str) -> Result<Self> {
-        let c: FomoVlaConfig = serde_json::from_str(text)?;
+        let value: serde_json::Value = serde_json::from_str(text)?;
+        let unknown = unknown_keys(&value);
+        if !unknown.is_empty() {
+            bail!("unknown config keys (a typo never falls back to a default): {}", unknown.join(", "));
+        }
+        let c: FomoVlaConfig = serde_json::from_value(value)?;
         c.validate()?;
         Ok(c)
     }
@@ -297,5 +322,32 @@ impl FomoVlaConfig {
             bail!("invalid FoMoVLA config:\n  {}", p.join("\n  "));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_unknown_key_is_named_at_once() {
+        let mut v: serde_json::Value = serde_json::from_str(include_str!("../../../presets/fomovla/demo.json")).unwrap();
+        v["vision"]["detph"] = 2.into();
+        v["action_model"]["dit"]["num_layer"] = 4.into();
+        v["extra"] = true.into();
+        let err = FomoVlaConfig::from_json(&v.to_string()).unwrap_err().to_string();
+        for k in ["vision.detph", "action_model.dit.num_layer", "extra"] {
+            assert!(err.contains(k), "{err}");
+        }
+        assert!(FomoVlaConfig::from_json(include_str!("../../../presets/fomovla/demo.json")).is_ok());
+    }
+
+    #[test]
+    fn inconsistent_dimensions_are_listed_together() {
+        let mut v: serde_json::Value = serde_json::from_str(include_str!("../../../presets/fomovla/demo.json")).unwrap();
+        v["text"]["mrope_section"] = serde_json::json!([8, 4, 2]);
+        v["action_model"]["dit"]["cross_attention_dim"] = 64.into();
+        let err = FomoVlaConfig::from_json(&v.to_string()).unwrap_err().to_string();
+        assert!(err.contains("mrope_section") && err.contains("cross_attention_dim 64"), "{err}");
     }
 }
