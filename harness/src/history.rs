@@ -51,6 +51,19 @@ pub struct History {
     conn: Connection,
 }
 
+/// One run's rate on one member suite.
+#[derive(Debug, Clone)]
+pub struct TrendPoint {
+    pub suite: String,
+    pub started_at: String,
+    pub label: String,
+    pub accepted: bool,
+    pub evaluated: u64,
+    pub successes: u64,
+    pub rate: f64,
+    pub ci95: [f64; 2],
+}
+
 /// One registered run, as the tests list it.
 #[cfg(test)]
 #[derive(Debug, Clone)]
@@ -167,34 +180,47 @@ impl History {
             .map(PathBuf::from))
     }
 
-    /// Per suite, one line per registered run with its per-suite rates: the trend.
-    pub fn trend(&self, suite: Option<&str>) -> Result<String> {
+    /// Per member suite, every registered run's suite-level cell, oldest first.
+    pub fn trend_points(&self, suite: Option<&str>) -> Result<Vec<TrendPoint>> {
         let mut q = self.conn.prepare(
             "SELECT r.started_at, r.label, r.accepted, c.suite, c.evaluated, c.successes, c.success_rate, c.ci95_low, c.ci95_high
              FROM cells c JOIN runs r ON r.id = c.run_id
              WHERE c.task_index IS NULL AND (?1 IS NULL OR r.suite = ?1 OR c.suite = ?1)
              ORDER BY c.suite, r.started_at, r.id",
         )?;
+        let rows = q.query_map([suite], |r| {
+            Ok(TrendPoint {
+                started_at: r.get(0)?,
+                label: r.get(1)?,
+                accepted: r.get(2)?,
+                suite: r.get(3)?,
+                evaluated: r.get::<_, i64>(4)? as u64,
+                successes: r.get::<_, i64>(5)? as u64,
+                rate: r.get(6)?,
+                ci95: [r.get(7)?, r.get(8)?],
+            })
+        })?;
+        Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
+    }
+
+    /// Per suite, one line per registered run with its per-suite rates: the trend.
+    pub fn trend(&self, suite: Option<&str>) -> Result<String> {
         let mut out = String::new();
         let mut current = String::new();
-        let mut rows = q.query([suite])?;
-        while let Some(r) = rows.next()? {
-            let member: String = r.get(3)?;
-            if member != current {
-                out.push_str(&format!("\n{member}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n", "started", "method", "succ/n", "rate"));
-                current = member;
+        for p in self.trend_points(suite)? {
+            if p.suite != current {
+                out.push_str(&format!("\n{}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n", p.suite, "started", "method", "succ/n", "rate"));
+                current = p.suite.clone();
             }
-            let (started, label, accepted): (String, String, bool) = (r.get(0)?, r.get(1)?, r.get(2)?);
-            let (n, s, rate, lo, hi): (i64, i64, f64, f64, f64) = (r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?, r.get(8)?);
             out.push_str(&format!(
                 "  {:<22} {:<40} {:>9}  {:>5}%  [{}, {}]  {}\n",
-                started,
-                label.chars().take(40).collect::<String>(),
-                format!("{s}/{n}"),
-                pct(rate),
-                pct(lo),
-                pct(hi),
-                if accepted { "yes" } else { "" }
+                p.started_at,
+                p.label.chars().take(40).collect::<String>(),
+                format!("{}/{}", p.successes, p.evaluated),
+                pct(p.rate),
+                pct(p.ci95[0]),
+                pct(p.ci95[1]),
+                if p.accepted { "yes" } else { "" }
             ));
         }
         if out.is_empty() {
@@ -237,6 +263,9 @@ mod tests {
         assert_eq!(cells, 8 * 3, "one suite row and two task rows per run");
         let trend = h.trend(Some("libero-spatial")).unwrap();
         assert!(trend.contains("p3") && trend.contains("4/10"), "{trend}");
+        let page = crate::report::html::trend_page(&h.trend_points(None).unwrap());
+        assert_eq!(page.matches("<circle").count(), 8, "one point per run");
+        assert!(page.contains("<polygon"));
     }
 
     #[test]

@@ -125,6 +125,9 @@ enum Command {
         /// Register (or re-register) these run directories first
         #[arg(long, num_args = 1..)]
         register: Vec<PathBuf>,
+        /// Also plot the trend into a self-contained HTML page
+        #[arg(long, value_name = "FILE")]
+        html: Option<PathBuf>,
     },
     /// Run a fixed plan, compare with the last accepted run, write the report, exit with the gate's code
     #[command(after_help = "See docs/nightly.md for the plan format, a cron line and a CI job.\n\n\
@@ -314,7 +317,7 @@ fn main() -> ExitCode {
                 }
                 Ok(if rows.iter().any(|r| r.verdict == compare::Verdict::Regressed) { ExitCode::from(1) } else { ExitCode::SUCCESS })
             }
-            Command::History { db, suite, register } => {
+            Command::History { db, suite, register, html } => {
                 let mut h = history::History::open(&db)?;
                 for dir in &register {
                     let run = report::RunData::load(dir).map_err(BadInput::from)?;
@@ -322,6 +325,10 @@ fn main() -> ExitCode {
                     println!("registered {}", dir.display());
                 }
                 print!("{}", h.trend(suite.as_deref())?);
+                if let Some(path) = html {
+                    std::fs::write(&path, report::html::trend_page(&h.trend_points(suite.as_deref())?))?;
+                    println!("wrote {}", path.display());
+                }
                 Ok(ExitCode::SUCCESS)
             }
             Command::Nightly { plan } => {

@@ -120,6 +120,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
     let labels = [format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()), plan.name.clone()];
     report::write(&[baseline_dir.clone(), run_dir.to_path_buf()], &labels, &[Format::Markdown, Format::Html, Format::Latex, Format::Csv], &run_dir.join("report"))?;
+    std::fs::write(run_dir.join("report/trend.html"), report::html::trend_page(&history.trend_points(Some(&candidate.manifest.config.suite.name))?))?;
     if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
         println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());
         Ok(ExitCode::from(1))
@@ -151,7 +152,7 @@ mod tests {
         let worse = tmp.path().join("n2");
         constructed_run(&worse, "zero", &[("libero_spatial", 0, 30, 20, 0)]);
         assert_eq!(gate(&p, &worse).unwrap(), ExitCode::from(1));
-        assert!(worse.join("comparison.json").exists() && worse.join("report/table.tex").exists());
+        assert!(worse.join("comparison.json").exists() && worse.join("report/table.tex").exists() && worse.join("report/trend.html").exists());
 
         let fine = tmp.path().join("n3");
         constructed_run(&fine, "zero", &[("libero_spatial", 0, 44, 6, 0)]);

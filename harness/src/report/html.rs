@@ -150,3 +150,53 @@ pub fn render(runs: &[RunData]) -> String {
     s.push_str("</body></html>\n");
     s
 }
+
+/// The run history as one self-contained page: per suite, the rate of every registered run in
+/// order with its Wilson band; accepted runs are filled dots.
+pub fn trend_page(points: &[crate::history::TrendPoint]) -> String {
+    let mut s = String::from(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval history</title><style>\
+         body{font-family:system-ui,sans-serif;margin:2em;color:#222}</style></head><body>\n<h1>fomo-eval run history</h1>\n\
+         <p>Success rate per run, oldest first; band: Wilson 95% interval; filled dots: accepted baselines.</p>\n",
+    );
+    let mut suites: Vec<&str> = points.iter().map(|p| p.suite.as_str()).collect();
+    suites.dedup();
+    for suite in suites {
+        let pts: Vec<&crate::history::TrendPoint> = points.iter().filter(|p| p.suite == suite).collect();
+        let (w, h, left, top) = (640.0, 200.0, 40.0, 10.0);
+        let x = |i: usize| left + if pts.len() > 1 { w * i as f64 / (pts.len() - 1) as f64 } else { w / 2.0 };
+        let y = |v: f64| top + h * (1.0 - v);
+        let mut svg = format!("<svg width=\"{}\" height=\"{}\" role=\"img\">", w + 2.0 * left, h + 40.0);
+        for tick in [0.0, 0.25, 0.5, 0.75, 1.0] {
+            svg.push_str(&format!(
+                "<line x1=\"{left}\" y1=\"{0:.1}\" x2=\"{1}\" y2=\"{0:.1}\" stroke=\"#ddd\"/><text x=\"4\" y=\"{2:.1}\" font-size=\"10\">{3}%</text>",
+                y(tick),
+                left + w,
+                y(tick) + 3.0,
+                (tick * 100.0) as u32
+            ));
+        }
+        let upper: Vec<String> = pts.iter().enumerate().map(|(i, p)| format!("{:.1},{:.1}", x(i), y(p.ci95[1]))).collect();
+        let lower: Vec<String> = pts.iter().enumerate().rev().map(|(i, p)| format!("{:.1},{:.1}", x(i), y(p.ci95[0]))).collect();
+        svg.push_str(&format!("<polygon points=\"{} {}\" fill=\"#3b6ea8\" fill-opacity=\"0.15\"/>", upper.join(" "), lower.join(" ")));
+        let line: Vec<String> = pts.iter().enumerate().map(|(i, p)| format!("{:.1},{:.1}", x(i), y(p.rate))).collect();
+        svg.push_str(&format!("<polyline points=\"{}\" fill=\"none\" stroke=\"#3b6ea8\"/>", line.join(" ")));
+        for (i, p) in pts.iter().enumerate() {
+            svg.push_str(&format!(
+                "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"4\" fill=\"{}\" stroke=\"#3b6ea8\"><title>{} {}: {}/{} = {}%</title></circle>",
+                x(i),
+                y(p.rate),
+                if p.accepted { "#3b6ea8" } else { "#fff" },
+                esc(&p.started_at),
+                esc(&p.label),
+                p.successes,
+                p.evaluated,
+                pct(p.rate)
+            ));
+        }
+        svg.push_str("</svg>");
+        s.push_str(&format!("<h2>{}</h2>\n{svg}\n", esc(suite)));
+    }
+    s.push_str("</body></html>\n");
+    s
+}

@@ -3,7 +3,7 @@
 //! (Markdown, HTML) per run.
 
 mod csv;
-mod html;
+pub mod html;
 mod latex;
 mod markdown;
 
