@@ -26,6 +26,10 @@ pub struct EpisodeSettings {
     pub replan_every: usize,
     pub init_states: Option<Vec<Vec<f64>>>,
     pub timeouts: Timeouts,
+    /// `--record`: where and which episodes to record.
+    pub recording: Option<crate::record::Recording>,
+    /// The policy spec, for recordings' metadata.
+    pub policy_name: String,
 }
 
 #[derive(Debug, Clone)]
@@ -62,7 +66,15 @@ pub async fn run(
     let started = Instant::now();
     let mut frames = Sha256::new();
     let mut steps = 0usize;
-    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps).await;
+    // A recording that cannot be written never costs the episode: it is reported and dropped.
+    let mut recorder = match settings.recording.as_ref().map(|r| r.start(plan)).transpose() {
+        Ok(r) => r.flatten(),
+        Err(e) => {
+            eprintln!("warning: not recording {}: {e:#}", plan.id());
+            None
+        }
+    };
+    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder).await;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
@@ -77,14 +89,30 @@ pub async fn run(
         }
         Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(format!("policy_error: {e}")), String::new()),
     };
-    Ok(EpisodeRecord {
+    let record = EpisodeRecord {
         steps,
         wall_s: started.elapsed().as_secs_f64(),
         error,
         frames_sha256: hex::encode(frames.finalize()),
         final_state_sha256: final_state,
         ..plan.record(outcome, attempts, slot.handle.id.clone())
-    })
+    };
+    if let Some(r) = recorder {
+        if let Err(e) = r.finish(&record, &settings.policy_name) {
+            eprintln!("warning: the recording of {} is incomplete: {e:#}", plan.id());
+        }
+    }
+    Ok(record)
+}
+
+/// Feeds the recorder, if any; a failing recorder is dropped (its partial file removed).
+fn record(recorder: &mut Option<crate::record::EpisodeRecorder>, plan: &EpisodePlan, f: impl FnOnce(&mut crate::record::EpisodeRecorder) -> anyhow::Result<()>) {
+    if let Some(r) = recorder.as_mut() {
+        if let Err(e) = f(r) {
+            eprintln!("warning: stopped recording {}: {e:#}", plan.id());
+            *recorder = None;
+        }
+    }
 }
 
 enum EpisodeError {
@@ -105,6 +133,7 @@ async fn drive(
     policy: &PolicyClient,
     frames: &mut Sha256,
     steps: &mut usize,
+    recorder: &mut Option<crate::record::EpisodeRecorder>,
 ) -> Result<(bool, String), EpisodeError> {
     let want = (plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
@@ -146,9 +175,11 @@ async fn drive(
     let budget = plan.max_steps as usize;
     while *steps < budget {
         let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size);
+        record(recorder, plan, |r| r.observation(*steps, &policy_obs));
         let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
         let k = s.replan_every.min(chunk.len()).min(budget - *steps);
         obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
+        record(recorder, plan, |r| r.actions(*steps, &chunk[..obs.executed.min(k)]));
         *steps += obs.executed;
         hash_frames(frames, &obs);
         if obs.done {

@@ -13,6 +13,7 @@ mod paths;
 mod plan;
 mod policy;
 mod probe;
+mod record;
 mod progress;
 mod report;
 mod results;
@@ -283,6 +284,12 @@ struct RunArgs {
     /// Seconds a worker may take to load a task or build and reset its env before it counts as hung
     #[arg(long, default_value_t = 300.0)]
     reset_timeout: f64,
+    /// Record rollouts: mcap (Foxglove-readable; see docs/recording.md)
+    #[arg(long, value_delimiter = ',', value_name = "FORMATS")]
+    record: Vec<String>,
+    /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
+    #[arg(long, value_name = "WHICH")]
+    record_episodes: Option<record::RecordEpisodes>,
     /// Run history to register the finished run in [default: history.sqlite beside the run directory]
     #[arg(long, env = "FOMO_EVAL_HISTORY")]
     history: Option<PathBuf>,
@@ -374,6 +381,8 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             ("--policy", args.policy.is_some()),
             ("--policy-config", args.policy_config.is_some()),
             ("--dtype", args.dtype.is_some()),
+            ("--record", !args.record.is_empty()),
+            ("--record-episodes", args.record_episodes.is_some()),
             ("--seed", args.seed.is_some()),
             ("--replan-every", args.replan_every.is_some()),
             ("--resize", args.resize.is_some()),
@@ -413,6 +422,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             shuffle: args.shuffle,
             policy_device: args.device.clone(),
             policy_dtype: args.dtype.clone(),
+            record: record::RecordConfig::parse(&args.record, args.record_episodes).map_err(BadInput::from)?,
             suite: def,
         };
         let out = args.out.clone().unwrap_or_else(|| {

@@ -40,6 +40,9 @@ pub struct RunConfig {
     /// `--dtype` for in-process models (f32, bf16, f16); None = f32.
     #[serde(default)]
     pub policy_dtype: Option<String>,
+    /// `--record` / `--record-episodes`; None = no recording.
+    #[serde(default)]
+    pub record: Option<crate::record::RecordConfig>,
 }
 
 #[derive(Debug, Clone)]
@@ -193,6 +196,7 @@ mod tests {
             policy_config: None,
             policy_device: None,
             policy_dtype: None,
+            record: None,
             init_states_file: None,
             shuffle,
         }

@@ -168,7 +168,15 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         replan_every: config.replan_every.unwrap_or(spec.chunk_len),
         init_states,
         timeouts: opts.timeouts.clone(),
+        recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out)),
+        policy_name: spec.name.clone(),
     });
+    if let Some(r) = &settings.recording {
+        let stale = r.clean_partials()?;
+        if stale > 0 {
+            progress.note(&format!("removed {stale} partial recording(s) of episodes that did not finish"));
+        }
+    }
     let shared = Arc::new(Shared {
         queue: Mutex::new(remaining),
         journal: Mutex::new(journal),

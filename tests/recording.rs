@@ -1,0 +1,55 @@
+//! `--record mcap` end to end: real episodes recorded by the real binary, read back by the
+//! reference Python MCAP reader with CRC validation and Foxglove's protobuf schema
+//! (tests/support/check_mcap.py).
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn check(file: &std::path::Path) -> serde_json::Value {
+    let o = std::process::Command::new(python()).arg(repo().join("tests/support/check_mcap.py")).arg(file).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+#[test]
+fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let o = run(
+        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap", "--record-episodes", "1", "--out", out.to_str().unwrap()],
+        5 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let dir = out.join("recordings/libero_goal");
+    let files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(files, vec!["task00_trial00.mcap"], "--record-episodes 1 records the first trial of each task only");
+    let summary = check(&dir.join("task00_trial00.mcap"));
+    assert_eq!(summary["schemas"], serde_json::json!(["fomo.Action:jsonschema", "fomo.EpisodeEvent:jsonschema", "fomo.State:jsonschema", "foxglove.RawImage:protobuf"]));
+    // random:2 runs 8-action chunks: 12 steps = 2 policy calls, 12 executed actions; both cameras.
+    assert_eq!(summary["topics"]["/camera/agentview"], 2, "{summary}");
+    assert_eq!(summary["topics"]["/camera/robot0_eye_in_hand"], 2, "{summary}");
+    assert_eq!(summary["actions"], 12);
+    let img = &summary["images"][1];
+    assert_eq!((img[1].as_u64(), img[2].as_u64(), img[3].as_str(), img[4].as_u64()), (Some(224), Some(224), Some("rgb8"), Some(224 * 224 * 3)));
+    let rec = &episodes(&out)[0];
+    let meta = &summary["metadata"]["episode"];
+    assert_eq!(meta["outcome"], rec["outcome"]);
+    assert_eq!(meta["instruction"], rec["instruction"]);
+    assert_eq!(meta["steps"], rec["steps"].to_string());
+    assert_eq!(summary["events"][1]["event"], "outcome");
+
+    // A partial file left by a killed run is removed when the run resumes.
+    let stale = dir.join("task00_trial01.mcap.partial");
+    std::fs::write(&stale, b"MCAP half-written").unwrap();
+    let o = run(&["run", "--resume", out.to_str().unwrap()], 2 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!stale.exists(), "stale partial recording kept");
+
+    let o = run(&["run", "libero-goal", "--record", "video", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}

@@ -1,0 +1,42 @@
+"""Reads an MCAP recording with the reference Python reader (CRC validation on) and decodes every
+message: the protobuf images through the file's own FileDescriptorSet, the JSON channels as JSON.
+Prints a JSON summary for the Rust test to check. Usage: check_mcap.py FILE"""
+
+import json
+import sys
+
+from mcap.decoder import DecoderFactory as McapDecoderFactory
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+
+class JsonDecoderFactory(McapDecoderFactory):
+    def decoder_for(self, message_encoding, schema):
+        return json.loads if message_encoding == "json" else None
+
+
+def main(path: str) -> None:
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
+        summary = reader.get_summary()
+        out = {
+            "schemas": sorted(f"{s.name}:{s.encoding}" for s in summary.schemas.values()),
+            "topics": {},
+            "metadata": {m.name: dict(m.metadata) for m in reader.iter_metadata()},
+            "images": [],
+            "events": [],
+            "actions": 0,
+        }
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            out["topics"][channel.topic] = out["topics"].get(channel.topic, 0) + 1
+            if channel.topic.startswith("/camera/"):
+                out["images"].append([decoded.frame_id, decoded.width, decoded.height, decoded.encoding, len(decoded.data), message.log_time])
+            elif channel.topic == "/episode":
+                out["events"].append(decoded)
+            elif channel.topic == "/action":
+                out["actions"] += 1
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
