@@ -43,6 +43,12 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert_eq!(meta["steps"], rec["steps"].to_string());
     assert_eq!(summary["events"][1]["event"], "outcome");
 
+    // The HTML report links the recorded episode.
+    let o = run(&["report", out.to_str().unwrap(), "--format", "html"], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
+    assert!(html.contains("Recorded episodes") && html.contains("task00_trial00.mcap\">"), "no link to the recording");
+
     // A partial file left by a killed run is removed when the run resumes.
     let stale = dir.join("task00_trial01.mcap.partial");
     std::fs::write(&stale, b"MCAP half-written").unwrap();

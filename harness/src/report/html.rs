@@ -101,6 +101,44 @@ fn lengths(run: &RunData) -> String {
     s
 }
 
+/// Links to one successful and one failed recorded episode per task, where recordings exist.
+fn recorded_episodes(runs: &[RunData]) -> String {
+    let mut rows = String::new();
+    for r in runs {
+        let mut seen = std::collections::BTreeSet::new();
+        for rec in &r.records {
+            let kind = if rec.success { "success" } else { "failure" };
+            if seen.contains(&(rec.suite.clone(), rec.task_index, kind)) {
+                continue;
+            }
+            let file = r.dir.join("recordings").join(&rec.suite).join(format!("task{:02}_trial{:02}.mcap", rec.task_index, rec.trial));
+            if !file.exists() {
+                continue;
+            }
+            seen.insert((rec.suite.clone(), rec.task_index, kind));
+            let href = std::path::absolute(&file).unwrap_or(file);
+            rows.push_str(&format!(
+                "<tr><td>{}</td><td>{}/{}: {}</td><td>{kind}</td><td>trial {} ({} steps)</td><td><a href=\"file://{}\">{}</a></td></tr>\n",
+                esc(&r.label),
+                esc(&rec.suite),
+                rec.task_index,
+                esc(&rec.task_name),
+                rec.trial,
+                rec.steps,
+                esc(&href.display().to_string()),
+                esc(&href.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+            ));
+        }
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    format!(
+        "<h2>Recorded episodes</h2>\n<p>One success and one failure per task where recorded (MCAP: open in Foxglove).</p>\n\
+         <table><tr><th>method</th><th>task</th><th>outcome</th><th>episode</th><th>recording</th></tr>\n{rows}</table>\n"
+    )
+}
+
 pub fn render(runs: &[RunData]) -> String {
     let mut s = String::from(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval report</title><style>\
@@ -143,6 +181,7 @@ pub fn render(runs: &[RunData]) -> String {
             .collect();
         s.push_str(&bars(&rows));
     }
+    s.push_str(&recorded_episodes(runs));
     s.push_str("<h2>Episode lengths</h2>\n<p>Policy steps per episode (green: successes, grey: failures and errors).</p>\n");
     for r in runs {
         s.push_str(&format!("<h3>{}</h3>\n{}\n", esc(&r.label), lengths(r)));
