@@ -11,7 +11,7 @@ PY=${PYTHON:-python3}
 log() { printf '\033[1m[setup]\033[0m %s\n' "$*"; }
 
 # 1. Debian packages ---------------------------------------------------------------------------
-APT_PACKAGES=(libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libmagickwand-6.q16-6)
+APT_PACKAGES=(libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libmagickwand-6.q16-6 ffmpeg)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

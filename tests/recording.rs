@@ -21,13 +21,26 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let o = run(
-        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap", "--record-episodes", "1", "--out", out.to_str().unwrap()],
+        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap,video", "--record-episodes", "1", "--out", out.to_str().unwrap()],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
     let dir = out.join("recordings/libero_goal");
-    let files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
-    assert_eq!(files, vec!["task00_trial00.mcap"], "--record-episodes 1 records the first trial of each task only");
+    let mut files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    files.sort();
+    assert_eq!(files, vec!["task00_trial00.mcap", "task00_trial00.mp4"], "--record-episodes 1 records the first trial of each task only");
+    // The MP4: H.264 in yuv420p, both 224x224 cameras side by side, one frame per policy call.
+    let probe = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries", "stream=codec_name,pix_fmt,width,height,nb_read_frames", "-of", "json"])
+        .arg(dir.join("task00_trial00.mp4"))
+        .output()
+        .unwrap();
+    assert!(probe.status.success(), "{}", text(&probe));
+    let stream = &serde_json::from_slice::<serde_json::Value>(&probe.stdout).unwrap()["streams"][0];
+    assert_eq!(stream["codec_name"], "h264", "{stream}");
+    assert_eq!(stream["pix_fmt"], "yuv420p");
+    assert_eq!((stream["width"].as_u64(), stream["height"].as_u64()), (Some(448), Some(224)));
+    assert_eq!(stream["nb_read_frames"], "2");
     let summary = check(&dir.join("task00_trial00.mcap"));
     assert_eq!(summary["schemas"], serde_json::json!(["fomo.Action:jsonschema", "fomo.EpisodeEvent:jsonschema", "fomo.State:jsonschema", "foxglove.RawImage:protobuf"]));
     // random:2 runs 8-action chunks: 12 steps = 2 policy calls, 12 executed actions; both cameras.
@@ -56,6 +69,6 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert!(o.status.success(), "{}", text(&o));
     assert!(!stale.exists(), "stale partial recording kept");
 
-    let o = run(&["run", "libero-goal", "--record", "video", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
+    let o = run(&["run", "libero-goal", "--record", "rerun", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }

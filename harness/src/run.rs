@@ -168,7 +168,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         replan_every: config.replan_every.unwrap_or(spec.chunk_len),
         init_states,
         timeouts: opts.timeouts.clone(),
-        recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out)),
+        recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
     });
     if let Some(r) = &settings.recording {

@@ -1,0 +1,110 @@
+//! The MCAP part of a recording: Foxglove's `foxglove.RawImage` (protobuf) per camera, JSON-schema
+//! channels for actions, state and events, and an `episode` metadata record.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+use super::{protobuf, STEP_NS};
+use crate::journal::EpisodeRecord;
+use crate::policy::Observation;
+
+pub struct McapEpisode {
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    image_schema: u16,
+    cameras: BTreeMap<String, u16>,
+    action: u16,
+    state: u16,
+    event: u16,
+    sequence: u32,
+}
+
+const ACTION_SCHEMA: &str = r#"{"title":"fomo.Action","type":"object","properties":{"step":{"type":"integer"},"action":{"type":"array","items":{"type":"number"}}}}"#;
+const STATE_SCHEMA: &str = r#"{"title":"fomo.State","type":"object","properties":{"step":{"type":"integer"},"proprio":{"type":"object","additionalProperties":{"type":"array","items":{"type":"number"}}}}}"#;
+const EVENT_SCHEMA: &str = r#"{"title":"fomo.EpisodeEvent","type":"object","properties":{"step":{"type":"integer"},"event":{"type":"string"},"text":{"type":"string"}}}"#;
+
+impl McapEpisode {
+    pub fn create(partial: &Path, instruction: &str) -> Result<Self> {
+        let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
+        let mut w = mcap::WriteOptions::new().compression(None).profile("").library(format!("fomo-eval {}", crate::VERSION)).create(BufWriter::new(file))?;
+        let none = BTreeMap::new();
+        let image_schema = w.add_schema("foxglove.RawImage", "protobuf", &protobuf::raw_image_descriptor_set())?;
+        let mut json_channel = |schema: &str, text: &str, topic: &str| -> Result<u16> {
+            let id = w.add_schema(schema, "jsonschema", text.as_bytes())?;
+            Ok(w.add_channel(id, topic, "json", &none)?)
+        };
+        let action = json_channel("fomo.Action", ACTION_SCHEMA, "/action")?;
+        let state = json_channel("fomo.State", STATE_SCHEMA, "/state")?;
+        let event = json_channel("fomo.EpisodeEvent", EVENT_SCHEMA, "/episode")?;
+        let mut r = McapEpisode { writer: Some(w), image_schema, cameras: BTreeMap::new(), action, state, event, sequence: 0 };
+        r.json(r.event, 0, &serde_json::json!({"step": 0, "event": "instruction", "text": instruction}))?;
+        Ok(r)
+    }
+
+    fn write(&mut self, channel: u16, step: usize, data: &[u8]) -> Result<()> {
+        let t = step as u64 * STEP_NS;
+        self.sequence += 1;
+        let header = mcap::records::MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
+        self.writer.as_mut().expect("recorder is open").write_to_known_channel(&header, data)?;
+        Ok(())
+    }
+
+    fn json(&mut self, channel: u16, step: usize, v: &serde_json::Value) -> Result<()> {
+        self.write(channel, step, &serde_json::to_vec(v)?)
+    }
+
+    /// What the policy is about to see at `step`: its images and the proprio state.
+    pub fn observation(&mut self, step: usize, obs: &Observation) -> Result<()> {
+        for (cam, img) in &obs.images {
+            let channel = match self.cameras.get(cam) {
+                Some(&c) => c,
+                None => {
+                    let schema = self.image_schema;
+                    let c = self.writer.as_mut().expect("recorder is open").add_channel(schema, &format!("/camera/{cam}"), "protobuf", &BTreeMap::new())?;
+                    self.cameras.insert(cam.clone(), c);
+                    c
+                }
+            };
+            let msg = protobuf::raw_image(step as u64 * STEP_NS, cam, img.width as u32, img.height as u32, &img.data);
+            self.write(channel, step, &msg)?;
+        }
+        self.json(self.state, step, &serde_json::json!({"step": step, "proprio": obs.proprio}))
+    }
+
+    /// The actions executed from `step` on.
+    pub fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()> {
+        for (k, a) in actions.iter().enumerate() {
+            self.json(self.action, step + k, &serde_json::json!({"step": step + k, "action": a}))?;
+        }
+        Ok(())
+    }
+
+    /// Writes the outcome and the episode's metadata and closes the file.
+    pub fn finish(mut self, rec: &EpisodeRecord, policy: &str) -> Result<()> {
+        let outcome = serde_json::to_value(rec.outcome)?.as_str().unwrap_or_default().to_string();
+        self.json(self.event, rec.steps, &serde_json::json!({"step": rec.steps, "event": "outcome", "text": outcome}))?;
+        let mut meta = BTreeMap::from([
+            ("suite".to_string(), rec.suite.clone()),
+            ("task_index".to_string(), rec.task_index.to_string()),
+            ("task_name".to_string(), rec.task_name.clone()),
+            ("instruction".to_string(), rec.instruction.clone()),
+            ("trial".to_string(), rec.trial.to_string()),
+            ("init_state_index".to_string(), rec.init_state_index.to_string()),
+            ("seed".to_string(), rec.seed.to_string()),
+            ("outcome".to_string(), outcome),
+            ("steps".to_string(), rec.steps.to_string()),
+            ("max_steps".to_string(), rec.max_steps.to_string()),
+            ("policy".to_string(), policy.to_string()),
+        ]);
+        if let Some(e) = &rec.error {
+            meta.insert("error".into(), e.clone());
+        }
+        let mut w = self.writer.take().expect("recorder is open");
+        w.write_metadata(&mcap::records::Metadata { name: "episode".into(), metadata: meta })?;
+        w.finish()?;
+        Ok(())
+    }
+}
