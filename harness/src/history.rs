@@ -64,19 +64,6 @@ pub struct TrendPoint {
     pub ci95: [f64; 2],
 }
 
-/// One registered run, as the tests list it.
-#[cfg(test)]
-#[derive(Debug, Clone)]
-pub struct Entry {
-    pub run_dir: PathBuf,
-    pub suite: String,
-    pub label: String,
-    pub started_at: String,
-    pub evaluated: u64,
-    pub successes: u64,
-    pub accepted: bool,
-}
-
 impl History {
     pub fn open(path: &Path) -> Result<Self> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -144,26 +131,6 @@ impl History {
         let n = self.conn.execute("UPDATE runs SET accepted = 1 WHERE run_dir = ?1", [dir.to_string_lossy()])?;
         anyhow::ensure!(n == 1, "{} is not registered in the history", dir.display());
         Ok(())
-    }
-
-    /// Registered runs, oldest first, optionally of one suite.
-    #[cfg(test)]
-    pub fn entries(&self, suite: Option<&str>) -> Result<Vec<Entry>> {
-        let mut q = self.conn.prepare(
-            "SELECT run_dir, suite, label, started_at, evaluated, successes, accepted FROM runs WHERE (?1 IS NULL OR suite = ?1) ORDER BY started_at, id",
-        )?;
-        let rows = q.query_map([suite], |r| {
-            Ok(Entry {
-                run_dir: PathBuf::from(r.get::<_, String>(0)?),
-                suite: r.get(1)?,
-                label: r.get(2)?,
-                started_at: r.get(3)?,
-                evaluated: r.get::<_, i64>(4)? as u64,
-                successes: r.get::<_, i64>(5)? as u64,
-                accepted: r.get(6)?,
-            })
-        })?;
-        Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
     }
 
     /// The newest accepted run of `suite`, other than `except`.
@@ -257,8 +224,7 @@ mod tests {
             }
         });
         let h = History::open(&db).unwrap();
-        let entries = h.entries(Some("libero-spatial")).unwrap();
-        assert_eq!(entries.len(), 8);
+        assert_eq!(h.trend_points(Some("libero-spatial")).unwrap().len(), 8);
         let cells: i64 = h.conn.query_row("SELECT COUNT(*) FROM cells", [], |r| r.get(0)).unwrap();
         assert_eq!(cells, 8 * 3, "one suite row and two task rows per run");
         let trend = h.trend(Some("libero-spatial")).unwrap();
@@ -279,7 +245,7 @@ mod tests {
         assert_eq!(h.last_accepted("libero-spatial", Path::new("/elsewhere")).unwrap(), None);
         h.accept(&d).unwrap();
         h.register(&run).unwrap();
-        assert_eq!(h.entries(None).unwrap().len(), 1);
+        assert_eq!(h.trend_points(None).unwrap().len(), 1);
         assert_eq!(h.last_accepted("libero-spatial", Path::new("/elsewhere")).unwrap(), Some(std::path::absolute(&d).unwrap()));
         assert_eq!(h.last_accepted("libero-spatial", &d).unwrap(), None, "a run is never its own baseline");
     }

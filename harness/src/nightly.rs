@@ -158,7 +158,7 @@ mod tests {
         constructed_run(&fine, "zero", &[("libero_spatial", 0, 44, 6, 0)]);
         assert_eq!(gate(&p, &fine).unwrap(), ExitCode::SUCCESS, "compared with n1, not with the rejected n2");
         let h = History::open(&tmp.path().join("history.sqlite")).unwrap();
-        let accepted: Vec<bool> = h.entries(None).unwrap().iter().map(|e| e.accepted).collect();
+        let accepted: Vec<bool> = h.trend_points(None).unwrap().iter().map(|p| p.accepted).collect();
         assert_eq!(accepted, vec![true, false, true]);
     }
 
