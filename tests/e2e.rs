@@ -194,12 +194,17 @@ fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
     assert!(gen.status.success(), "{}", String::from_utf8_lossy(&gen.stderr));
     let out = out_dir(&tmp, "run");
     let o = run(
-        &["run", "libero-goal", "--tasks", "8", "--trials", "1", "--max-steps", "20", "--init-states", states.to_str().unwrap(), "--out", &out],
+        &[
+            "run", "libero-goal", "--tasks", "8", "--trials", "1", "--max-steps", "20", "--init-states", states.to_str().unwrap(), "--out", &out,
+            "--record", "mcap,video", "--record-episodes", "failures",
+        ],
         3 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
     let eps = episodes(out.as_ref());
     assert_eq!(eps[0]["outcome"], "success", "{eps:#?}");
+    let kept: Vec<_> = std::fs::read_dir(format!("{out}/recordings/libero_goal")).unwrap().collect();
+    assert!(kept.is_empty(), "--record-episodes failures keeps nothing of a success (not even a partial file): {kept:?}");
     assert_eq!(eps[0]["steps"], 1, "the BDDL check runs after every action; the first one already succeeds: {eps:#?}");
     let manifest = json(&format!("{out}/run.json").as_ref());
     assert!(manifest["deviations"].to_string().contains("init states replaced"), "{}", manifest["deviations"]);
