@@ -73,6 +73,11 @@ impl RecordConfig {
     }
 }
 
+/// `RECORDINGS/SUITE/taskNN_trialNN` (add the format's extension): the one place that names a recording.
+pub fn episode_stem(recordings: &Path, suite: &str, task_index: usize, trial: u32) -> PathBuf {
+    recordings.join(suite).join(format!("task{task_index:02}_trial{trial:02}"))
+}
+
 /// Where one run's recordings go.
 #[derive(Debug, Clone)]
 pub struct Recording {
@@ -107,7 +112,7 @@ impl Recording {
 
     /// The recording of an episode, without extension.
     pub fn stem(&self, plan: &EpisodePlan) -> PathBuf {
-        self.dir.join(&plan.key.suite).join(format!("task{:02}_trial{:02}", plan.key.task_index, plan.key.trial))
+        episode_stem(&self.dir, &plan.key.suite, plan.key.task_index, plan.key.trial)
     }
 
     /// A recorder for this episode, if it is to be recorded.

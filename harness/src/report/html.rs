@@ -111,7 +111,7 @@ fn recorded_episodes(runs: &[RunData]) -> String {
             if seen.contains(&(rec.suite.clone(), rec.task_index, kind)) {
                 continue;
             }
-            let file = r.dir.join("recordings").join(&rec.suite).join(format!("task{:02}_trial{:02}.mcap", rec.task_index, rec.trial));
+            let file = crate::record::episode_stem(&r.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial).with_extension("mcap");
             if !file.exists() {
                 continue;
             }

@@ -119,7 +119,8 @@ impl Block {
             norm3: plain_layer_norm(&p / "norm3", dim, c.norm_eps),
             ff_in: linear(&p / "ff" / "net" / 0 / "proj", dim, 4 * dim),
             ff_out: linear(&p / "ff" / "net" / 2, 4 * dim, dim),
-            pos: sinusoidal_table(c.max_num_positional_embeddings, dim),
+            // Built once on the model's device, not copied there on every call.
+            pos: sinusoidal_table(c.max_num_positional_embeddings, dim).to_device(p.device()),
         }
     }
 
@@ -131,7 +132,7 @@ impl Block {
         let (scale, shift) = (&parts[0], &parts[1]);
         let h = self.norm1.forward(x) * (scale.unsqueeze(1) + 1.0) + shift.unsqueeze(1);
         let n = h.size()[1];
-        let h = h + self.pos.narrow(0, 0, n).to_device(x.device()).unsqueeze(0);
+        let h = h + self.pos.narrow(0, 0, n).unsqueeze(0);
         let attn = match context_kv {
             Some(kv) => self.attn.attend(&h, kv, context_mask),
             None => self.attn.attend(&h, &self.attn.keys_values(&h), None),

@@ -32,10 +32,11 @@ pub struct TensorInfo {
     pub shape: Vec<i64>,
     pub dtype: Dtype,
     shard: usize,
+    /// Byte range of the data within the shard's file.
+    bytes: std::ops::Range<usize>,
 }
 
 pub struct Checkpoint {
-    files: Vec<PathBuf>,
     maps: Vec<memmap2::Mmap>,
     pub tensors: BTreeMap<String, TensorInfo>,
 }
@@ -78,31 +79,34 @@ impl Checkpoint {
             let file = std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
             // SAFETY: the file is only read; a checkpoint modified while a run holds it is not supported.
             let map = unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot map {}", f.display()))?;
-            let (_, meta) = SafeTensors::read_metadata(&map).map_err(|e| anyhow!("{} is not a safetensors file: {e:?}", f.display()))?;
+            let (header, meta) = SafeTensors::read_metadata(&map).map_err(|e| anyhow!("{} is not a safetensors file: {e:?}", f.display()))?;
+            // Checks offsets and sizes once; later reads index the mapped bytes directly.
+            SafeTensors::deserialize(&map).map_err(|e| anyhow!("{} is not a valid safetensors file: {e:?}", f.display()))?;
+            let data = 8 + header;
             for (name, info) in meta.tensors() {
-                let t = TensorInfo { shape: info.shape.iter().map(|&d| d as i64).collect(), dtype: info.dtype, shard };
+                let (start, end) = info.data_offsets;
+                let bytes = data + start..data + end;
+                let t = TensorInfo { shape: info.shape.iter().map(|&d| d as i64).collect(), dtype: info.dtype, shard, bytes };
                 if tensors.insert(name.clone(), t).is_some() {
                     bail!("tensor {name} appears in more than one shard");
                 }
             }
             maps.push(map);
         }
-        Ok(Checkpoint { files: files.to_vec(), maps, tensors })
+        Ok(Checkpoint { maps, tensors })
     }
 
     /// A copy of one tensor (in its stored dtype, on the CPU).
     pub fn tensor(&self, name: &str) -> Result<Tensor> {
         let info = self.tensors.get(name).ok_or_else(|| anyhow!("no tensor {name}"))?;
-        let st = SafeTensors::deserialize(&self.maps[info.shard]).map_err(|e| anyhow!("{}: {e:?}", self.files[info.shard].display()))?;
-        let view = st.tensor(name).map_err(|e| anyhow!("{name}: {e:?}"))?;
-        let kind = match view.dtype() {
+        let kind = match info.dtype {
             Dtype::I64 => Kind::Int64,
             Dtype::U8 => Kind::Uint8,
             Dtype::BOOL => Kind::Bool,
             Dtype::I32 => Kind::Int,
             d => kind_of(d).ok_or_else(|| anyhow!("unsupported dtype {d:?} for {name}"))?,
         };
-        Ok(Tensor::from_data_size(view.data(), &info.shape, kind))
+        Ok(Tensor::from_data_size(&self.maps[info.shard][info.bytes.clone()], &info.shape, kind))
     }
 
     /// Checks every name, shape and dtype against `vs`, then copies the tensors in one by one.
