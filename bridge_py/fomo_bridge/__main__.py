@@ -11,6 +11,7 @@ import sys
 def _prepare_environment() -> None:
     # LIBERO writes a config.yaml on first import; keep it inside this environment, never in $HOME.
     os.environ.setdefault("LIBERO_CONFIG_PATH", os.path.join(sys.prefix, "fomo-config", "libero"))
+    os.environ.setdefault("FOMO_LIBEROPLUS_CONFIG_PATH", os.path.join(sys.prefix, "fomo-config", "liberoplus"))
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", backend)
 
@@ -24,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--parent-pid", type=int, default=0)
     c = sub.add_parser("catalog", help="print a suite's tasks as JSON")
     c.add_argument("suite")
+    c.add_argument("--benchmark", choices=("libero", "liberoplus"), default="libero")
     sub.add_parser("probe", help="import the simulator stack, render one frame, print versions as JSON")
     args = parser.parse_args(argv)
     _prepare_environment()
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         die_with_parent(args.parent_pid)
         return serve(args.endpoint, args.worker_id, args.parent_pid)
     if args.command == "catalog":
-        return _catalog(args.suite)
+        return _catalog(args.suite) if args.benchmark == "libero" else _liberoplus_catalog(args.suite)
     return _probe()
 
 
@@ -57,6 +59,51 @@ def _catalog(suite: str) -> int:
     json.dump({"suite": suite, "tasks": tasks}, sys.stdout)
     sys.stdout.write("\n")
     return 0
+
+
+def _liberoplus_catalog(suite: str) -> int:
+    """Every instance with its instructions, init-state count and missing assets (checked statically)."""
+    from .init_states import load_init_states
+    from .liberoplus_tasks import suite_instances
+
+    os.environ["LIBERO_CONFIG_PATH"] = os.environ["FOMO_LIBEROPLUS_CONFIG_PATH"]
+    counts: dict[str, int] = {}
+    tasks = []
+    for t in suite_instances(suite, check_assets=True):
+        if t.single_init_state:
+            n = 1
+        else:
+            if t.init_states_file not in counts:
+                counts[t.init_states_file] = int(len(load_init_states(t.init_states_file)))
+            n = counts[t.init_states_file]
+        tasks.append(
+            {
+                "index": t.index,
+                "name": t.name,
+                "instruction": t.language,
+                "upstream_instruction": t.upstream_language,
+                "n_init_states": n,
+                "missing_assets": list(t.missing_assets),
+            }
+        )
+    json.dump({"suite": suite, "tasks": tasks, "classification": classification_file()}, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
+
+
+def classification_file() -> str | None:
+    """Upstream's task_classification.json, where an installed LIBERO-Plus ships one (0.1.5 does not)."""
+    from .liberoplus_tasks import liberoplus_root
+
+    root = liberoplus_root()
+    for candidate in (
+        os.path.join(root, "benchmark", "task_classification.json"),
+        os.path.join(root, "task_classification.json"),
+        os.path.join(os.path.dirname(root), "task_classification.json"),
+    ):
+        if os.path.isfile(candidate):
+            return candidate
+    return None
 
 
 def _probe() -> int:

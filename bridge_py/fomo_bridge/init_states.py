@@ -34,7 +34,9 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError("init-state file holds torch tensor storages, not a numpy array")
 
 
-def load_init_states(path: str) -> np.ndarray:
+def load_init_states(path: str, single: bool = False) -> np.ndarray:
+    """All states of a file, shape (n_states, state_dim). `single`: the file holds one flattened
+    state (LIBERO-Plus Layout instances), returned as one row."""
     with zipfile.ZipFile(path) as archive:
         pickles = [n for n in archive.namelist() if n.endswith("/data.pkl") or n == "data.pkl"]
         if len(pickles) != 1:
@@ -42,6 +44,8 @@ def load_init_states(path: str) -> np.ndarray:
         data = archive.read(pickles[0])
     states = _NumpyOnlyUnpickler(io.BytesIO(data)).load()
     states = np.asarray(states, dtype=np.float64)
+    if single and states.ndim == 1:
+        states = states.reshape(1, -1)
     if states.ndim != 2:
         raise ValueError(f"{path}: init states have shape {states.shape}, expected (n_states, state_dim)")
     return states

@@ -9,6 +9,12 @@ Rendering: camera observables are left out of robosuite (use_camera_obs=False) a
 on demand with sim.render, the same call robosuite's camera sensor makes, so steps inside an action
 chunk cost physics only. Images are returned exactly as MuJoCo renders them (OpenGL origin: upside
 down); flips and resizes are the orchestrator's job.
+
+LIBERO-Plus instances run through the `liberoplus` package's own env class (it parses the camera,
+robot and noise suffixes of the instance name). Two things are done here on top of it, both
+recorded in docs/liberoplus.md: sensor noise is applied with a seeded RNG (sensor_noise.py), and a
+Robot instance's perturbed arm joints are set again after the init state, which would otherwise
+overwrite them with the base task's joints.
 """
 
 from __future__ import annotations
@@ -19,8 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import sensor_noise
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
+from .liberoplus_tasks import InstanceInfo, suite_instances
+
+BENCHMARKS = ("libero", "liberoplus")
 
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
 
@@ -33,21 +43,46 @@ class StepResult:
 
 
 class LiberoTask:
-    def __init__(self, suite: str, task_index: int, cameras: list[str], height: int, width: int, horizon: int):
-        tasks = suite_tasks(suite)
+    def __init__(
+        self, suite: str, task_index: int, cameras: list[str], height: int, width: int, horizon: int, benchmark: str = "libero"
+    ):
+        if benchmark not in BENCHMARKS:
+            raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
+        tasks: list[TaskInfo] | list[InstanceInfo] = suite_tasks(suite) if benchmark == "libero" else suite_instances(suite)
         if not 0 <= task_index < len(tasks):
-            raise IndexError(f"{suite} has tasks 0..{len(tasks) - 1}, not {task_index}")
-        self.info: TaskInfo = tasks[task_index]
+            raise IndexError(f"{benchmark} {suite} has tasks 0..{len(tasks) - 1}, not {task_index}")
+        self.benchmark = benchmark
+        self.info: TaskInfo | InstanceInfo = tasks[task_index]
         self.cameras = list(cameras)
         self.height, self.width = height, width
         self.horizon = horizon
-        self.init_states = load_init_states(self.info.init_states_file)
+        single = isinstance(self.info, InstanceInfo) and self.info.single_init_state
+        self.init_states = load_init_states(self.info.init_states_file, single=single)
+        self.noise = self.info.noise if isinstance(self.info, InstanceInfo) else 0
         self.env = None
         self.obs: dict[str, np.ndarray] = {}
+        self.seed = 0
+        self.init_state_index = 0
+        self.frames = 0
+
+    def _env_class(self):  # type: ignore[no-untyped-def]
+        # Heavy imports, only once a task is loaded. Both packages read LIBERO_CONFIG_PATH when
+        # first imported; each gets its own directory (they would overwrite each other's config).
+        if self.benchmark == "liberoplus":
+            saved = os.environ.get("LIBERO_CONFIG_PATH")
+            os.environ["LIBERO_CONFIG_PATH"] = os.environ.get("FOMO_LIBEROPLUS_CONFIG_PATH", saved or "")
+            try:
+                from liberoplus.liberoplus.envs import OffScreenRenderEnv
+            finally:
+                if saved is not None:
+                    os.environ["LIBERO_CONFIG_PATH"] = saved
+            return OffScreenRenderEnv
+        from libero.libero.envs import OffScreenRenderEnv
+
+        return OffScreenRenderEnv
 
     def _build(self, seed: int) -> None:
-        from libero.libero.envs import OffScreenRenderEnv  # heavy import: only once a task is loaded
-
+        OffScreenRenderEnv = self._env_class()
         self.close()
         np.random.seed(seed)
         random.seed(seed)
@@ -62,6 +97,10 @@ class LiberoTask:
             )
         except Exception as exc:
             raise explain_render_failure(exc) from exc
+        if hasattr(self.env, "noise"):
+            # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; we render
+            # on demand and corrupt in render() instead.
+            self.env.noise = 0
 
     def reset(self, init_state_index: int, seed: int, init_state: np.ndarray | None = None) -> None:
         """Official order: seed, reset, then set the fixed init state."""
@@ -73,7 +112,19 @@ class LiberoTask:
             init_state = self.init_states[init_state_index]
         self.env.seed(seed)
         self.env.reset()
+        # A LIBERO-Plus Robot instance's arm starts where reset() put it (its variant's joints);
+        # set_init_state would overwrite that with the base task's joints, so it is put back.
+        robot = self.env.env.robots[0]
+        arm = np.array(self.env.sim.data.qpos[robot._ref_joint_pos_indexes], dtype=np.float64)
         self.obs = self.env.set_init_state(init_state)
+        if self._robot_variant():
+            self.env.sim.data.qpos[robot._ref_joint_pos_indexes] = arm
+            self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
+            self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
+        self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
+
+    def _robot_variant(self) -> bool:
+        return isinstance(self.info, InstanceInfo) and self.info.robot_variant != 0
 
     def step(self, actions: np.ndarray) -> StepResult:
         assert self.env is not None, "reset before step"
@@ -98,7 +149,11 @@ class LiberoTask:
             img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
         except Exception as exc:
             raise explain_render_failure(exc) from exc
-        return np.ascontiguousarray(img, dtype=np.uint8)
+        img = np.ascontiguousarray(img, dtype=np.uint8)
+        if self.noise and camera == "agentview":  # upstream corrupts the agentview image only
+            self.frames += 1
+            img = sensor_noise.apply(self.noise, img, self.seed, self.init_state_index, self.frames)
+        return img
 
     def proprio(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(self.obs[k], dtype=np.float64) for k in PROPRIO_KEYS if k in self.obs}

@@ -45,7 +45,7 @@ pub struct Timeouts {
 /// A worker plus what it currently has loaded, so consecutive episodes of a task skip `load_task`.
 pub struct WorkerSlot {
     pub handle: WorkerHandle,
-    loaded: Option<(String, usize)>,
+    loaded: Option<(String, String, usize)>,
 }
 
 impl WorkerSlot {
@@ -135,10 +135,11 @@ async fn drive(
     steps: &mut usize,
     recorder: &mut Option<crate::record::EpisodeRecorder>,
 ) -> Result<(bool, String), EpisodeError> {
-    let want = (plan.key.suite.clone(), plan.key.task_index);
+    let want = (plan.member.benchmark.clone(), plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
         slot.loaded = None;
         let req = LoadTask {
+            benchmark: &plan.member.benchmark,
             suite: &plan.member.suite,
             task_index: plan.key.task_index,
             cameras: &policy.spec.cameras,
@@ -218,7 +219,7 @@ fn to_policy_observation(plan: &EpisodePlan, s: &EpisodeSettings, step: usize, o
     Observation {
         episode: plan.key.clone(),
         step,
-        instruction: plan.task.instruction.clone(),
+        instruction: plan.prompt.clone(),
         images,
         proprio: obs.proprio.clone(),
     }

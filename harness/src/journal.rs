@@ -43,6 +43,13 @@ pub struct EpisodeRecord {
     pub final_state_sha256: String,
     pub attempts: u32,
     pub worker: String,
+    /// Perturbation suites: the family, difficulty (1-5) and exact parameters of this episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<crate::perturb::Family>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub difficulty: Option<u8>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbation: Option<serde_json::Value>,
 }
 
 impl EpisodeRecord {
@@ -143,6 +150,9 @@ mod tests {
             final_state_sha256: "cd".into(),
             attempts: 1,
             worker: "w0".into(),
+            family: None,
+            difficulty: None,
+            perturbation: None,
         }
     }
 

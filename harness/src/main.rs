@@ -10,6 +10,7 @@ mod journal;
 mod manifest;
 mod nightly;
 mod paths;
+mod perturb;
 mod plan;
 mod policy;
 mod probe;
@@ -290,6 +291,25 @@ struct RunArgs {
     /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
     #[arg(long, value_name = "WHICH")]
     record_episodes: Option<record::RecordEpisodes>,
+    /// LIBERO-Plus: the policy is evaluated without adaptation on perturbed data; recorded in the
+    /// manifest, and a policy whose metadata declares LIBERO-Plus training data is refused
+    #[arg(long)]
+    zero_shot: bool,
+    /// LIBERO-Plus: a stratified, seed-deterministic subset of N instances over suite x family x
+    /// difficulty (7 = one per family), drawn over all instances before unavailable ones are set aside
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    sample: Option<u64>,
+    /// LIBERO-Plus: only these families: camera,robot,language,light,background,noise,layout
+    #[arg(long, value_delimiter = ',', value_name = "FAMILIES")]
+    families: Option<Vec<perturb::Family>>,
+    /// LIBERO-Plus: send the upstream file-name instructions (suffixes included), as the leaderboard
+    /// scripts did, instead of the clean instruction (for comparison with published numbers)
+    #[arg(long)]
+    upstream_prompts: bool,
+    /// LIBERO-Plus: upstream task_classification.json giving each instance a difficulty 1-5
+    /// [default: the one inside the installed package, if it ships one]
+    #[arg(long, value_name = "JSON")]
+    classification: Option<PathBuf>,
     /// Run history to register the finished run in [default: history.sqlite beside the run directory]
     #[arg(long, env = "FOMO_EVAL_HISTORY")]
     history: Option<PathBuf>,
@@ -388,6 +408,11 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             ("--resize", args.resize.is_some()),
             ("--shuffle", args.shuffle.is_some()),
             ("--init-states", args.init_states.is_some()),
+            ("--zero-shot", args.zero_shot),
+            ("--sample", args.sample.is_some()),
+            ("--families", args.families.is_some()),
+            ("--upstream-prompts", args.upstream_prompts),
+            ("--classification", args.classification.is_some()),
         ]
         .into_iter()
         .filter_map(|(name, set)| set.then_some(name))
@@ -423,6 +448,11 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             policy_device: args.device.clone(),
             policy_dtype: args.dtype.clone(),
             record: record::RecordConfig::parse(&args.record, args.record_episodes).map_err(BadInput::from)?,
+            families: args.families.clone(),
+            sample: args.sample.map(|n| n as usize),
+            zero_shot: args.zero_shot,
+            upstream_prompts: args.upstream_prompts,
+            classification: args.classification.clone().map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             suite: def,
         };
         let out = args.out.clone().unwrap_or_else(|| {
@@ -541,8 +571,10 @@ async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> 
             let def = catalog.get(name).map_err(BadInput::from)?;
             for m in &def.members {
                 println!("{}:", m.suite);
-                for t in catalog::suite_tasks(paths, &m.suite).await? {
-                    println!("  {:>2}  {}  ({} init states)", t.index, t.instruction, t.n_init_states);
+                for t in catalog::suite_tasks(paths, &m.benchmark, &m.suite).await?.tasks {
+                    let family = t.family.map(|f| format!("[{}] ", f.label())).unwrap_or_default();
+                    let missing = if t.missing_assets.is_empty() { String::new() } else { "  UNAVAILABLE: assets missing".into() };
+                    println!("  {:>2}  {family}{}  ({} init states){missing}", t.index, t.instruction, t.n_init_states);
                 }
             }
         }

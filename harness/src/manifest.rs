@@ -32,6 +32,13 @@ pub struct Manifest {
     pub status: String,
     /// Each (re)start of the run: `--resume` appends one.
     pub sessions: Vec<Session>,
+    /// How this run applied the protocol where a reader could not guess it (zero-shot, which
+    /// prompts, how LIBERO-Plus perturbations were realised).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub protocol_notes: Vec<String>,
+    /// Selected instances that could not run here (missing assets): never run, never failures.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unavailable: Vec<crate::plan::Unavailable>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

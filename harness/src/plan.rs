@@ -6,6 +6,8 @@ use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::catalog::TaskEntry;
+use crate::perturb::sample::{self, Stratum};
+use crate::perturb::Family;
 use crate::image::ResizeMethod;
 use crate::journal::{episode_id, EpisodeRecord, Outcome};
 use crate::policy::EpisodeKey;
@@ -43,6 +45,34 @@ pub struct RunConfig {
     /// `--record` / `--record-episodes`; None = no recording.
     #[serde(default)]
     pub record: Option<crate::record::RecordConfig>,
+    /// `--families`: only instances of these perturbation families (LIBERO-Plus).
+    #[serde(default)]
+    pub families: Option<Vec<Family>>,
+    /// `--sample N`: a stratified subset of N instances (suite x family x difficulty), drawn with `seed`.
+    #[serde(default)]
+    pub sample: Option<usize>,
+    /// `--zero-shot`: the policy is evaluated without adaptation on perturbed data.
+    #[serde(default)]
+    pub zero_shot: bool,
+    /// `--upstream-prompts`: send LIBERO-Plus' file-name instructions (suffix included), as the
+    /// leaderboard scripts do, instead of the clean instruction.
+    #[serde(default)]
+    pub upstream_prompts: bool,
+    /// `--classification`: the upstream instance -> category + difficulty file.
+    #[serde(default)]
+    pub classification: Option<PathBuf>,
+}
+
+/// A selected instance that cannot run here because assets are missing: reported, never run,
+/// never counted as a failure.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Unavailable {
+    pub suite: String,
+    pub task_index: usize,
+    pub task_name: String,
+    pub family: Option<Family>,
+    pub difficulty: Option<u8>,
+    pub missing_assets: Vec<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -51,6 +81,8 @@ pub struct EpisodePlan {
     pub member: Member,
     pub task: TaskEntry,
     pub max_steps: u32,
+    /// The instruction the policy receives.
+    pub prompt: String,
 }
 
 impl EpisodePlan {
@@ -64,7 +96,10 @@ impl EpisodePlan {
             suite: self.key.suite.clone(),
             task_index: self.key.task_index,
             task_name: self.task.name.clone(),
-            instruction: self.task.instruction.clone(),
+            instruction: self.prompt.clone(),
+            family: self.task.family,
+            difficulty: self.task.difficulty,
+            perturbation: self.task.perturbation.clone(),
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,
@@ -100,6 +135,15 @@ impl RunConfig {
         if let Some(t) = &self.tasks {
             out.push(format!("task subset {t:?}"));
         }
+        if let Some(n) = self.sample {
+            out.push(format!("stratified sample of {n} instances (seed {})", self.seed));
+        }
+        if let Some(f) = &self.families {
+            out.push(format!("families {}", f.iter().map(|f| f.key()).collect::<Vec<_>>().join(",")));
+        }
+        if self.upstream_prompts {
+            out.push("upstream prompts: the policy gets LIBERO-Plus' file-name instructions (suffixes included)".into());
+        }
         if let Some(f) = &self.init_states_file {
             out.push(format!("init states replaced from {}", f.display()));
         }
@@ -111,11 +155,13 @@ impl RunConfig {
         out
     }
 
-    /// Episodes in canonical order (member, task, trial), optionally permuted by `shuffle`.
-    pub fn plan(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<EpisodePlan>> {
+    /// The tasks this run selects, in canonical order (member, task): `--tasks`, then `--families`,
+    /// then `--sample`. Unavailable tasks are still in it (the sample must not depend on which
+    /// assets a machine has installed).
+    fn select<'a>(&self, catalogs: &'a [(Member, Vec<TaskEntry>)]) -> Result<Vec<(&'a Member, &'a TaskEntry)>> {
         let mut out = Vec::new();
         for (member, tasks) in catalogs {
-            let selected: Vec<&TaskEntry> = match &self.tasks {
+            let chosen: Vec<&TaskEntry> = match &self.tasks {
                 None => tasks.iter().collect(),
                 Some(ids) => {
                     let mut v = Vec::new();
@@ -128,25 +174,78 @@ impl RunConfig {
                     v
                 }
             };
-            for task in selected {
-                if task.n_init_states == 0 {
-                    bail!("task {} of {} has no init states", task.index, member.suite);
+            for task in chosen {
+                if let Some(families) = &self.families {
+                    if !task.family.is_some_and(|f| families.contains(&f)) {
+                        continue;
+                    }
                 }
-                for trial in 0..self.trials {
-                    out.push(EpisodePlan {
-                        key: EpisodeKey {
-                            suite: member.suite.clone(),
-                            task_index: task.index,
-                            trial,
-                            // LIBERO's convention: trial k uses the k-th fixed init state.
-                            init_state_index: trial as usize % task.n_init_states,
-                            seed: self.seed,
-                        },
-                        member: member.clone(),
-                        task: task.clone(),
-                        max_steps: self.max_steps.unwrap_or(member.max_steps),
-                    });
-                }
+                out.push((member, task));
+            }
+        }
+        if let Some(families) = &self.families {
+            if out.is_empty() {
+                let names: Vec<&str> = families.iter().map(|f| f.key()).collect();
+                bail!("no task of suite {} belongs to the families {}", self.suite.name, names.join(","));
+            }
+        }
+        if let Some(n) = self.sample {
+            let strata: Vec<Stratum> = out
+                .iter()
+                .map(|(m, t)| Stratum { family: t.family, suite: m.suite.clone(), difficulty: t.difficulty })
+                .collect();
+            let keep = sample::stratified(&strata, n, self.seed);
+            out = keep.into_iter().map(|i| out[i]).collect();
+        }
+        Ok(out)
+    }
+
+    /// Selected tasks whose assets are missing.
+    pub fn unavailable(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<Unavailable>> {
+        Ok(self
+            .select(catalogs)?
+            .into_iter()
+            .filter(|(_, t)| !t.missing_assets.is_empty())
+            .map(|(m, t)| Unavailable {
+                suite: m.suite.clone(),
+                task_index: t.index,
+                task_name: t.name.clone(),
+                family: t.family,
+                difficulty: t.difficulty,
+                missing_assets: t.missing_assets.clone(),
+            })
+            .collect())
+    }
+
+    /// Episodes in canonical order (member, task, trial), optionally permuted by `shuffle`.
+    pub fn plan(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<EpisodePlan>> {
+        let mut out = Vec::new();
+        for (member, task) in self.select(catalogs)? {
+            if !task.missing_assets.is_empty() {
+                continue;
+            }
+            if task.n_init_states == 0 {
+                bail!("task {} of {} has no init states", task.index, member.suite);
+            }
+            let prompt = match (&task.upstream_instruction, self.upstream_prompts) {
+                (Some(leaky), true) => leaky.clone(),
+                _ => task.instruction.clone(),
+            };
+            for trial in 0..self.trials {
+                out.push(EpisodePlan {
+                    key: EpisodeKey {
+                        suite: member.suite.clone(),
+                        task_index: task.index,
+                        trial,
+                        // LIBERO's convention: trial k uses the k-th fixed init state.
+                        init_state_index: trial as usize % task.n_init_states,
+                        seed: self.seed,
+                    },
+                    member: member.clone(),
+                    task: task.clone(),
+                    max_steps: self.max_steps.unwrap_or(member.max_steps),
+                    prompt: prompt.clone(),
+                });
             }
         }
         if let Some(seed) = self.shuffle {
@@ -199,13 +298,18 @@ mod tests {
             record: None,
             init_states_file: None,
             shuffle,
+            families: None,
+            sample: None,
+            zero_shot: false,
+            upstream_prompts: false,
+            classification: None,
         }
     }
 
     fn catalog() -> Vec<(Member, Vec<TaskEntry>)> {
         let member = Member { benchmark: "libero".into(), suite: "libero_goal".into(), max_steps: 300 };
         let tasks = (0..3)
-            .map(|i| TaskEntry { index: i, name: format!("t{i}"), instruction: String::new(), n_init_states: 50 })
+            .map(|i| TaskEntry::new(i, &format!("t{i}"), "", 50))
             .collect();
         vec![(member, tasks)]
     }

@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 use crate::journal::{EpisodeRecord, Outcome};
+use crate::perturb::Family;
+use crate::plan::Unavailable;
 use crate::stats::{wilson, Z95};
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -48,6 +50,123 @@ pub struct Results {
     pub overall: Cell,
     pub planned_episodes: usize,
     pub finished_episodes: usize,
+    /// Perturbation suites (LIBERO-Plus): the paper's table.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub families: Option<FamilyTable>,
+}
+
+/// One family's cell, with the selected instances that could not run here.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FamilyRow {
+    pub family: Family,
+    #[serde(flatten)]
+    pub cell: Cell,
+    pub unavailable: u64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SuiteFamilies {
+    pub suite: String,
+    pub rows: Vec<FamilyRow>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct DifficultyRow {
+    /// None: the instance has no difficulty level (no classification file, or upstream gives none).
+    pub difficulty: Option<u8>,
+    #[serde(flatten)]
+    pub cell: Cell,
+    pub unavailable: u64,
+}
+
+/// Success per family (Camera ... Layout), per suite x family and per difficulty level.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FamilyTable {
+    pub rows: Vec<FamilyRow>,
+    /// The official LIBERO-Plus "Total": episode-weighted over every evaluated instance (micro).
+    pub total_micro: Cell,
+    /// The mean of the family rates over families with evaluated episodes (macro), as some
+    /// third-party leaderboards print it; None when no family has any.
+    pub total_macro: Option<f64>,
+    pub macro_families: usize,
+    pub unavailable: u64,
+    pub by_suite: Vec<SuiteFamilies>,
+    pub by_difficulty: Vec<DifficultyRow>,
+}
+
+/// Counts keyed by K, plus unavailable instances per key.
+struct Tally<K: Ord> {
+    counts: BTreeMap<K, Counts>,
+    unavailable: BTreeMap<K, u64>,
+}
+
+impl<K: Ord + Clone> Tally<K> {
+    fn new() -> Self {
+        Tally { counts: BTreeMap::new(), unavailable: BTreeMap::new() }
+    }
+    fn keys(&self) -> Vec<K> {
+        let mut k: Vec<K> = self.counts.keys().chain(self.unavailable.keys()).cloned().collect();
+        k.sort();
+        k.dedup();
+        k
+    }
+    fn cell(&self, k: &K) -> (Cell, u64) {
+        let c = self.counts.get(k).map_or_else(|| Counts::default().cell(), Counts::cell);
+        (c, self.unavailable.get(k).copied().unwrap_or(0))
+    }
+}
+
+fn family_table<'a>(records: &[&'a EpisodeRecord], unavailable: &[Unavailable], suite_order: &[String]) -> Option<FamilyTable> {
+    if unavailable.is_empty() && records.iter().all(|r| r.family.is_none()) {
+        return None;
+    }
+    let mut fam: Tally<Family> = Tally::new();
+    let mut suite_fam: Tally<(usize, Family)> = Tally::new();
+    let mut diff: Tally<(bool, u8)> = Tally::new(); // (missing?, level): levels first, "none" last
+    let mut total = Counts::default();
+    let rank = |s: &str| suite_order.iter().position(|x| x == s).unwrap_or(usize::MAX);
+    let dkey = |d: Option<u8>| (d.is_none(), d.unwrap_or(0));
+    for r in records {
+        let Some(f) = r.family else { continue };
+        fam.counts.entry(f).or_default().add(r.outcome);
+        suite_fam.counts.entry((rank(&r.suite), f)).or_default().add(r.outcome);
+        diff.counts.entry(dkey(r.difficulty)).or_default().add(r.outcome);
+        total.add(r.outcome);
+    }
+    for u in unavailable {
+        let Some(f) = u.family else { continue };
+        *fam.unavailable.entry(f).or_default() += 1;
+        *suite_fam.unavailable.entry((rank(&u.suite), f)).or_default() += 1;
+        *diff.unavailable.entry(dkey(u.difficulty)).or_default() += 1;
+    }
+    let row = |f: Family, (cell, unavailable): (Cell, u64)| FamilyRow { family: f, cell, unavailable };
+    let rows: Vec<FamilyRow> = fam.keys().into_iter().map(|f| row(f, fam.cell(&f))).collect();
+    let rates: Vec<f64> = rows.iter().filter(|r| r.cell.n > 0).map(|r| r.cell.success_rate).collect();
+    let mut by_suite: Vec<SuiteFamilies> = Vec::new();
+    for (si, f) in suite_fam.keys() {
+        let suite = suite_order.get(si).cloned().unwrap_or_default();
+        if by_suite.last().map(|s| &s.suite) != Some(&suite) {
+            by_suite.push(SuiteFamilies { suite, rows: Vec::new() });
+        }
+        by_suite.last_mut().expect("pushed above").rows.push(row(f, suite_fam.cell(&(si, f))));
+    }
+    let by_difficulty = diff
+        .keys()
+        .into_iter()
+        .map(|k| {
+            let (cell, unavailable) = diff.cell(&k);
+            DifficultyRow { difficulty: (!k.0).then_some(k.1), cell, unavailable }
+        })
+        .collect();
+    Some(FamilyTable {
+        total_micro: total.cell(),
+        total_macro: (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64),
+        macro_families: rates.len(),
+        unavailable: unavailable.len() as u64,
+        rows,
+        by_suite,
+        by_difficulty,
+    })
 }
 
 #[derive(Default)]
@@ -70,13 +189,20 @@ impl Counts {
     }
 }
 
-/// `suite_order` fixes the row order (the suite definition's member order).
-pub fn aggregate<'a>(records: impl IntoIterator<Item = &'a EpisodeRecord>, suite_order: &[String], planned: usize) -> Results {
+/// `suite_order` fixes the row order (the suite definition's member order); `unavailable` are the
+/// selected instances that could not run (they appear in the family table only).
+pub fn aggregate<'a>(
+    records: impl IntoIterator<Item = &'a EpisodeRecord>,
+    suite_order: &[String],
+    planned: usize,
+    unavailable: &[Unavailable],
+) -> Results {
+    let records: Vec<&EpisodeRecord> = records.into_iter().collect();
     let mut per_task: BTreeMap<(String, usize), (String, Counts)> = BTreeMap::new();
     let mut per_suite: BTreeMap<String, Counts> = BTreeMap::new();
     let mut overall = Counts::default();
     let mut finished = 0;
-    for r in records {
+    for r in &records {
         finished += 1;
         per_task.entry((r.suite.clone(), r.task_index)).or_insert_with(|| (r.task_name.clone(), Counts::default())).1.add(r.outcome);
         per_suite.entry(r.suite.clone()).or_default().add(r.outcome);
@@ -94,7 +220,8 @@ pub fn aggregate<'a>(records: impl IntoIterator<Item = &'a EpisodeRecord>, suite
             Some(SuiteRow { suite: s.clone(), cell: counts.cell(), tasks })
         })
         .collect();
-    Results { suites, overall: overall.cell(), planned_episodes: planned, finished_episodes: finished }
+    let families = family_table(&records, unavailable, suite_order);
+    Results { suites, overall: overall.cell(), planned_episodes: planned, finished_episodes: finished, families }
 }
 
 fn pct(x: f64) -> String {
@@ -103,6 +230,9 @@ fn pct(x: f64) -> String {
 
 fn row(label: &str, c: &Cell) -> String {
     let errors = if c.errors > 0 { format!("  ({} errors not counted)", c.errors) } else { String::new() };
+    if c.n == 0 {
+        return format!("{label:<58} {:>4}/{:<4} {:>6}{errors}", 0, 0, "-");
+    }
     format!(
         "{label:<58} {:>4}/{:<4} {}%  [{}, {}]{errors}",
         c.successes,
@@ -113,12 +243,47 @@ fn row(label: &str, c: &Cell) -> String {
     )
 }
 
+fn unavailable_note(n: u64) -> String {
+    if n > 0 {
+        format!("  + {n} unavailable")
+    } else {
+        String::new()
+    }
+}
+
+/// The paper's LIBERO-Plus table: one row per family, then both totals, then per suite x family
+/// and per difficulty level.
+pub fn render_family_table(t: &FamilyTable) -> String {
+    let mut out = String::new();
+    out.push_str(&format!("{:<58} {:>9}  {:>6}  {}\n", "family", "succ/n", "rate", "Wilson 95% CI"));
+    for r in &t.rows {
+        out.push_str(&format!("{}{}\n", row(r.family.label(), &r.cell), unavailable_note(r.unavailable)));
+    }
+    out.push_str(&format!("{}{}\n", row("Total (micro: episode-weighted, official)", &t.total_micro), unavailable_note(t.unavailable)));
+    match t.total_macro {
+        Some(m) => out.push_str(&format!("{:<58} {:>9}  {}%  (mean of {} families)\n", "Total (macro: mean of families)", "", pct(m), t.macro_families)),
+        None => out.push_str("Total (macro: mean of families)                            no family evaluated\n"),
+    }
+    for s in &t.by_suite {
+        for r in &s.rows {
+            out.push_str(&format!("{}{}\n", row(&format!("  {} / {}", s.suite, r.family.label()), &r.cell), unavailable_note(r.unavailable)));
+        }
+    }
+    for d in &t.by_difficulty {
+        let label = d.difficulty.map_or_else(|| "  difficulty unknown".to_string(), |l| format!("  difficulty {l}"));
+        out.push_str(&format!("{}{}\n", row(&label, &d.cell), unavailable_note(d.unavailable)));
+    }
+    out
+}
+
 /// The table printed at the end of a run.
 pub fn render_table(r: &Results) -> String {
     let mut out = String::new();
     out.push_str(&format!("{:<58} {:>9}  {:>6}  {}\n", "suite / task", "succ/n", "rate", "Wilson 95% CI"));
     for s in &r.suites {
-        for t in &s.tasks {
+        // Perturbation suites have thousands of instances: their breakdown is the family table.
+        let tasks: &[TaskRow] = if r.families.is_some() { &[] } else { &s.tasks };
+        for t in tasks {
             let mut name = format!("  {:>2} {}", t.task_index, t.task_name);
             if name.len() > 58 {
                 name.truncate(55);
@@ -132,6 +297,10 @@ pub fn render_table(r: &Results) -> String {
     }
     out.push_str(&row("overall", &r.overall));
     out.push('\n');
+    if let Some(f) = &r.families {
+        out.push('\n');
+        out.push_str(&render_family_table(f));
+    }
     if r.finished_episodes < r.planned_episodes {
         out.push_str(&format!("incomplete: {} of {} planned episodes finished\n", r.finished_episodes, r.planned_episodes));
     }
@@ -161,7 +330,7 @@ mod tests {
             rec("libero_goal", 1, 0, Outcome::Error),
             rec("libero_10", 2, 0, Outcome::Success),
         ];
-        let r = aggregate(&recs, &["libero_goal".into(), "libero_10".into()], 5);
+        let r = aggregate(&recs, &["libero_goal".into(), "libero_10".into()], 5, &[]);
         assert_eq!(r.suites[0].suite, "libero_goal");
         assert_eq!(r.suites[0].cell.n, 2);
         assert_eq!(r.suites[0].cell.errors, 1);

@@ -14,7 +14,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde_json::Value;
 use tokio::task::JoinSet;
 
-use crate::catalog;
+use crate::catalog::{self, TaskEntry};
+use crate::perturb::liberoplus;
+use crate::suite::Member;
 use crate::episode::{self, EpisodeSettings, Timeouts, WorkerSlot};
 use crate::journal::{EpisodeRecord, Journal, Outcome};
 use crate::manifest::{self, Machine, Manifest, Session};
@@ -94,11 +96,19 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         None => None,
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
     };
-    let mut catalogs = Vec::new();
-    for member in &config.suite.members {
-        catalogs.push((member.clone(), catalog::suite_tasks(&opts.paths, &member.suite).await?));
+    let catalogs = read_catalogs(&config, &opts.paths).await?;
+    let perturbed = config.suite.members.iter().any(|m| m.benchmark == "liberoplus");
+    if config.zero_shot {
+        if !perturbed {
+            bail!(BadInput(anyhow!("--zero-shot applies to perturbation suites (libero-plus), not {}", config.suite.name)));
+        }
+        liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+    }
+    if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
+        bail!(BadInput(anyhow!("--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus), not {}", config.suite.name)));
     }
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
+    let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
 
     prepare_out_dir(&opts.out, opts.resume)?;
     let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
@@ -132,6 +142,8 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             ended_at: None,
             status: "running".into(),
             sessions: Vec::new(),
+            protocol_notes: protocol_notes(&config, perturbed),
+            unavailable: unavailable.clone(),
         }
     };
     let n_workers = opts.workers.min(remaining.len()).max(1);
@@ -215,7 +227,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         v
     };
     let suite_order: Vec<String> = config.suite.members.iter().map(|m| m.suite.clone()).collect();
-    let table = results::aggregate(ordered.iter().copied(), &suite_order, plan.len());
+    let table = results::aggregate(ordered.iter().copied(), &suite_order, plan.len(), &unavailable);
     manifest::write_json_atomic(&opts.out.join("results.json"), &table)?;
 
     if manifest.simulator.is_null() {
@@ -249,6 +261,59 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed })
         }
     }
+}
+
+/// Every member's task list, read concurrently (a LIBERO-Plus list takes a few seconds: it checks
+/// every instance's assets), with LIBERO-Plus families and difficulty levels filled in.
+async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<Vec<(Member, Vec<TaskEntry>)>> {
+    let mut jobs = JoinSet::new();
+    for (i, member) in config.suite.members.iter().enumerate() {
+        let (paths, member) = (paths.clone(), member.clone());
+        jobs.spawn(async move { (i, catalog::suite_tasks(&paths, &member.benchmark, &member.suite).await, member) });
+    }
+    let mut out: Vec<(usize, Member, catalog::Catalog)> = Vec::new();
+    while let Some(done) = jobs.join_next().await {
+        let (i, result, member) = done.map_err(|e| anyhow!("reading a task list panicked: {e}"))?;
+        out.push((i, member, result?));
+    }
+    out.sort_by_key(|(i, _, _)| *i);
+    let found = out.iter().find_map(|(_, _, c)| c.classification.clone());
+    let classification = match config.classification.clone().or(found) {
+        Some(path) if out.iter().any(|(_, m, _)| m.benchmark == "liberoplus") => {
+            Some(liberoplus::Classification::load(&path).map_err(BadInput::from)?)
+        }
+        _ => None,
+    };
+    let mut catalogs = Vec::new();
+    for (_, member, mut cat) in out {
+        if let (Some(c), "liberoplus") = (&classification, member.benchmark.as_str()) {
+            c.annotate(&member.suite, &mut cat.tasks).map_err(BadInput::from)?;
+        }
+        catalogs.push((member, cat.tasks));
+    }
+    Ok(catalogs)
+}
+
+/// What a reader of the manifest must know about how the protocol was applied.
+fn protocol_notes(config: &RunConfig, perturbed: bool) -> Vec<String> {
+    let mut notes = Vec::new();
+    if config.zero_shot {
+        notes.push("zero-shot: the policy is evaluated without any adaptation on perturbed (LIBERO-Plus) data".into());
+    }
+    if perturbed {
+        notes.push(if config.upstream_prompts {
+            "prompts: upstream file-name instructions, suffixes included (--upstream-prompts; reproduces the leaderboard scripts)".into()
+        } else {
+            "prompts: clean instructions (the base task's LIBERO instruction; the rewritten one for Language instances)".into()
+        });
+        notes.push("sensor noise: upstream's corruption functions on the agentview image, RNG seeded per (seed, init state, frame)".into());
+        notes.push("robot init: a Robot instance's arm starts at its variant's joints, set again after the base init state".into());
+        notes.push(match &config.classification {
+            Some(p) => format!("difficulty levels from {}", p.display()),
+            None => "difficulty levels: none unless a classification file is given (--classification)".into(),
+        });
+    }
+    notes
 }
 
 /// llvmpipe renders with one thread per core by default; with several workers that oversubscribes

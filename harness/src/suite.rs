@@ -9,6 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::image::ResizeMethod;
 
+pub const BENCHMARKS: [&str; 2] = ["libero", "liberoplus"];
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SuiteDefaults {
@@ -24,7 +26,7 @@ pub struct SuiteDefaults {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Member {
-    /// Which simulator family the worker wraps; only "libero" today.
+    /// Which simulator package the worker wraps: "libero" or "liberoplus".
     pub benchmark: String,
     /// The simulator's own suite name, e.g. `libero_spatial`.
     pub suite: String,
@@ -46,8 +48,8 @@ impl SuiteDef {
             bail!("suite {} has no members", self.name);
         }
         for m in &self.members {
-            if m.benchmark != "libero" {
-                bail!("suite {}: benchmark {:?} is not supported (known: libero)", self.name, m.benchmark);
+            if !BENCHMARKS.contains(&m.benchmark.as_str()) {
+                bail!("suite {}: benchmark {:?} is not supported (known: {})", self.name, m.benchmark, BENCHMARKS.join(", "));
             }
             if m.max_steps == 0 {
                 bail!("suite {}: member {} has max_steps = 0", self.name, m.suite);
@@ -133,7 +135,9 @@ mod tests {
             let d = &def.defaults;
             assert_eq!(d.warmup_steps, 10, "{}", def.name);
             assert_eq!(d.warmup_action, vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0], "{}", def.name);
-            assert_eq!(d.trials, 50, "{}", def.name);
+            // LIBERO: one trial per fixed init state (50); LIBERO-Plus: one trial per instance.
+            let trials = if def.members.iter().all(|m| m.benchmark == "liberoplus") { 1 } else { 50 };
+            assert_eq!(d.trials, trials, "{}", def.name);
             assert_eq!(d.render_size, [256, 256], "{}", def.name);
             assert!(d.rotate_180, "{}", def.name);
         }

@@ -28,6 +28,7 @@ impl ZeroPolicy {
                 action_dim: ACTION_DIM,
                 max_batch: 64,
                 resize: None,
+                training_data: Vec::new(),
             },
         }
     }

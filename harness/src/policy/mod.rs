@@ -36,6 +36,10 @@ pub struct PolicySpec {
     /// The resize filter the policy's own client uses, if it has a convention (`--resize` wins).
     #[serde(default)]
     pub resize: Option<ResizeMethod>,
+    /// Datasets the policy says it was trained on (checkpoint config / preset `training_data`);
+    /// `--zero-shot` refuses a policy trained on LIBERO-Plus.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub training_data: Vec<String>,
 }
 
 /// Identifies an episode independently of which worker runs it.

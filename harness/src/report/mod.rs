@@ -31,7 +31,7 @@ impl RunData {
         let journal = dir.join("episodes.jsonl");
         let records: Vec<EpisodeRecord> = if journal.exists() { journal::read(&journal)?.into_values().collect() } else { Vec::new() };
         let order: Vec<String> = manifest.config.suite.members.iter().map(|m| m.suite.clone()).collect();
-        let results = results::aggregate(&records, &order, records.len());
+        let results = results::aggregate(&records, &order, records.len(), &manifest.unavailable);
         Ok(RunData { dir: dir.to_path_buf(), label: manifest.policy.name.clone(), manifest, records, results })
     }
 
@@ -174,6 +174,9 @@ pub(crate) mod tests {
                     final_state_sha256: "00".into(),
                     attempts: 1,
                     worker: "w0".into(),
+                    family: None,
+                    difficulty: None,
+                    perturbation: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');

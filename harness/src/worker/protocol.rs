@@ -29,6 +29,8 @@ pub struct RawObservation {
 }
 
 pub struct LoadTask<'a> {
+    /// `libero` or `liberoplus`: which package's task list `task_index` indexes.
+    pub benchmark: &'a str,
     pub suite: &'a str,
     pub task_index: usize,
     pub cameras: &'a [String],
@@ -38,6 +40,7 @@ pub struct LoadTask<'a> {
 
 pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask<'_>, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
     let msg = Message::new("load_task")
+        .with("benchmark", req.benchmark)
         .with("suite", req.suite)
         .with("task_index", req.task_index)
         .with("cameras", json!(req.cameras))

@@ -243,6 +243,10 @@ pub struct FomoVlaConfig {
     pub actions: ActionsConfig,
     /// Simulator cameras whose images the model reads, in prompt order.
     pub cameras: Vec<String>,
+    /// Datasets the checkpoint was trained on, as its training config names them (optional;
+    /// `--zero-shot` refuses LIBERO-Plus data).
+    #[serde(default)]
+    pub training_data: Vec<String>,
 }
 
 impl FomoVlaConfig {

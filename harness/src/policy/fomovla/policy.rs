@@ -90,6 +90,7 @@ impl FomoVlaPolicy {
             action_dim: c.action_model.action_dim,
             max_batch: opts.max_batch.max(1),
             resize: Some(c.processor.client_resize),
+            training_data: c.training_data.clone(),
         };
         FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts }
     }

@@ -92,6 +92,7 @@ impl RemotePolicy {
             action_dim: preset.action_dim,
             max_batch: opts.workers.max(1),
             resize: Some(preset.resize),
+            training_data: preset.training_data.clone(),
         };
         Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata })
     }

@@ -74,6 +74,9 @@ pub struct Preset {
     /// Optional API key (openpi's `Authorization: Api-Key` header; GR00T's `api_token`).
     #[serde(default, skip_serializing)]
     pub api_key: Option<String>,
+    /// Datasets the served checkpoint was trained on (checked by `--zero-shot`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub training_data: Vec<String>,
 }
 
 fn builtin(protocol: Protocol) -> &'static str {

@@ -1,0 +1,42 @@
+"""LIBERO-Plus' sensor-noise corruptions, made reproducible.
+
+Upstream applies them inside its env wrapper with numpy's global RNG, unseeded, so two runs of the
+same instance see different corruptions. We call upstream's own corruption functions (so the
+corruption itself is exactly upstream's), but with the global RNG seeded from (episode seed,
+init state, frame number) for the call and restored afterwards.
+
+Noise ids (from the instance name's `_noise_N`): 1-10 motion blur, 11-20 gaussian blur,
+21-30 zoom blur, 31-40 fog, 41-50 glass blur; severity = (N - 1) % 10 + 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+KINDS = ("motion_blur", "gaussian_blur", "zoom_blur", "fog", "glass_blur")
+
+
+def describe(noise: int) -> dict[str, object]:
+    if not 1 <= noise <= 50:
+        raise ValueError(f"LIBERO-Plus noise id must be 1..50, not {noise}")
+    return {"kind": KINDS[(noise - 1) // 10], "severity": (noise - 1) % 10 + 1}
+
+
+def apply(noise: int, image: np.ndarray, seed: int, init_state_index: int, frame: int) -> np.ndarray:
+    """The corrupted copy of `image` (H x W x 3 uint8, as rendered)."""
+    from PIL import Image
+
+    from liberoplus.liberoplus.envs import env_wrapper as upstream
+
+    spec = describe(noise)
+    fn = getattr(upstream, str(spec["kind"]))
+    saved = np.random.get_state()
+    try:
+        np.random.seed(np.uint32((seed * 1_000_003 + init_state_index * 7_919 + frame) % (2**32)))
+        out = fn(Image.fromarray(image), severity=int(spec["severity"]))  # type: ignore[arg-type]
+    finally:
+        np.random.set_state(saved)
+    out = np.asarray(out)
+    if out.shape != image.shape:
+        raise ValueError(f"{spec['kind']} returned shape {out.shape} for an image of shape {image.shape}")
+    return np.ascontiguousarray(np.clip(out, 0, 255).astype(np.uint8))
