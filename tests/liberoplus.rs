@@ -1,0 +1,114 @@
+//! LIBERO-Plus end to end: the real binary, real workers, the real `liberoplus` package.
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use common::*;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn classification() -> String {
+    repo().join("../shared/data/liberoplus_task_classification.json").to_string_lossy().into_owned()
+}
+
+/// Words that only the file-name suffix of an instance puts into a prompt.
+fn leaks(prompt: &str) -> bool {
+    let w: Vec<&str> = prompt.split_whitespace().collect();
+    w.windows(2).any(|p| ["view", "initstate", "noise", "light", "table", "tb", "add", "language"].contains(&p[0]) && p[1].parse::<i64>().is_ok())
+}
+
+#[test]
+fn zero_shot_sample_of_seven_covers_every_family() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let cls = classification();
+    let o = run(
+        &[
+            "run", "libero-plus", "--zero-shot", "--sample", "7", "--max-steps", "2", "--workers", "2", "--policy", "random:1",
+            "--classification", &cls, "--out", out.to_str().unwrap(),
+        ],
+        8 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(&out);
+    let manifest = json(&out.join("run.json"));
+    let unavailable = manifest["unavailable"].as_array().cloned().unwrap_or_default();
+    assert_eq!(eps.len() + unavailable.len(), 7, "{}", text(&o));
+    assert!(!unavailable.is_empty(), "Light has no registry assets, so it is unavailable here");
+
+    // every family is in the sample: evaluated or reported unavailable, never dropped
+    let families: BTreeSet<String> =
+        eps.iter().chain(unavailable.iter()).map(|e| e["family"].as_str().unwrap().to_string()).collect();
+    assert_eq!(families.len(), 7, "{families:?}");
+    for u in &unavailable {
+        assert!(!u["missing_assets"].as_array().unwrap().is_empty(), "{u}");
+    }
+    for e in &eps {
+        let prompt = e["instruction"].as_str().unwrap();
+        assert!(!leaks(prompt), "prompt leak: {prompt:?} for {}", e["task_name"]);
+        assert!((1..=5).contains(&e["difficulty"].as_u64().unwrap()), "{e}");
+        assert_eq!(e["perturbation"]["family"], e["family"], "{e}");
+        assert_eq!(e["init_state_index"], 0, "one trial per instance, init state as upstream assigns it");
+        assert_eq!(e["outcome"], "failure", "{e}");
+    }
+    let notes = manifest["protocol_notes"].to_string();
+    assert!(notes.contains("zero-shot") && notes.contains("clean instructions"), "{notes}");
+    assert_eq!(manifest["config"]["zero_shot"], true);
+
+    let results = json(&out.join("results.json"));
+    let table = &results["families"];
+    let rows = table["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 7, "{table}");
+    let evaluated: u64 = rows.iter().map(|r| r["n"].as_u64().unwrap()).sum();
+    let missing: u64 = rows.iter().map(|r| r["unavailable"].as_u64().unwrap()).sum();
+    assert_eq!(evaluated as usize, eps.len());
+    assert_eq!(missing as usize, unavailable.len());
+    assert_eq!(table["total_micro"]["n"].as_u64().unwrap() as usize, eps.len());
+    assert_eq!(table["unavailable"].as_u64().unwrap() as usize, unavailable.len());
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("Total (micro") && stdout.contains("Total (macro") && stdout.contains("unavailable"), "{stdout}");
+}
+
+#[test]
+fn upstream_prompts_reproduce_the_leaderboard_leak_and_say_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let o = run(
+        &["run", "libero-plus", "--families", "camera", "--sample", "1", "--max-steps", "1", "--upstream-prompts", "--out", out.to_str().unwrap()],
+        5 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(&out);
+    assert_eq!(eps.len(), 1);
+    assert_eq!(eps[0]["family"], "camera");
+    let prompt = eps[0]["instruction"].as_str().unwrap();
+    assert!(leaks(prompt), "--upstream-prompts sends the file name's words: {prompt:?}");
+    let manifest = json(&out.join("run.json"));
+    assert!(manifest["protocol_notes"].to_string().contains("upstream file-name instructions"));
+    assert!(manifest["deviations"].to_string().contains("upstream prompts"), "{}", manifest["deviations"]);
+}
+
+#[test]
+fn zero_shot_refuses_a_policy_trained_on_liberoplus_and_other_suites() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("ckpt");
+    let o = run(&["policy", "init-demo", ckpt.to_str().unwrap()], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let cfg_path = ckpt.join("config.json");
+    let mut cfg = json(&cfg_path);
+    cfg["training_data"] = serde_json::json!(["libero_spatial", "libero_plus_mixdata"]);
+    std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
+
+    let out = tmp.path().join("run");
+    let policy = format!("fomovla:{}", ckpt.display());
+    let o = run(&["run", "libero-plus", "--zero-shot", "--sample", "1", "--policy", &policy, "--out", out.to_str().unwrap()], 3 * MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("declares LIBERO-Plus training data"), "{}", text(&o));
+    assert!(!out.join("episodes.jsonl").exists(), "nothing runs");
+
+    let o = run(&["run", "libero-goal", "--zero-shot", "--out", tmp.path().join("goal").to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--zero-shot applies to perturbation suites"), "{}", text(&o));
+}
