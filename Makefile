@@ -7,13 +7,18 @@ setup:
 	bash scripts/setup.sh
 
 DEMO := runs/demo-fomovla
+# Upstream's instance -> difficulty table, where the workspace provides one (never required).
+CLASSIFICATION := $(wildcard ../shared/data/liberoplus_task_classification.json)
 
-# Main job: the official LIBERO-Spatial protocol (full 220-step budget) on all ten tasks, one trial
-# each, on two workers, with the native FoMoVLA policy loaded from a DEMO checkpoint whose weights are
-# RANDOM (written by `fomo-eval policy init-demo`; expect 0% success) until a trained one exists.
+# Main job: LIBERO-Plus zero-shot (docs/liberoplus.md) on a stratified sample of 14 instances (two per
+# family; the Light ones and most Background ones are reported unavailable: their assets are not on a
+# registry), official budgets, two workers, with the native FoMoVLA policy loaded from a DEMO
+# checkpoint whose weights are RANDOM (written by `fomo-eval policy init-demo`; expect 0% success)
+# until a trained one exists.
 run: setup
 	test -f $(DEMO)/model.safetensors || $(BIN) policy init-demo $(DEMO)
-	$(BIN) run libero-spatial --trials 1 --policy fomovla:$(DEMO) --workers 2 --out runs/main-$$(date +%Y%m%d-%H%M%S)
+	$(BIN) run libero-plus --zero-shot --sample 14 --policy fomovla:$(DEMO) --workers 2 \
+	  $(if $(CLASSIFICATION),--classification $(CLASSIFICATION)) --out runs/main-$$(date +%Y%m%d-%H%M%S)
 
 test: setup
 	cargo test --release --locked

@@ -63,6 +63,8 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
     check("init states", format!("{:?}", ma.config.init_states_file), format!("{:?}", mb.config.init_states_file));
     let replan = |m: &crate::manifest::Manifest| m.config.replan_every.unwrap_or(m.policy.chunk_len).to_string();
     check("actions executed per chunk", replan(ma), replan(mb));
+    let prompts = |m: &crate::manifest::Manifest| if m.config.upstream_prompts { "upstream file-name prompts" } else { "clean prompts" }.to_string();
+    check("LIBERO-Plus prompts", prompts(ma), prompts(mb));
     let ka: BTreeSet<String> = a.records.iter().map(|r| r.key()).collect();
     let kb: BTreeSet<String> = b.records.iter().map(|r| r.key()).collect();
     if ka != kb {
@@ -97,6 +99,21 @@ fn compare_cell(scope: String, a: &Cell, b: &Cell, o: Options) -> CellComparison
 /// Every cell, overall first. Call only for runs without [`differences`].
 pub fn compare(a: &RunData, b: &RunData, o: Options) -> Vec<CellComparison> {
     let mut out = vec![compare_cell("overall".into(), &a.results.overall, &b.results.overall, o)];
+    if let (Some(fa), Some(fb)) = (&a.results.families, &b.results.families) {
+        for ra in &fa.rows {
+            if let Some(rb) = fb.rows.iter().find(|r| r.family == ra.family) {
+                out.push(compare_cell(format!("family {}", ra.family.label()), &ra.cell, &rb.cell, o));
+            }
+        }
+        for sa in &fa.by_suite {
+            let Some(sb) = fb.by_suite.iter().find(|s| s.suite == sa.suite) else { continue };
+            for ra in &sa.rows {
+                if let Some(rb) = sb.rows.iter().find(|r| r.family == ra.family) {
+                    out.push(compare_cell(format!("{} / family {}", sa.suite, ra.family.label()), &ra.cell, &rb.cell, o));
+                }
+            }
+        }
+    }
     for sa in &a.results.suites {
         let Some(sb) = b.suite(&sa.suite) else { continue };
         out.push(compare_cell(sa.suite.clone(), &sa.cell, &sb.cell, o));
@@ -172,6 +189,30 @@ mod tests {
         // A minimum effect larger than the change turns a significant regression into UNCHANGED.
         let strict = compare(&base, &cand, Options { alpha: 0.05, min_effect: 0.5 });
         assert_eq!(verdict(&strict, "libero_spatial/0"), Verdict::Unchanged);
+    }
+
+    #[test]
+    fn family_cells_are_gated_too() {
+        use crate::perturb::Family;
+        let tmp = tempfile::tempdir().unwrap();
+        let fam = |t: usize| Some((if t == 0 { Family::Camera } else { Family::Noise }, None));
+        let run = |name: &str, camera: (u32, u32)| {
+            crate::report::tests::constructed_family_run(
+                &tmp.path().join(name),
+                name,
+                &[("libero_goal", 0, camera.0, camera.1, 0), ("libero_goal", 1, 20, 10, 0)],
+                &fam,
+                &[],
+            )
+        };
+        let (base, cand) = (run("a", (28, 2)), run("b", (10, 20)));
+        let rows = compare(&base, &cand, O);
+        assert_eq!(verdict(&rows, "family Camera"), Verdict::Regressed);
+        assert_eq!(verdict(&rows, "family Noise"), Verdict::Unchanged);
+        assert_eq!(verdict(&rows, "libero_goal / family Camera"), Verdict::Regressed);
+        let mut leaky = run("c", (28, 2));
+        leaky.manifest.config.upstream_prompts = true;
+        assert!(differences(&base, &leaky).join("\n").contains("LIBERO-Plus prompts"));
     }
 
     #[test]

@@ -121,7 +121,7 @@ fn family_table<'a>(records: &[&'a EpisodeRecord], unavailable: &[Unavailable], 
         return None;
     }
     let mut fam: Tally<Family> = Tally::new();
-    let mut suite_fam: Tally<(usize, Family)> = Tally::new();
+    let mut suite_fam: Tally<(usize, String, Family)> = Tally::new();
     let mut diff: Tally<(bool, u8)> = Tally::new(); // (missing?, level): levels first, "none" last
     let mut total = Counts::default();
     let rank = |s: &str| suite_order.iter().position(|x| x == s).unwrap_or(usize::MAX);
@@ -129,26 +129,26 @@ fn family_table<'a>(records: &[&'a EpisodeRecord], unavailable: &[Unavailable], 
     for r in records {
         let Some(f) = r.family else { continue };
         fam.counts.entry(f).or_default().add(r.outcome);
-        suite_fam.counts.entry((rank(&r.suite), f)).or_default().add(r.outcome);
+        suite_fam.counts.entry((rank(&r.suite), r.suite.clone(), f)).or_default().add(r.outcome);
         diff.counts.entry(dkey(r.difficulty)).or_default().add(r.outcome);
         total.add(r.outcome);
     }
     for u in unavailable {
         let Some(f) = u.family else { continue };
         *fam.unavailable.entry(f).or_default() += 1;
-        *suite_fam.unavailable.entry((rank(&u.suite), f)).or_default() += 1;
+        *suite_fam.unavailable.entry((rank(&u.suite), u.suite.clone(), f)).or_default() += 1;
         *diff.unavailable.entry(dkey(u.difficulty)).or_default() += 1;
     }
     let row = |f: Family, (cell, unavailable): (Cell, u64)| FamilyRow { family: f, cell, unavailable };
     let rows: Vec<FamilyRow> = fam.keys().into_iter().map(|f| row(f, fam.cell(&f))).collect();
     let rates: Vec<f64> = rows.iter().filter(|r| r.cell.n > 0).map(|r| r.cell.success_rate).collect();
     let mut by_suite: Vec<SuiteFamilies> = Vec::new();
-    for (si, f) in suite_fam.keys() {
-        let suite = suite_order.get(si).cloned().unwrap_or_default();
-        if by_suite.last().map(|s| &s.suite) != Some(&suite) {
-            by_suite.push(SuiteFamilies { suite, rows: Vec::new() });
+    for key in suite_fam.keys() {
+        let (_, suite, f) = &key;
+        if by_suite.last().map(|s| &s.suite) != Some(suite) {
+            by_suite.push(SuiteFamilies { suite: suite.clone(), rows: Vec::new() });
         }
-        by_suite.last_mut().expect("pushed above").rows.push(row(f, suite_fam.cell(&(si, f))));
+        by_suite.last_mut().expect("pushed above").rows.push(row(*f, suite_fam.cell(&key)));
     }
     let by_difficulty = diff
         .keys()

@@ -1,6 +1,6 @@
 //! `results.csv`: one row per method x suite x task, plus one per suite (`ALL`).
 
-use super::{layout, RunData};
+use super::{difficulty_lines, family_lines, layout, suite_family_lines, RunData};
 use crate::results::Cell;
 
 fn field(s: &str) -> String {
@@ -39,6 +39,37 @@ pub fn render(runs: &[RunData]) -> String {
                     s.push_str(&row(&r.label, &suite, &idx.to_string(), name, &t.cell));
                 }
             }
+        }
+    }
+    s
+}
+
+/// `families.csv`: one row per method x family, suite x family and difficulty level, with the
+/// unavailable counts; plus the macro Total.
+pub fn render_families(runs: &[RunData]) -> String {
+    let mut s = String::from("method,group,key,evaluated,successes,errors,unavailable,success_rate,ci95_low,ci95_high\n");
+    for (group, lines) in [("family", family_lines(runs)), ("suite_family", suite_family_lines(runs)), ("difficulty", difficulty_lines(runs))] {
+        for l in &lines {
+            for (k, r) in runs.iter().enumerate() {
+                if let Some((c, u)) = &l.cells[k] {
+                    s.push_str(&format!(
+                        "{},{group},{},{},{},{},{u},{:.6},{:.6},{:.6}\n",
+                        field(&r.label),
+                        field(&l.label),
+                        c.n,
+                        c.successes,
+                        c.errors,
+                        c.success_rate,
+                        c.ci95[0],
+                        c.ci95[1]
+                    ));
+                }
+            }
+        }
+    }
+    for r in runs {
+        if let Some(m) = super::family_macro(r) {
+            s.push_str(&format!("{},total_macro,Total (macro),,,,,{m:.6},,\n", field(&r.label)));
         }
     }
     s

@@ -2,7 +2,19 @@
 //! time): the runs, per-suite and per-task success bars with Wilson whiskers, and the distribution
 //! of episode lengths.
 
-use super::{cell_text, layout, pct, suite_mean, RunData};
+use super::{cell_text, difficulty_lines, family_lines, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, RunData};
+
+fn family_bars(lines: &[FamilyLine]) -> String {
+    let rows: Vec<(String, Vec<Option<Cell>>)> = lines
+        .iter()
+        .map(|l| {
+            let unavailable: u64 = l.cells.iter().flatten().map(|(_, u)| *u).max().unwrap_or(0);
+            let label = if unavailable > 0 { format!("{} (+{unavailable} unavailable)", l.label) } else { l.label.clone() };
+            (label, l.cells.iter().map(|c| c.as_ref().filter(|(c, _)| c.n > 0).map(|(c, _)| c.clone())).collect())
+        })
+        .collect();
+    bars(&rows)
+}
 use crate::results::Cell;
 
 const COLORS: [&str; 6] = ["#3b6ea8", "#d1793b", "#4f9a5b", "#a8478f", "#8c8c3b", "#5b5b5b"];
@@ -173,7 +185,17 @@ pub fn render(runs: &[RunData]) -> String {
         suites.iter().map(|(suite, _)| (suite.clone(), runs.iter().map(|r| r.suite(suite).map(|x| x.cell.clone())).collect())).collect();
     s.push_str("<h2>Per suite</h2>\n");
     s.push_str(&bars(&rows));
-    for (suite, tasks) in &suites {
+    if has_families(runs) {
+        s.push_str("<h2>Per perturbation family</h2>\n<p>Evaluated instances only; unavailable ones (assets not installed) are counted beside the label. Total: episode-weighted (official).</p>\n");
+        s.push_str(&family_bars(&family_lines(runs)));
+        s.push_str("<h2>Per suite and family</h2>\n");
+        s.push_str(&family_bars(&suite_family_lines(runs)));
+        s.push_str("<h2>Per difficulty level</h2>\n");
+        s.push_str(&family_bars(&difficulty_lines(runs)));
+    }
+    // Perturbation suites have thousands of instances: their per-task view is results.csv.
+    let per_task: &[(String, Vec<(usize, String)>)] = if has_families(runs) { &[] } else { &suites };
+    for (suite, tasks) in per_task {
         s.push_str(&format!("<h2>{}: per task</h2>\n", esc(suite)));
         let rows: Vec<(String, Vec<Option<Cell>>)> = tasks
             .iter()

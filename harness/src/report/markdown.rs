@@ -1,6 +1,10 @@
 //! `report.md`: the runs, the overall and per-suite table, and one per-task table per suite.
 
-use super::{cell_text, layout, pct, suite_mean, RunData};
+use super::{cell_text, difficulty_lines, family_cell_text, family_lines, family_macro, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, RunData};
+
+fn family_rows(lines: &[FamilyLine]) -> String {
+    lines.iter().map(|l| format!("| {} | {} |\n", l.label, l.cells.iter().map(family_cell_text).collect::<Vec<_>>().join(" | "))).collect()
+}
 
 fn header(runs: &[RunData]) -> String {
     let cols: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
@@ -37,6 +41,21 @@ pub fn render(runs: &[RunData]) -> String {
     s.push_str(&format!("| **all episodes (micro)** | {} |\n", overall.join(" | ")));
     let means: Vec<String> = runs.iter().map(|r| suite_mean(r).map_or("-".into(), pct)).collect();
     s.push_str(&format!("| **mean of suites (macro)** | {} |\n", means.join(" | ")));
+    if has_families(runs) {
+        s.push_str("\n## Perturbation families\n\nEvaluated instances only; `+N unavailable`: selected instances whose assets are not installed (never run, never failures). Total (micro) is the official episode-weighted LIBERO-Plus Total; Total (macro) the mean of the family rates.\n\n");
+        s.push_str(&header(runs));
+        s.push_str(&family_rows(&family_lines(runs)));
+        let macros: Vec<String> = runs.iter().map(|r| family_macro(r).map_or("-".into(), pct)).collect();
+        s.push_str(&format!("| Total (macro, mean of families) | {} |\n", macros.join(" | ")));
+        s.push_str("\n### Per suite and family\n\n");
+        s.push_str(&header(runs));
+        s.push_str(&family_rows(&suite_family_lines(runs)));
+        s.push_str("\n### Per difficulty level\n\n");
+        s.push_str(&header(runs));
+        s.push_str(&family_rows(&difficulty_lines(runs)));
+        s.push_str("\nPer-instance results: `results.csv`.\n");
+        return s;
+    }
     for (suite, tasks) in layout(runs) {
         s.push_str(&format!("\n## {suite}: per task\n\n"));
         s.push_str(&header(runs));

@@ -79,6 +79,101 @@ pub fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
 }
 
+/// One row of a family table across runs: a cell and its unavailable count per run (None: the run
+/// has no such row).
+pub struct FamilyLine {
+    pub label: String,
+    pub cells: Vec<Option<(Cell, u64)>>,
+}
+
+/// Whether any run is of a perturbation suite (it then has the paper's family table).
+pub fn has_families(runs: &[RunData]) -> bool {
+    runs.iter().any(|r| r.results.families.is_some())
+}
+
+/// Family rows in the paper's order, then the official micro Total.
+pub fn family_lines(runs: &[RunData]) -> Vec<FamilyLine> {
+    let mut out: Vec<FamilyLine> = crate::perturb::Family::ALL
+        .iter()
+        .filter(|f| runs.iter().any(|r| r.results.families.as_ref().is_some_and(|t| t.rows.iter().any(|x| x.family == **f))))
+        .map(|f| FamilyLine {
+            label: f.label().to_string(),
+            cells: runs
+                .iter()
+                .map(|r| r.results.families.as_ref()?.rows.iter().find(|x| x.family == *f).map(|x| (x.cell.clone(), x.unavailable)))
+                .collect(),
+        })
+        .collect();
+    out.push(FamilyLine {
+        label: "Total (micro, official)".into(),
+        cells: runs.iter().map(|r| r.results.families.as_ref().map(|t| (t.total_micro.clone(), t.unavailable))).collect(),
+    });
+    out
+}
+
+/// Per suite x family rows, in the first run's order, then any others.
+pub fn suite_family_lines(runs: &[RunData]) -> Vec<FamilyLine> {
+    let mut keys: Vec<(String, crate::perturb::Family)> = Vec::new();
+    for r in runs {
+        for s in r.results.families.iter().flat_map(|t| &t.by_suite) {
+            for x in &s.rows {
+                if !keys.contains(&(s.suite.clone(), x.family)) {
+                    keys.push((s.suite.clone(), x.family));
+                }
+            }
+        }
+    }
+    keys.into_iter()
+        .map(|(suite, f)| FamilyLine {
+            label: format!("{suite} / {}", f.label()),
+            cells: runs
+                .iter()
+                .map(|r| {
+                    let s = r.results.families.as_ref()?.by_suite.iter().find(|s| s.suite == suite)?;
+                    s.rows.iter().find(|x| x.family == f).map(|x| (x.cell.clone(), x.unavailable))
+                })
+                .collect(),
+        })
+        .collect()
+}
+
+/// Per difficulty level rows (levels 1-5, then "unknown").
+pub fn difficulty_lines(runs: &[RunData]) -> Vec<FamilyLine> {
+    let mut levels: Vec<Option<u8>> = runs.iter().flat_map(|r| r.results.families.iter().flat_map(|t| t.by_difficulty.iter().map(|d| d.difficulty))).collect();
+    levels.sort_by_key(|d| (d.is_none(), *d));
+    levels.dedup();
+    levels
+        .into_iter()
+        .map(|d| FamilyLine {
+            label: d.map_or_else(|| "difficulty unknown".to_string(), |l| format!("difficulty {l}")),
+            cells: runs
+                .iter()
+                .map(|r| r.results.families.as_ref()?.by_difficulty.iter().find(|x| x.difficulty == d).map(|x| (x.cell.clone(), x.unavailable)))
+                .collect(),
+        })
+        .collect()
+}
+
+/// The mean of the family rates (macro Total) of a run, if it has a family table.
+pub fn family_macro(run: &RunData) -> Option<f64> {
+    run.results.families.as_ref()?.total_macro
+}
+
+/// `cell_text` plus the unavailable count.
+pub fn family_cell_text(c: &Option<(Cell, u64)>) -> String {
+    match c {
+        None => "-".into(),
+        Some((cell, u)) => {
+            let base = if cell.n == 0 { format!("- (0/0{})", if cell.errors > 0 { format!(", {} err", cell.errors) } else { String::new() }) } else { cell_text(cell) };
+            if *u > 0 {
+                format!("{base} +{u} unavailable")
+            } else {
+                base
+            }
+        }
+    }
+}
+
 /// "80.0 [49.0, 94.3] (8/10)", with errors when there were any.
 pub fn cell_text(c: &Cell) -> String {
     let errors = if c.errors > 0 { format!(", {} err", c.errors) } else { String::new() };
@@ -131,6 +226,11 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
             Format::Latex => ("table.tex", latex::render(&runs)),
             Format::Csv => ("results.csv", csv::render(&runs)),
         };
+        if *f == Format::Csv && has_families(&runs) {
+            let path = out.join("families.csv");
+            std::fs::write(&path, csv::render_families(&runs)).with_context(|| format!("cannot write {}", path.display()))?;
+            written.push(path);
+        }
         let path = out.join(name);
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
         written.push(path);
@@ -146,9 +246,33 @@ pub(crate) mod tests {
     /// A run directory with a real manifest (the test fixture's) and a constructed journal:
     /// `counts[(suite, task)] = (successes, failures, errors)`.
     pub fn constructed_run(dir: &Path, policy: &str, counts: &[(&str, usize, u32, u32, u32)]) -> RunData {
+        constructed_family_run(dir, policy, counts, &|_| None, &[])
+    }
+
+    /// As [`constructed_run`], with a family and difficulty per task and unavailable instances
+    /// (suite, task, family, difficulty) in the manifest.
+    pub fn constructed_family_run(
+        dir: &Path,
+        policy: &str,
+        counts: &[(&str, usize, u32, u32, u32)],
+        family: &dyn Fn(usize) -> Option<(crate::perturb::Family, Option<u8>)>,
+        unavailable: &[(&str, usize, crate::perturb::Family, Option<u8>)],
+    ) -> RunData {
         std::fs::create_dir_all(dir).unwrap();
         let mut m: serde_json::Value = serde_json::from_str(include_str!("../../../tests/fixtures/run_manifest.json")).unwrap();
         m["policy"]["name"] = policy.into();
+        let missing: Vec<crate::plan::Unavailable> = unavailable
+            .iter()
+            .map(|&(suite, task, f, d)| crate::plan::Unavailable {
+                suite: suite.into(),
+                task_index: task,
+                task_name: format!("task_{task}"),
+                family: Some(f),
+                difficulty: d,
+                missing_assets: vec!["scenes/x.xml".into()],
+            })
+            .collect();
+        m["unavailable"] = serde_json::to_value(missing).unwrap();
         std::fs::write(dir.join("run.json"), serde_json::to_string(&m).unwrap()).unwrap();
         let mut lines = String::new();
         for &(suite, task, s, f, e) in counts {
@@ -174,8 +298,8 @@ pub(crate) mod tests {
                     final_state_sha256: "00".into(),
                     attempts: 1,
                     worker: "w0".into(),
-                    family: None,
-                    difficulty: None,
+                    family: family(task).map(|x| x.0),
+                    difficulty: family(task).and_then(|x| x.1),
                     perturbation: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
@@ -206,5 +330,41 @@ pub(crate) mod tests {
         let html = html::render(&runs);
         assert!(html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"), "self-contained");
         assert!(html.contains("method-b") && html.contains("75.0"));
+    }
+
+    #[test]
+    fn family_tables_carry_the_right_numbers() {
+        use crate::perturb::Family;
+        let tmp = tempfile::tempdir().unwrap();
+        let fam = |t: usize| Some(if t == 0 { (Family::Camera, Some(1)) } else { (Family::Noise, Some(3)) });
+        let run = constructed_family_run(
+            &tmp.path().join("a"),
+            "m",
+            &[("libero_spatial", 0, 8, 2, 0), ("libero_goal", 1, 3, 1, 1)],
+            &fam,
+            &[("libero_goal", 2, Family::Light, Some(5)), ("libero_goal", 3, Family::Light, Some(5))],
+        );
+        let t = run.results.families.as_ref().expect("a family table");
+        assert_eq!((t.total_micro.successes, t.total_micro.n, t.unavailable), (11, 14, 2));
+        assert!((t.total_macro.unwrap() - 0.775).abs() < 1e-12, "mean of 80% and 75%; Light has nothing evaluated");
+        let runs = vec![run];
+        let md = markdown::render(&runs);
+        assert!(md.contains("| Camera | 80.0 [49.0, 94.3] (8/10) |"), "{md}");
+        assert!(md.contains("| Noise | 75.0 [30.1, 95.4] (3/4, 1 err) |"), "{md}");
+        assert!(md.contains("| Light | - (0/0) +2 unavailable |"), "{md}");
+        assert!(md.contains("| Total (micro, official) | 78.6 [52.4, 92.4] (11/14, 1 err) +2 unavailable |"), "{md}");
+        assert!(md.contains("| Total (macro, mean of families) | 77.5 |"), "{md}");
+        assert!(md.contains("| libero_goal / Light | - (0/0) +2 unavailable |"), "{md}");
+        assert!(md.contains("| difficulty 5 | - (0/0) +2 unavailable |"), "{md}");
+        assert!(!md.contains(": per task"), "10,030 instances are not listed one table row each: {md}");
+        let tex = latex::render(&runs);
+        assert!(tex.contains("Method & Camera & Light & Noise & Total \\\\"), "{tex}");
+        assert!(tex.contains("m & 80.0 & -- & 75.0 & 78.6 \\\\"), "{tex}");
+        let fcsv = csv::render_families(&runs);
+        assert!(fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0,0.800000,0.490162,0.943318"), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l.starts_with("m,family,Light,0,0,0,2,")), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,,0.775000,,"), "{fcsv}");
+        let html = html::render(&runs);
+        assert!(html.contains("Per perturbation family") && html.contains("Light (+2 unavailable)"), "{html}");
     }
 }
