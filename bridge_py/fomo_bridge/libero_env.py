@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import sensor_noise
+from . import perturb, sensor_noise
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
 from .liberoplus_tasks import InstanceInfo, suite_instances
@@ -64,6 +64,7 @@ class LiberoTask:
         self.seed = 0
         self.init_state_index = 0
         self.frames = 0
+        self.pending_textures: dict[int, np.ndarray] = {}
 
     def _env_class(self):  # type: ignore[no-untyped-def]
         # Heavy imports, only once a task is loaded. Both packages read LIBERO_CONFIG_PATH when
@@ -102,8 +103,11 @@ class LiberoTask:
             # on demand and corrupt in render() instead.
             self.env.noise = 0
 
-    def reset(self, init_state_index: int, seed: int, init_state: np.ndarray | None = None) -> None:
-        """Official order: seed, reset, then set the fixed init state."""
+    def reset(
+        self, init_state_index: int, seed: int, init_state: np.ndarray | None = None, perturbation: dict | None = None
+    ) -> dict:
+        """Official order: seed, reset, then set the fixed init state; then the harness's own
+        perturbation, if any (perturb.py). Returns what the perturbation did."""
         self._build(seed)
         assert self.env is not None
         if init_state is None:
@@ -122,6 +126,13 @@ class LiberoTask:
             self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
             self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
         self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
+        self.pending_textures = {}
+        if not perturbation:
+            return {}
+        applied = perturb.apply(self.env, perturbation)
+        self.pending_textures = applied.textures
+        self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
+        return applied.details
 
     def _robot_variant(self) -> bool:
         return isinstance(self.info, InstanceInfo) and self.info.robot_variant != 0
@@ -149,6 +160,17 @@ class LiberoTask:
             img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
         except Exception as exc:
             raise explain_render_failure(exc) from exc
+        if self.pending_textures:
+            # Changed texture pixels reach the GPU only when uploaded into the render context,
+            # which exists once something has been rendered.
+            import mujoco
+
+            ctx = self.env.sim._render_context_offscreen
+            ctx.gl_ctx.make_current()
+            for tid in self.pending_textures:
+                mujoco.mjr_uploadTexture(self.env.sim.model._model, ctx.con, tid)
+            self.pending_textures = {}
+            img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
         img = np.ascontiguousarray(img, dtype=np.uint8)
         if self.noise and camera == "agentview":  # upstream corrupts the agentview image only
             self.frames += 1

@@ -98,8 +98,13 @@ class Worker:
 
     def reset(self, msg: Message) -> Message:
         task = self._task()
-        task.reset(int(msg.header["init_state_index"]), int(msg.header["seed"]), msg.blobs.get("init_state"))
-        return self._observation(msg, executed=0, done=False, reward=0.0)
+        applied = task.reset(
+            int(msg.header["init_state_index"]), int(msg.header["seed"]), msg.blobs.get("init_state"), msg.header.get("perturbation")
+        )
+        reply = self._observation(msg, executed=0, done=False, reward=0.0)
+        if applied:
+            reply.header["perturbation_applied"] = applied
+        return reply
 
     def step(self, msg: Message) -> Message:
         task = self._task()

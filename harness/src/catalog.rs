@@ -27,6 +27,25 @@ pub struct TaskEntry {
     /// The exact perturbation, recorded with every episode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub perturbation: Option<serde_json::Value>,
+    /// A perturbation that rewrites the instruction: what the policy gets instead.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prompt: Option<String>,
+    /// Native perturbation instances: the simulator task they perturb.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<BaseTask>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct BaseTask {
+    pub index: usize,
+    pub name: String,
+}
+
+impl TaskEntry {
+    /// The index and name the simulator knows this task by.
+    pub fn simulator_task(&self) -> (usize, &str) {
+        self.base.as_ref().map_or((self.index, self.name.as_str()), |b| (b.index, b.name.as_str()))
+    }
 }
 
 #[cfg(test)]
@@ -42,6 +61,8 @@ impl TaskEntry {
             family: None,
             difficulty: None,
             perturbation: None,
+            prompt: None,
+            base: None,
         }
     }
 }

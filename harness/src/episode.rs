@@ -74,10 +74,14 @@ pub async fn run(
             None
         }
     };
-    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder).await;
+    let mut applied = None;
+    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied).await;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
+        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if error_type == "PerturbationInfeasible" => {
+            (Outcome::Error, Some(format!("perturbation_infeasible: {message}")), String::new())
+        }
         Err(EpisodeError::Worker(e)) => {
             let text = match &e {
                 WorkerError::Remote { traceback, .. } if !traceback.is_empty() => {
@@ -89,13 +93,17 @@ pub async fn run(
         }
         Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(format!("policy_error: {e}")), String::new()),
     };
+    let mut base = plan.record(outcome, attempts, slot.handle.id.clone());
+    if let (Some(p), Some(a)) = (base.perturbation.as_mut(), applied) {
+        p["applied"] = a;
+    }
     let record = EpisodeRecord {
         steps,
         wall_s: started.elapsed().as_secs_f64(),
         error,
         frames_sha256: hex::encode(frames.finalize()),
         final_state_sha256: final_state,
-        ..plan.record(outcome, attempts, slot.handle.id.clone())
+        ..base
     };
     if let Some(r) = recorder {
         if let Err(e) = r.finish(&record, &settings.policy_name) {
@@ -134,14 +142,16 @@ async fn drive(
     frames: &mut Sha256,
     steps: &mut usize,
     recorder: &mut Option<crate::record::EpisodeRecorder>,
+    applied: &mut Option<serde_json::Value>,
 ) -> Result<(bool, String), EpisodeError> {
     let want = (plan.member.benchmark.clone(), plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
         slot.loaded = None;
+        let (sim_index, sim_name) = plan.task.simulator_task();
         let req = LoadTask {
             benchmark: &plan.member.benchmark,
             suite: &plan.member.suite,
-            task_index: plan.key.task_index,
+            task_index: sim_index,
             cameras: &policy.spec.cameras,
             image_size: s.render_size,
             // robosuite raises past its horizon; leave room for warm-up and the whole budget.
@@ -149,14 +159,14 @@ async fn drive(
         };
         let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
         // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.
-        if loaded.task_name != plan.task.name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
+        if loaded.task_name != sim_name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
             return Err(EpisodeError::Worker(WorkerError::Remote {
                 worker: slot.handle.id.clone(),
                 request: "load_task".into(),
                 error_type: "CatalogMismatch".into(),
                 message: format!(
                     "worker loaded {:?} ({} init states), the plan expected {:?} ({} init states)",
-                    loaded.task_name, loaded.n_init_states, plan.task.name, plan.task.n_init_states
+                    loaded.task_name, loaded.n_init_states, sim_name, plan.task.n_init_states
                 ),
                 traceback: String::new(),
             }));
@@ -164,9 +174,15 @@ async fn drive(
         slot.loaded = Some(want);
     }
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
-    let mut obs =
-        protocol::reset(&mut slot.handle, plan.key.init_state_index, init_state, plan.key.seed, s.warmup_steps == 0, s.timeouts.reset)
-            .await?;
+    // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
+    let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
+    let mut obs = protocol::reset(
+        &mut slot.handle,
+        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 },
+        s.timeouts.reset,
+    )
+    .await?;
+    *applied = obs.perturbation_applied.take();
     if s.warmup_steps > 0 {
         let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
         obs = protocol::step(&mut slot.handle, &noop, true, step_timeout(s, noop.len())).await?;
@@ -208,11 +224,19 @@ fn hash_frames(frames: &mut Sha256, obs: &RawObservation) {
 }
 
 fn to_policy_observation(plan: &EpisodePlan, s: &EpisodeSettings, step: usize, obs: &RawObservation, size: &[u32; 2]) -> Observation {
+    let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
     let images: BTreeMap<String, Image> = obs
         .images
         .iter()
         .map(|(cam, img)| {
             let img = if s.rotate_180 { img.rotate_180() } else { img.clone() };
+            // Sensor noise hits the camera's image as rendered, before the policy's resize.
+            let img = match noise {
+                Some((kind, severity, seed)) => {
+                    crate::perturb::noise::apply(&img, kind, severity, &mut crate::perturb::Rng::for_stream(seed, &format!("{cam}/{step}")))
+                }
+                None => img,
+            };
             (cam.clone(), img.resize(size[0] as usize, size[1] as usize, s.resize))
         })
         .collect();

@@ -227,8 +227,9 @@ impl RunConfig {
             if task.n_init_states == 0 {
                 bail!("task {} of {} has no init states", task.index, member.suite);
             }
-            let prompt = match (&task.upstream_instruction, self.upstream_prompts) {
-                (Some(leaky), true) => leaky.clone(),
+            let prompt = match (&task.prompt, &task.upstream_instruction, self.upstream_prompts) {
+                (Some(rewritten), _, _) => rewritten.clone(),
+                (None, Some(leaky), true) => leaky.clone(),
                 _ => task.instruction.clone(),
             };
             for trial in 0..self.trials {
@@ -284,6 +285,7 @@ mod tests {
                     resize: ResizeMethod::Bilinear,
                 },
                 members: vec![],
+                perturbations: None,
             },
             tasks,
             trials,

@@ -97,15 +97,15 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
     };
     let catalogs = read_catalogs(&config, &opts.paths).await?;
-    let perturbed = config.suite.members.iter().any(|m| m.benchmark == "liberoplus");
+    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark == "liberoplus");
     if config.zero_shot {
         if !perturbed {
-            bail!(BadInput(anyhow!("--zero-shot applies to perturbation suites (libero-plus), not {}", config.suite.name)));
+            bail!(BadInput(anyhow!("--zero-shot applies to perturbation suites (libero-plus, fomo-plus), not {}", config.suite.name)));
         }
         liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
     }
     if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
-        bail!(BadInput(anyhow!("--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus), not {}", config.suite.name)));
+        bail!(BadInput(anyhow!("--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, fomo-plus), not {}", config.suite.name)));
     }
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
@@ -289,6 +289,9 @@ async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<Vec<(Member,
         if let (Some(c), "liberoplus") = (&classification, member.benchmark.as_str()) {
             c.annotate(&member.suite, &mut cat.tasks).map_err(BadInput::from)?;
         }
+        if let Some(spec) = &config.suite.perturbations {
+            cat.tasks = crate::perturb::native::expand(&member.suite, &cat.tasks, spec, config.seed);
+        }
         catalogs.push((member, cat.tasks));
     }
     Ok(catalogs)
@@ -300,7 +303,9 @@ fn protocol_notes(config: &RunConfig, perturbed: bool) -> Vec<String> {
     if config.zero_shot {
         notes.push("zero-shot: the policy is evaluated without any adaptation on perturbed (LIBERO-Plus) data".into());
     }
-    if perturbed {
+    if config.suite.perturbations.is_some() {
+        notes.push("fomo-plus: parameters drawn from (seed, suite, task, family, severity); noise and language applied by the harness, the rest by the worker; realised values in each episode's perturbation.applied".into());
+    } else if perturbed {
         notes.push(if config.upstream_prompts {
             "prompts: upstream file-name instructions, suffixes included (--upstream-prompts; reproduces the leaderboard scripts)".into()
         } else {

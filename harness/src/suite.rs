@@ -40,6 +40,10 @@ pub struct SuiteDef {
     pub description: String,
     pub defaults: SuiteDefaults,
     pub members: Vec<Member>,
+    /// The harness's own perturbation engine: every member task x family x severity becomes an
+    /// instance (suite `fomo-plus`; docs/perturbations.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbations: Option<crate::perturb::native::PerturbationSpec>,
 }
 
 impl SuiteDef {
@@ -53,6 +57,12 @@ impl SuiteDef {
             }
             if m.max_steps == 0 {
                 bail!("suite {}: member {} has max_steps = 0", self.name, m.suite);
+            }
+        }
+        if let Some(p) = &self.perturbations {
+            p.validate()?;
+            if self.members.iter().any(|m| m.benchmark != "libero") {
+                bail!("suite {}: [perturbations] apply to LIBERO members (LIBERO-Plus instances carry their own)", self.name);
             }
         }
         if self.defaults.warmup_action.is_empty() {
@@ -135,8 +145,8 @@ mod tests {
             let d = &def.defaults;
             assert_eq!(d.warmup_steps, 10, "{}", def.name);
             assert_eq!(d.warmup_action, vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0], "{}", def.name);
-            // LIBERO: one trial per fixed init state (50); LIBERO-Plus: one trial per instance.
-            let trials = if def.members.iter().all(|m| m.benchmark == "liberoplus") { 1 } else { 50 };
+            // LIBERO: one trial per fixed init state (50); perturbation suites: one trial per instance.
+            let trials = if def.perturbations.is_some() || def.members.iter().all(|m| m.benchmark == "liberoplus") { 1 } else { 50 };
             assert_eq!(d.trials, trials, "{}", def.name);
             assert_eq!(d.render_size, [256, 256], "{}", def.name);
             assert!(d.rotate_180, "{}", def.name);

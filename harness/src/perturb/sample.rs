@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use super::Family;
+use super::{Family, Rng};
 
 /// What a candidate is stratified by.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
@@ -13,26 +13,6 @@ pub struct Stratum {
     pub family: Option<Family>,
     pub suite: String,
     pub difficulty: Option<u8>,
-}
-
-/// splitmix64: tiny, and its sequence is fixed forever (the sample must not change with a crate bump).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn shuffle<T>(&mut self, v: &mut [T]) {
-        for i in (1..v.len()).rev() {
-            let j = (self.next() % (i as u64 + 1)) as usize;
-            v.swap(i, j);
-        }
-    }
 }
 
 /// Indices (into `strata`) of the sampled candidates, in ascending order.

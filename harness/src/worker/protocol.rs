@@ -26,6 +26,8 @@ pub struct RawObservation {
     pub image_sha256: BTreeMap<String, String>,
     pub state_sha256: String,
     pub proprio: BTreeMap<String, Vec<f64>>,
+    /// `reset` with a perturbation: what the worker did (objects moved, camera pose, ...).
+    pub perturbation_applied: Option<Value>,
 }
 
 pub struct LoadTask<'a> {
@@ -55,16 +57,23 @@ pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask<'_>, timeout: Durati
     })
 }
 
-pub async fn reset(
-    w: &mut WorkerHandle,
-    init_state_index: usize,
-    init_state: Option<&[f64]>,
-    seed: u64,
-    render: bool,
-    timeout: Duration,
-) -> Result<RawObservation, WorkerError> {
-    let mut msg = Message::new("reset").with("init_state_index", init_state_index).with("seed", seed).with("render", render);
-    if let Some(state) = init_state {
+pub struct Reset<'a> {
+    pub init_state_index: usize,
+    /// Replaces the fixed init state (`--init-states`).
+    pub init_state: Option<&'a [f64]>,
+    /// The native engine's parameters for the worker to apply after the init state.
+    pub perturbation: Option<&'a Value>,
+    pub seed: u64,
+    pub render: bool,
+}
+
+pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> Result<RawObservation, WorkerError> {
+    let mut msg =
+        Message::new("reset").with("init_state_index", req.init_state_index).with("seed", req.seed).with("render", req.render);
+    if let Some(p) = req.perturbation {
+        msg = msg.with("perturbation", p.clone());
+    }
+    if let Some(state) = req.init_state {
         msg.blobs.push(Blob::f64s("init_state", vec![state.len()], state));
     }
     let reply = w.request(msg, timeout).await?;
@@ -117,5 +126,6 @@ fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation,
         image_sha256,
         state_sha256: h.get("state_sha256").and_then(Value::as_str).unwrap_or_default().to_string(),
         proprio,
+        perturbation_applied: h.get("perturbation_applied").filter(|v| !v.is_null()).cloned(),
     })
 }

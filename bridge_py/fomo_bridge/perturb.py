@@ -1,0 +1,244 @@
+"""Applies the harness's own perturbations (fomo-plus) to a LIBERO scene after its init state is set.
+
+The parameters are drawn in Rust (harness/src/perturb/native.rs) from the run seed and arrive in the
+`reset` request; this module only writes them into the MuJoCo model and state, and reports what it
+did (which object moved where, which camera, which joints) so the journal records the realised
+perturbation. Sensor noise and instruction rewrites never reach the simulator: Rust applies them.
+
+Feasibility rules (docs/perturbations.md): a layout displacement must keep the object inside the
+area the task's objects already occupy (so it stays reachable), must not create a contact with
+another object, and must not complete the goal by itself; a draw that breaks a rule is retried along
+other directions, and if none works the episode fails with `perturbation_infeasible` (an error, not a
+task failure).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class PerturbationInfeasible(Exception):
+    pass
+
+
+@dataclass
+class Applied:
+    details: dict[str, Any] = field(default_factory=dict)
+    # Background textures to upload to the GL context once it exists: texture id -> pixels.
+    textures: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    a = math.radians(deg)
+    x, y, z = axis
+    c, s, C = math.cos(a), math.sin(a), 1 - math.cos(a)
+    return np.array(
+        [
+            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+        ]
+    )
+
+
+def _movable_objects(env) -> dict[str, int]:  # type: ignore[no-untyped-def]
+    """Object name -> qpos address of its free joint."""
+    import mujoco
+
+    model = env.sim.model._model
+    out = {}
+    for name, obj in env.env.objects_dict.items():
+        for joint in getattr(obj, "joints", []):
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+            if jid >= 0 and model.jnt_type[jid] == mujoco.mjtJoint.mjJNT_FREE:
+                out[name] = int(model.jnt_qposadr[jid])
+    return out
+
+
+def camera(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    import mujoco
+
+    model, data = env.sim.model._model, env.sim.data._data
+    name = spec["name"]
+    cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+    if cid < 0:
+        raise PerturbationInfeasible(f"camera {name!r} is not in this scene")
+    if model.cam_bodyid[cid] != 0:
+        raise PerturbationInfeasible(f"camera {name!r} is attached to a moving body; only world cameras are perturbed")
+    pos = np.array(data.cam_xpos[cid])
+    rot = np.array(data.cam_xmat[cid]).reshape(3, 3)
+    # Pivot: where the optical axis (-z of the camera frame) meets the plane the objects rest on.
+    objects = _movable_objects(env)
+    table_z = float(np.mean([data.qpos[a + 2] for a in objects.values()])) if objects else 0.9
+    view = -rot[:, 2]
+    t = (table_z - pos[2]) / view[2] if abs(view[2]) > 1e-6 else 1.0
+    pivot = pos + max(t, 0.1) * view
+    r = _rot(np.array([0.0, 0.0, 1.0]), spec["azimuth_deg"])
+    side = np.cross(np.array([0.0, 0.0, 1.0]), pos - pivot)
+    if np.linalg.norm(side) > 1e-9:
+        r = _rot(side, spec["elevation_deg"]) @ r
+    new_pos = pivot + spec["distance_scale"] * (r @ (pos - pivot))
+    new_rot = r @ rot
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, new_rot.flatten())
+    model.cam_pos[cid] = new_pos
+    model.cam_quat[cid] = quat
+    model.cam_fovy[cid] = float(model.cam_fovy[cid] + spec["fovy_delta_deg"])
+    return {"camera": name, "pivot": pivot.round(4).tolist(), "position": new_pos.round(4).tolist(), "fovy": float(model.cam_fovy[cid])}
+
+
+def light(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    model = env.sim.model._model
+    color = np.array(spec["color"])
+    model.light_diffuse[:] = np.clip(model.light_diffuse * spec["diffuse_scale"] * color, 0.0, 1.0)
+    model.light_specular[:] = np.clip(model.light_specular * spec["diffuse_scale"], 0.0, 1.0)
+    tilt = _rot(np.array([1.0, 0.0, 0.0]), spec["direction_deg"])
+    model.light_dir[:] = model.light_dir @ tilt.T
+    model.vis.headlight.ambient[:] = np.clip(np.array(model.vis.headlight.ambient) + spec["ambient_delta"], 0.0, 1.0)
+    model.light_castshadow[:] = 1 if spec["shadows"] else model.light_castshadow
+    return {"lights": int(model.nlight), "diffuse": model.light_diffuse.round(4).tolist(), "headlight_ambient": [round(float(x), 4) for x in model.vis.headlight.ambient]}
+
+
+_SURFACES = {"floor": ("floorplane", "texplane"), "wall": ("walls_mat", "tex-wall"), "table": ("table_mat", "tex-table")}
+
+
+def _pattern(kind: str, h: int, w: int, rng: np.random.Generator, contrast: float) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w]
+    period = int(rng.integers(16, 64))
+    if kind == "checker":
+        base = ((yy // period + xx // period) % 2).astype(np.float64)
+    elif kind == "stripes":
+        base = ((xx + yy) // period % 2).astype(np.float64)
+    else:  # smooth value noise
+        small = rng.random((h // period + 2, w // period + 2))
+        base = np.kron(small, np.ones((period, period)))[:h, :w]
+    colors = rng.random((2, 3))
+    img = colors[0] * (1 - base[..., None]) + colors[1] * base[..., None]
+    return 0.5 + contrast * (img - 0.5)
+
+
+def background(env, spec: dict[str, Any]) -> Applied:  # type: ignore[no-untyped-def]
+    import mujoco
+
+    model = env.sim.model._model
+    applied = Applied()
+    changed = []
+    rng = np.random.default_rng(int(spec["texture_seed"]))
+    for surface, (mat_name, tex_name) in _SURFACES.items():
+        rgba = spec.get(f"{surface}_rgba")
+        mid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, mat_name)
+        if rgba is not None and mid >= 0:
+            model.mat_rgba[mid] = rgba
+            changed.append(mat_name)
+        tid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, tex_name)
+        if spec.get("texture") and tid >= 0 and model.tex_nchannel[tid] == 3:
+            h, w = int(model.tex_height[tid]), int(model.tex_width[tid])
+            adr = int(model.tex_adr[tid])
+            old = model.tex_data[adr : adr + h * w * 3].reshape(h, w, 3).astype(np.float64) / 255.0
+            mix = spec["texture_mix"]
+            new = (1 - mix) * old + mix * _pattern(spec["texture"], h, w, rng, 1.0)
+            pixels = np.clip(new * 255.0, 0, 255).astype(np.uint8)
+            model.tex_data[adr : adr + h * w * 3] = pixels.reshape(-1)
+            applied.textures[tid] = pixels
+            changed.append(tex_name)
+    applied.details = {"changed": changed, "texture": spec.get("texture")}
+    return applied
+
+
+def robot(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    sim = env.sim
+    r = env.env.robots[0]
+    idx = r._ref_joint_pos_indexes
+    offset = np.asarray(spec["joint_offset"], dtype=np.float64)
+    if offset.shape != (len(idx),):
+        raise PerturbationInfeasible(f"robot offset has {offset.shape} values for {len(idx)} arm joints")
+    model = sim.model._model
+    lo, hi = [], []
+    for jname in r.robot_model.joints:
+        jid = sim.model.joint_name2id(jname)
+        lo.append(model.jnt_range[jid][0] if model.jnt_limited[jid] else -np.inf)
+        hi.append(model.jnt_range[jid][1] if model.jnt_limited[jid] else np.inf)
+    before = np.array(sim.data.qpos[idx])
+    after = np.clip(before + offset, np.array(lo) + 1e-3, np.array(hi) - 1e-3)
+    sim.data.qpos[idx] = after
+    sim.data.qvel[r._ref_joint_vel_indexes] = 0.0
+    return {"joints_before": before.round(5).tolist(), "joints_after": after.round(5).tolist()}
+
+
+def _contacts_of(env, body_names: set[str]) -> list[str]:  # type: ignore[no-untyped-def]
+    """Contacts between the given objects and anything but the surfaces they rest on."""
+    import mujoco
+
+    model, data = env.sim.model._model, env.sim.data._data
+    mujoco.mj_forward(model, data)
+    hits = []
+    for i in range(data.ncon):
+        c = data.contact[i]
+        b1 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.body_rootid[model.geom_bodyid[c.geom1]]) or ""
+        b2 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.body_rootid[model.geom_bodyid[c.geom2]]) or ""
+        mine = [b for b in (b1, b2) if any(b.startswith(n) for n in body_names)]
+        other = [b for b in (b1, b2) if b not in mine]
+        if mine and other and c.dist < -1e-3 and not any(k in other[0] for k in ("table", "floor", "world")):
+            hits.append(f"{mine[0]}~{other[0]}")
+        elif mine and not other and c.dist < -1e-3 and len({b1, b2}) == 2:
+            hits.append(f"{b1}~{b2}")
+    return hits
+
+
+def layout(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    data = env.sim.data
+    objects = _movable_objects(env)
+    if not objects:
+        raise PerturbationInfeasible("no movable object in this scene")
+    interest = [n for n in env.env.obj_of_interest if n in objects]
+    # The goal's first movable object is the one the robot manipulates (BDDL lists it first);
+    # articulated goals (drawers, stoves) have none, and one of the scene's objects moves instead.
+    others = sorted(objects)
+    targets = interest[:1] or [others[int(spec.get("fallback_index", 0)) % len(others)]]
+    xy = np.array([[data.qpos[a], data.qpos[a + 1]] for a in objects.values()])
+    lo, hi = xy.min(axis=0) - 0.05, xy.max(axis=0) + 0.05
+    saved = np.array(data.qpos)
+    dist = float(spec["displacement_m"])
+    tried = []
+    for k in range(int(spec.get("tries", 12))):
+        angle = math.radians(spec["direction_deg"] + 360.0 * k / int(spec.get("tries", 12)))
+        d = dist * np.array([math.cos(angle), math.sin(angle)])
+        data.qpos[:] = saved
+        for name in targets:
+            a = objects[name]
+            data.qpos[a : a + 2] += d
+        moved = np.array([[data.qpos[objects[n]], data.qpos[objects[n] + 1]] for n in targets])
+        if np.any(moved < lo) or np.any(moved > hi):
+            tried.append("leaves the reachable area")
+            continue
+        hits = _contacts_of(env, set(targets))
+        if hits:
+            tried.append("collides: " + ", ".join(sorted(set(hits))[:3]))
+            continue
+        if env.env._check_success():
+            tried.append("completes the goal")
+            continue
+        return {"moved": targets, "offset_m": d.round(4).tolist(), "direction_deg": round(math.degrees(angle) % 360.0, 2), "tries": k + 1}
+    data.qpos[:] = saved
+    raise PerturbationInfeasible(f"no displacement of {dist:.3f} m for {targets} is feasible: " + "; ".join(tried))
+
+
+def apply(env, spec: dict[str, Any]) -> Applied:  # type: ignore[no-untyped-def]
+    """Applies every family present in `spec`; returns what was done."""
+    import mujoco
+
+    out = Applied()
+    for family in ("camera", "light", "robot", "layout"):
+        if family in spec:
+            out.details[family] = globals()[family](env, spec[family])
+    if "background" in spec:
+        bg = background(env, spec["background"])
+        out.details["background"] = bg.details
+        out.textures.update(bg.textures)
+    mujoco.mj_forward(env.sim.model._model, env.sim.data._data)
+    return out
