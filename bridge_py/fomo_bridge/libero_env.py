@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import random
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,7 @@ class LiberoTask:
         self.init_state_index = 0
         self.frames = 0
         self.pending_textures: dict[int, np.ndarray] = {}
+        self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
 
     def _env_class(self):  # type: ignore[no-untyped-def]
         # Heavy imports, only once a task is loaded. Both packages read LIBERO_CONFIG_PATH when
@@ -82,14 +84,14 @@ class LiberoTask:
 
         return OffScreenRenderEnv
 
-    def _build(self, seed: int) -> None:
+    def _build(self, seed: int, bddl_file: str | None = None) -> None:
         OffScreenRenderEnv = self._env_class()
         self.close()
         np.random.seed(seed)
         random.seed(seed)
         try:
             self.env = OffScreenRenderEnv(
-                bddl_file_name=self.info.bddl_file,
+                bddl_file_name=bddl_file or self.info.bddl_file,
                 camera_names=self.cameras or ["agentview"],
                 camera_heights=self.height,
                 camera_widths=self.width,
@@ -108,7 +110,19 @@ class LiberoTask:
     ) -> dict:
         """Official order: seed, reset, then set the fixed init state; then the harness's own
         perturbation, if any (perturb.py). Returns what the perturbation did."""
-        self._build(seed)
+        layout = (perturbation or {}).get("layout") or {}
+        distractors: list[str] = []
+        if int(layout.get("distractors", 0)) > 0:
+            # Distractor objects need a scene that has them: the task's BDDL with objects added.
+            with open(self.info.bddl_file, encoding="utf-8") as f:
+                text, distractors = perturb.with_distractors(f.read(), layout)
+            os.makedirs(self._scratch, exist_ok=True)
+            path = os.path.join(self._scratch, os.path.basename(self.info.bddl_file))
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(text)
+            self._build(seed, path)
+        else:
+            self._build(seed)
         assert self.env is not None
         if init_state is None:
             if not 0 <= init_state_index < len(self.init_states):
@@ -116,6 +130,8 @@ class LiberoTask:
             init_state = self.init_states[init_state_index]
         self.env.seed(seed)
         self.env.reset()
+        if distractors:
+            init_state = perturb.extend_state(self.env, np.asarray(init_state, dtype=np.float64), distractors)
         # A LIBERO-Plus Robot instance's arm starts where reset() put it (its variant's joints);
         # set_init_state would overwrite that with the base task's joints, so it is put back.
         robot = self.env.env.robots[0]

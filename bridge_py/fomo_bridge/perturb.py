@@ -190,9 +190,108 @@ def _contacts_of(env, body_names: set[str]) -> list[str]:  # type: ignore[no-unt
     return hits
 
 
+DISTRACTOR_PREFIX = "fomo_distractor_"
+
+
+def with_distractors(bddl_text: str, spec: dict[str, Any]) -> tuple[str, list[str]]:
+    """The BDDL text with `spec["distractors"]` extra objects appended to `(:objects ...)`, of the
+    first categories in `distractor_categories` the scene does not already have; and their names."""
+    import re
+
+    m = re.search(r"\(:objects(.*?)\n\s*\)", bddl_text, re.S)
+    if m is None:
+        raise PerturbationInfeasible("the task's BDDL file has no (:objects ...) block")
+    present = set(re.findall(r"-\s+(\w+)", m.group(1)))
+    fresh = [c for c in spec.get("distractor_categories", []) if c not in present]
+    count = int(spec.get("distractors", 0))
+    if len(fresh) < count:
+        raise PerturbationInfeasible(f"no {count} distractor categories absent from the scene")
+    names = [f"{DISTRACTOR_PREFIX}{i + 1}" for i in range(count)]
+    lines = "".join(f"\n    {n} - {c}" for n, c in zip(names, fresh))
+    return bddl_text[: m.end(1)] + lines + bddl_text[m.end(1) :], names
+
+
+def extend_state(env, state: np.ndarray, names: list[str]) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """A base task's flattened state [time, qpos, qvel] with the distractors' free joints inserted
+    where the new model has them (their pose as reset() left it, velocity zero)."""
+    import mujoco
+
+    model = env.sim.model._model
+    segments = []  # (qpos address, dof address, name)
+    for name in names:
+        for joint in env.env.objects_dict[name].joints:
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+            segments.append((int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid])))
+    nq0, nv0 = model.nq - 7 * len(segments), model.nv - 6 * len(segments)
+    if state.shape[0] != 1 + nq0 + nv0:
+        raise PerturbationInfeasible(f"init state has {state.shape[0]} values, the scene without distractors needs {1 + nq0 + nv0}")
+    qpos, qvel = list(state[1 : 1 + nq0]), list(state[1 + nq0 :])
+    current = np.array(env.sim.data.qpos)
+    for qadr, dadr in sorted(segments):
+        qpos[qadr:qadr] = list(current[qadr : qadr + 7])
+        qvel[dadr:dadr] = [0.0] * 6
+    return np.concatenate([[state[0]], qpos, qvel])
+
+
+def _axis_quat(axis: str, angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    q[0] = math.cos(angle / 2)
+    q[1 + "xyz".index(axis)] = math.sin(angle / 2)
+    return q
+
+
+def _upright_quat(obj) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The orientation LIBERO's placement samplers give an object (its `rotation` about
+    `rotation_axis`, lower bound of the range), as a (w, x, y, z) quaternion."""
+    import mujoco
+
+    rotation = getattr(obj, "rotation", None)
+    if rotation is None:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    items = rotation.items() if isinstance(rotation, dict) else [(getattr(obj, "rotation_axis", "z") or "z", rotation)]
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    for axis, value in items:
+        angle = float(min(value)) if isinstance(value, (tuple, list)) else float(value)
+        out = np.zeros(4)
+        mujoco.mju_mulQuat(out, _axis_quat(axis, angle), quat)
+        quat = out
+    return quat
+
+
+def _place_distractors(env, spec: dict[str, Any], objects: dict[str, int], lo: np.ndarray, hi: np.ndarray) -> list[dict[str, Any]]:  # type: ignore[no-untyped-def]
+    """Puts each distractor on the table at the first candidate point (normalized to the area the
+    task's objects occupy) that touches nothing and keeps 8 cm from every object of interest."""
+    data = env.sim.data
+    names = sorted(n for n in objects if n.startswith(DISTRACTOR_PREFIX))
+    if not names:
+        return []
+    scene = {n: a for n, a in objects.items() if not n.startswith(DISTRACTOR_PREFIX)}
+    tops = [data.qpos[a + 2] + env.env.objects_dict[n].bottom_offset[2] for n, a in scene.items()]
+    table_z = float(min(tops))
+    interest = [objects[n] for n in env.env.obj_of_interest if n in scene]
+    placed = []
+    points = iter(spec.get("distractor_points", []))
+    for name in names:
+        a = objects[name]
+        for u, v in points:
+            xy = lo + (hi - lo) * np.array([u, v])
+            if any(np.linalg.norm(xy - np.array(data.qpos[i : i + 2])) < 0.08 for i in interest):
+                continue
+            data.qpos[a : a + 2] = xy
+            data.qpos[a + 2] = table_z - env.env.objects_dict[name].bottom_offset[2] + 0.002
+            data.qpos[a + 3 : a + 7] = _upright_quat(env.env.objects_dict[name])
+            if not _contacts_of(env, {name}):
+                placed.append({"name": name, "category": env.env.objects_dict[name].category_name, "xy": xy.round(4).tolist()})
+                break
+        else:
+            raise PerturbationInfeasible(f"no free spot on the table for {name} away from the goal's objects")
+    return placed
+
+
 def layout(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     data = env.sim.data
-    objects = _movable_objects(env)
+    everything = _movable_objects(env)
+    objects = {n: a for n, a in everything.items() if not n.startswith(DISTRACTOR_PREFIX)}
     if not objects:
         raise PerturbationInfeasible("no movable object in this scene")
     interest = [n for n in env.env.obj_of_interest if n in objects]
@@ -223,7 +322,14 @@ def layout(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-unty
         if env.env._check_success():
             tried.append("completes the goal")
             continue
-        return {"moved": targets, "offset_m": d.round(4).tolist(), "direction_deg": round(math.degrees(angle) % 360.0, 2), "tries": k + 1}
+        distractors = _place_distractors(env, spec, everything, lo, hi)
+        return {
+            "moved": targets,
+            "offset_m": d.round(4).tolist(),
+            "direction_deg": round(math.degrees(angle) % 360.0, 2),
+            "tries": k + 1,
+            "distractors": distractors,
+        }
     data.qpos[:] = saved
     raise PerturbationInfeasible(f"no displacement of {dist:.3f} m for {targets} is feasible: " + "; ".join(tried))
 

@@ -29,6 +29,17 @@ SPECS = {
     },
     "robot": {"robot": {"joint_offset": [0.05, -0.05, 0.05, 0.06, -0.05, 0.05, 0.08]}},
     "layout": {"layout": {"displacement_m": 0.04, "direction_deg": 30.0, "fallback_index": 0}},
+    "distractors": {
+        "layout": {
+            "displacement_m": 0.03,
+            "direction_deg": 100.0,
+            "fallback_index": 0,
+            "distractors": 2,
+            # cookies are already in this scene: skipped, so the instruction stays unambiguous
+            "distractor_categories": ["cookies", "ketchup", "milk"],
+            "distractor_points": [[0.1, 0.1], [0.9, 0.9], [0.5, 0.1], [0.1, 0.9], [0.9, 0.1], [0.5, 0.5]],
+        }
+    },
 }
 
 
@@ -119,3 +130,18 @@ def test_an_impossible_layout_is_refused_not_run():
 
     with pytest.raises(PerturbationInfeasible, match="no displacement"):
         scene({"layout": {"displacement_m": 2.0, "direction_deg": 0.0, "fallback_index": 0}})
+
+
+def test_distractors_come_from_libero_and_leave_the_scene_as_it_was(base):
+    p = perturbed("distractors")
+    placed = p["applied"]["layout"]["distractors"]
+    assert [d["category"] for d in placed] == ["ketchup", "milk"]
+    assert set(p["objects"]) == set(base["objects"]) | {"fomo_distractor_1", "fomo_distractor_2"}
+    moved = p["applied"]["layout"]["moved"]
+    for name, pos in base["objects"].items():
+        if name not in moved:
+            np.testing.assert_array_equal(p["objects"][name], pos, err_msg=name)
+    np.testing.assert_array_equal(p["joints"], base["joints"])
+    for d in placed:
+        xy = np.array(d["xy"])
+        assert np.linalg.norm(xy - p["objects"]["plate_1"][:2]) >= 0.08, "never on or next to the goal"

@@ -571,7 +571,11 @@ async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> 
             let def = catalog.get(name).map_err(BadInput::from)?;
             for m in &def.members {
                 println!("{}:", m.suite);
-                for t in catalog::suite_tasks(paths, &m.benchmark, &m.suite).await?.tasks {
+                let mut tasks = catalog::suite_tasks(paths, &m.benchmark, &m.suite).await?.tasks;
+                if let Some(spec) = &def.perturbations {
+                    tasks = perturb::native::expand(&m.suite, &tasks, spec, def.defaults.seed);
+                }
+                for t in tasks {
                     let family = t.family.map(|f| format!("[{}] ", f.label())).unwrap_or_default();
                     let missing = if t.missing_assets.is_empty() { String::new() } else { "  UNAVAILABLE: assets missing".into() };
                     println!("  {:>2}  {family}{}  ({} init states){missing}", t.index, t.instruction, t.n_init_states);

@@ -24,6 +24,13 @@ pub struct PerturbationSpec {
     pub camera: String,
 }
 
+/// Small graspable LIBERO objects (all in the registry's asset tree). A category the scene already
+/// has is skipped by the worker, so an instruction never becomes ambiguous.
+const DISTRACTORS: &[&str] = &[
+    "alphabet_soup", "bbq_sauce", "butter", "chocolate_pudding", "cookies", "cream_cheese", "ketchup", "milk", "orange_juice",
+    "salad_dressing", "tomato_sauce",
+];
+
 fn agentview() -> String {
     "agentview".into()
 }
@@ -97,11 +104,21 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
             let kind = *rng.pick(&NoiseKind::ALL);
             json!({ "noise": { "kind": kind, "severity": severity, "seed": rng.next() % (1 << 53) } })
         }
-        Family::Layout => json!({ "layout": {
-            "displacement_m": round(0.015 * s, 4),
-            "direction_deg": round(rng.range(0.0, 360.0), 3),
-            "fallback_index": rng.next() % 64,
-        }}),
+        Family::Layout => {
+            let mut categories = DISTRACTORS.to_vec();
+            rng.shuffle(&mut categories);
+            let points: Vec<[f64; 2]> = (0..24).map(|_| [round(rng.f64(), 4), round(rng.f64(), 4)]).collect();
+            let distractors = [0, 0, 1, 1, 2][severity.clamp(1, 5) as usize - 1];
+            json!({ "layout": {
+                "displacement_m": round(0.015 * s, 4),
+                "direction_deg": round(rng.range(0.0, 360.0), 3),
+                "fallback_index": rng.next() % 64,
+                // Distractors from LIBERO's own object set: none at s1-2, one at s3-4, two at s5.
+                "distractors": distractors,
+                "distractor_categories": categories,
+                "distractor_points": points,
+            }})
+        }
     }
 }
 
