@@ -1,6 +1,7 @@
-//! `--record mcap` end to end: real episodes recorded by the real binary, read back by the
-//! reference Python MCAP reader with CRC validation and Foxglove's protobuf schema
-//! (tests/support/check_mcap.py).
+//! `--record mcap,rerun,video` end to end: real episodes recorded by the real binary, read back by
+//! the reference readers: Python's MCAP reader with CRC validation and Foxglove's protobuf schema
+//! (tests/support/check_mcap.py), `rerun rrd verify` / `rerun rrd print` from the matching
+//! rerun-sdk (.venv-rerun), and ffprobe.
 
 mod common;
 
@@ -9,6 +10,23 @@ use std::time::Duration;
 use common::*;
 
 const MIN: Duration = Duration::from_secs(60);
+
+/// Rows per entity path of an .rrd file, from `rerun rrd print -v` (after `rerun rrd verify` passed).
+fn rrd_rows(file: &std::path::Path) -> std::collections::BTreeMap<String, u64> {
+    let rerun = repo().join(".venv-rerun/bin/rerun");
+    let o = std::process::Command::new(&rerun).args(["rrd", "verify"]).arg(file).output().expect("rerun from .venv-rerun (scripts/setup.sh)");
+    assert!(o.status.success(), "rerun rrd verify: {}", text(&o));
+    let o = std::process::Command::new(&rerun).args(["rrd", "print", "-v"]).arg(file).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let mut rows = std::collections::BTreeMap::new();
+    for line in String::from_utf8_lossy(&o.stdout).lines().filter(|l| l.starts_with("Chunk(")) {
+        // Chunk(ID) with N rows (SIZE) - /entity - data columns: [...]
+        let n: u64 = line.split(" with ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok()).unwrap();
+        let entity = line.split(" - ").nth(1).unwrap().to_string();
+        *rows.entry(entity).or_default() += n;
+    }
+    rows
+}
 
 fn check(file: &std::path::Path) -> serde_json::Value {
     let o = std::process::Command::new(python()).arg(repo().join("tests/support/check_mcap.py")).arg(file).output().unwrap();
@@ -21,14 +39,22 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let o = run(
-        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap,video", "--record-episodes", "1", "--out", out.to_str().unwrap()],
+        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap,rerun,video", "--record-episodes", "1", "--out", out.to_str().unwrap()],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
     let dir = out.join("recordings/libero_goal");
     let mut files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     files.sort();
-    assert_eq!(files, vec!["task00_trial00.mcap", "task00_trial00.mp4"], "--record-episodes 1 records the first trial of each task only");
+    assert_eq!(files, vec!["task00_trial00.mcap", "task00_trial00.mp4", "task00_trial00.rrd"], "--record-episodes 1 records the first trial of each task only");
+    // The .rrd: both cameras at each of the 2 policy calls, 12 actions per dimension on the step
+    // timeline, the proprio state, and the instruction and outcome events.
+    let rows = rrd_rows(&dir.join("task00_trial00.rrd"));
+    assert_eq!(rows.get("/camera/agentview"), Some(&2), "{rows:?}");
+    assert_eq!(rows.get("/camera/robot0_eye_in_hand"), Some(&2), "{rows:?}");
+    assert_eq!(rows.get("/action/6"), Some(&12), "{rows:?}");
+    assert_eq!(rows.get("/state/robot0_eef_pos/2"), Some(&2), "{rows:?}");
+    assert!(rows.get("/events").copied().unwrap_or(0) >= 2, "{rows:?}");
     // The MP4: H.264 in yuv420p, both 224x224 cameras side by side, one frame per policy call.
     let probe = std::process::Command::new("ffprobe")
         .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries", "stream=codec_name,pix_fmt,width,height,nb_read_frames", "-of", "json"])
@@ -69,6 +95,7 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert!(o.status.success(), "{}", text(&o));
     assert!(!stale.exists(), "stale partial recording kept");
 
-    let o = run(&["run", "libero-goal", "--record", "rerun", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
+    let o = run(&["run", "libero-goal", "--record", "hologram", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("unknown recording format \"hologram\" (mcap, rerun, video)"), "{}", text(&o));
 }

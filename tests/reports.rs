@@ -86,6 +86,43 @@ fn report_writes_every_format_for_a_comparison() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
+/// The HTML report in real headless Chromium (Debian's, driven over the DevTools protocol by
+/// tests/support/check_html.py): it renders, logs no console error, throws nothing and fetches
+/// nothing; and the checker itself does catch a page that errs and fetches.
+#[test]
+fn html_report_renders_in_headless_chromium() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
+    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    let out = tmp.path().join("report");
+    let o = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--format", "html", "--out", out.to_str().unwrap()], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let check = |page: &Path| -> serde_json::Value {
+        let shot = page.with_extension("png");
+        let o = std::process::Command::new(python())
+            .arg(repo().join("tests/support/check_html.py"))
+            .args([page, &shot])
+            .output()
+            .expect("run check_html.py");
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_slice(&o.stdout).expect("one JSON report")
+    };
+    let r = check(&out.join("report.html"));
+    assert_eq!(r["console_errors"], serde_json::json!([]), "{r}");
+    assert_eq!(r["exceptions"], serde_json::json!([]), "{r}");
+    assert_eq!(r["requests"], serde_json::json!([]), "self-contained: {r}");
+    assert_eq!(r["title"], "fomo-eval report");
+    assert!(r["svg"].as_u64().unwrap() >= 3 && r["table"].as_u64().unwrap() >= 1, "{r}");
+    assert!(r["screenshot_bytes"].as_u64().unwrap() > 10_000, "a blank page is a few kB: {r}");
+
+    let bad = tmp.path().join("bad.html");
+    std::fs::write(&bad, "<!DOCTYPE html><html><body><script>console.error('boom'); nope();</script><img src=\"https://example.invalid/x.png\"></body></html>").unwrap();
+    let r = check(&bad);
+    assert!(r["console_errors"].to_string().contains("boom") && !r["exceptions"].as_array().unwrap().is_empty(), "{r}");
+    assert_eq!(r["requests"], serde_json::json!(["https://example.invalid/x.png"]), "{r}");
+}
+
 /// A real nightly plan (tiny: one episode of 4 steps) through the binary: the first night becomes
 /// the accepted baseline, the second is compared with it and, being identical, accepted too.
 #[test]

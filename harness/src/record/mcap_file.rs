@@ -24,10 +24,12 @@ pub struct McapEpisode {
 
 const ACTION_SCHEMA: &str = r#"{"title":"fomo.Action","type":"object","properties":{"step":{"type":"integer"},"action":{"type":"array","items":{"type":"number"}}}}"#;
 const STATE_SCHEMA: &str = r#"{"title":"fomo.State","type":"object","properties":{"step":{"type":"integer"},"proprio":{"type":"object","additionalProperties":{"type":"array","items":{"type":"number"}}}}}"#;
+/// The exact perturbation parameters of the episode (docs/liberoplus.md, docs/perturbations.md).
+const PERTURBATION_SCHEMA: &str = r#"{"title":"fomo.Perturbation","type":"object","properties":{"source":{"type":"string"},"family":{"type":"string"},"severity":{"type":"integer"}},"additionalProperties":true}"#;
 const EVENT_SCHEMA: &str = r#"{"title":"fomo.EpisodeEvent","type":"object","properties":{"step":{"type":"integer"},"event":{"type":"string"},"text":{"type":"string"}}}"#;
 
 impl McapEpisode {
-    pub fn create(partial: &Path, instruction: &str) -> Result<Self> {
+    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>) -> Result<Self> {
         let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let mut w = mcap::WriteOptions::new().compression(None).profile("").library(format!("fomo-eval {}", crate::VERSION)).create(BufWriter::new(file))?;
         let none = BTreeMap::new();
@@ -41,6 +43,11 @@ impl McapEpisode {
         let event = json_channel("fomo.EpisodeEvent", EVENT_SCHEMA, "/episode")?;
         let mut r = McapEpisode { writer: Some(w), image_schema, cameras: BTreeMap::new(), action, state, event, sequence: 0 };
         r.json(r.event, 0, &serde_json::json!({"step": 0, "event": "instruction", "text": instruction}))?;
+        if let Some(p) = perturbation {
+            let id = r.writer.as_mut().expect("recorder is open").add_schema("fomo.Perturbation", "jsonschema", PERTURBATION_SCHEMA.as_bytes())?;
+            let channel = r.writer.as_mut().expect("recorder is open").add_channel(id, "/perturbation", "json", &none)?;
+            r.json(channel, 0, p)?;
+        }
         Ok(r)
     }
 
@@ -99,6 +106,12 @@ impl McapEpisode {
             ("max_steps".to_string(), rec.max_steps.to_string()),
             ("policy".to_string(), policy.to_string()),
         ]);
+        if let Some(f) = rec.family {
+            meta.insert("family".into(), f.key().into());
+        }
+        if let Some(d) = rec.difficulty {
+            meta.insert("difficulty".into(), d.to_string());
+        }
         if let Some(e) = &rec.error {
             meta.insert("error".into(), e.clone());
         }

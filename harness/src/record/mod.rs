@@ -1,7 +1,8 @@
-//! Rollout recording (`--record mcap`): one MCAP file per recorded episode under
-//! `RUN/recordings/SUITE/taskNN_trialNN.mcap`, with Foxglove's well-known `foxglove.RawImage`
-//! (protobuf) for the images the policy saw, JSON-schema channels for actions, proprio state and
-//! episode events, and the episode's metadata as an MCAP metadata record.
+//! Rollout recording (`--record mcap,rerun,video`): one file per format and recorded episode under
+//! `RUN/recordings/SUITE/taskNN_trialNN.{mcap,rrd,mp4}`. MCAP: Foxglove's well-known
+//! `foxglove.RawImage` (protobuf) for the images the policy saw, JSON-schema channels for actions,
+//! proprio state and episode events, and the episode's metadata as an MCAP metadata record.
+//! Rerun: the same on a `step` timeline (rerun_file.rs). MP4: the cameras side by side (video.rs).
 //!
 //! A file is written as `.mcap.partial` and renamed when the episode ends, so a recording is
 //! either complete or visibly partial; partial files of a killed run are deleted when it resumes.
@@ -9,6 +10,7 @@
 
 mod mcap_file;
 mod protobuf;
+mod rerun_file;
 mod video;
 
 use std::path::{Path, PathBuf};
@@ -63,10 +65,9 @@ impl RecordConfig {
         }
         for f in formats {
             match f.as_str() {
-                "mcap" => {}
+                "mcap" | "rerun" => {}
                 "video" => video::check_ffmpeg()?,
-                "rerun" => bail!("--record rerun is not available yet (mcap and video are; see docs/recording.md)"),
-                other => bail!("unknown recording format {other:?} (mcap, video)"),
+                other => bail!("unknown recording format {other:?} (mcap, rerun, video)"),
             }
         }
         Ok(Some(RecordConfig { formats: formats.to_vec(), episodes: episodes.unwrap_or(RecordEpisodes::All) }))
@@ -125,16 +126,25 @@ impl Recording {
         let stem = self.stem(plan);
         let dir = stem.parent().expect("recordings live in a suite directory");
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let mut r = EpisodeRecorder { mcap: None, video: None, files: Vec::new(), failures_only: self.config.episodes == RecordEpisodes::Failures };
+        let mut r = EpisodeRecorder {
+            mcap: None,
+            rerun: None,
+            video: None,
+            files: Vec::new(),
+            failures_only: self.config.episodes == RecordEpisodes::Failures,
+        };
+        let perturbation = plan.task.perturbation.as_ref();
         for f in &self.config.formats {
-            let (ext, partial) = match f.as_str() {
-                "mcap" => ("mcap", format!("{}.mcap.partial", stem.display())),
-                _ => ("mp4", format!("{}.mp4.partial", stem.display())),
+            let ext = match f.as_str() {
+                "mcap" => "mcap",
+                "rerun" => "rrd",
+                _ => "mp4",
             };
-            let partial = PathBuf::from(partial);
+            let partial = PathBuf::from(format!("{}.{ext}.partial", stem.display()));
             r.files.push((partial.clone(), stem.with_extension(ext)));
             match ext {
-                "mcap" => r.mcap = Some(mcap_file::McapEpisode::create(&partial, &plan.task.instruction)?),
+                "mcap" => r.mcap = Some(mcap_file::McapEpisode::create(&partial, &plan.prompt, perturbation)?),
+                "rrd" => r.rerun = Some(rerun_file::RerunEpisode::create(&partial, &plan.prompt, perturbation)?),
                 _ => r.video = Some(video::VideoEpisode::new(partial, CONTROL_HZ / self.actions_per_frame as f64)),
             }
         }
@@ -145,6 +155,7 @@ impl Recording {
 /// One episode's recording in every requested format.
 pub struct EpisodeRecorder {
     mcap: Option<mcap_file::McapEpisode>,
+    rerun: Option<rerun_file::RerunEpisode>,
     video: Option<video::VideoEpisode>,
     /// (partial, final) paths.
     files: Vec<(PathBuf, PathBuf)>,
@@ -157,6 +168,9 @@ impl EpisodeRecorder {
         if let Some(m) = self.mcap.as_mut() {
             m.observation(step, obs)?;
         }
+        if let Some(r) = self.rerun.as_mut() {
+            r.observation(step, obs)?;
+        }
         if let Some(v) = self.video.as_mut() {
             v.frame(obs.images.values().collect::<Vec<_>>().as_slice())?;
         }
@@ -165,10 +179,13 @@ impl EpisodeRecorder {
 
     /// The actions executed from `step` on.
     pub fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()> {
-        match self.mcap.as_mut() {
-            Some(m) => m.actions(step, actions),
-            None => Ok(()),
+        if let Some(m) = self.mcap.as_mut() {
+            m.actions(step, actions)?;
         }
+        if let Some(r) = self.rerun.as_mut() {
+            r.actions(step, actions)?;
+        }
+        Ok(())
     }
 
     /// Closes every file and gives it its final name, or deletes them all when only failures are
@@ -179,6 +196,9 @@ impl EpisodeRecorder {
         }
         if let Some(m) = self.mcap.take() {
             m.finish(rec, policy)?;
+        }
+        if let Some(r) = self.rerun.take() {
+            r.finish(rec)?;
         }
         if let Some(v) = self.video.take() {
             v.finish()?;
@@ -199,6 +219,7 @@ impl Drop for EpisodeRecorder {
     /// removed rather than left half-written.
     fn drop(&mut self) {
         self.mcap.take();
+        self.rerun.take();
         self.video.take();
         for (partial, _) in &self.files {
             let _ = std::fs::remove_file(partial);
