@@ -31,14 +31,20 @@ def libero_root() -> str:
     return os.path.dirname(spec.origin)
 
 
-def _task_map() -> dict[str, list[str]]:
-    path = os.path.join(libero_root(), "benchmark", "libero_suite_task_map.py")
-    spec = importlib.util.spec_from_file_location("_fomo_libero_task_map", path)
+def load_task_map(package_root: str) -> dict[str, list[str]]:
+    """`benchmark/libero_suite_task_map.py` of a LIBERO-shaped package, read by file path (both
+    LIBERO and LIBERO-Plus import torch in their `benchmark` package)."""
+    path = os.path.join(package_root, "benchmark", "libero_suite_task_map.py")
+    spec = importlib.util.spec_from_file_location(f"_fomo_task_map_{os.path.basename(package_root)}", path)
     if spec is None or spec.loader is None:
         raise FileNotFoundError(path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.libero_task_map
+
+
+def _task_map() -> dict[str, list[str]]:
+    return load_task_map(libero_root())
 
 
 def language_from_task_name(name: str) -> str:

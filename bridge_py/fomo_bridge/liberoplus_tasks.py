@@ -26,7 +26,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-from .libero_tasks import language_from_task_name
+from .libero_tasks import language_from_task_name, load_task_map
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 
@@ -66,13 +66,7 @@ def liberoplus_root() -> str:
 
 @lru_cache(maxsize=1)
 def _task_map() -> dict[str, list[str]]:
-    path = os.path.join(liberoplus_root(), "benchmark", "libero_suite_task_map.py")
-    spec = importlib.util.spec_from_file_location("_fomo_liberoplus_task_map", path)
-    if spec is None or spec.loader is None:
-        raise FileNotFoundError(path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.libero_task_map
+    return load_task_map(liberoplus_root())
 
 
 def base_name(name: str) -> str:

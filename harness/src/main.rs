@@ -18,6 +18,7 @@ mod record;
 mod progress;
 mod report;
 mod results;
+mod rng;
 mod run;
 mod stats;
 mod suite;

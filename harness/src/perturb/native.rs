@@ -65,7 +65,7 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
         }}),
         Family::Robot => {
             // A random direction in joint space, 0.03 s rad long (s = 3 is upstream's 0.1 rad).
-            let v: Vec<f64> = (0..7).map(|_| rng.gauss()).collect();
+            let v: Vec<f64> = (0..7).map(|_| rng.next_normal()).collect();
             let n = v.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
             json!({ "robot": { "joint_offset": v.iter().map(|x| round(0.03 * s * x / n, 6)).collect::<Vec<_>>(), "norm_rad": round(0.03 * s, 4) } })
         }
@@ -87,7 +87,7 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
         }
         Family::Background => {
             let mut tint = || {
-                let target: Vec<f64> = (0..3).map(|_| rng.f64()).collect();
+                let target: Vec<f64> = (0..3).map(|_| rng.next_f64()).collect();
                 let mix = 0.15 * s;
                 let mut rgba: Vec<f64> = target.iter().map(|t| round(1.0 - mix + mix * t, 4)).collect();
                 rgba.push(1.0);
@@ -97,22 +97,22 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
             let texture = (severity >= 3).then(|| *rng.pick(&["checker", "stripes", "noise"]));
             json!({ "background": {
                 "floor_rgba": floor, "wall_rgba": wall, "table_rgba": table,
-                "texture": texture, "texture_mix": round(0.15 * (s - 2.0).max(0.0), 3), "texture_seed": rng.next() % (1 << 31),
+                "texture": texture, "texture_mix": round(0.15 * (s - 2.0).max(0.0), 3), "texture_seed": rng.next_u64() % (1 << 31),
             }})
         }
         Family::Noise => {
             let kind = *rng.pick(&NoiseKind::ALL);
-            json!({ "noise": { "kind": kind, "severity": severity, "seed": rng.next() % (1 << 53) } })
+            json!({ "noise": { "kind": kind, "severity": severity, "seed": rng.next_u64() % (1 << 53) } })
         }
         Family::Layout => {
             let mut categories = DISTRACTORS.to_vec();
             rng.shuffle(&mut categories);
-            let points: Vec<[f64; 2]> = (0..24).map(|_| [round(rng.f64(), 4), round(rng.f64(), 4)]).collect();
+            let points: Vec<[f64; 2]> = (0..24).map(|_| [round(rng.next_f64(), 4), round(rng.next_f64(), 4)]).collect();
             let distractors = [0, 0, 1, 1, 2][severity.clamp(1, 5) as usize - 1];
             json!({ "layout": {
                 "displacement_m": round(0.015 * s, 4),
                 "direction_deg": round(rng.range(0.0, 360.0), 3),
-                "fallback_index": rng.next() % 64,
+                "fallback_index": rng.next_u64() % 64,
                 // Distractors from LIBERO's own object set: none at s1-2, one at s3-4, two at s5.
                 "distractors": distractors,
                 "distractor_categories": categories,

@@ -73,11 +73,11 @@ fn gaussian_kernel_1d(sigma: f64) -> Vec<(isize, f64)> {
 
 fn poisson(mean: f64, rng: &mut Rng) -> f64 {
     if mean > 30.0 {
-        return (mean + mean.sqrt() * rng.gauss()).max(0.0);
+        return (mean + mean.sqrt() * rng.next_normal()).max(0.0);
     }
     let (l, mut k, mut p) = ((-mean).exp(), 0.0, 1.0);
     loop {
-        p *= rng.f64();
+        p *= rng.next_f64();
         if p <= l {
             return k;
         }
@@ -88,7 +88,7 @@ fn poisson(mean: f64, rng: &mut Rng) -> f64 {
 /// A smooth random field in [0, 1] (bilinear interpolation of a coarse random grid).
 fn smooth_field(h: usize, w: usize, cell: usize, rng: &mut Rng) -> Vec<f64> {
     let (gh, gw) = (h / cell + 2, w / cell + 2);
-    let grid: Vec<f64> = (0..gh * gw).map(|_| rng.f64()).collect();
+    let grid: Vec<f64> = (0..gh * gw).map(|_| rng.next_f64()).collect();
     let mut out = Vec::with_capacity(h * w);
     for y in 0..h {
         for x in 0..w {
@@ -181,7 +181,7 @@ pub fn apply(img: &Image, kind: NoiseKind, severity: u8, rng: &mut Rng) -> Image
     match kind {
         NoiseKind::Gaussian => {
             let sigma = 255.0 * level(severity, [0.02, 0.04, 0.06, 0.09, 0.12]);
-            to_image(img, &v.iter().map(|x| x + sigma * rng.gauss()).collect::<Vec<_>>())
+            to_image(img, &v.iter().map(|x| x + sigma * rng.next_normal()).collect::<Vec<_>>())
         }
         NoiseKind::Shot => {
             let photons = level(severity, [60.0, 25.0, 12.0, 5.0, 3.0]);

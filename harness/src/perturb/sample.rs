@@ -17,7 +17,7 @@ pub struct Stratum {
 
 /// Indices (into `strata`) of the sampled candidates, in ascending order.
 pub fn stratified(strata: &[Stratum], n: usize, seed: u64) -> Vec<usize> {
-    let mut rng = Rng(seed ^ 0x5A4D_504C_4521_u64);
+    let mut rng = Rng::new(seed ^ 0x5A4D_504C_4521_u64);
     // family -> its strata (each a shuffled queue of candidate indices), strata in shuffled order
     let mut by_family: BTreeMap<Option<Family>, Vec<Vec<usize>>> = BTreeMap::new();
     let mut cells: BTreeMap<&Stratum, Vec<usize>> = BTreeMap::new();

@@ -2,6 +2,8 @@
 
 use anyhow::Result;
 
+pub use crate::rng::{fnv1a, SplitMix64};
+
 use super::{ActionChunk, EpisodeKey, Observation, Policy, PolicySpec};
 
 /// The two LIBERO cameras every published LIBERO VLA reads.
@@ -83,34 +85,6 @@ impl Policy for RandomPolicy {
 /// batching or scheduling: the random policy's actions and FoMoVLA's flow-matching noise use it.
 pub fn observation_rng(seed: u64, episode: &EpisodeKey, step: usize) -> SplitMix64 {
     SplitMix64::new(mix(&[seed, fnv1a(episode.suite.as_bytes()), episode.task_index as u64, episode.trial as u64, episode.seed, step as u64]))
-}
-
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// A standard normal sample (Box-Muller).
-    pub fn next_normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.next_f64(); // (0, 1]
-        let u2 = self.next_f64();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
-
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
 fn mix(parts: &[u64]) -> u64 {

@@ -11,20 +11,13 @@ fn field(s: &str) -> String {
     }
 }
 
+/// `evaluated,successes,errors,success_rate,ci95_low,ci95_high` of a cell.
+fn counts(c: &Cell) -> String {
+    format!("{},{},{},{:.6},{:.6},{:.6}", c.n, c.successes, c.errors, c.success_rate, c.ci95[0], c.ci95[1])
+}
+
 fn row(label: &str, suite: &str, task: &str, name: &str, c: &Cell) -> String {
-    format!(
-        "{},{},{},{},{},{},{},{:.6},{:.6},{:.6}\n",
-        field(label),
-        field(suite),
-        task,
-        field(name),
-        c.n,
-        c.successes,
-        c.errors,
-        c.success_rate,
-        c.ci95[0],
-        c.ci95[1]
-    )
+    format!("{},{},{task},{},{}\n", field(label), field(suite), field(name), counts(c))
 }
 
 pub fn render(runs: &[RunData]) -> String {
@@ -47,29 +40,19 @@ pub fn render(runs: &[RunData]) -> String {
 /// `families.csv`: one row per method x family, suite x family and difficulty level, with the
 /// unavailable counts; plus the macro Total.
 pub fn render_families(runs: &[RunData]) -> String {
-    let mut s = String::from("method,group,key,evaluated,successes,errors,unavailable,success_rate,ci95_low,ci95_high\n");
+    let mut s = String::from("method,group,key,evaluated,successes,errors,success_rate,ci95_low,ci95_high,unavailable\n");
     for (group, lines) in [("family", family_lines(runs)), ("suite_family", suite_family_lines(runs)), ("difficulty", difficulty_lines(runs))] {
         for l in &lines {
             for (k, r) in runs.iter().enumerate() {
                 if let Some((c, u)) = &l.cells[k] {
-                    s.push_str(&format!(
-                        "{},{group},{},{},{},{},{u},{:.6},{:.6},{:.6}\n",
-                        field(&r.label),
-                        field(&l.label),
-                        c.n,
-                        c.successes,
-                        c.errors,
-                        c.success_rate,
-                        c.ci95[0],
-                        c.ci95[1]
-                    ));
+                    s.push_str(&format!("{},{group},{},{},{u}\n", field(&r.label), field(&l.label), counts(c)));
                 }
             }
         }
     }
     for r in runs {
         if let Some(m) = super::family_macro(r) {
-            s.push_str(&format!("{},total_macro,Total (macro),,,,,{m:.6},,\n", field(&r.label)));
+            s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,\n", field(&r.label)));
         }
     }
     s

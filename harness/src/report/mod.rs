@@ -361,9 +361,9 @@ pub(crate) mod tests {
         assert!(tex.contains("Method & Camera & Light & Noise & Total \\\\"), "{tex}");
         assert!(tex.contains("m & 80.0 & -- & 75.0 & 78.6 \\\\"), "{tex}");
         let fcsv = csv::render_families(&runs);
-        assert!(fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0,0.800000,0.490162,0.943318"), "{fcsv}");
-        assert!(fcsv.lines().any(|l| l.starts_with("m,family,Light,0,0,0,2,")), "{fcsv}");
-        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,,0.775000,,"), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0"), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l.starts_with("m,family,Light,0,0,0,") && l.ends_with(",2")), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,"), "{fcsv}");
         let html = html::render(&runs);
         assert!(html.contains("Per perturbation family") && html.contains("Light (+2 unavailable)"), "{html}");
     }
