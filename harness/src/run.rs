@@ -96,7 +96,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         None => None,
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
     };
-    let catalogs = read_catalogs(&config, &opts.paths).await?;
+    let (catalogs, classification) = read_catalogs(&config, &opts.paths).await?;
     let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark == "liberoplus");
     if config.zero_shot {
         if !perturbed {
@@ -142,7 +142,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
             ended_at: None,
             status: "running".into(),
             sessions: Vec::new(),
-            protocol_notes: protocol_notes(&config, perturbed),
+            protocol_notes: protocol_notes(&config, perturbed, classification.as_deref()),
             unavailable: unavailable.clone(),
         }
     };
@@ -264,8 +264,9 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
 }
 
 /// Every member's task list, read concurrently (a LIBERO-Plus list takes a few seconds: it checks
-/// every instance's assets), with LIBERO-Plus families and difficulty levels filled in.
-async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<Vec<(Member, Vec<TaskEntry>)>> {
+/// every instance's assets), with LIBERO-Plus families and difficulty levels filled in; and the
+/// classification file the levels came from.
+async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<(Vec<(Member, Vec<TaskEntry>)>, Option<PathBuf>)> {
     let mut jobs = JoinSet::new();
     for (i, member) in config.suite.members.iter().enumerate() {
         let (paths, member) = (paths.clone(), member.clone());
@@ -278,11 +279,10 @@ async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<Vec<(Member,
     }
     out.sort_by_key(|(i, _, _)| *i);
     let found = out.iter().find_map(|(_, _, c)| c.classification.clone());
-    let classification = match config.classification.clone().or(found) {
-        Some(path) if out.iter().any(|(_, m, _)| m.benchmark == "liberoplus") => {
-            Some(liberoplus::Classification::load(&path).map_err(BadInput::from)?)
-        }
-        _ => None,
+    let used = config.classification.clone().or(found).filter(|_| out.iter().any(|(_, m, _)| m.benchmark == "liberoplus"));
+    let classification = match &used {
+        Some(path) => Some(liberoplus::Classification::load(path).map_err(BadInput::from)?),
+        None => None,
     };
     let mut catalogs = Vec::new();
     for (_, member, mut cat) in out {
@@ -294,11 +294,11 @@ async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<Vec<(Member,
         }
         catalogs.push((member, cat.tasks));
     }
-    Ok(catalogs)
+    Ok((catalogs, used))
 }
 
 /// What a reader of the manifest must know about how the protocol was applied.
-fn protocol_notes(config: &RunConfig, perturbed: bool) -> Vec<String> {
+fn protocol_notes(config: &RunConfig, perturbed: bool, classification: Option<&Path>) -> Vec<String> {
     let mut notes = Vec::new();
     if config.zero_shot {
         notes.push("zero-shot: the policy is evaluated without any adaptation on perturbed (LIBERO-Plus) data".into());
@@ -313,7 +313,7 @@ fn protocol_notes(config: &RunConfig, perturbed: bool) -> Vec<String> {
         });
         notes.push("sensor noise: upstream's corruption functions on the agentview image, RNG seeded per (seed, init state, frame)".into());
         notes.push("robot init: a Robot instance's arm starts at its variant's joints, set again after the base init state".into());
-        notes.push(match &config.classification {
+        notes.push(match classification {
             Some(p) => format!("difficulty levels from {}", p.display()),
             None => "difficulty levels: none unless a classification file is given (--classification)".into(),
         });
