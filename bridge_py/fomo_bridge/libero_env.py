@@ -29,7 +29,7 @@ import numpy as np
 from . import perturb, sensor_noise
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
-from .liberoplus_tasks import InstanceInfo, suite_instances
+from .liberoplus_tasks import InstanceInfo, suite_instance
 
 BENCHMARKS = ("libero", "liberoplus")
 
@@ -49,11 +49,15 @@ class LiberoTask:
     ):
         if benchmark not in BENCHMARKS:
             raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
-        tasks: list[TaskInfo] | list[InstanceInfo] = suite_tasks(suite) if benchmark == "libero" else suite_instances(suite)
-        if not 0 <= task_index < len(tasks):
-            raise IndexError(f"{benchmark} {suite} has tasks 0..{len(tasks) - 1}, not {task_index}")
         self.benchmark = benchmark
-        self.info: TaskInfo | InstanceInfo = tasks[task_index]
+        self.info: TaskInfo | InstanceInfo
+        if benchmark == "liberoplus":
+            self.info = suite_instance(suite, task_index)
+        else:
+            tasks = suite_tasks(suite)
+            if not 0 <= task_index < len(tasks):
+                raise IndexError(f"{benchmark} {suite} has tasks 0..{len(tasks) - 1}, not {task_index}")
+            self.info = tasks[task_index]
         self.cameras = list(cameras)
         self.height, self.width = height, width
         self.horizon = horizon
@@ -135,9 +139,9 @@ class LiberoTask:
         # A LIBERO-Plus Robot instance's arm starts where reset() put it (its variant's joints);
         # set_init_state would overwrite that with the base task's joints, so it is put back.
         robot = self.env.env.robots[0]
-        arm = np.array(self.env.sim.data.qpos[robot._ref_joint_pos_indexes], dtype=np.float64)
+        arm = np.array(self.env.sim.data.qpos[robot._ref_joint_pos_indexes], dtype=np.float64) if self._robot_variant() else None
         self.obs = self.env.set_init_state(init_state)
-        if self._robot_variant():
+        if arm is not None:
             self.env.sim.data.qpos[robot._ref_joint_pos_indexes] = arm
             self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
             self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())

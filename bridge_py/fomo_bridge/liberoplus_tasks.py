@@ -121,10 +121,22 @@ def instance(suite: str, index: int, name: str, check_assets: bool = False) -> I
     )
 
 
-def suite_instances(suite: str, check_assets: bool = False) -> list[InstanceInfo]:
+def _names(suite: str) -> list[str]:
     if suite not in SUITES:
         raise KeyError(f"unknown LIBERO-Plus suite {suite!r}; known: {', '.join(SUITES)}")
-    return [instance(suite, i, n, check_assets) for i, n in enumerate(_task_map()[suite])]
+    return _task_map()[suite]
+
+
+def suite_instances(suite: str, check_assets: bool = False) -> list[InstanceInfo]:
+    return [instance(suite, i, n, check_assets) for i, n in enumerate(_names(suite))]
+
+
+def suite_instance(suite: str, index: int) -> InstanceInfo:
+    """One instance by task index (what a worker loads: no need to resolve the other ~2,500)."""
+    names = _names(suite)
+    if not 0 <= index < len(names):
+        raise IndexError(f"liberoplus {suite} has tasks 0..{len(names) - 1}, not {index}")
+    return instance(suite, index, names[index])
 
 
 # -- static asset check ---------------------------------------------------------------------------

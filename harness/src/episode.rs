@@ -190,8 +190,9 @@ async fn drive(
     }
     hash_frames(frames, &obs);
     let budget = plan.max_steps as usize;
+    let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
     while *steps < budget {
-        let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size);
+        let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise);
         record(recorder, plan, |r| r.observation(*steps, &policy_obs));
         let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
         let k = s.replan_every.min(chunk.len()).min(budget - *steps);
@@ -223,8 +224,15 @@ fn hash_frames(frames: &mut Sha256, obs: &RawObservation) {
     }
 }
 
-fn to_policy_observation(plan: &EpisodePlan, s: &EpisodeSettings, step: usize, obs: &RawObservation, size: &[u32; 2]) -> Observation {
-    let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
+/// `noise`: the episode's sensor-noise settings (native Noise family), if any.
+fn to_policy_observation(
+    plan: &EpisodePlan,
+    s: &EpisodeSettings,
+    step: usize,
+    obs: &RawObservation,
+    size: &[u32; 2],
+    noise: Option<(crate::perturb::noise::NoiseKind, u8, u64)>,
+) -> Observation {
     let images: BTreeMap<String, Image> = obs
         .images
         .iter()
