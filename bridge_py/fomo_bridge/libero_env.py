@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import perturb, sensor_noise
+from .expert import Expert
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
 from .liberoplus_tasks import InstanceInfo, suite_instance
@@ -70,6 +71,7 @@ class LiberoTask:
         self.init_state_index = 0
         self.frames = 0
         self.pending_textures: dict[int, np.ndarray] = {}
+        self.expert: Expert | None = None
         self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
 
     def _env_class(self):  # type: ignore[no-untyped-def]
@@ -147,6 +149,7 @@ class LiberoTask:
             self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
         self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
         self.pending_textures = {}
+        self.expert = None
         if not perturbation:
             return {}
         applied = perturb.apply(self.env, perturbation)
@@ -169,6 +172,25 @@ class LiberoTask:
             if done:
                 break
         return StepResult(executed, bool(done), reward)
+
+    def expert_step(self, max_actions: int) -> tuple[np.ndarray, StepResult, str]:
+        """Runs the expert for up to `max_actions` env steps. It is built on its first call, after
+        the orchestrator's warm-up, so it plans from the settled scene."""
+        assert self.env is not None, "reset before expert_step"
+        if self.expert is None:
+            self.expert = Expert(self.env.env)
+        taken: list[np.ndarray] = []
+        executed, done, reward = 0, False, 0.0
+        for _ in range(max_actions):
+            action = self.expert.act()
+            taken.append(action)
+            result = self.step(action[None, :])
+            executed += result.executed
+            reward += result.reward
+            if result.done:
+                done = True
+                break
+        return np.asarray(taken, dtype=np.float64).reshape(-1, 7), StepResult(executed, done, reward), self.expert.phase
 
     def success(self) -> bool:
         assert self.env is not None

@@ -48,6 +48,7 @@ class Worker:
             "load_task": self.load_task,
             "reset": self.reset,
             "step": self.step,
+            "expert_step": self.expert_step,
             "close": self.close,
         }
         self.closing = False
@@ -113,6 +114,16 @@ class Worker:
             raise ValueError("step needs an `actions` blob of shape [n, action_dim]")
         result = task.step(np.asarray(actions, dtype=np.float64))
         return self._observation(msg, result.executed, result.done, result.reward)
+
+    def expert_step(self, msg: Message) -> Message:
+        """Up to `max_actions` steps chosen by the privileged expert (docs/expert.md); the actions it
+        executed come back in the `expert_actions` blob so the orchestrator records them."""
+        task = self._task()
+        actions, result, phase = task.expert_step(int(msg.header["max_actions"]))
+        reply = self._observation(msg, result.executed, result.done, result.reward)
+        reply.blobs["expert_actions"] = actions
+        reply.header["expert_phase"] = phase
+        return reply
 
     def close(self, msg: Message) -> Message:
         if self.task is not None:

@@ -75,12 +75,18 @@ pub async fn run(
         }
     };
     let mut applied = None;
-    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied).await;
+    let mut phase = None;
+    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase).await;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
         Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if error_type == "PerturbationInfeasible" => {
             (Outcome::Error, Some(format!("perturbation_infeasible: {message}")), String::new())
+        }
+        // The expert could not attempt the task: not a failure of the task (docs/expert.md).
+        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if error_type == "ExpertUnsupported" || error_type == "ExpertNoGrasp" => {
+            let class = if error_type == "ExpertUnsupported" { "expert_unsupported" } else { "expert_no_grasp" };
+            (Outcome::Error, Some(format!("{class}: {message}")), String::new())
         }
         Err(EpisodeError::Worker(e)) => {
             let text = match &e {
@@ -103,6 +109,7 @@ pub async fn run(
         error,
         frames_sha256: hex::encode(frames.finalize()),
         final_state_sha256: final_state,
+        expert_phase: phase,
         ..base
     };
     if let Some(r) = recorder {
@@ -143,6 +150,7 @@ async fn drive(
     steps: &mut usize,
     recorder: &mut Option<crate::record::EpisodeRecorder>,
     applied: &mut Option<serde_json::Value>,
+    phase: &mut Option<String>,
 ) -> Result<(bool, String), EpisodeError> {
     let want = (plan.member.benchmark.clone(), plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
@@ -173,31 +181,44 @@ async fn drive(
         }
         slot.loaded = Some(want);
     }
+    // A model policy needs every observation's images; the expert only when they are recorded.
+    let renders = !policy.spec.runs_in_worker || recorder.is_some();
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
     // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
     let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
     let mut obs = protocol::reset(
         &mut slot.handle,
-        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 },
+        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders },
         s.timeouts.reset,
     )
     .await?;
     *applied = obs.perturbation_applied.take();
     if s.warmup_steps > 0 {
         let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
-        obs = protocol::step(&mut slot.handle, &noop, true, step_timeout(s, noop.len())).await?;
+        obs = protocol::step(&mut slot.handle, &noop, renders, step_timeout(s, noop.len())).await?;
         // Official loop: success during warm-up is not counted; the budget starts after it.
     }
     hash_frames(frames, &obs);
     let budget = plan.max_steps as usize;
     let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
+    let in_worker = policy.spec.runs_in_worker;
     while *steps < budget {
         let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise);
         record(recorder, plan, |r| r.observation(*steps, &policy_obs));
-        let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
-        let k = s.replan_every.min(chunk.len()).min(budget - *steps);
-        obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
-        record(recorder, plan, |r| r.actions(*steps, &chunk[..obs.executed.min(k)]));
+        let (k, executed) = if in_worker {
+            // The expert acts inside the worker; it renders only when something records the frames.
+            let k = s.replan_every.min(budget - *steps);
+            let (next, actions) = protocol::expert_step(&mut slot.handle, k, recorder.is_some(), step_timeout(s, k)).await?;
+            *phase = next.expert_phase.clone();
+            obs = next;
+            (k, actions)
+        } else {
+            let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
+            let k = s.replan_every.min(chunk.len()).min(budget - *steps);
+            obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
+            (k, chunk[..obs.executed.min(k)].to_vec())
+        };
+        record(recorder, plan, |r| r.actions(*steps, &executed));
         *steps += obs.executed;
         hash_frames(frames, &obs);
         if obs.done {

@@ -50,6 +50,9 @@ pub struct EpisodeRecord {
     pub difficulty: Option<u8>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub perturbation: Option<serde_json::Value>,
+    /// `--policy expert`: the expert's phase when the episode ended (what failed, for failures).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_phase: Option<String>,
 }
 
 impl EpisodeRecord {
@@ -153,6 +156,7 @@ mod tests {
             family: None,
             difficulty: None,
             perturbation: None,
+            expert_phase: None,
         }
     }
 

@@ -100,6 +100,7 @@ impl EpisodePlan {
             family: self.task.family,
             difficulty: self.task.difficulty,
             perturbation: self.task.perturbation.clone(),
+            expert_phase: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,

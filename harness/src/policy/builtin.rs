@@ -1,4 +1,5 @@
-//! Built-in policies that need no model: a no-op baseline and a seeded random policy.
+//! Built-in policies that need no model: a no-op baseline, a seeded random policy and the
+//! privileged expert (which acts from inside the worker).
 
 use anyhow::Result;
 
@@ -31,6 +32,7 @@ impl ZeroPolicy {
                 max_batch: 64,
                 resize: None,
                 training_data: Vec::new(),
+                runs_in_worker: false,
             },
         }
     }
@@ -43,6 +45,32 @@ impl Policy for ZeroPolicy {
     fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
         let noop = vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
         batch.iter().map(|_| Ok(vec![noop.clone(); CHUNK])).collect()
+    }
+}
+
+/// The privileged scripted expert (docs/expert.md). Its actions are chosen in the worker, which
+/// sees the simulator's state; `act` is never called for it and says so if it is.
+pub struct ExpertPolicy {
+    spec: PolicySpec,
+}
+
+impl ExpertPolicy {
+    pub fn new() -> Self {
+        let mut spec = ZeroPolicy::new().spec;
+        spec.name = "expert".into();
+        // Renders (only made when recording) at LIBERO's dataset resolution.
+        spec.image_size = [256, 256];
+        spec.runs_in_worker = true;
+        Self { spec }
+    }
+}
+
+impl Policy for ExpertPolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        batch.iter().map(|_| Err(anyhow::anyhow!("the expert runs in the simulator worker, not in the policy runtime"))).collect()
     }
 }
 

@@ -40,6 +40,10 @@ pub struct PolicySpec {
     /// `--zero-shot` refuses a policy trained on LIBERO-Plus.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub training_data: Vec<String>,
+    /// The privileged expert: it runs inside the worker next to the simulator (it reads state no
+    /// observation carries), so episodes ask the worker for its actions instead of calling `act`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub runs_in_worker: bool,
 }
 
 /// Identifies an episode independently of which worker runs it.
@@ -127,6 +131,7 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
     let (kind, arg) = spec.split_once(':').map_or((spec, None), |(k, a)| (k, Some(a)));
     match kind {
         "zero" if arg.is_none() => Ok(Arc::new(builtin::ZeroPolicy::new())),
+        "expert" if arg.is_none() => Ok(Arc::new(builtin::ExpertPolicy::new())),
         "random" => {
             let seed = match arg {
                 None => 0,
@@ -134,6 +139,6 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             };
             Ok(Arc::new(builtin::RandomPolicy::new(seed)))
         }
-        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
+        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, expert, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
     }
 }

@@ -301,6 +301,7 @@ pub(crate) mod tests {
                     family: family(task).map(|x| x.0),
                     difficulty: family(task).and_then(|x| x.1),
                     perturbation: None,
+                    expert_phase: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');

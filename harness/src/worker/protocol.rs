@@ -28,6 +28,8 @@ pub struct RawObservation {
     pub proprio: BTreeMap<String, Vec<f64>>,
     /// `reset` with a perturbation: what the worker did (objects moved, camera pose, ...).
     pub perturbation_applied: Option<Value>,
+    /// `expert_step`: the expert's phase after the last executed action (docs/expert.md).
+    pub expert_phase: Option<String>,
 }
 
 pub struct LoadTask<'a> {
@@ -94,6 +96,28 @@ pub async fn step(
     parse_observation(w, reply)
 }
 
+/// Lets the worker's privileged expert choose and execute up to `max_actions` actions; returns the
+/// observation and the actions it executed (one row per executed step).
+pub async fn expert_step(
+    w: &mut WorkerHandle,
+    max_actions: usize,
+    render: bool,
+    timeout: Duration,
+) -> Result<(RawObservation, Vec<Vec<f64>>), WorkerError> {
+    let msg = Message::new("expert_step").with("max_actions", max_actions).with("render", render);
+    let reply = w.request(msg, timeout).await?;
+    let mut obs = parse_observation(w, reply)?;
+    let flat = obs.proprio.remove("expert_actions").unwrap_or_default();
+    let rows: Vec<Vec<f64>> = flat.chunks(7).map(<[f64]>::to_vec).collect();
+    if rows.len() != obs.executed || flat.len() % 7 != 0 {
+        return Err(WorkerError::Socket {
+            worker: w.id.clone(),
+            detail: format!("expert_step executed {} actions but returned {} values", obs.executed, flat.len()),
+        });
+    }
+    Ok((obs, rows))
+}
+
 fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation, WorkerError> {
     let bad = |detail: String| WorkerError::Socket { worker: w.id.clone(), detail };
     if reply.kind() != "observation" {
@@ -127,5 +151,6 @@ fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation,
         state_sha256: h.get("state_sha256").and_then(Value::as_str).unwrap_or_default().to_string(),
         proprio,
         perturbation_applied: h.get("perturbation_applied").filter(|v| !v.is_null()).cloned(),
+        expert_phase: h.get("expert_phase").and_then(Value::as_str).map(str::to_string),
     })
 }

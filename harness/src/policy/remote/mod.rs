@@ -93,6 +93,7 @@ impl RemotePolicy {
             max_batch: opts.workers.max(1),
             resize: Some(preset.resize),
             training_data: preset.training_data.clone(),
+            runs_in_worker: false,
         };
         Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata })
     }

@@ -1,0 +1,109 @@
+"""Turning "put the gripper there, pointing down, closing along this direction" into LIBERO's
+OSC_POSE delta actions: proportional control on position and orientation, clipped to [-1, 1].
+
+LIBERO's controller scales an action of 1 to 5 cm and 0.5 rad of motion target per step, relative
+to the current end-effector pose, with rotations in the world frame; the gripper is -1 open,
++1 closed (the env convention, the same every policy emits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import mujoco
+import numpy as np
+
+POS_SCALE = 0.05
+ROT_SCALE = 0.5
+OPEN, CLOSED = -1.0, 1.0
+
+
+def down_orientation(yaw: float) -> np.ndarray:
+    """Gripper pointing straight down with its closing axis (the grip site's x axis) at `yaw`."""
+    x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """World-frame axis-angle vector that takes `current` to `target`."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (target @ current.T).flatten())
+    if quat[0] < 0:
+        quat = -quat
+    vel = np.zeros(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel
+
+
+@dataclass
+class Move:
+    """One motion segment: where to go and when it is finished."""
+
+    pos: np.ndarray
+    yaw: float
+    gripper: float
+    phase: str
+    tol: float = 0.008
+    max_steps: int = 120
+    speed: float = 1.0
+    stall_steps: int = 12  # pushing against something: stop once it no longer moves
+
+
+class Arm:
+    """Reads the end effector from the simulator and produces actions towards a target."""
+
+    def __init__(self, env):  # type: ignore[no-untyped-def]
+        self.env = env
+        self.data = env.sim.data._data
+        self.site = env.robots[0].eef_site_id
+        self.phase = "start"
+        self.steps = 0
+
+    @property
+    def pos(self) -> np.ndarray:
+        return np.array(self.data.site_xpos[self.site])
+
+    @property
+    def rot(self) -> np.ndarray:
+        return np.array(self.data.site_xmat[self.site]).reshape(3, 3)
+
+    def yaw(self) -> float:
+        r = self.rot
+        return float(np.arctan2(r[1, 0], r[0, 0]))
+
+    def closing_yaw(self, direction: np.ndarray) -> float:
+        """The yaw that closes along `direction` (either sign), the one nearer the current yaw."""
+        base = float(np.arctan2(direction[1], direction[0]))
+        now = self.yaw()
+        best = min((base + k * np.pi for k in (-2, -1, 0, 1, 2)), key=lambda a: abs(a - now))
+        return best
+
+    def action(self, pos: np.ndarray, yaw: float, gripper: float, speed: float = 1.0) -> np.ndarray:
+        dpos = np.clip((pos - self.pos) / POS_SCALE * 1.5, -speed, speed)
+        drot = np.clip(rotation_error(down_orientation(yaw), self.rot) / ROT_SCALE * 1.5, -1.0, 1.0)
+        return np.concatenate([dpos, drot, [gripper]])
+
+    def run(self, move: Move) -> Iterator[np.ndarray]:
+        """Yields actions until the target is reached, the arm stalls, or the step limit is hit."""
+        self.phase = move.phase
+        history: list[np.ndarray] = []
+        for _ in range(move.max_steps):
+            err = move.pos - self.pos
+            yaw_err = abs(rotation_error(down_orientation(move.yaw), self.rot)[2])
+            if np.linalg.norm(err) < move.tol and yaw_err < 0.05:
+                return
+            history.append(self.pos)
+            if len(history) > move.stall_steps and np.linalg.norm(history[-1] - history[-1 - move.stall_steps]) < 0.002:
+                return
+            self.steps += 1
+            yield self.action(move.pos, move.yaw, move.gripper, move.speed)
+
+    def hold(self, gripper: float, steps: int, phase: str) -> Iterator[np.ndarray]:
+        """Stays put while the gripper opens or closes."""
+        self.phase = phase
+        pos, yaw = self.pos, self.yaw()
+        for _ in range(steps):
+            self.steps += 1
+            yield self.action(pos, yaw, gripper)

@@ -1,0 +1,263 @@
+"""The expert's skills, each a generator of actions through named phases.
+
+pick_and_place: approach -> descend -> grasp -> lift -> move -> lower -> release -> retreat
+slide (drawers): approach -> descend -> [grasp handle] -> push|pull -> release -> retreat
+hinge (doors, knobs): approach -> descend -> push along the arc -> retreat
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import mujoco
+import numpy as np
+
+from . import geometry as geo
+from .control import CLOSED, OPEN, Arm, Move
+from .goals import Articulation, Goal
+
+FINGER_REACH = 0.045  # half the opening of the open gripper, pad to grip-site axis
+MAX_GRASP_WIDTH = 0.065
+CLEARANCE = 0.05
+
+
+class ExpertNoGrasp(Exception):
+    """No collision-free grasp of the named object."""
+
+
+class ExpertGaveUp(Exception):
+    """A skill could not finish (the grasp slipped twice); carries the phase."""
+
+
+class Scene:
+    """Bodies of the task's objects and fixtures, and their collision shapes, read on demand."""
+
+    def __init__(self, env):  # type: ignore[no-untyped-def]
+        self.env = env
+        self.model, self.data = env.sim.model._model, env.sim.data._data
+        self.bodies: dict[str, list[int]] = {}
+        for name in list(env.objects_dict) + list(env.fixtures_dict):
+            root = env.get_object(name).root_body
+            self.bodies[name] = geo.subtree(self.model, geo.body_id(self.model, root))
+
+    def shape(self, name: str) -> geo.Shape:
+        return geo.shape_of(self.model, self.data, self.bodies[name])
+
+    def others(self, *exclude: str) -> np.ndarray:
+        skip = set(exclude)
+        bodies = [b for n, bs in self.bodies.items() if n not in skip for b in bs]
+        return geo.body_points(self.model, self.data, bodies)
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return np.array(self.data.xpos[self.bodies[name][0]])
+
+    def owner_of(self, body: int) -> str | None:
+        for name, bodies in self.bodies.items():
+            if body in bodies:
+                return name
+        return None
+
+
+@dataclass
+class Grasp:
+    pos: np.ndarray
+    closing: np.ndarray  # unit XY direction the fingers close along
+    kind: str  # "centre" or "rim"
+
+
+def _finger_boxes_clear(obstacles: np.ndarray, pos: np.ndarray, closing: np.ndarray) -> bool:
+    """A simple gripper model: two finger boxes beside the grasp point, from just below it up to
+    the hand, must hold no obstacle point."""
+    perp = np.array([-closing[1], closing[0]])
+    axes = np.array([[closing[0], closing[1], 0.0], [perp[0], perp[1], 0.0], [0.0, 0.0, 1.0]])
+    half = np.array([0.012, 0.014, 0.04])
+    for side in (-1.0, 1.0):
+        centre = pos + np.array([*(side * FINGER_REACH * closing), 0.03])
+        if geo.count_inside_box(obstacles, centre, axes, half) > 0:
+            return False
+    return True
+
+
+def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
+    shape = scene.shape(name)
+    obstacles = scene.others(name)
+    closing = geo.narrow_axis(shape.points)
+    width = shape.width_along(closing)
+    if width < MAX_GRASP_WIDTH:
+        perp = np.array([-closing[1], closing[0]])
+        c = shape.points[:, :2] @ closing
+        p = shape.points[:, :2] @ perp
+        xy = closing * (c.max() + c.min()) / 2 + perp * (p.max() + p.min()) / 2
+        z = max(shape.bottom + 0.012, shape.top - 0.03)
+        pos = np.array([xy[0], xy[1], z])
+        if _finger_boxes_clear(obstacles, pos, closing):
+            return Grasp(pos, closing, "centre")
+    # Too wide (a bowl, a mug, a plate) or blocked: the fingers straddle the rim.
+    centre = shape.rim_center()
+    own_outside = shape.points
+    candidates = []
+    for deg in range(0, 360, 20):
+        d = np.array([np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))])
+        r = shape.reach_along(centre, d)
+        xy = centre + d * (r - 0.012)
+        z = max(shape.bottom + 0.01, shape.top - 0.02)
+        pos = np.array([xy[0], xy[1], z])
+        # The outer finger must miss the object itself too (a mug's handle).
+        outer = pos + np.array([*(d * (FINGER_REACH + 0.005)), 0.02])
+        if geo.count_inside_box(own_outside, outer, np.eye(3), np.array([0.01, 0.012, 0.03])) > 0:
+            continue
+        if not _finger_boxes_clear(obstacles, pos, d):
+            continue
+        candidates.append((float(np.linalg.norm(xy - arm_pos[:2])), deg, Grasp(pos, d, "rim")))
+    if not candidates:
+        raise ExpertNoGrasp(f"no collision-free grasp of {name}")
+    return min(candidates, key=lambda c: (c[0], c[1]))[2]
+
+
+def _holding(scene: Scene, name: str, z_before: float) -> bool:
+    fingers = scene.env.sim.data.qpos[scene.env.robots[0]._ref_gripper_joint_pos_indexes]
+    return bool(scene.body_pos(name)[2] > z_before + 0.015 and abs(fingers[0] - fingers[1]) > 0.004)
+
+
+def _place_target(scene: Scene, target: str, carried: str) -> tuple[np.ndarray, float]:
+    """Where the carried object's body origin should end up (XY) and the top surface below it."""
+    env = scene.env
+    if target in env.object_sites_dict:
+        sid = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_SITE, target)
+        xy = np.array(scene.data.site_xpos[sid][:2])
+        size = np.asarray(env.object_sites_dict[target].size, dtype=np.float64)
+        surface = float(scene.data.site_xpos[sid][2])
+        parent = env.object_states_dict[target].parent_name
+        if parent in scene.bodies:
+            pts = scene.shape(parent).points
+            near = pts[np.all(np.abs(pts[:, :2] - xy) <= np.maximum(size[:2], 0.02), axis=1)]
+            if len(near):
+                surface = max(surface, float(near[:, 2].max()))
+        return xy, surface
+    pts = scene.shape(target).points
+    return scene.body_pos(target)[:2], float(pts[:, 2].max())
+
+
+def _path_top(scene: Scene, start: np.ndarray, end: np.ndarray, *exclude: str) -> float:
+    """The highest obstacle point within 8 cm of the straight path between two XY points."""
+    pts = scene.others(*exclude)
+    if len(pts) == 0:
+        return 0.0
+    seg = end - start
+    t = np.clip(((pts[:, :2] - start) @ seg) / max(float(seg @ seg), 1e-9), 0.0, 1.0)
+    dist = np.linalg.norm(pts[:, :2] - (start + t[:, None] * seg), axis=1)
+    near = pts[dist < 0.08]
+    return float(near[:, 2].max()) if len(near) else 0.0
+
+
+def pick_and_place(arm: Arm, scene: Scene, goal: Goal) -> Iterator[np.ndarray]:
+    obj, target = goal.args
+    for attempt in range(2):
+        grasp = plan_grasp(scene, obj, arm.pos)
+        yaw = arm.closing_yaw(grasp.closing)
+        shape = scene.shape(obj)
+        above = grasp.pos + np.array([0.0, 0.0, max(0.08, shape.top - grasp.pos[2] + 0.06)])
+        safe = np.array([*arm.pos[:2], max(arm.pos[2], above[2])])
+        yield from arm.run(Move(safe, arm.yaw(), OPEN, "approach", tol=0.02, max_steps=40))
+        yield from arm.run(Move(above, yaw, OPEN, "approach", tol=0.01))
+        yield from arm.run(Move(grasp.pos, yaw, OPEN, "descend", tol=0.006, speed=0.6))
+        z_before = float(scene.body_pos(obj)[2])
+        yield from arm.hold(CLOSED, 12, "grasp")
+        lift = arm.pos + np.array([0.0, 0.0, 0.10])
+        yield from arm.run(Move(lift, yaw, CLOSED, "lift", tol=0.02, max_steps=60))
+        if _holding(scene, obj, z_before):
+            break
+        yield from arm.hold(OPEN, 8, "grasp")
+    else:
+        raise ExpertGaveUp(f"grasp: {obj} slipped twice")
+    offset = scene.body_pos(obj)[:2] - arm.pos[:2]
+    hang = arm.pos[2] - scene.shape(obj).bottom
+    xy, surface = _place_target(scene, target, obj)
+    goal_xy = xy - offset
+    carry_z = max(_path_top(scene, arm.pos[:2], goal_xy, obj), surface) + hang + CLEARANCE
+    carry_z = min(max(carry_z, arm.pos[2]), 1.45)
+    yield from arm.run(Move(np.array([*arm.pos[:2], carry_z]), yaw, CLOSED, "lift", tol=0.02, max_steps=60))
+    yield from arm.run(Move(np.array([*goal_xy, carry_z]), yaw, CLOSED, "move", tol=0.01, max_steps=160))
+    release_z = surface + hang + (0.03 if goal.predicate == "in" else 0.015)
+    yield from arm.run(Move(np.array([*goal_xy, release_z]), yaw, CLOSED, "lower", tol=0.006, speed=0.5))
+    yield from arm.hold(OPEN, 10, "release")
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, OPEN, "retreat", tol=0.02, max_steps=40))
+
+
+def _joint_body_points(scene: Scene, art: Articulation) -> np.ndarray:
+    body = int(scene.model.jnt_bodyid[art.joint])
+    return geo.body_points(scene.model, scene.data, geo.subtree(scene.model, body))
+
+
+def slide(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
+    """Drawers: push from the front to close; grasp the handle and pull to open."""
+    axis = np.array(scene.data.xaxis[art.joint])
+    delta = art.target_q - art.q(scene.data)
+    motion = axis * np.sign(delta)  # the direction the drawer has to travel
+    pts = _joint_body_points(scene, art)
+    along = pts @ motion
+    pulling = goal.predicate == "open"  # a drawer opens towards the robot: pull it by its handle
+    if pulling:
+        handle = pts[along > along.max() - 0.015]  # what sticks out furthest in the pull direction
+        contact = handle.mean(axis=0)
+        start = contact
+    else:
+        face = pts[along < along.min() + 0.015]
+        contact = face.mean(axis=0)
+        start = contact - motion * 0.03
+    flat = motion[:2] / max(np.linalg.norm(motion[:2]), 1e-9)
+    yaw = arm.closing_yaw(flat if pulling else np.array([-flat[1], flat[0]]))
+    grip = OPEN if pulling else CLOSED
+    top = float(pts[:, 2].max())
+    hover = np.array([start[0], start[1], max(top, start[2]) + 0.08])
+    if not pulling:
+        hover = start + np.array([0.0, 0.0, 0.10])
+    yield from arm.run(Move(np.array([*arm.pos[:2], max(arm.pos[2], hover[2])]), arm.yaw(), grip, "approach", tol=0.02, max_steps=40))
+    yield from arm.run(Move(hover, yaw, grip, "approach", tol=0.01))
+    yield from arm.run(Move(start, yaw, grip, "descend", tol=0.006, speed=0.5))
+    if pulling:
+        yield from arm.hold(CLOSED, 12, "grasp")
+    end = start + motion * (abs(delta) + 0.02)
+    yield from arm.run(Move(end, yaw, CLOSED, "pull" if pulling else "push", tol=0.005, max_steps=150, speed=0.5, stall_steps=20))
+    if pulling:
+        yield from arm.hold(OPEN, 8, "release")
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, OPEN if pulling else CLOSED, "retreat", tol=0.02, max_steps=40))
+
+
+def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: `v` rotated by `angle` about the unit `axis`."""
+    return v * np.cos(angle) + np.cross(axis, v) * np.sin(angle) + axis * (axis @ v) * (1 - np.cos(angle))
+
+
+def hinge(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
+    """Doors and knobs: push the part furthest from the hinge along its arc with a closed gripper."""
+    axis = np.array(scene.data.xaxis[art.joint])
+    anchor = np.array(scene.data.xanchor[art.joint])
+    sign = float(np.sign(art.target_q - art.q(scene.data)))
+    pts = _joint_body_points(scene, art)
+    rel = pts - anchor
+    radial = rel - np.outer(rel @ axis, axis)
+    radius = np.linalg.norm(radial, axis=1)
+    edge = pts[radius > radius.max() * 0.85]
+    contact = edge.mean(axis=0)
+    contact[2] = (edge[:, 2].min() + edge[:, 2].max()) / 2
+    r = contact - anchor
+    tangent = sign * np.cross(axis, r)
+    tangent /= max(np.linalg.norm(tangent), 1e-9)
+    start = contact - tangent * 0.035
+    yaw = arm.closing_yaw(tangent[:2] / max(np.linalg.norm(tangent[:2]), 1e-9))
+    hover = np.array([start[0], start[1], max(float(pts[:, 2].max()), start[2]) + 0.06])
+    yield from arm.run(Move(np.array([*arm.pos[:2], max(arm.pos[2], hover[2])]), arm.yaw(), CLOSED, "approach", tol=0.02, max_steps=40))
+    yield from arm.run(Move(hover, yaw, CLOSED, "approach", tol=0.01))
+    yield from arm.run(Move(start, yaw, CLOSED, "descend", tol=0.006, speed=0.5))
+    arm.phase = "push"
+    for _ in range(200):
+        if goal.holds(scene.env):
+            break
+        here = arm.pos
+        ahead = anchor + _rotate(here - anchor, axis, sign * 0.25)
+        ahead[2] = start[2]
+        arm.steps += 1
+        yield arm.action(ahead, yaw, CLOSED, speed=0.5)
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, CLOSED, "retreat", tol=0.02, max_steps=40))
