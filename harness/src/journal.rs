@@ -131,7 +131,7 @@ impl Journal {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     pub fn record(task: usize, trial: u32, outcome: Outcome) -> EpisodeRecord {

@@ -20,6 +20,7 @@ mod report;
 mod results;
 mod rng;
 mod run;
+mod solvability;
 mod stats;
 mod suite;
 mod worker;
@@ -74,6 +75,13 @@ enum Command {
         finished episode, appended as it finishes), results.json (rates with Wilson 95% intervals)\n\
         and workers/*.log (each worker's stdout and stderr).")]
     Run(RunArgs),
+    /// Run the privileged scripted expert on a suite: the solvability table (ceiling per task and
+    /// family, failures by phase, unsolved instances) in RUN/solvability.{json,md}
+    #[command(after_help = "Takes the options of `run` (the policy is always the expert; cameras are off unless --record asks\n\
+        for frames). See docs/expert.md.\n\nExamples:\n  fomo-eval validate libero-object --trials 5 --workers 2\n  \
+        fomo-eval validate libero-plus --sample 70 --workers 2\n  fomo-eval report runs/my-policy --oracle runs/libero-object-validate\n\n\
+        Exit codes: as for `run` (0 done, 2 bad input, 3 some episodes ended in an error, 130 interrupted).")]
+    Validate(RunArgs),
     /// List suites, or the tasks of a suite
     List {
         #[arg(value_parser = ["suites", "tasks"])]
@@ -97,6 +105,10 @@ enum Command {
         /// Output directory [default: RUN/report for one run, ./report for several]
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A `fomo-eval validate` run of the same suite: adds the expert's ceiling as a column and
+        /// flags the instances it could not solve
+        #[arg(long, value_name = "VALIDATE_RUN")]
+        oracle: Option<PathBuf>,
     },
     /// Regression gate: compare a candidate run with a baseline run of the same protocol and
     /// instances, per task and suite, with Fisher's exact test
@@ -323,11 +335,12 @@ fn main() -> ExitCode {
     let result = rt.block_on(async move {
         match cli.command {
             Command::Run(args) => run_command(args, paths).await,
+            Command::Validate(args) => validate_command(args, paths).await,
             Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
-            Command::Report { runs, format, labels, out } => {
+            Command::Report { runs, format, labels, out, oracle } => {
                 let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("report") } else { PathBuf::from("report") });
-                let files = report::write(&runs, &labels, &format, &out).map_err(BadInput::from)?;
+                let files = report::write(&runs, &labels, &format, &out, oracle.as_deref()).map_err(BadInput::from)?;
                 for f in files {
                     println!("wrote {}", f.display());
                 }
@@ -506,6 +519,38 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         }
         run::RunExit::Interrupted => ExitCode::from(130),
     })
+}
+
+async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
+    if args.policy.as_deref().is_some_and(|p| p != "expert") {
+        return Err(BadInput(anyhow::anyhow!("validate always runs the expert; use `fomo-eval run --policy ...` for other policies")).into());
+    }
+    if args.resume.is_none() {
+        args.policy = Some("expert".into());
+        if args.out.is_none() {
+            let name = args.suite.clone().unwrap_or_default();
+            args.out = Some(PathBuf::from("runs").join(format!("{name}-validate-{}", manifest::now().replace(':', "-"))));
+        }
+    }
+    let dir = args.resume.clone().or_else(|| args.out.clone()).expect("set above");
+    let exit = run_command(args, paths).await?;
+    let run = report::RunData::load(&dir)?;
+    if run.manifest.policy.name != "expert" {
+        return Err(BadInput(anyhow::anyhow!("{} is not a validate run (its policy is {})", dir.display(), run.manifest.policy.name)).into());
+    }
+    let table = solvability::from_records(&run.records);
+    solvability::write(&dir, &table, &run.manifest.config.suite.name)?;
+    let o = &table.overall;
+    println!(
+        "expert ceiling: {}/{} solved ({:.1}%), {} unsupported, {} without a grasp; table: {}",
+        o.solved,
+        o.attempted,
+        100.0 * o.ceiling,
+        o.unsupported,
+        o.no_grasp,
+        dir.join("solvability.md").display()
+    );
+    Ok(exit)
 }
 
 fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {

@@ -100,7 +100,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     history.register(&candidate)?;
     let Some(baseline_dir) = history.last_accepted(&candidate.manifest.config.suite.name, run_dir)? else {
         history.accept(run_dir)?;
-        report::write(&[run_dir.to_path_buf()], &[plan.name.clone()], &[Format::Markdown, Format::Html, Format::Csv], &run_dir.join("report"))?;
+        report::write(&[run_dir.to_path_buf()], &[plan.name.clone()], &[Format::Markdown, Format::Html, Format::Csv], &run_dir.join("report"), None)?;
         println!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
         return Ok(ExitCode::SUCCESS);
     };
@@ -119,7 +119,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     print!("{}", compare::render(&rows, o));
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
     let labels = [format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()), plan.name.clone()];
-    report::write(&[baseline_dir.clone(), run_dir.to_path_buf()], &labels, &[Format::Markdown, Format::Html, Format::Latex, Format::Csv], &run_dir.join("report"))?;
+    report::write(&[baseline_dir.clone(), run_dir.to_path_buf()], &labels, &[Format::Markdown, Format::Html, Format::Latex, Format::Csv], &run_dir.join("report"), None)?;
     std::fs::write(run_dir.join("report/trend.html"), report::html::trend_page(&history.trend_points(Some(&candidate.manifest.config.suite.name))?))?;
     if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
         println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());

@@ -202,7 +202,9 @@ impl std::str::FromStr for Format {
 }
 
 /// Writes the requested formats into `out`; returns the files written.
-pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path) -> Result<Vec<PathBuf>> {
+/// `oracle`: a `fomo-eval validate` run of the same suite; it becomes the last column (the
+/// expert's ceiling) and the Markdown report flags the instances it could not solve.
+pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path, oracle: Option<&Path>) -> Result<Vec<PathBuf>> {
     if dirs.is_empty() {
         bail!("give at least one run directory");
     }
@@ -217,11 +219,25 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
         }
         runs.push(run);
     }
+    let mut flagged = None;
+    if let Some(dir) = oracle {
+        let mut o = RunData::load(dir).with_context(|| format!("oracle run {}", dir.display()))?;
+        if o.manifest.policy.name != "expert" {
+            bail!("--oracle {} is not a `fomo-eval validate` run (its policy is {})", dir.display(), o.manifest.policy.name);
+        }
+        let (theirs, ours) = (&o.manifest.config.suite.name, &runs[0].manifest.config.suite.name);
+        if theirs != ours {
+            bail!("--oracle {} validated suite {theirs}, the report's first run is of suite {ours}", dir.display());
+        }
+        o.label = "oracle (expert)".into();
+        flagged = Some(markdown::oracle_section(&runs, &crate::solvability::from_records(&o.records)));
+        runs.push(o);
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut written = Vec::new();
     for f in formats {
         let (name, text) = match f {
-            Format::Markdown => ("report.md", markdown::render(&runs)),
+            Format::Markdown => ("report.md", markdown::render(&runs) + flagged.as_deref().unwrap_or_default()),
             Format::Html => ("report.html", html::render(&runs)),
             Format::Latex => ("table.tex", latex::render(&runs)),
             Format::Csv => ("results.csv", csv::render(&runs)),
