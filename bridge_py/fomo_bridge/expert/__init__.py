@@ -93,4 +93,6 @@ class Expert:
 
         if int(self.scene.model.jnt_type[art.joint]) == mujoco.mjtJoint.mjJNT_SLIDE:
             return skills.slide(self.arm, self.scene, goal, art)
+        if skills.is_knob(self.scene, art):
+            return skills.knob(self.arm, self.scene, goal, art)
         return skills.hinge(self.arm, self.scene, goal, art)

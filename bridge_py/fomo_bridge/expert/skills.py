@@ -261,3 +261,47 @@ def hinge(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.
         arm.steps += 1
         yield arm.action(ahead, yaw, CLOSED, speed=0.5)
     yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, CLOSED, "retreat", tol=0.02, max_steps=40))
+
+
+KNOB_RADIUS = 0.06  # a hinged part smaller than this is turned by its grip, not pushed
+
+
+def is_knob(scene: Scene, art: Articulation) -> bool:
+    anchor, axis = np.array(scene.data.xanchor[art.joint]), np.array(scene.data.xaxis[art.joint])
+    rel = _joint_body_points(scene, art) - anchor
+    radial = rel - np.outer(rel @ axis, axis)
+    return bool(np.linalg.norm(radial, axis=1).max() < KNOB_RADIUS)
+
+
+def knob(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
+    """Stove knobs and faucets: grasp the highest part (the grip) and turn the wrist about the
+    knob's axis, the grip centre following its arc."""
+    axis = np.array(scene.data.xaxis[art.joint])
+    anchor = np.array(scene.data.xanchor[art.joint])
+    sign = float(np.sign(art.target_q - art.q(scene.data)))
+    pts = _joint_body_points(scene, art)
+    grip = pts[pts[:, 2] > pts[:, 2].max() - 0.025]
+    closing = geo.narrow_axis(grip)
+    perp = np.array([-closing[1], closing[0]])
+    c, p = grip[:, :2] @ closing, grip[:, :2] @ perp
+    centre_xy = closing * (c.max() + c.min()) / 2 + perp * (p.max() + p.min()) / 2
+    z = float(grip[:, 2].max()) - 0.015
+    centre = np.array([centre_xy[0], centre_xy[1], z])
+    yaw0 = arm.closing_yaw(closing)
+    hover = centre + np.array([0.0, 0.0, 0.08])
+    yield from arm.run(Move(np.array([*arm.pos[:2], max(arm.pos[2], hover[2])]), arm.yaw(), OPEN, "approach", tol=0.02, max_steps=40))
+    yield from arm.run(Move(hover, yaw0, OPEN, "approach", tol=0.01))
+    yield from arm.run(Move(centre, yaw0, OPEN, "descend", tol=0.005, speed=0.5))
+    yield from arm.hold(CLOSED, 12, "grasp")
+    q0 = art.q(scene.data)
+    arm.phase = "turn"
+    for _ in range(150):
+        if goal.holds(scene.env):
+            break
+        turned = abs(art.q(scene.data) - q0) + 0.3
+        target = anchor + _rotate(centre - anchor, axis, sign * turned)
+        target[2] = z
+        arm.steps += 1
+        yield arm.action(target, yaw0 + sign * turned * float(np.sign(axis[2]) or 1.0), CLOSED, speed=0.5)
+    yield from arm.hold(OPEN, 10, "release")
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), arm.yaw(), OPEN, "retreat", tol=0.02, max_steps=40))

@@ -1,0 +1,99 @@
+"""The scripted expert's pieces on real LIBERO scenes: goal parsing and ordering, the gripper
+frame, grasp planning (centre vs rim, refused when blocked), and one articulated skill that has to
+move a real joint until LIBERO's own predicate holds."""
+
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LIBERO_CONFIG_PATH", tempfile.mkdtemp(prefix="libero-config-"))
+
+from fomo_bridge.expert import Expert, ExpertNoGrasp, ExpertUnsupported  # noqa: E402
+from fomo_bridge.expert import control, goals, skills  # noqa: E402
+from fomo_bridge.libero_env import LiberoTask  # noqa: E402
+
+NOOP = np.array([[0, 0, 0, 0, 0, 0, -1.0]])
+
+
+def settled(suite: str, task: int) -> LiberoTask:
+    t = LiberoTask(suite, task, [], 32, 32, 400)
+    t.reset(0, 0)
+    t.step(np.repeat(NOOP, 10, axis=0))  # the official warm-up
+    return t
+
+
+def test_unknown_predicate_is_unsupported():
+    with pytest.raises(ExpertUnsupported, match="stack"):
+        goals.parse([["on", "a_1", "b_1"], ["stack", "a_1", "b_1"]])
+
+
+def test_order_opens_a_closed_drawer_before_filling_it_and_closes_last():
+    t = settled("libero_goal", 3)  # "open the top drawer and put the bowl inside": goal is only In
+    env = t.env.env
+    planned = goals.order(env, goals.parse(env.parsed_problem["goal_state"]))
+    assert [g.predicate for g in planned] == ["open", "in"]
+    assert planned[0].args == ("wooden_cabinet_1_top_region",)
+    t.close()
+    t = settled("libero_10", 3)  # "put the black bowl in the bottom drawer and close it"
+    env = t.env.env
+    planned = goals.order(env, goals.parse(env.parsed_problem["goal_state"]))
+    assert [g.predicate for g in planned][-2:] == ["in", "close"]
+    t.close()
+
+
+def test_down_orientation_is_a_rotation_pointing_down_with_the_closing_axis_at_yaw():
+    for yaw in (-2.0, 0.0, 0.7, 3.0):
+        r = control.down_orientation(yaw)
+        assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0)
+        assert np.allclose(r[:, 2], [0, 0, -1])
+        assert np.allclose(r[:2, 0], [np.cos(yaw), np.sin(yaw)])
+        assert np.allclose(control.rotation_error(r, r), 0.0)
+    small = control.down_orientation(0.3)
+    assert np.allclose(control.rotation_error(small, control.down_orientation(0.0)), [0, 0, 0.3])
+
+
+def test_grasps_centre_for_a_can_rim_for_a_bowl_and_refuses_a_blocked_object():
+    t = settled("libero_object", 0)
+    scene = skills.Scene(t.env.env)
+    arm_pos = np.array(t.env.env.sim.data.site_xpos[t.env.env.robots[0].eef_site_id])
+    can = skills.plan_grasp(scene, "alphabet_soup_1", arm_pos)
+    assert can.kind == "centre"
+    shape = scene.shape("alphabet_soup_1")
+    assert shape.bottom < can.pos[2] < shape.top
+    assert np.linalg.norm(can.pos[:2] - (shape.lo[:2] + shape.hi[:2]) / 2) < 0.01
+    # Obstacle points packed around the can leave no room for the fingers.
+    ring = [
+        shape.rim_center() + 0.045 * np.array([np.cos(a), np.sin(a)]) * s
+        for a in np.linspace(0, 2 * np.pi, 72, endpoint=False)
+        for s in (0.8, 1.0, 1.2)
+    ]
+    blocked = np.array([[x, y, z] for x, y in ring for z in np.linspace(shape.bottom, shape.top + 0.05, 8)])
+    scene.others = lambda *exclude: blocked  # type: ignore[method-assign]
+    with pytest.raises(ExpertNoGrasp, match="alphabet_soup_1"):
+        skills.plan_grasp(scene, "alphabet_soup_1", arm_pos)
+    t.close()
+
+    t = settled("libero_spatial", 0)
+    scene = skills.Scene(t.env.env)
+    bowl = skills.plan_grasp(scene, "akita_black_bowl_1", arm_pos)
+    assert bowl.kind == "rim"
+    centre = scene.shape("akita_black_bowl_1").rim_center()
+    radial = (bowl.pos[:2] - centre) / np.linalg.norm(bowl.pos[:2] - centre)
+    assert abs(abs(radial @ bowl.closing) - 1.0) < 1e-6, "the fingers close across the rim wall"
+    t.close()
+
+
+def test_the_knob_skill_turns_the_stove_on_by_libero_s_own_predicate():
+    t = settled("libero_goal", 7)  # "turn on the stove"
+    expert = Expert(t.env.env)
+    assert not expert.goals[0].holds(t.env.env)
+    done, steps = False, 0
+    while not done and steps < 200:
+        done = t.step(expert.act()[None, :]).done
+        steps += 1
+    assert done and t.success(), f"stove still off after {steps} steps, phase {expert.phase}"
+    assert expert.phase.startswith("turnon:")
+    t.close()
