@@ -64,7 +64,7 @@ class Expert:
 
     def _run(self) -> Iterator[np.ndarray]:
         while True:
-            pending = [g for g in self.goals if not g.holds(self.env)]
+            pending = [g for g in self.goals if not g.holds(self.env) and not (g.optional and g in self._attempts)]
             if any(self._attempts.get(g, 0) >= ATTEMPTS_PER_GOAL for g in pending):
                 # Out of attempts: stop, and keep the phase the last attempt ended in.
                 self.gave_up = f"{self.phase} (goal {pending[0]} still false)"

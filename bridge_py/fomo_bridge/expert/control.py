@@ -26,6 +26,30 @@ def down_orientation(yaw: float) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
+def leaning(yaw: float, toward: np.ndarray, angle: float) -> np.ndarray:
+    """`down_orientation(yaw)` tipped by `angle` about the closing axis so the fingertips lead
+    towards `toward` (pushing a drawer shut: the hand then stays clear of the cabinet's face)."""
+    down = down_orientation(yaw)
+    axis = down[:, 0]
+    for sign in (1.0, -1.0):
+        a = sign * angle
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
+        tipped = rot @ down
+        if tipped[:, 2] @ toward > 0:
+            return tipped
+    return down
+
+
+def facing(direction: np.ndarray) -> np.ndarray:
+    """Gripper pointing horizontally along `direction`, fingers closing vertically (a horizontal
+    drawer handle is grasped from the front)."""
+    z = np.array([direction[0], direction[1], 0.0])
+    z /= max(float(np.linalg.norm(z)), 1e-9)
+    x = np.array([0.0, 0.0, 1.0])
+    return np.column_stack([x, np.cross(z, x), z])
+
+
 def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     """World-frame axis-angle vector that takes `current` to `target`."""
     quat = np.zeros(4)
@@ -49,6 +73,7 @@ class Move:
     max_steps: int = 120
     speed: float = 1.0
     stall_steps: int = 12  # pushing against something: stop once it no longer moves
+    lean: np.ndarray | None = None  # a target orientation other than straight down (see leaning)
 
 
 class Arm:
@@ -80,9 +105,10 @@ class Arm:
         best = min((base + k * np.pi for k in (-2, -1, 0, 1, 2)), key=lambda a: abs(a - now))
         return best
 
-    def action(self, pos: np.ndarray, yaw: float, gripper: float, speed: float = 1.0) -> np.ndarray:
+    def action(self, pos: np.ndarray, yaw: float, gripper: float, speed: float = 1.0, rot: np.ndarray | None = None) -> np.ndarray:
+        target = down_orientation(yaw) if rot is None else rot
         dpos = np.clip((pos - self.pos) / POS_SCALE * 1.5, -speed, speed)
-        drot = np.clip(rotation_error(down_orientation(yaw), self.rot) / ROT_SCALE * 1.5, -1.0, 1.0)
+        drot = np.clip(rotation_error(target, self.rot) / ROT_SCALE * 1.5, -1.0, 1.0)
         return np.concatenate([dpos, drot, [gripper]])
 
     def run(self, move: Move) -> Iterator[np.ndarray]:
@@ -91,19 +117,20 @@ class Arm:
         history: list[np.ndarray] = []
         for _ in range(move.max_steps):
             err = move.pos - self.pos
-            yaw_err = abs(rotation_error(down_orientation(move.yaw), self.rot)[2])
-            if np.linalg.norm(err) < move.tol and yaw_err < 0.05:
+            target = down_orientation(move.yaw) if move.lean is None else move.lean
+            rot_err = float(np.linalg.norm(rotation_error(target, self.rot)))
+            if np.linalg.norm(err) < move.tol and rot_err < 0.08:
                 return
             history.append(self.pos)
             if len(history) > move.stall_steps and np.linalg.norm(history[-1] - history[-1 - move.stall_steps]) < 0.002:
                 return
             self.steps += 1
-            yield self.action(move.pos, move.yaw, move.gripper, move.speed)
+            yield self.action(move.pos, move.yaw, move.gripper, move.speed, move.lean)
 
     def hold(self, gripper: float, steps: int, phase: str) -> Iterator[np.ndarray]:
         """Stays put while the gripper opens or closes."""
         self.phase = phase
-        pos, yaw = self.pos, self.yaw()
+        pos, rot = self.pos, self.rot
         for _ in range(steps):
             self.steps += 1
-            yield self.action(pos, yaw, gripper)
+            yield self.action(pos, 0.0, gripper, rot=rot)

@@ -22,6 +22,9 @@ class ExpertUnsupported(Exception):
 class Goal:
     predicate: str
     args: tuple[str, ...]
+    # A step the expert adds itself (opening a closed drawer before filling it): tried once and
+    # never the reason to give up, since the BDDL goal does not ask for it.
+    optional: bool = False
 
     def __str__(self) -> str:
         return f"({self.predicate} {' '.join(self.args)})"
@@ -99,8 +102,8 @@ def order(env, goals: list[Goal]) -> list[Goal]:  # type: ignore[no-untyped-def]
     for g in goals:
         if g.predicate == "in":
             container = container_of(env, g.args[1])
-            if container and not any(o.args[0] == container for o in opens):
-                opens.append(Goal("open", (container,)))
+            if container and not any(o.args[0] == container for o in opens) and env._eval_predicate(["close", container]):
+                opens.append(Goal("open", (container,), optional=True))
     places = [g for g in goals if g.predicate in PICK_PLACE]
     closes = [g for g in goals if g.predicate == "close"]
     knobs = [g for g in goals if g.predicate in ("turnon", "turnoff")]

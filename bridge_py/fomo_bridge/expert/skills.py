@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from . import geometry as geo
-from .control import CLOSED, OPEN, Arm, Move
+from .control import CLOSED, OPEN, Arm, Move, facing, leaning
 from .goals import Articulation, Goal
 
 FINGER_REACH = 0.045  # half the opening of the open gripper, pad to grip-site axis
@@ -66,48 +66,55 @@ class Grasp:
     kind: str  # "centre" or "rim"
 
 
-def _finger_boxes_clear(obstacles: np.ndarray, pos: np.ndarray, closing: np.ndarray) -> bool:
-    """A simple gripper model: two finger boxes beside the grasp point, from just below it up to
-    the hand, must hold no obstacle point."""
+def _gripper_clear(obstacles: np.ndarray, pos: np.ndarray, closing: np.ndarray) -> bool:
+    """A simple gripper model at a grasp pose: two finger boxes beside the grasp point, from just
+    below it up to the hand, and the hand itself (a Panda hand is ~21 cm along the closing axis,
+    starting ~6 cm above the fingertips). No obstacle point may lie inside any of them."""
     perp = np.array([-closing[1], closing[0]])
     axes = np.array([[closing[0], closing[1], 0.0], [perp[0], perp[1], 0.0], [0.0, 0.0, 1.0]])
-    half = np.array([0.012, 0.014, 0.04])
-    for side in (-1.0, 1.0):
-        centre = pos + np.array([*(side * FINGER_REACH * closing), 0.03])
-        if geo.count_inside_box(obstacles, centre, axes, half) > 0:
-            return False
-    return True
+    boxes = [(pos + np.array([*(side * FINGER_REACH * closing), 0.03]), np.array([0.012, 0.014, 0.04])) for side in (-1.0, 1.0)]
+    boxes.append((pos + np.array([0.0, 0.0, 0.095]), np.array([0.105, 0.035, 0.03])))
+    return all(geo.count_inside_box(obstacles, centre, axes, half) == 0 for centre, half in boxes)
+
+
+def _rotated(v: np.ndarray, deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    return np.array([v[0] * np.cos(a) - v[1] * np.sin(a), v[0] * np.sin(a) + v[1] * np.cos(a)])
 
 
 def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
     shape = scene.shape(name)
     obstacles = scene.others(name)
-    closing = geo.narrow_axis(shape.points)
-    width = shape.width_along(closing)
-    if width < MAX_GRASP_WIDTH:
-        perp = np.array([-closing[1], closing[0]])
-        c = shape.points[:, :2] @ closing
-        p = shape.points[:, :2] @ perp
-        xy = closing * (c.max() + c.min()) / 2 + perp * (p.max() + p.min()) / 2
-        z = max(shape.bottom + 0.012, shape.top - 0.03)
-        pos = np.array([xy[0], xy[1], z])
-        if _finger_boxes_clear(obstacles, pos, closing):
-            return Grasp(pos, closing, "centre")
+    narrow = geo.narrow_axis(shape.points)
+    z = max(shape.bottom + 0.012, shape.top - 0.03)
+    # Centre grasps: across the narrow axis, then turned a little or slid along the object when
+    # the hand would hit a neighbour.
+    for offset in (0.0, 0.015, -0.015, 0.03, -0.03):
+        for turn in (0.0, 15.0, -15.0, 30.0, -30.0):
+            closing = _rotated(narrow, turn)
+            if shape.width_along(closing) >= MAX_GRASP_WIDTH:
+                continue
+            perp = np.array([-closing[1], closing[0]])
+            c, p = shape.points[:, :2] @ closing, shape.points[:, :2] @ perp
+            if abs(offset) > (p.max() - p.min()) / 2 - 0.015:
+                continue
+            xy = closing * (c.max() + c.min()) / 2 + perp * ((p.max() + p.min()) / 2 + offset)
+            pos = np.array([xy[0], xy[1], z])
+            if _gripper_clear(obstacles, pos, closing):
+                return Grasp(pos, closing, "centre")
     # Too wide (a bowl, a mug, a plate) or blocked: the fingers straddle the rim.
     centre = shape.rim_center()
-    own_outside = shape.points
     candidates = []
     for deg in range(0, 360, 20):
         d = np.array([np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))])
         r = shape.reach_along(centre, d)
         xy = centre + d * (r - 0.012)
-        z = max(shape.bottom + 0.01, shape.top - 0.02)
-        pos = np.array([xy[0], xy[1], z])
+        pos = np.array([xy[0], xy[1], max(shape.bottom + 0.01, shape.top - 0.02)])
         # The outer finger must miss the object itself too (a mug's handle).
         outer = pos + np.array([*(d * (FINGER_REACH + 0.005)), 0.02])
-        if geo.count_inside_box(own_outside, outer, np.eye(3), np.array([0.01, 0.012, 0.03])) > 0:
+        if geo.count_inside_box(shape.points, outer, np.eye(3), np.array([0.01, 0.012, 0.03])) > 0:
             continue
-        if not _finger_boxes_clear(obstacles, pos, d):
+        if not _gripper_clear(obstacles, pos, d):
             continue
         candidates.append((float(np.linalg.norm(xy - arm_pos[:2])), deg, Grasp(pos, d, "rim")))
     if not candidates:
@@ -151,16 +158,26 @@ def _path_top(scene: Scene, start: np.ndarray, end: np.ndarray, *exclude: str) -
     return float(near[:, 2].max()) if len(near) else 0.0
 
 
+HAND_CLEARANCE = 0.08  # fingertips to the bottom of the hand, plus a margin
+
+
+def travel(arm: Arm, scene: Scene, dest: np.ndarray, yaw: float, gripper: float, min_z: float, *exclude: str) -> Iterator[np.ndarray]:
+    """Up, across above everything on the way, and down to just above `dest`: a diagonal path
+    would sweep the fingers through whatever stands between."""
+    over = max(min_z, _path_top(scene, arm.pos[:2], dest[:2], *exclude) + HAND_CLEARANCE, dest[2] + 0.05)
+    over = min(over, 1.45)
+    yield from arm.run(Move(np.array([*arm.pos[:2], max(arm.pos[2], over)]), arm.yaw(), gripper, "approach", tol=0.02, max_steps=40))
+    yield from arm.run(Move(np.array([dest[0], dest[1], max(arm.pos[2], over)]), yaw, gripper, "approach", tol=0.015, max_steps=100))
+    yield from arm.run(Move(np.array([dest[0], dest[1], max(min_z, dest[2] + 0.05)]), yaw, gripper, "approach", tol=0.01, max_steps=60))
+
+
 def pick_and_place(arm: Arm, scene: Scene, goal: Goal) -> Iterator[np.ndarray]:
     obj, target = goal.args
     for attempt in range(2):
         grasp = plan_grasp(scene, obj, arm.pos)
         yaw = arm.closing_yaw(grasp.closing)
         shape = scene.shape(obj)
-        above = grasp.pos + np.array([0.0, 0.0, max(0.08, shape.top - grasp.pos[2] + 0.06)])
-        safe = np.array([*arm.pos[:2], max(arm.pos[2], above[2])])
-        yield from arm.run(Move(safe, arm.yaw(), OPEN, "approach", tol=0.02, max_steps=40))
-        yield from arm.run(Move(above, yaw, OPEN, "approach", tol=0.01))
+        yield from travel(arm, scene, grasp.pos, yaw, OPEN, shape.top + 0.06, obj)
         yield from arm.run(Move(grasp.pos, yaw, OPEN, "descend", tol=0.006, speed=0.6))
         z_before = float(scene.body_pos(obj)[2])
         yield from arm.hold(CLOSED, 12, "grasp")
@@ -191,38 +208,46 @@ def _joint_body_points(scene: Scene, art: Articulation) -> np.ndarray:
 
 
 def slide(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
-    """Drawers: push from the front to close; grasp the handle and pull to open."""
+    """Drawers: grasp the handle from the front and pull to open; push the front to close."""
     axis = np.array(scene.data.xaxis[art.joint])
     delta = art.target_q - art.q(scene.data)
     motion = axis * np.sign(delta)  # the direction the drawer has to travel
     pts = _joint_body_points(scene, art)
     along = pts @ motion
-    pulling = goal.predicate == "open"  # a drawer opens towards the robot: pull it by its handle
-    if pulling:
-        handle = pts[along > along.max() - 0.015]  # what sticks out furthest in the pull direction
-        contact = handle.mean(axis=0)
-        start = contact
-    else:
-        face = pts[along < along.min() + 0.015]
-        contact = face.mean(axis=0)
-        start = contact - motion * 0.03
     flat = motion[:2] / max(np.linalg.norm(motion[:2]), 1e-9)
-    yaw = arm.closing_yaw(flat if pulling else np.array([-flat[1], flat[0]]))
-    grip = OPEN if pulling else CLOSED
-    top = float(pts[:, 2].max())
-    hover = np.array([start[0], start[1], max(top, start[2]) + 0.08])
-    if not pulling:
-        hover = start + np.array([0.0, 0.0, 0.10])
-    yield from arm.run(Move(np.array([*arm.pos[:2], max(arm.pos[2], hover[2])]), arm.yaw(), grip, "approach", tol=0.02, max_steps=40))
-    yield from arm.run(Move(hover, yaw, grip, "approach", tol=0.01))
-    yield from arm.run(Move(start, yaw, grip, "descend", tol=0.006, speed=0.5))
-    if pulling:
-        yield from arm.hold(CLOSED, 12, "grasp")
+    if goal.predicate == "open":
+        handle = pts[along > along.max() - 0.015]  # what sticks out furthest in the pull direction
+        yield from _pull(arm, scene, handle.mean(axis=0), motion, flat, abs(delta))
+        return
+    face = pts[along < along.min() + 0.015]
+    start = face.mean(axis=0) - motion * 0.03
+    yaw = arm.closing_yaw(np.array([-flat[1], flat[0]]))
+    yield from travel(arm, scene, start, yaw, CLOSED, start[2] + 0.1)
+    yield from arm.run(Move(start, yaw, CLOSED, "descend", tol=0.006, speed=0.5))
+    # The hand is wider than the fingertips and would meet the cabinet's face first: lean the
+    # fingertips forward.
     end = start + motion * (abs(delta) + 0.02)
-    yield from arm.run(Move(end, yaw, CLOSED, "pull" if pulling else "push", tol=0.005, max_steps=150, speed=0.5, stall_steps=20))
-    if pulling:
-        yield from arm.hold(OPEN, 8, "release")
-    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, OPEN if pulling else CLOSED, "retreat", tol=0.02, max_steps=40))
+    lean = leaning(yaw, motion, np.deg2rad(40))
+    yield from arm.run(Move(end, yaw, CLOSED, "push", tol=0.005, max_steps=150, speed=0.5, stall_steps=20, lean=lean))
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, CLOSED, "retreat", tol=0.02, max_steps=40))
+
+
+def _pull(arm: Arm, scene: Scene, handle: np.ndarray, motion: np.ndarray, flat: np.ndarray, distance: float) -> Iterator[np.ndarray]:
+    """Gripper horizontal, pointing at the cabinet, fingers closing vertically on the handle bar:
+    from above, the fingers would have to pass between the bar and the drawer face."""
+    pose = facing(-flat)
+    out = np.array([*flat, 0.0])
+    front = handle + out * 0.10
+    yaw = arm.closing_yaw(np.array([-flat[1], flat[0]]))
+    yield from travel(arm, scene, front + np.array([0.0, 0.0, 0.06]), yaw, OPEN, front[2] + 0.06)
+    yield from arm.run(Move(front, yaw, OPEN, "approach", tol=0.01, max_steps=80, lean=pose))
+    yield from arm.run(Move(handle + out * 0.004, yaw, OPEN, "descend", tol=0.005, speed=0.4, max_steps=80, lean=pose))
+    yield from arm.hold(CLOSED, 12, "grasp")
+    end = arm.pos + np.array([*(flat * (distance + 0.02)), 0.0])
+    yield from arm.run(Move(end, yaw, CLOSED, "pull", tol=0.005, max_steps=150, speed=0.5, stall_steps=20, lean=pose))
+    yield from arm.hold(OPEN, 8, "release")
+    yield from arm.run(Move(arm.pos + out * 0.06, yaw, OPEN, "retreat", tol=0.01, max_steps=40, lean=pose))
+    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, OPEN, "retreat", tol=0.02, max_steps=60))
 
 
 def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
