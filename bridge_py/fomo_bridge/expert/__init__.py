@@ -82,6 +82,12 @@ class Expert:
                 self.gave_up = f"{goal.predicate}:{exc}"
                 self.current = None
                 return
+            except ExpertNoGrasp as exc:
+                if self._attempts[goal] == 1:
+                    raise  # the scene as given leaves no grasp
+                self.gave_up = f"{goal.predicate}:grasp: {exc} after an earlier attempt moved it"
+                self.current = None
+                return
             if goal.holds(self.env):
                 self.done_goals.append(str(goal))
 

@@ -41,13 +41,35 @@ def leaning(yaw: float, toward: np.ndarray, angle: float) -> np.ndarray:
     return down
 
 
-def facing(direction: np.ndarray) -> np.ndarray:
-    """Gripper pointing horizontally along `direction`, fingers closing vertically (a horizontal
-    drawer handle is grasped from the front)."""
-    z = np.array([direction[0], direction[1], 0.0])
-    z /= max(float(np.linalg.norm(z)), 1e-9)
-    x = np.array([0.0, 0.0, 1.0])
-    return np.column_stack([x, np.cross(z, x), z])
+def exp_rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation matrix of an axis-angle vector."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    a = rotvec / angle
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def facing(direction: np.ndarray) -> tuple[float, np.ndarray]:
+    """Gripper pointing horizontally along `direction` with the fingers closing vertically (a
+    horizontal drawer handle is grasped from the front). Returns the yaw of the straight-down
+    pose to start from (closing axis along -direction) and the target: that pose tipped 90 degrees
+    about the horizontal axis across `direction`, so the arm swings through a plain pitch instead
+    of whatever shortest rotation would ask of the wrist."""
+    d = np.array([direction[0], direction[1], 0.0])
+    d /= max(float(np.linalg.norm(d)), 1e-9)
+    yaw = float(np.arctan2(-d[1], -d[0]))
+    down = down_orientation(yaw)
+    pitch_axis = np.cross(np.array([0.0, 0.0, -1.0]), d)
+    target = exp_rotation(pitch_axis * (np.pi / 2)) @ down
+    return yaw, target
+
+
+def waypoints(start: np.ndarray, end: np.ndarray, n: int) -> list[np.ndarray]:
+    """Orientations evenly spaced along the rotation from `start` to `end` (both excluded, end included)."""
+    rv = rotation_error(end, start)
+    return [exp_rotation(rv * (k / n)) @ start for k in range(1, n + 1)]
 
 
 def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from . import geometry as geo
-from .control import CLOSED, OPEN, Arm, Move, facing, leaning
+from .control import CLOSED, OPEN, Arm, Move, down_orientation, facing, leaning, waypoints
 from .goals import Articulation, Goal
 
 FINGER_REACH = 0.045  # half the opening of the open gripper, pad to grip-site axis
@@ -89,14 +89,14 @@ def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
     z = max(shape.bottom + 0.012, shape.top - 0.03)
     # Centre grasps: across the narrow axis, then turned a little or slid along the object when
     # the hand would hit a neighbour.
-    for offset in (0.0, 0.015, -0.015, 0.03, -0.03):
-        for turn in (0.0, 15.0, -15.0, 30.0, -30.0):
+    for offset in (0.0, 0.01, -0.01, 0.02, -0.02, 0.03, -0.03, 0.04, -0.04):
+        for turn in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0):
             closing = _rotated(narrow, turn)
             if shape.width_along(closing) >= MAX_GRASP_WIDTH:
                 continue
             perp = np.array([-closing[1], closing[0]])
             c, p = shape.points[:, :2] @ closing, shape.points[:, :2] @ perp
-            if abs(offset) > (p.max() - p.min()) / 2 - 0.015:
+            if abs(offset) > (p.max() - p.min()) / 2 - 0.012:
                 continue
             xy = closing * (c.max() + c.min()) / 2 + perp * ((p.max() + p.min()) / 2 + offset)
             pos = np.array([xy[0], xy[1], z])
@@ -139,6 +139,10 @@ def _place_target(scene: Scene, target: str, carried: str) -> tuple[np.ndarray, 
         if parent in scene.bodies:
             pts = scene.shape(parent).points
             near = pts[np.all(np.abs(pts[:, :2] - xy) <= np.maximum(size[:2], 0.02), axis=1)]
+            if env.object_sites_dict[target].joints:
+                # A drawer's region: what counts is its floor, not the cabinet above it.
+                centre_z = float(scene.data.site_xpos[sid][2])
+                near = near[np.abs(near[:, 2] - centre_z) <= size[2]]
             if len(near):
                 surface = max(surface, float(near[:, 2].max()))
         return xy, surface
@@ -174,7 +178,12 @@ def travel(arm: Arm, scene: Scene, dest: np.ndarray, yaw: float, gripper: float,
 def pick_and_place(arm: Arm, scene: Scene, goal: Goal) -> Iterator[np.ndarray]:
     obj, target = goal.args
     for attempt in range(2):
-        grasp = plan_grasp(scene, obj, arm.pos)
+        try:
+            grasp = plan_grasp(scene, obj, arm.pos)
+        except ExpertNoGrasp:
+            if attempt == 0:
+                raise  # the scene as given leaves no grasp: not the expert's failure
+            raise ExpertGaveUp(f"grasp: {obj} slipped and then had no collision-free grasp") from None
         yaw = arm.closing_yaw(grasp.closing)
         shape = scene.shape(obj)
         yield from travel(arm, scene, grasp.pos, yaw, OPEN, shape.top + 0.06, obj)
@@ -222,12 +231,13 @@ def slide(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.
     face = pts[along < along.min() + 0.015]
     start = face.mean(axis=0) - motion * 0.03
     yaw = arm.closing_yaw(np.array([-flat[1], flat[0]]))
-    yield from travel(arm, scene, start, yaw, CLOSED, start[2] + 0.1)
-    yield from arm.run(Move(start, yaw, CLOSED, "descend", tol=0.006, speed=0.5))
     # The hand is wider than the fingertips and would meet the cabinet's face first: lean the
-    # fingertips forward.
-    end = start + motion * (abs(delta) + 0.02)
+    # fingertips forward, before touching the drawer.
     lean = leaning(yaw, motion, np.deg2rad(40))
+    yield from travel(arm, scene, start, yaw, CLOSED, start[2] + 0.1)
+    yield from arm.run(Move(start + np.array([0.0, 0.0, 0.05]), yaw, CLOSED, "approach", tol=0.01, max_steps=40, lean=lean))
+    yield from arm.run(Move(start, yaw, CLOSED, "descend", tol=0.006, speed=0.5, lean=lean))
+    end = start + motion * (abs(delta) + 0.02)
     yield from arm.run(Move(end, yaw, CLOSED, "push", tol=0.005, max_steps=150, speed=0.5, stall_steps=20, lean=lean))
     yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, CLOSED, "retreat", tol=0.02, max_steps=40))
 
@@ -235,19 +245,21 @@ def slide(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.
 def _pull(arm: Arm, scene: Scene, handle: np.ndarray, motion: np.ndarray, flat: np.ndarray, distance: float) -> Iterator[np.ndarray]:
     """Gripper horizontal, pointing at the cabinet, fingers closing vertically on the handle bar:
     from above, the fingers would have to pass between the bar and the drawer face."""
-    pose = facing(-flat)
+    yaw, pose = facing(-flat)
     out = np.array([*flat, 0.0])
     front = handle + out * 0.10
-    yaw = arm.closing_yaw(np.array([-flat[1], flat[0]]))
     yield from travel(arm, scene, front + np.array([0.0, 0.0, 0.06]), yaw, OPEN, front[2] + 0.06)
-    yield from arm.run(Move(front, yaw, OPEN, "approach", tol=0.01, max_steps=80, lean=pose))
+    for rot in waypoints(down_orientation(yaw), pose, 4):
+        yield from arm.run(Move(front, yaw, OPEN, "approach", tol=0.02, max_steps=30, lean=rot))
+    yield from arm.run(Move(front, yaw, OPEN, "approach", tol=0.01, max_steps=40, lean=pose))
     yield from arm.run(Move(handle + out * 0.004, yaw, OPEN, "descend", tol=0.005, speed=0.4, max_steps=80, lean=pose))
     yield from arm.hold(CLOSED, 12, "grasp")
     end = arm.pos + np.array([*(flat * (distance + 0.02)), 0.0])
     yield from arm.run(Move(end, yaw, CLOSED, "pull", tol=0.005, max_steps=150, speed=0.5, stall_steps=20, lean=pose))
     yield from arm.hold(OPEN, 8, "release")
     yield from arm.run(Move(arm.pos + out * 0.06, yaw, OPEN, "retreat", tol=0.01, max_steps=40, lean=pose))
-    yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.08]), yaw, OPEN, "retreat", tol=0.02, max_steps=60))
+    for rot in waypoints(pose, down_orientation(yaw), 3):
+        yield from arm.run(Move(arm.pos + np.array([0.0, 0.0, 0.02]), yaw, OPEN, "retreat", tol=0.02, max_steps=25, lean=rot))
 
 
 def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
