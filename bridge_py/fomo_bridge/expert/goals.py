@@ -102,7 +102,7 @@ def order(env, goals: list[Goal]) -> list[Goal]:  # type: ignore[no-untyped-def]
     for g in goals:
         if g.predicate == "in":
             container = container_of(env, g.args[1])
-            if container and not any(o.args[0] == container for o in opens) and env._eval_predicate(["close", container]):
+            if container and not any(o.args[0] == container for o in opens) and not env._eval_predicate(["open", container]):
                 opens.append(Goal("open", (container,), optional=True))
     places = [g for g in goals if g.predicate in PICK_PLACE]
     closes = [g for g in goals if g.predicate == "close"]
