@@ -145,9 +145,32 @@ def _place_target(scene: Scene, target: str, carried: str) -> tuple[np.ndarray, 
                 near = near[np.abs(near[:, 2] - centre_z) <= size[2]]
             if len(near):
                 surface = max(surface, float(near[:, 2].max()))
-        return xy, surface
+        return _free_spot(scene, xy, size, surface, carried), surface
     pts = scene.shape(target).points
     return scene.body_pos(target)[:2], float(pts[:, 2].max())
+
+
+def _free_spot(scene: Scene, centre: np.ndarray, size: np.ndarray, surface: float, carried: str) -> np.ndarray:
+    """The point of a region, nearest its centre, where the carried object's footprint meets no
+    other object standing on the region (two moka pots on one stove)."""
+    pts = scene.others(carried, *_parents(scene, carried))
+    shape = scene.shape(carried)
+    radius = float(np.linalg.norm(shape.hi[:2] - shape.lo[:2])) / 2 * 0.8
+    above = pts[pts[:, 2] > surface + 0.01]
+    grid = [centre + np.array([dx, dy]) * size[:2] for dx in np.linspace(-0.8, 0.8, 9) for dy in np.linspace(-0.8, 0.8, 9)]
+    if len(above) == 0:
+        return centre
+    clearance = [float(np.min(np.linalg.norm(above[:, :2] - p, axis=1))) for p in grid]
+    if clearance[int(np.argmin([np.linalg.norm(p - centre) for p in grid]))] > radius:
+        return centre
+    # Crowded: the spot farthest from everything already there (ties: nearest the centre).
+    best = max(range(len(grid)), key=lambda i: (round(clearance[i], 3), -float(np.linalg.norm(grid[i] - centre))))
+    return grid[best]
+
+
+def _parents(scene: Scene, name: str) -> list[str]:
+    """Fixtures are never in the way of their own regions (the stove under its cook region)."""
+    return list(scene.env.fixtures_dict)
 
 
 def _path_top(scene: Scene, start: np.ndarray, end: np.ndarray, *exclude: str) -> float:
