@@ -65,3 +65,40 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("validate always runs the expert"), "{}", text(&o));
 }
+
+#[test]
+fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demos");
+    let o = run(&["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--out", out.to_str().unwrap()], 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let index = json(&out.join("demos.json"));
+    assert_eq!(index[0]["saved"], 1, "{index}");
+    let file = out.join("libero_object/pick_up_the_cream_cheese_and_place_it_in_the_basket_demo.hdf5");
+    assert_eq!(index[0]["file"], file.to_str().unwrap());
+    assert!(!out.join(".parts").exists(), "part files are removed once merged");
+    let steps = episodes(&out.join("run"))[0]["steps"].as_u64().unwrap();
+
+    let check = std::process::Command::new(python())
+        .env("PYTHONPATH", repo().join("bridge_py"))
+        .arg(repo().join("tests/support/check_demos.py"))
+        .args([file.to_str().unwrap(), "libero_object", "1"])
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", text(&check));
+    let s: serde_json::Value = serde_json::from_slice(check.stdout.split(|b| *b == b'\n').filter(|l| l.starts_with(b"{")).last().unwrap()).unwrap();
+    assert_eq!(s["errors"], serde_json::json!([]), "{s}");
+    assert!(s["total_matches"].as_bool().unwrap(), "{s}");
+    let demo = &s["demos"][0];
+    assert_eq!(demo["num_samples"].as_u64().unwrap(), steps, "one sample per executed expert action: {s}");
+    assert_eq!(demo["obs"]["agentview_rgb"], serde_json::json!([steps, 64, 64, 3]));
+    assert_eq!(demo["obs"]["eye_in_hand_rgb"], serde_json::json!([steps, 64, 64, 3]));
+    assert_eq!(demo["actions"], serde_json::json!([steps, 7]));
+    assert_eq!(demo["dones_sum"], 1);
+    assert!(s["agentview_std"].as_f64().unwrap() > 5.0, "a real render, not a blank frame: {s}");
+    assert_eq!(s["language"], "pick up the cream cheese and place it in the basket");
+    assert_eq!(s["image_convention"], "opengl");
+    // LIBERO's own validity check: the stored actions, replayed from the stored init state, solve the task.
+    assert_eq!(s["replay_success"], true, "{s}");
+    assert_eq!(s["replay_done_at"].as_u64().unwrap(), steps, "{s}");
+}

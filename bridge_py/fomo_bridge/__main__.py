@@ -27,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("suite")
     c.add_argument("--benchmark", choices=("libero", "liberoplus"), default="libero")
     sub.add_parser("probe", help="import the simulator stack, render one frame, print versions as JSON")
+    sub.add_parser("merge-demos", help="merge demonstration part files; reads a JSON spec on stdin")
     args = parser.parse_args(argv)
     _prepare_environment()
 
@@ -36,9 +37,22 @@ def main(argv: list[str] | None = None) -> int:
 
         die_with_parent(args.parent_pid)
         return serve(args.endpoint, args.worker_id, args.parent_pid)
+    if args.command == "merge-demos":
+        return _merge_demos()
     if args.command == "catalog":
         return _catalog(args.suite) if args.benchmark == "libero" else _liberoplus_catalog(args.suite)
     return _probe()
+
+
+def _merge_demos() -> int:
+    """stdin: {"files": [{"out": PATH, "parts": [[PART_FILE, KEY], ...]}, ...]}; stdout: one result per file."""
+    from .demos import merge
+
+    spec = json.load(sys.stdin)
+    results = [dict(out=f["out"], **merge(f["out"], [(p, k) for p, k in f["parts"]])) for f in spec["files"]]
+    json.dump({"files": results}, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
 
 
 def _catalog(suite: str) -> int:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import perturb, sensor_noise
+from .demos import DemoBuffer, task_attrs, write_part
 from .expert import Expert
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
@@ -72,6 +73,7 @@ class LiberoTask:
         self.frames = 0
         self.pending_textures: dict[int, np.ndarray] = {}
         self.expert: Expert | None = None
+        self.demo: DemoBuffer | None = None
         self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
 
     def _env_class(self):  # type: ignore[no-untyped-def]
@@ -112,7 +114,12 @@ class LiberoTask:
             self.env.noise = 0
 
     def reset(
-        self, init_state_index: int, seed: int, init_state: np.ndarray | None = None, perturbation: dict | None = None
+        self,
+        init_state_index: int,
+        seed: int,
+        init_state: np.ndarray | None = None,
+        perturbation: dict | None = None,
+        demo: bool = False,
     ) -> dict:
         """Official order: seed, reset, then set the fixed init state; then the harness's own
         perturbation, if any (perturb.py). Returns what the perturbation did."""
@@ -150,6 +157,7 @@ class LiberoTask:
         self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
         self.pending_textures = {}
         self.expert = None
+        self.demo = DemoBuffer() if demo else None
         if not perturbation:
             return {}
         applied = perturb.apply(self.env, perturbation)
@@ -182,7 +190,12 @@ class LiberoTask:
         taken: list[np.ndarray] = []
         executed, done, reward = 0, False, 0.0
         for _ in range(max_actions):
+            if self.demo is not None:
+                images = {cam: self.render(cam) for cam in self.cameras}
+                self.demo.observe(images, self.proprio(), self.sim_state())
             action = self.expert.act()
+            if self.demo is not None:
+                self.demo.act(action)
             taken.append(action)
             result = self.step(action[None, :])
             executed += result.executed
@@ -191,6 +204,15 @@ class LiberoTask:
                 done = True
                 break
         return np.asarray(taken, dtype=np.float64).reshape(-1, 7), StepResult(executed, done, reward), self.expert.phase
+
+    def save_demo(self, path: str, key: str) -> int:
+        """Writes the buffered episode (reset with demo=True) to a part file (demos.py)."""
+        if self.demo is None or self.env is None or not self.demo.states:
+            raise RuntimeError("save_demo needs an expert episode reset with demo=true")
+        attrs = task_attrs(self.env.env, self.info.bddl_file, self.info.language, self.cameras, (self.height, self.width))
+        # As in LIBERO's datasets, the demo starts at its first recorded state (here: after the
+        # orchestrator's warm-up), and init_state is that state.
+        return write_part(path, key, self.demo, self.demo.states[0], self.env.sim.model.get_xml(), attrs)
 
     def success(self) -> bool:
         assert self.env is not None

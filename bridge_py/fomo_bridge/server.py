@@ -49,6 +49,7 @@ class Worker:
             "reset": self.reset,
             "step": self.step,
             "expert_step": self.expert_step,
+            "save_demo": self.save_demo,
             "close": self.close,
         }
         self.closing = False
@@ -100,7 +101,11 @@ class Worker:
     def reset(self, msg: Message) -> Message:
         task = self._task()
         applied = task.reset(
-            int(msg.header["init_state_index"]), int(msg.header["seed"]), msg.blobs.get("init_state"), msg.header.get("perturbation")
+            int(msg.header["init_state_index"]),
+            int(msg.header["seed"]),
+            msg.blobs.get("init_state"),
+            msg.header.get("perturbation"),
+            demo=bool(msg.header.get("demo", False)),
         )
         reply = self._observation(msg, executed=0, done=False, reward=0.0)
         if applied:
@@ -124,6 +129,11 @@ class Worker:
         reply.blobs["expert_actions"] = actions
         reply.header["expert_phase"] = phase
         return reply
+
+    def save_demo(self, msg: Message) -> Message:
+        """Writes the episode buffered since a `reset` with `demo: true` to `path` (docs/expert.md)."""
+        samples = self._task().save_demo(str(msg.header["path"]), str(msg.header["key"]))
+        return Message({"type": "demo_saved", "samples": samples})
 
     def close(self, msg: Message) -> Message:
         if self.task is not None:

@@ -30,6 +30,8 @@ pub struct EpisodeSettings {
     pub recording: Option<crate::record::Recording>,
     /// The policy spec, for recordings' metadata.
     pub policy_name: String,
+    /// `fomo-eval demos`: where successful expert episodes are written as part files.
+    pub demos: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone)]
@@ -188,7 +190,7 @@ async fn drive(
     let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
     let mut obs = protocol::reset(
         &mut slot.handle,
-        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders },
+        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders, demo: s.demos.is_some() && policy.spec.runs_in_worker },
         s.timeouts.reset,
     )
     .await?;
@@ -222,6 +224,13 @@ async fn drive(
         *steps += obs.executed;
         hash_frames(frames, &obs);
         if obs.done {
+            if let (Some(dir), true) = (&s.demos, in_worker) {
+                // A demonstration is a by-product: failing to write one never changes the outcome.
+                let path = crate::demos::part_path(dir, &plan.key.suite, &plan.task.name, plan.key.trial);
+                if let Err(e) = protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await {
+                    eprintln!("warning: demonstration of {} not saved: {e}", plan.id());
+                }
+            }
             return Ok((true, obs.state_sha256));
         }
         if obs.executed < k {

@@ -2,6 +2,7 @@
 
 mod catalog;
 mod compare;
+mod demos;
 mod doctor;
 mod episode;
 mod history;
@@ -82,6 +83,30 @@ enum Command {
         fomo-eval validate libero-plus --sample 70 --workers 2\n  fomo-eval report runs/my-policy --oracle runs/libero-object-validate\n\n\
         Exit codes: as for `run` (0 done, 2 bad input, 3 some episodes ended in an error, 130 interrupted).")]
     Validate(RunArgs),
+    /// Record successful expert rollouts as demonstrations in LIBERO's HDF5 layout
+    /// (OUT/SUITE/TASK_demo.hdf5, readable by robomimic / LIBERO's training code)
+    #[command(after_help = "Each task's first N init states are attempted by the privileged expert; the episodes it solves are\n\
+        saved, in init-state order, as data/demo_0, demo_1, ... with the cameras agentview and robot0_eye_in_hand\n\
+        (as rendered, OpenGL origin, like LIBERO's datasets), actions, states, rewards, dones and proprioception.\n\
+        OUT/demos.json lists per task: attempted, saved, the init states saved, the file. The run itself is\n\
+        OUT/run (journal, results, solvability table). See docs/expert.md.\n\n\
+        Example:\n  fomo-eval demos libero-object --episodes 10 --workers 2 --out datasets/libero-object-expert")]
+    Demos {
+        suite: String,
+        /// Init states attempted per task (trial k uses init state k)
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=50))]
+        episodes: u32,
+        #[arg(long)]
+        out: PathBuf,
+        /// Comma-separated task indices within each member suite [default: all]
+        #[arg(long, value_delimiter = ',')]
+        tasks: Option<Vec<usize>>,
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+        workers: u64,
+        /// Camera image size, HxW (LIBERO's datasets: 128x128)
+        #[arg(long, default_value = "128x128", value_parser = parse_size)]
+        image_size: [u32; 2],
+    },
     /// List suites, or the tasks of a suite
     List {
         #[arg(value_parser = ["suites", "tasks"])]
@@ -326,6 +351,9 @@ struct RunArgs {
     /// Run history to register the finished run in [default: history.sqlite beside the run directory]
     #[arg(long, env = "FOMO_EVAL_HISTORY")]
     history: Option<PathBuf>,
+    /// Set by `fomo-eval demos`, never on the command line.
+    #[arg(skip)]
+    demos: Option<demos::DemosConfig>,
 }
 
 fn main() -> ExitCode {
@@ -336,6 +364,9 @@ fn main() -> ExitCode {
         match cli.command {
             Command::Run(args) => run_command(args, paths).await,
             Command::Validate(args) => validate_command(args, paths).await,
+            Command::Demos { suite, episodes, out, tasks, workers, image_size } => {
+                demos_command(&suite, episodes, &out, tasks, workers, image_size, paths).await
+            }
             Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
             Command::Report { runs, format, labels, out, oracle } => {
@@ -467,6 +498,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             zero_shot: args.zero_shot,
             upstream_prompts: args.upstream_prompts,
             classification: args.classification.clone().map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
+            demos: args.demos.clone(),
             suite: def,
         };
         let out = args.out.clone().unwrap_or_else(|| {
@@ -550,6 +582,60 @@ async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Res
         o.no_grasp,
         dir.join("solvability.md").display()
     );
+    Ok(exit)
+}
+
+fn parse_size(s: &str) -> Result<[u32; 2], String> {
+    let (h, w) = s.split_once('x').ok_or_else(|| format!("expected HxW, e.g. 128x128, got {s:?}"))?;
+    let parse = |v: &str| v.trim().parse::<u32>().ok().filter(|n| (16..=1024).contains(n));
+    match (parse(h), parse(w)) {
+        (Some(h), Some(w)) => Ok([h, w]),
+        _ => Err(format!("image sides must be 16..1024 pixels, got {s:?}")),
+    }
+}
+
+async fn demos_command(
+    suite: &str,
+    episodes: u32,
+    out: &std::path::Path,
+    tasks: Option<Vec<usize>>,
+    workers: u64,
+    image_size: [u32; 2],
+    paths: paths::Paths,
+) -> anyhow::Result<ExitCode> {
+    let run_dir = out.join("run");
+    let (ep, w) = (episodes.to_string(), workers.to_string());
+    let mut argv = vec!["fomo-eval", "run", suite, "--policy", "expert", "--trials", &ep, "--workers", &w];
+    let task_list = tasks.map(|t| t.iter().map(usize::to_string).collect::<Vec<_>>().join(","));
+    if let Some(t) = &task_list {
+        argv.extend(["--tasks", t.as_str()]);
+    }
+    let run_str = run_dir.to_string_lossy().into_owned();
+    argv.extend(["--out", run_str.as_str()]);
+    let mut args = match Cli::try_parse_from(argv) {
+        Ok(Cli { command: Command::Run(a), .. }) => a,
+        Ok(_) => unreachable!("a run command"),
+        Err(e) => return Err(BadInput(anyhow::anyhow!("{e}")).into()),
+    };
+    let dir = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
+    let cfg = demos::DemosConfig { dir, image_size };
+    args.demos = Some(cfg.clone());
+    let python = paths.clone();
+    let exit = run_command(args, paths).await?;
+    let run = report::RunData::load(&run_dir)?;
+    let list = demos::finish(&python, &cfg, &run.records).await?;
+    for t in &list {
+        println!(
+            "{} task {}: {}/{} saved{}",
+            t.suite,
+            t.task_index,
+            t.saved,
+            t.attempted,
+            t.file.as_ref().map_or(String::new(), |f| format!(" -> {} ({} samples)", f.display(), t.samples))
+        );
+    }
+    let (saved, attempted): (u64, u64) = list.iter().fold((0, 0), |(s, a), t| (s + t.saved, a + t.attempted));
+    println!("{saved} of {attempted} expert episodes saved as demonstrations; index: {}", cfg.dir.join("demos.json").display());
     Ok(exit)
 }
 

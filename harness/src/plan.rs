@@ -61,6 +61,9 @@ pub struct RunConfig {
     /// `--classification`: the upstream instance -> category + difficulty file.
     #[serde(default)]
     pub classification: Option<PathBuf>,
+    /// `fomo-eval demos`: successful expert episodes become LIBERO-layout demonstrations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demos: Option<crate::demos::DemosConfig>,
 }
 
 /// A selected instance that cannot run here because assets are missing: reported, never run,
@@ -306,6 +309,7 @@ mod tests {
             zero_shot: false,
             upstream_prompts: false,
             classification: None,
+            demos: None,
         }
     }
 

@@ -174,7 +174,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
     let settings = Arc::new(EpisodeSettings {
         warmup_steps: config.suite.defaults.warmup_steps,
         warmup_action: config.suite.defaults.warmup_action.clone(),
-        render_size: config.suite.defaults.render_size,
+        render_size: config.demos.as_ref().map_or(config.suite.defaults.render_size, |d| d.image_size),
         rotate_180: config.suite.defaults.rotate_180,
         resize,
         replan_every: config.replan_every.unwrap_or(spec.chunk_len),
@@ -182,6 +182,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         timeouts: opts.timeouts.clone(),
         recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
+        demos: config.demos.as_ref().map(|d| d.parts_dir()),
     });
     if let Some(r) = &settings.recording {
         let stale = r.clean_partials()?;

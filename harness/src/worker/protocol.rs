@@ -67,6 +67,8 @@ pub struct Reset<'a> {
     pub perturbation: Option<&'a Value>,
     pub seed: u64,
     pub render: bool,
+    /// Buffer the episode in the worker for `save_demo` (`fomo-eval demos`).
+    pub demo: bool,
 }
 
 pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> Result<RawObservation, WorkerError> {
@@ -74,6 +76,9 @@ pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> 
         Message::new("reset").with("init_state_index", req.init_state_index).with("seed", req.seed).with("render", req.render);
     if let Some(p) = req.perturbation {
         msg = msg.with("perturbation", p.clone());
+    }
+    if req.demo {
+        msg = msg.with("demo", true);
     }
     if let Some(state) = req.init_state {
         msg.blobs.push(Blob::f64s("init_state", vec![state.len()], state));
@@ -116,6 +121,13 @@ pub async fn expert_step(
         });
     }
     Ok((obs, rows))
+}
+
+/// Writes the episode buffered since a `reset` with `demo` to a part file; returns its samples.
+pub async fn save_demo(w: &mut WorkerHandle, path: &std::path::Path, key: &str, timeout: Duration) -> Result<u64, WorkerError> {
+    let msg = Message::new("save_demo").with("path", path.to_string_lossy().as_ref()).with("key", key);
+    let reply = w.request(msg, timeout).await?;
+    Ok(reply.header.get("samples").and_then(Value::as_u64).unwrap_or(0))
 }
 
 fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation, WorkerError> {
