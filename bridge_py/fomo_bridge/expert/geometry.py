@@ -11,8 +11,6 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-
 
 def body_id(model: mujoco.MjModel, name: str) -> int:
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -33,10 +31,20 @@ def subtree(model: mujoco.MjModel, root: int) -> list[int]:
     return out
 
 
+GRID_STEP = 0.01
+
+
+def _box_grid(half: np.ndarray) -> np.ndarray:
+    """Points filling a box at ~1 cm spacing: corners alone would let a finger box pass through the
+    middle of a drawer's wall without containing any of them."""
+    axes = [np.linspace(-h, h, int(np.clip(np.ceil(2 * h / GRID_STEP) + 1, 2, 16))) for h in half]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
 def geom_points(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.ndarray:
-    """World-frame points that bound one geom: mesh vertices, box corners, or a primitive's
-    bounding-box corners (spheres, capsules and cylinders are over-approximated, which only makes
-    the expert more careful)."""
+    """World-frame points that bound one geom: mesh vertices, or a grid filling a box or a
+    primitive's bounding box (spheres, capsules and cylinders are over-approximated, which only
+    makes the expert more careful)."""
     pos, mat = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3)
     gtype = int(model.geom_type[g])
     size = model.geom_size[g]
@@ -45,12 +53,12 @@ def geom_points(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.ndarra
         start, n = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
         local = model.mesh_vert[start : start + n].astype(np.float64)
     elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
-        local = _BOX_CORNERS * size
+        local = _box_grid(size)
     elif gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
-        local = _BOX_CORNERS * size[0]
+        local = _box_grid(np.array([size[0]] * 3))
     elif gtype in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
         half = size[1] + (size[0] if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0)
-        local = _BOX_CORNERS * np.array([size[0], size[0], half])
+        local = _box_grid(np.array([size[0], size[0], half]))
     else:  # planes and height fields are the arena, never something to grasp
         return np.zeros((0, 3))
     return pos + local @ mat.T
