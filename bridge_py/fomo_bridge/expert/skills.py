@@ -85,23 +85,30 @@ def _rotated(v: np.ndarray, deg: float) -> np.ndarray:
 def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
     shape = scene.shape(name)
     obstacles = scene.others(name)
-    narrow = geo.narrow_axis(shape.points)
-    z = max(shape.bottom + 0.012, shape.top - 0.03)
-    # Centre grasps: across the narrow axis, then turned a little or slid along the object when
-    # the hand would hit a neighbour.
-    for offset in (0.0, 0.01, -0.01, 0.02, -0.02, 0.03, -0.03, 0.04, -0.04):
-        for turn in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0):
-            closing = _rotated(narrow, turn)
-            if shape.width_along(closing) >= MAX_GRASP_WIDTH:
-                continue
-            perp = np.array([-closing[1], closing[0]])
-            c, p = shape.points[:, :2] @ closing, shape.points[:, :2] @ perp
-            if abs(offset) > (p.max() - p.min()) / 2 - 0.012:
-                continue
-            xy = closing * (c.max() + c.min()) / 2 + perp * ((p.max() + p.min()) / 2 + offset)
-            pos = np.array([xy[0], xy[1], z])
-            if _gripper_clear(obstacles, pos, closing):
-                return Grasp(pos, closing, "centre")
+    # Centre grasps: across the narrowest axis of what lies between the finger pads at that height
+    # (a moka pot is narrower at its top chamber than at its base), from high to low; turned a
+    # little or slid along the object when the hand would hit a neighbour.
+    heights = sorted({round(max(shape.bottom + 0.012, shape.top - dz), 4) for dz in (0.03, 0.045, 0.06)}, reverse=True)
+    # Last, a pinch of the topmost part alone (a moka pot's lid knob on a body too wide to hold).
+    bands = [(z, z - 0.015, z + 0.035) for z in heights] + [(shape.top - 0.008, shape.top - 0.015, shape.top + 0.001)]
+    for z, lo, hi in bands:
+        band = shape.points[(shape.points[:, 2] >= lo) & (shape.points[:, 2] <= hi)]
+        if len(band) < 4:
+            continue
+        narrow = geo.narrow_axis(band)
+        for offset in (0.0, 0.01, -0.01, 0.02, -0.02, 0.03, -0.03, 0.04, -0.04):
+            for turn in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0):
+                closing = _rotated(narrow, turn)
+                c, p = band[:, :2] @ closing, band[:, :2] @ np.array([-closing[1], closing[0]])
+                if c.max() - c.min() >= MAX_GRASP_WIDTH:
+                    continue
+                perp = np.array([-closing[1], closing[0]])
+                if offset and abs(offset) > (p.max() - p.min()) / 2 - 0.012:
+                    continue
+                xy = closing * (c.max() + c.min()) / 2 + perp * ((p.max() + p.min()) / 2 + offset)
+                pos = np.array([xy[0], xy[1], z])
+                if _gripper_clear(obstacles, pos, closing):
+                    return Grasp(pos, closing, "centre")
     # Too wide (a bowl, a mug, a plate) or blocked: the fingers straddle the rim.
     centre = shape.rim_center()
     candidates = []
