@@ -91,10 +91,12 @@ def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
     heights = sorted({round(max(shape.bottom + 0.012, shape.top - dz), 4) for dz in (0.03, 0.045, 0.06)}, reverse=True)
     # Last, a pinch of the topmost part alone (a moka pot's lid knob on a body too wide to hold).
     bands = [(z, z - 0.015, z + 0.035) for z in heights] + [(shape.top - 0.008, shape.top - 0.015, shape.top + 0.001)]
-    for z, lo, hi in bands:
+    for i, (z, lo, hi) in enumerate(bands):
         band = shape.points[(shape.points[:, 2] >= lo) & (shape.points[:, 2] <= hi)]
         if len(band) < 4:
             continue
+        if i == len(bands) - 1 and np.any(band[:, :2].max(axis=0) - band[:, :2].min(axis=0) > 0.03):
+            continue  # the top is not a knob (a bowl's rim, sparse mesh vertices): no pinch
         narrow = geo.narrow_axis(band)
         for offset in (0.0, 0.01, -0.01, 0.02, -0.02, 0.03, -0.03, 0.04, -0.04):
             for turn in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0):
