@@ -95,6 +95,8 @@ pub struct Unsolved {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Solvability {
     pub overall: Ceiling,
+    #[serde(default)]
+    pub suites: BTreeMap<String, Ceiling>,
     pub tasks: Vec<TaskCeiling>,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub families: BTreeMap<String, Ceiling>,
@@ -105,9 +107,11 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
     let mut overall = Ceiling::default();
     let mut tasks: BTreeMap<(String, usize), TaskCeiling> = BTreeMap::new();
     let mut families: BTreeMap<String, Ceiling> = BTreeMap::new();
+    let mut suites: BTreeMap<String, Ceiling> = BTreeMap::new();
     let mut unsolved = Vec::new();
     for r in records {
         overall.add(r);
+        suites.entry(r.suite.clone()).or_default().add(r);
         tasks
             .entry((r.suite.clone(), r.task_index))
             .or_insert_with(|| TaskCeiling {
@@ -142,8 +146,9 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
     let mut tasks: Vec<TaskCeiling> = tasks.into_values().collect();
     tasks.iter_mut().for_each(|t| t.ceiling.finish());
     families.values_mut().for_each(Ceiling::finish);
+    suites.values_mut().for_each(Ceiling::finish);
     unsolved.sort_by(|a, b| (&a.suite, a.task_index, a.trial).cmp(&(&b.suite, b.task_index, b.trial)));
-    Solvability { overall, tasks, families, unsolved }
+    Solvability { overall, suites, tasks, families, unsolved }
 }
 
 fn phases_text(c: &Ceiling) -> String {
@@ -175,6 +180,11 @@ pub fn render_markdown(s: &Solvability, suite: &str) -> String {
          can be measured against, and an instance it cannot solve is flagged in reports (`fomo-eval report RUN --oracle THIS_RUN`).\n\n## Overall\n\n{head}"
     );
     out.push_str(&row("all episodes", &s.overall));
+    if s.suites.len() > 1 {
+        for (name, c) in &s.suites {
+            out.push_str(&row(name, c));
+        }
+    }
     if !s.families.is_empty() {
         out.push_str(&format!("\n## Per family\n\n{head}"));
         for (f, c) in &s.families {
@@ -232,6 +242,7 @@ mod tests {
         assert_eq!(s.tasks[1].ceiling.attempted, 1);
         assert!((s.tasks[0].ceiling.ceiling - 1.0 / 3.0).abs() < 1e-12);
         assert_eq!(s.unsolved.len(), 5);
+        assert_eq!(s.suites["libero_goal"].attempted, 4);
         assert_eq!(s.unsolved[2].why, "expert_no_grasp");
         let md = render_markdown(&s, "libero-object");
         assert!(md.contains("in:grasp 2") && md.contains("| 1/4 |"), "{md}");
