@@ -77,6 +77,10 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     let file = out.join("libero_object/pick_up_the_cream_cheese_and_place_it_in_the_basket_demo.hdf5");
     assert_eq!(index[0]["file"], file.to_str().unwrap());
     assert!(!out.join(".parts").exists(), "part files are removed once merged");
+    let again = run(&["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--out", out.to_str().unwrap()], MIN);
+    assert!(again.status.success() && text(&again).contains("already holds a completed recording"), "{}", text(&again));
+    assert_eq!(json(&out.join("demos.json"))[0]["saved"], 1, "a second call leaves the finished dataset alone");
+    assert!(out.join("run/solvability.md").exists());
     let steps = episodes(&out.join("run"))[0]["steps"].as_u64().unwrap();
 
     let check = std::process::Command::new(python())

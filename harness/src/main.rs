@@ -89,13 +89,16 @@ enum Command {
         saved, in init-state order, as data/demo_0, demo_1, ... with the cameras agentview and robot0_eye_in_hand\n\
         (as rendered, OpenGL origin, like LIBERO's datasets), actions, states, rewards, dones and proprioception.\n\
         OUT/demos.json lists per task: attempted, saved, the init states saved, the file. The run itself is\n\
-        OUT/run (journal, results, solvability table). See docs/expert.md.\n\n\
+        OUT/run (journal, results, solvability table); an interrupted recording continues where it stopped\n\
+        when run again with the same --out. See docs/expert.md.\n\n\
         Example:\n  fomo-eval demos libero-object --episodes 10 --workers 2 --out datasets/libero-object-expert")]
     Demos {
+        /// Suite to record (see `fomo-eval list suites`)
         suite: String,
         /// Init states attempted per task (trial k uses init state k)
         #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=50))]
         episodes: u32,
+        /// Dataset directory; run again with the same directory to continue an interrupted recording
         #[arg(long)]
         out: PathBuf,
         /// Comma-separated task indices within each member suite [default: all]
@@ -605,13 +608,24 @@ async fn demos_command(
 ) -> anyhow::Result<ExitCode> {
     let run_dir = out.join("run");
     let (ep, w) = (episodes.to_string(), workers.to_string());
-    let mut argv = vec!["fomo-eval", "run", suite, "--policy", "expert", "--trials", &ep, "--workers", &w];
-    let task_list = tasks.map(|t| t.iter().map(usize::to_string).collect::<Vec<_>>().join(","));
-    if let Some(t) = &task_list {
-        argv.extend(["--tasks", t.as_str()]);
-    }
     let run_str = run_dir.to_string_lossy().into_owned();
-    argv.extend(["--out", run_str.as_str()]);
+    let task_list = tasks.map(|t| t.iter().map(usize::to_string).collect::<Vec<_>>().join(","));
+    let mut argv = vec!["fomo-eval", "run"];
+    let done = manifest::Manifest::load(&run_dir).is_ok_and(|m| m.status == "completed") && out.join("demos.json").exists();
+    if done {
+        // Merged files are complete and their parts are gone: nothing to record again.
+        println!("{} already holds a completed recording (see {}); nothing to do", out.display(), out.join("demos.json").display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    if run_dir.join("run.json").exists() {
+        // Same --out again: continue the recording (its stored configuration wins).
+        argv.extend(["--resume", run_str.as_str(), "--workers", &w]);
+    } else {
+        argv.extend([suite, "--policy", "expert", "--trials", &ep, "--workers", &w, "--out", run_str.as_str()]);
+        if let Some(t) = &task_list {
+            argv.extend(["--tasks", t.as_str()]);
+        }
+    }
     let mut args = match Cli::try_parse_from(argv) {
         Ok(Cli { command: Command::Run(a), .. }) => a,
         Ok(_) => unreachable!("a run command"),
@@ -623,6 +637,7 @@ async fn demos_command(
     let python = paths.clone();
     let exit = run_command(args, paths).await?;
     let run = report::RunData::load(&run_dir)?;
+    solvability::write(&run_dir, &solvability::from_records(&run.records), &run.manifest.config.suite.name)?;
     let list = demos::finish(&python, &cfg, &run.records).await?;
     for t in &list {
         println!(
