@@ -82,12 +82,8 @@ pub async fn run(
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
-        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if error_type == "PerturbationInfeasible" => {
-            (Outcome::Error, Some(format!("perturbation_infeasible: {message}")), String::new())
-        }
-        // The expert could not attempt the task: not a failure of the task (docs/expert.md).
-        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if error_type == "ExpertUnsupported" || error_type == "ExpertNoGrasp" => {
-            let class = if error_type == "ExpertUnsupported" { "expert_unsupported" } else { "expert_no_grasp" };
+        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. })) if instance_error_class(&error_type).is_some() => {
+            let class = instance_error_class(&error_type).expect("checked");
             (Outcome::Error, Some(format!("{class}: {message}")), String::new())
         }
         Err(EpisodeError::Worker(e)) => {
@@ -129,6 +125,18 @@ fn record(recorder: &mut Option<crate::record::EpisodeRecorder>, plan: &EpisodeP
             eprintln!("warning: stopped recording {}: {e:#}", plan.id());
             *recorder = None;
         }
+    }
+}
+
+/// Worker errors that say the instance cannot be attempted as given (not a simulator fault, not a
+/// failure of the task), and the class they are journaled under.
+fn instance_error_class(error_type: &str) -> Option<&'static str> {
+    match error_type {
+        "PerturbationInfeasible" => Some("perturbation_infeasible"),
+        // The expert could not attempt the task (docs/expert.md).
+        "ExpertUnsupported" => Some("expert_unsupported"),
+        "ExpertNoGrasp" => Some("expert_no_grasp"),
+        _ => None,
     }
 }
 
@@ -205,8 +213,11 @@ async fn drive(
     let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
     let in_worker = policy.spec.runs_in_worker;
     while *steps < budget {
-        let policy_obs = to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise);
-        record(recorder, plan, |r| r.observation(*steps, &policy_obs));
+        // The expert needs no observation from here; one is built only when it is recorded.
+        let policy_obs = (!in_worker || recorder.is_some()).then(|| to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise));
+        if let Some(o) = &policy_obs {
+            record(recorder, plan, |r| r.observation(*steps, o));
+        }
         let (k, executed) = if in_worker {
             // The expert acts inside the worker; it renders only when something records the frames.
             let k = s.replan_every.min(budget - *steps);
@@ -215,7 +226,7 @@ async fn drive(
             obs = next;
             (k, actions)
         } else {
-            let chunk = policy.act(policy_obs).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
+            let chunk = policy.act(policy_obs.expect("built for model policies")).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
             let k = s.replan_every.min(chunk.len()).min(budget - *steps);
             obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
             (k, chunk[..obs.executed.min(k)].to_vec())

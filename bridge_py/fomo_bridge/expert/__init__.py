@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Iterator
 
+import mujoco
 import numpy as np
 
 from . import skills
@@ -95,8 +96,6 @@ class Expert:
         if goal.predicate in ("on", "in"):
             return skills.pick_and_place(self.arm, self.scene, goal)
         art = articulation(self.env, goal)
-        import mujoco
-
         if int(self.scene.model.jnt_type[art.joint]) == mujoco.mjtJoint.mjJNT_SLIDE:
             return skills.slide(self.arm, self.scene, goal, art)
         if skills.is_knob(self.scene, art):

@@ -30,12 +30,8 @@ def leaning(yaw: float, toward: np.ndarray, angle: float) -> np.ndarray:
     """`down_orientation(yaw)` tipped by `angle` about the closing axis so the fingertips lead
     towards `toward` (pushing a drawer shut: the hand then stays clear of the cabinet's face)."""
     down = down_orientation(yaw)
-    axis = down[:, 0]
     for sign in (1.0, -1.0):
-        a = sign * angle
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
-        tipped = rot @ down
+        tipped = exp_rotation(down[:, 0] * sign * angle) @ down
         if tipped[:, 2] @ toward > 0:
             return tipped
     return down

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from . import geometry as geo
-from .control import CLOSED, OPEN, Arm, Move, down_orientation, facing, leaning, waypoints
+from .control import CLOSED, OPEN, Arm, Move, down_orientation, exp_rotation, facing, leaning, waypoints
 from .goals import Articulation, Goal
 
 FINGER_REACH = 0.045  # half the opening of the open gripper, pad to grip-site axis
@@ -52,11 +52,6 @@ class Scene:
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.data.xpos[self.bodies[name][0]])
 
-    def owner_of(self, body: int) -> str | None:
-        for name, bodies in self.bodies.items():
-            if body in bodies:
-                return name
-        return None
 
 
 @dataclass
@@ -162,7 +157,8 @@ def _place_target(scene: Scene, target: str, carried: str) -> tuple[np.ndarray, 
 def _free_spot(scene: Scene, centre: np.ndarray, size: np.ndarray, surface: float, carried: str) -> np.ndarray:
     """The point of a region, nearest its centre, where the carried object's footprint meets no
     other object standing on the region (two moka pots on one stove)."""
-    pts = scene.others(carried, *_parents(scene, carried))
+    # Fixtures are never in the way of their own regions (the stove under its cook region).
+    pts = scene.others(carried, *scene.env.fixtures_dict)
     shape = scene.shape(carried)
     radius = float(np.linalg.norm(shape.hi[:2] - shape.lo[:2])) / 2 * 0.8
     above = pts[pts[:, 2] > surface + 0.01]
@@ -175,11 +171,6 @@ def _free_spot(scene: Scene, centre: np.ndarray, size: np.ndarray, surface: floa
     # Crowded: the spot farthest from everything already there (ties: nearest the centre).
     best = max(range(len(grid)), key=lambda i: (round(clearance[i], 3), -float(np.linalg.norm(grid[i] - centre))))
     return grid[best]
-
-
-def _parents(scene: Scene, name: str) -> list[str]:
-    """Fixtures are never in the way of their own regions (the stove under its cook region)."""
-    return list(scene.env.fixtures_dict)
 
 
 def _path_top(scene: Scene, start: np.ndarray, end: np.ndarray, *exclude: str) -> float:
@@ -295,19 +286,25 @@ def _pull(arm: Arm, scene: Scene, handle: np.ndarray, motion: np.ndarray, flat: 
 
 
 def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues: `v` rotated by `angle` about the unit `axis`."""
-    return v * np.cos(angle) + np.cross(axis, v) * np.sin(angle) + axis * (axis @ v) * (1 - np.cos(angle))
+    """`v` rotated by `angle` about the unit `axis`."""
+    return exp_rotation(axis * angle) @ v
 
 
-def hinge(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
-    """Doors and knobs: push the part furthest from the hinge along its arc with a closed gripper."""
+def _hinge_frame(scene: Scene, art: Articulation) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+    """A hinge's axis, anchor, the sense of rotation towards the target, the moving part's points
+    and each point's distance from the axis."""
     axis = np.array(scene.data.xaxis[art.joint])
     anchor = np.array(scene.data.xanchor[art.joint])
     sign = float(np.sign(art.target_q - art.q(scene.data)))
     pts = _joint_body_points(scene, art)
     rel = pts - anchor
-    radial = rel - np.outer(rel @ axis, axis)
-    radius = np.linalg.norm(radial, axis=1)
+    radius = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+    return axis, anchor, sign, pts, radius
+
+
+def hinge(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
+    """Doors and knobs: push the part furthest from the hinge along its arc with a closed gripper."""
+    axis, anchor, sign, pts, radius = _hinge_frame(scene, art)
     edge = pts[radius > radius.max() * 0.85]
     contact = edge.mean(axis=0)
     contact[2] = (edge[:, 2].min() + edge[:, 2].max()) / 2
@@ -336,19 +333,13 @@ KNOB_RADIUS = 0.06  # a hinged part smaller than this is turned by its grip, not
 
 
 def is_knob(scene: Scene, art: Articulation) -> bool:
-    anchor, axis = np.array(scene.data.xanchor[art.joint]), np.array(scene.data.xaxis[art.joint])
-    rel = _joint_body_points(scene, art) - anchor
-    radial = rel - np.outer(rel @ axis, axis)
-    return bool(np.linalg.norm(radial, axis=1).max() < KNOB_RADIUS)
+    return bool(_hinge_frame(scene, art)[4].max() < KNOB_RADIUS)
 
 
 def knob(arm: Arm, scene: Scene, goal: Goal, art: Articulation) -> Iterator[np.ndarray]:
     """Stove knobs and faucets: grasp the highest part (the grip) and turn the wrist about the
     knob's axis, the grip centre following its arc."""
-    axis = np.array(scene.data.xaxis[art.joint])
-    anchor = np.array(scene.data.xanchor[art.joint])
-    sign = float(np.sign(art.target_q - art.q(scene.data)))
-    pts = _joint_body_points(scene, art)
+    axis, anchor, sign, pts, _ = _hinge_frame(scene, art)
     grip = pts[pts[:, 2] > pts[:, 2].max() - 0.025]
     closing = geo.narrow_axis(grip)
     perp = np.array([-closing[1], closing[0]])
