@@ -14,6 +14,13 @@ fn eval(policy: &str, extra: &[&str], out: &str) -> std::process::Output {
     run(&[&base[..], extra].concat(), 5 * MIN)
 }
 
+/// A folder of its own for a second server in one test, so its request log starts empty.
+fn fresh_dir(parent: &std::path::Path, name: &str) -> std::path::PathBuf {
+    let dir = parent.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 fn outcomes(out: &str) -> Vec<String> {
     let mut eps = episodes(out.as_ref());
     eps.sort_by_key(|e| e["trial"].as_u64());
@@ -108,9 +115,49 @@ fn an_unreachable_server_is_a_clear_error_before_any_episode() {
 }
 
 #[test]
-fn starvla_server_gets_batches_and_actions_are_unnormalized_like_its_client() {
+fn starvla_server_sets_the_chunk_and_unnorm_key_like_its_client() {
     let tmp = tempfile::tempdir().unwrap();
-    let server = Server::start("starvla_server.py", &[], tmp.path());
+    // A current server (it un-normalizes itself) announcing a 4-step chunk and two datasets.
+    let keys = ["--chunk", "4", "--unnorm-keys", "libero_goal_no_noops,libero_10_no_noops", "--default-unnorm-key", "libero_goal_no_noops"];
+    let server = Server::start("starvla_server.py", &keys, tmp.path());
+    let spec = format!("starvla+ws://127.0.0.1:{}", server.port);
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&spec, &["--trials", "2", "--max-steps", "8", "--workers", "2"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    // 8 steps at the announced 4 per chunk = 2 requests per episode, batched across the workers.
+    let reqs = server.requests();
+    assert_eq!(reqs.iter().map(|r| r["batch"].as_u64().unwrap()).sum::<u64>(), 4, "{reqs:#?}");
+    assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "unnorm_key", "use_ddim"]));
+    assert_eq!(reqs[0]["unnorm_key"], serde_json::Value::Null, "no key configured: left to the server's default, as StarVLA's client does");
+    assert_eq!(reqs[0]["lang"], "open the middle drawer of the cabinet");
+    let m = json(&format!("{out}/run.json").as_ref());
+    assert_eq!(m["resize"], "bilinear", "StarVLA's current client resizes with PIL bilinear");
+    assert_eq!(m["policy_details"]["starvla"]["action_chunk_size"], 4);
+    assert_eq!(m["policy_details"]["starvla"]["unnorm_key"], "libero_goal_no_noops");
+
+    // A configured key is sent with every request.
+    let config = tmp.path().join("starvla.toml");
+    std::fs::write(&config, "[starvla]\nunnorm_key = \"libero_10_no_noops\"\n").unwrap();
+    let out = tmp.path().join("keyed").to_string_lossy().into_owned();
+    let o = eval(&spec, &["--trials", "1", "--max-steps", "4", "--policy-config", config.to_str().unwrap()], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(server.requests().last().unwrap()["unnorm_key"], "libero_10_no_noops");
+    drop(server);
+
+    // Several datasets and no default: refused before any episode, not once per request.
+    let server = Server::start("starvla_server.py", &["--unnorm-keys", "a,b"], &fresh_dir(tmp.path(), "ambiguous-server"));
+    let out = tmp.path().join("ambiguous").to_string_lossy().into_owned();
+    let o = eval(&format!("starvla+ws://127.0.0.1:{}", server.port), &[], &out);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("serves several datasets (a, b)"), "{}", text(&o));
+    assert!(episodes(out.as_ref()).is_empty() && server.requests().is_empty());
+}
+
+#[test]
+fn older_starvla_servers_are_unnormalized_like_their_client() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = Server::start("starvla_server.py", &["--generation", "older"], tmp.path());
     // min_max statistics: x in [-0.5, 1.5] (normalized 0.5 -> 1.0), gripper unnormalized (mask false).
     let stats = tmp.path().join("dataset_statistics.json");
     std::fs::write(
@@ -123,15 +170,11 @@ fn starvla_server_gets_batches_and_actions_are_unnormalized_like_its_client() {
     std::fs::write(&config, format!("[starvla]\nstatistics = {:?}\n", stats.to_str().unwrap())).unwrap();
     let out = tmp.path().join("run").to_string_lossy().into_owned();
     let spec = format!("starvla+ws://127.0.0.1:{}", server.port);
-    let o = eval(&spec, &["--trials", "2", "--max-steps", "8", "--workers", "2", "--policy-config", config.to_str().unwrap()], &out);
+    let o = eval(&spec, &["--trials", "1", "--max-steps", "8", "--policy-config", config.to_str().unwrap()], &out);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    assert_eq!(outcomes(&out), ["failure"]);
     let reqs = server.requests();
-    assert!(!reqs.is_empty() && reqs.iter().map(|r| r["batch"].as_u64().unwrap()).sum::<u64>() == 2, "{reqs:#?}");
-    assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "use_ddim"]));
-    assert_eq!(reqs[0]["lang"], "open the middle drawer of the cabinet");
-    let m = json(&format!("{out}/run.json").as_ref());
-    assert_eq!(m["resize"], "area", "StarVLA's client shrinks with INTER_AREA");
+    assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "use_ddim"]), "older servers get no unnorm_key");
 
     // Without the statistics the normalized actions cannot be used: each episode says so.
     let out = tmp.path().join("nostats").to_string_lossy().into_owned();
@@ -144,6 +187,7 @@ fn starvla_server_gets_batches_and_actions_are_unnormalized_like_its_client() {
 #[test]
 fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     let tmp = tempfile::tempdir().unwrap();
+    // The current serializer (msgpack-numpy) with GR00T's strict observation checks.
     let server = Server::start("gr00t_server.py", &["--fail-on", "3"], tmp.path());
     let out = tmp.path().join("run").to_string_lossy().into_owned();
     let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "16"], &out);
@@ -153,7 +197,32 @@ fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     let eps = episodes(out.as_ref());
     assert!(eps.iter().any(|e| e["error"].as_str().unwrap_or("").contains("GR00T server error: injected policy failure")), "{eps:#?}");
     let reqs = server.requests();
+    assert_eq!(reqs.len(), 3);
     assert_eq!(reqs[0]["video.image"], serde_json::json!({"dtype": "uint8", "shape": [1, 1, 256, 256, 3]}));
-    assert_eq!(reqs[0]["state.gripper"]["shape"], serde_json::json!([1, 1, 2]));
+    assert_eq!(reqs[0]["state.gripper"], serde_json::json!({"dtype": "float32", "shape": [1, 1, 2]}));
+    assert_eq!(reqs[0]["state.x"], serde_json::json!({"dtype": "float32", "shape": [1, 1, 1]}));
     assert_eq!(reqs[0]["annotation.human.action.task_description"], serde_json::json!(["open the middle drawer of the cabinet"]));
+    let m = json(&format!("{out}/run.json").as_ref());
+    assert_eq!(m["policy_details"]["gr00t"]["wire"], "msgpack_numpy");
+    assert!(m["policy_details"]["gr00t"]["wire_source"].as_str().unwrap().contains("__ModalityConfig__"));
+    assert_eq!(m["policy_details"]["preset"]["gripper"], "open01_sign_to_env");
+    drop(server);
+
+    // An older server (np.save arrays) is detected from its modality config and spoken to in kind.
+    let server = Server::start("gr00t_server.py", &["--wire", "npy"], &fresh_dir(tmp.path(), "older-server"));
+    let out = tmp.path().join("older").to_string_lossy().into_owned();
+    let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &["--trials", "1", "--max-steps", "8"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure"]);
+    assert_eq!(json(&format!("{out}/run.json").as_ref())["policy_details"]["gr00t"]["wire"], "npy");
+    drop(server);
+
+    // A checkpoint whose cameras the preset does not send: refused before any episode.
+    let server = Server::start("gr00t_server.py", &["--video-keys", "front,wrist_image"], &fresh_dir(tmp.path(), "mismatch-server"));
+    let out = tmp.path().join("mismatch").to_string_lossy().into_owned();
+    let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &[], &out);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("video keys: the server wants [video.front, video.wrist_image], the preset sends [video.image, video.wrist_image]"), "{}", text(&o));
+    assert!(episodes(out.as_ref()).is_empty() && server.requests().is_empty());
 }

@@ -1,7 +1,7 @@
-"""Writes tests/fixtures/policy_wire.json: one request and one reply per policy-server protocol,
-encoded by the reference codecs (the real openpi-client package's msgpack_numpy for openpi and
-StarVLA; GR00T's MsgSerializer scheme, msgpack + np.save), for a fixed observation. The Rust
-golden tests build the same observation and must produce the same bytes.
+"""Writes tests/fixtures/policy_wire.json: one openpi request and reply encoded by the real
+openpi-client package's msgpack_numpy, for a fixed observation. The Rust golden tests build the
+same observation and must produce the same bytes. (StarVLA's and GR00T's golden bytes come from
+those projects' own client and server code: tests/fixtures/peers/README.md.)
 
 Usage: .venv/bin/python tests/support/policy_wire_fixture.py
 """
@@ -10,16 +10,12 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 
-import msgpack
 import numpy as np
 from openpi_client import msgpack_numpy
 from robosuite.utils.transform_utils import quat2axisangle
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(ROOT, "tests", "servers"))
-from gr00t_server import encode as gr00t_encode  # noqa: E402  (GR00T's MsgSerializer scheme)
 
 
 def observation(seed: int, instruction: str) -> dict:
@@ -66,38 +62,6 @@ def main() -> None:
         "actions": actions.astype(np.float64).tolist(),
     }
 
-    starvla_req = {
-        "examples": [{"image": [x["agentview"], x["robot0_eye_in_hand"]], "lang": x["instruction"]} for x in obs],
-        "do_sample": False,
-        "use_ddim": True,
-        "num_ddim_steps": 10,
-    }
-    normalized = np.linspace(-1, 1, 2 * 8 * 7, dtype=np.float32).reshape(2, 8, 7)
-    reply = {"status": "ok", "ok": True, "type": "inference_result", "request_id": "default", "data": {"normalized_actions": normalized}}
-    out["starvla"] = {
-        "request": msgpack_numpy.packb(starvla_req).hex(),
-        "reply": msgpack_numpy.packb(reply).hex(),
-        "normalized_actions": normalized.astype(np.float64).tolist(),
-    }
-
-    gr00t_obs = {
-        "video.image": np.stack([x["agentview"] for x in obs])[:, None],
-        "video.wrist_image": np.stack([x["robot0_eye_in_hand"] for x in obs])[:, None],
-    }
-    states = np.stack([state(x) for x in obs])
-    offset = 0
-    for key, n in [("state.x", 1), ("state.y", 1), ("state.z", 1), ("state.roll", 1), ("state.pitch", 1), ("state.yaw", 1), ("state.gripper", 2)]:
-        gr00t_obs[key] = states[:, None, offset : offset + n].copy()
-        offset += n
-    gr00t_obs["annotation.human.action.task_description"] = [x["instruction"] for x in obs]
-    gr00t_req = {"endpoint": "get_action", "data": {"observation": gr00t_obs, "options": None}}
-    keys = ["action.x", "action.y", "action.z", "action.roll", "action.pitch", "action.yaw", "action.gripper"]
-    action = {k: np.full((2, 16, 1), i / 10, dtype=np.float32) for i, k in enumerate(keys)}
-    out["gr00t"] = {
-        "request": msgpack.packb(gr00t_req, default=gr00t_encode).hex(),
-        "reply": msgpack.packb([action, {}], default=gr00t_encode).hex(),
-        "actions": np.concatenate([action[k] for k in keys], axis=-1).astype(np.float64).tolist(),
-    }
     with open(os.path.join(ROOT, "tests/fixtures/policy_wire.json"), "w") as f:
         json.dump(out, f)
 

@@ -40,6 +40,9 @@ pub enum Gripper {
     Open01ToEnv,
     /// Close in [0, 1] (1 = close): env = 2 * (v > 0.5) - 1.
     Close01ToEnv,
+    /// Open in [0, 1] (1 = open), as GR00T's LIBERO env wrapper converts it: env = -sign(2v - 1),
+    /// so exactly 0.5 gives -0.0 (no command) where `open01_to_env` would close.
+    Open01SignToEnv,
 }
 
 impl Gripper {
@@ -48,6 +51,17 @@ impl Gripper {
             Gripper::AsIs => v,
             Gripper::Open01ToEnv => 1.0 - 2.0 * f64::from(u8::from(v > 0.5)),
             Gripper::Close01ToEnv => 2.0 * f64::from(u8::from(v > 0.5)) - 1.0,
+            // numpy's sign keeps a zero as it is (2 * 0.5 - 1 = +0.0), then the flip makes it -0.0.
+            Gripper::Open01SignToEnv => {
+                let s = 2.0 * v - 1.0;
+                -(if s > 0.0 {
+                    1.0
+                } else if s < 0.0 {
+                    -1.0
+                } else {
+                    s
+                })
+            }
         }
     }
 }
@@ -219,5 +233,9 @@ mod tests {
         assert_eq!(Gripper::Open01ToEnv.to_env(0.0), 1.0);
         assert_eq!(Gripper::Close01ToEnv.to_env(1.0), 1.0);
         assert_eq!(Gripper::AsIs.to_env(0.3), 0.3);
+        let sign = |v: f64| Gripper::Open01SignToEnv.to_env(v);
+        assert_eq!((sign(1.0), sign(0.0), sign(1.2), sign(-0.1)), (-1.0, 1.0, -1.0, 1.0));
+        assert!(sign(0.5) == 0.0 && sign(0.5).is_sign_negative(), "0.5 is no command, as numpy's sign gives");
+        assert!(sign(f64::NAN).is_nan());
     }
 }

@@ -1,8 +1,10 @@
-//! msgpack values and the two numpy array encodings the field's policy servers use.
+//! msgpack values and the three numpy array encodings the field's policy servers use.
 //!
 //! - openpi / StarVLA (`openpi_client.msgpack_numpy`): an array is a map with **byte-string** keys
 //!   `__ndarray__: true, data: <raw bytes>, dtype: <numpy dtype.str>, shape: [..]`.
-//! - GR00T (`gr00t.policy.server_client.MsgSerializer`): a map with string keys
+//! - GR00T today (`gr00t.policy.server_client.MsgSerializer` on the PyPI `msgpack-numpy` package): a
+//!   map with byte-string keys `nd: true, type: <dtype.str>, kind: b"", shape: [..], data: <raw bytes>`.
+//! - GR00T before (the same serializer until early 2026): a map with string keys
 //!   `__ndarray_class__: true, as_npy: <the bytes of np.save(arr)>`.
 //!
 //! Decoding never panics on malformed input: every shape, length and type is checked.
@@ -25,6 +27,10 @@ impl NdArray {
 
     pub fn f64(shape: Vec<usize>, values: &[f64]) -> Self {
         NdArray { dtype: "<f8".into(), shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+    }
+
+    pub fn f32(shape: Vec<usize>, values: &[f32]) -> Self {
+        NdArray { dtype: "<f4".into(), shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
     }
 
     fn item_size(dtype: &str) -> Result<usize> {
@@ -135,8 +141,53 @@ pub mod openpi {
     }
 }
 
-pub mod gr00t {
-    //! GR00T's `MsgSerializer`: arrays travel as `.npy` files.
+pub mod msgpack_numpy {
+    //! The PyPI `msgpack-numpy` package's `encode` / `decode` (what GR00T's serializer calls now).
+    use super::*;
+
+    pub fn encode_array(a: &NdArray) -> Value {
+        let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
+        Value::Map(vec![
+            (key("nd"), Value::Boolean(true)),
+            (key("type"), Value::from(a.dtype.as_str())),
+            // `kind` is empty for plain dtypes; b"V" / b"O" (structured, pickled objects) are refused.
+            (key("kind"), Value::Binary(Vec::new())),
+            (key("shape"), Value::Array(a.shape.iter().map(|&d| Value::from(d as u64)).collect())),
+            (key("data"), Value::Binary(a.data.clone())),
+        ])
+    }
+
+    pub fn decode_array(v: &Value) -> Result<NdArray> {
+        if get(v, "nd").and_then(Value::as_bool) != Some(true) {
+            bail!("expected a numpy array (a map with nd), got {}", describe(v));
+        }
+        if let Some(kind) = get(v, "kind").and_then(bytes_of).filter(|k| !k.is_empty()) {
+            bail!("numpy arrays of kind {:?} (structured or pickled) are not accepted", String::from_utf8_lossy(kind));
+        }
+        let dtype = get(v, "type").and_then(text_of).ok_or_else(|| anyhow!("numpy array without a `type` string"))?.to_string();
+        let shape = shape_of(get(v, "shape").ok_or_else(|| anyhow!("numpy array without `shape`"))?)?;
+        let data = get(v, "data").and_then(bytes_of).ok_or_else(|| anyhow!("numpy array without `data` bytes"))?.to_vec();
+        let a = NdArray { dtype, shape, data };
+        a.check()?;
+        Ok(a)
+    }
+}
+
+/// Reads an array in whichever of the three encodings it arrived.
+pub fn decode_any_array(v: &Value) -> Result<NdArray> {
+    if get(v, "__ndarray__").is_some() {
+        openpi::decode_array(v)
+    } else if get(v, "nd").is_some() {
+        msgpack_numpy::decode_array(v)
+    } else if get(v, "__ndarray_class__").is_some() {
+        npy::decode_array(v)
+    } else {
+        bail!("expected a numpy array, got {}", describe(v))
+    }
+}
+
+pub mod npy {
+    //! GR00T's serializer before msgpack-numpy: arrays travel as `.npy` files.
     use super::*;
 
     pub fn encode_array(a: &NdArray) -> Value {
@@ -191,8 +242,9 @@ pub mod gr00t {
             bail!(".npy payload is in Fortran order");
         }
         let shape_text = field("shape")?;
-        let close = shape_text.find(')').ok_or_else(|| anyhow!("bad .npy shape"))?;
-        let shape = shape_text[1..close]
+        let inner = shape_text.strip_prefix('(').and_then(|s| s.split_once(')')).map(|(inner, _)| inner);
+        let shape = inner
+            .ok_or_else(|| anyhow!("bad .npy shape"))?
             .split(',')
             .map(str::trim)
             .filter(|s| !s.is_empty())
@@ -252,11 +304,24 @@ mod tests {
     #[test]
     fn npy_round_trip_and_alignment() {
         let a = NdArray::u8(vec![1, 2, 2, 3], (0..12).collect());
-        let npy = gr00t::npy_bytes(&a);
+        let npy = npy::npy_bytes(&a);
         assert_eq!((npy.len() - 12) % 64, 0);
-        assert_eq!(gr00t::parse_npy(&npy).unwrap(), a);
+        assert_eq!(npy::parse_npy(&npy).unwrap(), a);
         let v = NdArray::f64(vec![3], &[1.0, 2.0, 3.0]);
-        assert_eq!(gr00t::parse_npy(&gr00t::npy_bytes(&v)).unwrap(), v);
+        assert_eq!(npy::parse_npy(&npy::npy_bytes(&v)).unwrap(), v);
+    }
+
+    #[test]
+    fn msgpack_numpy_round_trip_and_refusals() {
+        let a = NdArray::f32(vec![1, 2], &[0.5, -1.0]);
+        let v = msgpack_numpy::encode_array(&a);
+        assert_eq!(decode_any_array(&decode(&encode(&v)).unwrap()).unwrap(), a);
+        let pickled = Value::Map(vec![
+            (Value::Binary(b"nd".to_vec()), Value::Boolean(true)),
+            (Value::Binary(b"kind".to_vec()), Value::Binary(b"O".to_vec())),
+            (Value::Binary(b"data".to_vec()), Value::Binary(b"cos\nsystem".to_vec())),
+        ]);
+        assert!(msgpack_numpy::decode_array(&pickled).unwrap_err().to_string().contains("pickled"));
     }
 
     #[test]

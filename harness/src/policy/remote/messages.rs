@@ -29,8 +29,10 @@ pub fn openpi_reply(preset: &Preset, reply: &Value) -> Result<ActionChunk> {
     rows(&array, preset.action_dim)
 }
 
-/// StarVLA's batch: `{"examples": [{"image": [HWC u8, ...], "lang": str}, ...], **request extras}`.
-pub fn starvla_request(preset: &Preset, batch: &[Observation]) -> Result<Value> {
+/// StarVLA's batch, laid out as its `ModelClient.step` builds it: `{"examples": [{"image": [HWC u8,
+/// ...], "lang": str}, ...], "unnorm_key": str | nil, **request extras}`. `unnorm_key` None leaves
+/// the key out (older servers, whose client did not send it).
+pub fn starvla_request(preset: &Preset, batch: &[Observation], unnorm_key: Option<&Value>) -> Result<Value> {
     let image_key = preset.cameras[0].1.as_str();
     let examples = batch
         .iter()
@@ -44,6 +46,9 @@ pub fn starvla_request(preset: &Preset, batch: &[Observation]) -> Result<Value> 
         })
         .collect::<Result<Vec<_>>>()?;
     let mut entries = vec![(Value::from("examples"), Value::Array(examples))];
+    if let Some(key) = unnorm_key {
+        entries.push((Value::from("unnorm_key"), key.clone()));
+    }
     if let Some(s) = &preset.starvla {
         for (k, v) in &s.request {
             entries.push((Value::from(k.as_str()), toml_to_msgpack(v)?));
@@ -61,86 +66,17 @@ pub fn starvla_reply(preset: &Preset, reply: &Value, batch: usize) -> Result<(Ve
     let data = get(reply, "data").ok_or_else(|| anyhow!("reply has no `data`: {}", codec::describe(reply)))?;
     let (key, normalized) = if get(data, "actions").is_some() { ("actions", false) } else { ("normalized_actions", true) };
     let array = get(data, key).ok_or_else(|| anyhow!("reply data has neither `actions` nor `normalized_actions`"))?;
-    let array = decode_any_array(array).with_context(|| format!("reply `data.{key}`"))?;
+    let array = decode_actions(array).with_context(|| format!("reply `data.{key}`"))?;
     Ok((split_batch(&array, batch, preset.action_dim)?, normalized))
 }
 
-/// GR00T's `get_action`: `{"endpoint": "get_action", "data": {"observation": {video keys: u8
-/// [B, 1, H, W, 3], state keys: f64 [B, 1, n], language key: [str; B]}, "options": nil}}`.
-pub fn gr00t_request(preset: &Preset, batch: &[Observation]) -> Result<Value> {
-    let g = preset.gr00t.as_ref().context("a GR00T preset needs a [gr00t] section")?;
-    let b = batch.len();
-    let mut obs_entries = Vec::new();
-    for (cam, key) in &preset.cameras {
-        let mut data = Vec::new();
-        let mut hw = (0, 0);
-        for obs in batch {
-            let a = image_array(obs, cam)?;
-            hw = (a.shape[0], a.shape[1]);
-            data.extend_from_slice(&a.data);
-        }
-        obs_entries.push((key.as_str(), codec::gr00t::encode_array(&NdArray::u8(vec![b, 1, hw.0, hw.1, 3], data))));
-    }
-    let states: Vec<Vec<f64>> = batch.iter().map(|o| state_vector(o, &preset.state)).collect::<Result<_>>()?;
-    let mut offset = 0;
-    for (key, n) in &g.state_keys {
-        let values: Vec<f64> = states.iter().flat_map(|s| s[offset..offset + n].to_vec()).collect();
-        obs_entries.push((key.as_str(), codec::gr00t::encode_array(&NdArray::f64(vec![b, 1, *n], &values))));
-        offset += n;
-    }
-    let prompts = Value::Array(batch.iter().map(|o| Value::from(o.instruction.as_str())).collect());
-    obs_entries.push((preset.prompt_key.as_str(), prompts));
-    let data = str_map(vec![("observation", str_map(obs_entries)), ("options", Value::Nil)]);
-    let mut entries = vec![("endpoint", Value::from("get_action")), ("data", data)];
-    if let Some(token) = &preset.api_key {
-        entries.push(("api_token", Value::from(token.as_str())));
-    }
-    Ok(str_map(entries))
+/// StarVLA's eval_libero.py reads every action as float32 before its gripper rule (a value just
+/// above 0.5 in float64 can be 0.5 in float32, and then closes instead of opening).
+pub fn starvla_as_float32(chunk: &mut ActionChunk) {
+    chunk.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
 }
 
-/// `[action, info]` with `action[key]: [B, T, d]`, concatenated over the preset's action keys.
-pub fn gr00t_reply(preset: &Preset, reply: &Value, batch: usize) -> Result<Vec<ActionChunk>> {
-    if let Some(e) = get(reply, "error") {
-        bail!("GR00T server error: {}", e.as_str().map(str::to_string).unwrap_or_else(|| e.to_string()));
-    }
-    let action = match reply {
-        Value::Array(items) if !items.is_empty() => &items[0],
-        other => bail!("expected [action, info] from get_action, got {}", codec::describe(other)),
-    };
-    let g = preset.gr00t.as_ref().context("a GR00T preset needs a [gr00t] section")?;
-    let mut parts = Vec::new();
-    for key in &g.action_keys {
-        let v = get(action, key).ok_or_else(|| anyhow!("reply has no `{key}`"))?;
-        let a = codec::gr00t::decode_array(v).with_context(|| format!("reply `{key}`"))?;
-        if a.shape.len() != 3 || a.shape[0] != batch {
-            bail!("`{key}` has shape {:?}, expected [{batch}, T, d]", a.shape);
-        }
-        parts.push(a);
-    }
-    let horizon = parts.first().map_or(0, |p| p.shape[1]);
-    if parts.iter().any(|p| p.shape[1] != horizon) {
-        bail!("action keys disagree on the horizon: {:?}", parts.iter().map(|p| p.shape.clone()).collect::<Vec<_>>());
-    }
-    let values: Vec<Vec<f64>> = parts.iter().map(NdArray::to_f64).collect::<Result<_>>()?;
-    Ok((0..batch)
-        .map(|b| {
-            (0..horizon)
-                .map(|t| {
-                    parts
-                        .iter()
-                        .zip(&values)
-                        .flat_map(|(p, v)| {
-                            let d = p.shape[2];
-                            v[(b * horizon + t) * d..(b * horizon + t + 1) * d].to_vec()
-                        })
-                        .collect()
-                })
-                .collect()
-        })
-        .collect())
-}
-
-fn image_array(obs: &Observation, camera: &str) -> Result<NdArray> {
+pub(super) fn image_array(obs: &Observation, camera: &str) -> Result<NdArray> {
     let img = obs.images.get(camera).ok_or_else(|| anyhow!("no {camera} image in the observation"))?;
     Ok(NdArray::u8(vec![img.height, img.width, 3], img.data.clone()))
 }
@@ -175,9 +111,9 @@ pub fn quat_to_axis_angle(q: &[f64]) -> Result<[f64; 3]> {
     Ok([q[0] * angle / den, q[1] * angle / den, q[2] * angle / den])
 }
 
-fn decode_any_array(v: &Value) -> Result<NdArray> {
-    if get(v, "__ndarray__").is_some() {
-        return codec::openpi::decode_array(v);
+fn decode_actions(v: &Value) -> Result<NdArray> {
+    if v.is_map() {
+        return codec::decode_any_array(v);
     }
     // Plain nested lists also occur (servers that call .tolist()).
     let mut shape = Vec::new();
@@ -256,6 +192,7 @@ mod tests {
     use std::collections::BTreeMap;
 
     use crate::image::Image;
+    use crate::policy::remote::peer_fixtures as peers;
     use crate::policy::remote::preset::Protocol;
     use crate::policy::EpisodeKey;
 
@@ -320,32 +257,47 @@ mod tests {
         assert_eq!(f32s(&chunk), floats(&doc["openpi"]["actions"]));
     }
 
+    /// StarVLA's own `ModelClient.step` (PIL bilinear resize, request layout, its msgpack_numpy
+    /// Packer) made these bytes from the 256×256 policy views: fomo-eval's resize and request must
+    /// reproduce them exactly, with and without an `unnorm_key` (tests/fixtures/peers/README.md).
     #[test]
-    fn golden_starvla() {
-        let doc = fixture();
-        let obs = observations(&doc);
+    fn starvla_requests_are_the_peer_clients_bytes() {
         let preset = Preset::load(Protocol::Starvla, None).unwrap();
-        let req = codec::encode(&starvla_request(&preset, &obs).unwrap());
-        assert_eq!(hex::encode(&req), hex::encode(bytes(&doc, "starvla", "request")));
-        let reply = codec::decode(&bytes(&doc, "starvla", "reply")).unwrap();
-        let (chunks, normalized) = starvla_reply(&preset, &reply, 2).unwrap();
-        assert!(normalized);
-        let flat: Vec<Vec<f64>> = chunks.into_iter().flatten().collect();
-        let want: Vec<Vec<f32>> = doc["starvla"]["normalized_actions"].as_array().unwrap().iter().flat_map(floats).collect();
-        assert_eq!(f32s(&flat), want);
+        let doc = peers::expected("starvla");
+        let mut obs = peers::observation(0, doc["instruction"].as_str().unwrap(), peers::proprio_zero());
+        for img in obs.images.values_mut() {
+            *img = img.resize(224, 224, preset.resize);
+        }
+        for (file, key) in [("request_no_key.msgpack", Value::Nil), ("request_with_key.msgpack", Value::from("libero_goal_no_noops"))] {
+            let req = codec::encode(&starvla_request(&preset, std::slice::from_ref(&obs), Some(&key)).unwrap());
+            let want = peers::bytes("starvla", file);
+            assert!(req == want, "{file}: {} bytes vs the peer's {}, first difference at {:?}", req.len(), want.len(), req.iter().zip(&want).position(|(a, b)| a != b));
+        }
     }
 
     #[test]
-    fn golden_gr00t() {
-        let doc = fixture();
-        let obs = observations(&doc);
-        let preset = Preset::load(Protocol::Gr00t, None).unwrap();
-        let req = codec::encode(&gr00t_request(&preset, &obs).unwrap());
-        assert_eq!(hex::encode(&req), hex::encode(bytes(&doc, "gr00t", "request")));
-        let reply = codec::decode(&bytes(&doc, "gr00t", "reply")).unwrap();
-        let chunks = gr00t_reply(&preset, &reply, 2).unwrap();
-        let want: Vec<Vec<Vec<f32>>> = doc["gr00t"]["actions"].as_array().unwrap().iter().map(floats).collect();
-        assert_eq!(chunks.iter().map(|c| f32s(c)).collect::<Vec<_>>(), want);
+    fn starvla_reply_is_read_as_the_peer_reads_it() {
+        let preset = Preset::load(Protocol::Starvla, None).unwrap();
+        let reply = codec::decode(&peers::bytes("starvla", "reply.msgpack")).unwrap();
+        let (mut chunks, normalized) = starvla_reply(&preset, &reply, 1).unwrap();
+        assert!(!normalized);
+        let doc = peers::expected("starvla");
+        let mut chunk = chunks.remove(0);
+        assert_eq!(chunk.len(), doc["chunk"].as_u64().unwrap() as usize);
+        starvla_as_float32(&mut chunk);
+        crate::policy::actions::gripper_to_env(&mut chunk, preset.action_dim - 1, preset.gripper);
+        // Steps 0..7 run the chunk; step 8 is the first action of the next (identical) chunk.
+        let executed: Vec<Vec<u32>> = chunk.iter().chain(&chunk[..1]).map(|a| a.iter().map(|&v| (v as f32).to_bits()).collect()).collect();
+        for run in ["no_key", "with_key"] {
+            let want: Vec<Vec<u32>> = doc["runs"][run]["env_actions_f32le"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|h| peers::f32s(h.as_str().unwrap()).iter().map(|v| v.to_bits()).collect())
+                .collect();
+            assert_eq!(executed, want, "{run}");
+            assert_eq!(doc["runs"][run]["requests"], 2, "the peer client asked again at step 8");
+        }
     }
 
     /// Malformed frames (truncated, bit-flipped, spliced, random) must come back as errors, never
@@ -353,10 +305,12 @@ mod tests {
     #[test]
     fn fuzzed_replies_never_panic() {
         let doc = fixture();
-        let presets: Vec<(Preset, Vec<u8>)> = [(Protocol::Openpi, "openpi"), (Protocol::Starvla, "starvla"), (Protocol::Gr00t, "gr00t")]
-            .into_iter()
-            .map(|(p, name)| (Preset::load(p, None).unwrap(), bytes(&doc, name, "reply")))
-            .collect();
+        let presets: Vec<(Preset, Vec<u8>)> = vec![
+            (Preset::load(Protocol::Openpi, None).unwrap(), bytes(&doc, "openpi", "reply")),
+            (Preset::load(Protocol::Starvla, None).unwrap(), peers::bytes("starvla", "reply.msgpack")),
+            (Preset::load(Protocol::Gr00t, None).unwrap(), peers::bytes("gr00t", "reply.msgpack")),
+            (Preset::load(Protocol::Gr00t, None).unwrap(), peers::bytes("gr00t", "reply_legacy.msgpack")),
+        ];
         let mut state = 0x2545_F491_4F6C_DD1Du64;
         let mut next = move || {
             state ^= state << 13;
@@ -387,7 +341,7 @@ mod tests {
                     decoded += 1;
                     let _ = openpi_reply(preset, &v);
                     let _ = starvla_reply(preset, &v, 2);
-                    let _ = gr00t_reply(preset, &v, 2);
+                    let _ = super::super::gr00t::reply(preset, &v, 2);
                 }
             }
         }

@@ -6,14 +6,18 @@
 //! servers that take one observation per request (openpi), one batched request otherwise.
 
 pub mod codec;
+pub mod gr00t;
 pub mod messages;
+#[cfg(test)]
+mod peer_fixtures;
 pub mod preset;
+pub mod starvla;
 pub mod transport;
 
 use std::sync::Mutex;
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use rmpv::Value;
 
 use self::preset::{Preset, Protocol};
@@ -34,6 +38,10 @@ pub struct RemotePolicy {
     pool: Vec<Mutex<Option<Conn>>>,
     unnormalize: Option<Unnormalizer>,
     server_metadata: Value,
+    /// GR00T: the array wire and modality config settled before any episode.
+    gr00t: Option<gr00t::Handshake>,
+    /// StarVLA: what its metadata announced (chunk size, un-normalization keys).
+    starvla: Option<starvla::Session>,
 }
 
 /// Recognizes `KIND+SCHEME://HOST:PORT`; None when the spec is not a remote policy.
@@ -78,24 +86,34 @@ impl RemotePolicy {
         let timeouts = Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
         let pool_size = if protocol == Protocol::Openpi { opts.workers.max(1) } else { 1 };
         let pool: Vec<Mutex<Option<Conn>>> = (0..pool_size).map(|_| Mutex::new(None)).collect();
-        let first = open(protocol, &url, preset.api_key.as_deref(), &timeouts).map_err(|e| anyhow!("{e}"))?;
+        let mut first = open(protocol, &url, preset.api_key.as_deref(), &timeouts).map_err(|e| anyhow!("{e}"))?;
         let server_metadata = match &first {
             Conn::Ws(ws) => ws.metadata.clone(),
             Conn::Zmq(_) => Value::Nil,
         };
+        let gr00t = match &mut first {
+            Conn::Zmq(z) => {
+                let asked = z.call(codec::encode(&gr00t::modality_config_request(&preset)), timeouts.request).map_err(|e| anyhow!("{e}"))?;
+                let reply = codec::decode(&asked).context("the GR00T server's answer to get_modality_config")?;
+                Some(gr00t::handshake(&preset, &reply)?)
+            }
+            Conn::Ws(_) => None,
+        };
+        let starvla = (protocol == Protocol::Starvla).then(|| starvla::Session::from_metadata(&server_metadata, &preset)).transpose()?;
         *pool[0].lock().unwrap() = Some(first);
+        let chunk_len = starvla.as_ref().and_then(|s| s.action_chunk_size).unwrap_or(preset.replan_every);
         let spec = PolicySpec {
             name: spec.to_string(),
             cameras: preset.cameras.iter().map(|(cam, _)| cam.clone()).collect(),
             image_size: preset.image_size,
-            chunk_len: preset.replan_every,
+            chunk_len,
             action_dim: preset.action_dim,
             max_batch: opts.workers.max(1),
             resize: Some(preset.resize),
             training_data: preset.training_data.clone(),
             runs_in_worker: false,
         };
-        Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata })
+        Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata, gr00t, starvla })
     }
 
     /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
@@ -142,13 +160,14 @@ impl RemotePolicy {
     }
 
     fn act_starvla(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
-        let request = messages::starvla_request(&self.preset, batch)?;
+        let session = self.starvla.as_ref().expect("a StarVLA client has its session");
+        let request = messages::starvla_request(&self.preset, batch, session.unnorm_key_sent.as_ref())?;
         let reply = self.call(0, &codec::encode(&request))?;
         let (chunks, normalized) = messages::starvla_reply(&self.preset, &reply, batch.len())?;
         chunks
             .into_iter()
             .map(|chunk| {
-                let chunk = if normalized {
+                let mut chunk = if normalized {
                     let u = self.unnormalize.as_ref().ok_or_else(|| {
                         anyhow!("the server returns normalized_actions; give its dataset_statistics.json as [starvla] statistics in --policy-config")
                     })?;
@@ -156,15 +175,17 @@ impl RemotePolicy {
                 } else {
                     chunk
                 };
+                messages::starvla_as_float32(&mut chunk);
                 self.finish(chunk)
             })
             .collect()
     }
 
     fn act_gr00t(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
-        let request = messages::gr00t_request(&self.preset, batch)?;
+        let wire = self.gr00t.as_ref().expect("a GR00T client has its handshake").wire;
+        let request = gr00t::request(&self.preset, batch, wire)?;
         let reply = self.call(0, &codec::encode(&request))?;
-        messages::gr00t_reply(&self.preset, &reply, batch.len())?.into_iter().map(|c| self.finish(c)).collect()
+        gr00t::reply(&self.preset, &reply, batch.len())?.into_iter().map(|c| self.finish(c)).collect()
     }
 
     /// Gripper convention last, so every client hands the env the same convention.
@@ -205,6 +226,8 @@ impl Policy for RemotePolicy {
             "server": self.url,
             "preset": self.preset,
             "server_metadata": self.server_metadata.to_string(),
+            "gr00t": self.gr00t,
+            "starvla": self.starvla,
             "connections": self.pool.len(),
             "connect_timeout_s": self.timeouts.connect.as_secs_f64(),
             "request_timeout_s": self.timeouts.request.as_secs_f64(),

@@ -51,6 +51,22 @@ fn min_max() -> String {
 pub struct Gr00tSettings {
     pub state_keys: Vec<(String, usize)>,
     pub action_keys: Vec<String>,
+    /// How arrays travel: `auto` reads it off the server's modality config (its marker names
+    /// the serializer generation), falling back to `msgpack_numpy` when the server offers none.
+    #[serde(default)]
+    pub wire: Gr00tWire,
+}
+
+/// The two generations of GR00T's `MsgSerializer` (docs/policy-servers.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Gr00tWire {
+    #[default]
+    Auto,
+    /// The PyPI msgpack-numpy package's array maps (`nd`, `type`, `kind`, `shape`, `data`).
+    MsgpackNumpy,
+    /// The older `{"__ndarray_class__": true, "as_npy": <np.save bytes>}`.
+    Npy,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -169,7 +185,7 @@ mod tests {
         let p = Preset::load(Protocol::Starvla, Some(&path)).unwrap();
         assert_eq!(p.replan_every, 10);
         assert_eq!(p.starvla.unwrap().statistics, "/x.json");
-        assert_eq!(p.resize, ResizeMethod::Area, "untouched keys keep the preset's value");
+        assert_eq!(p.resize, ResizeMethod::Bilinear, "untouched keys keep the preset's value");
         std::fs::write(&path, "replan_evry = 10\n").unwrap();
         let err = format!("{:#}", Preset::load(Protocol::Openpi, Some(&path)).unwrap_err());
         assert!(err.contains("replan_evry"), "{err}");
