@@ -7,8 +7,13 @@ numpy and `random` before construction and again before reset, so an episode is 
 
 Rendering: camera observables are left out of robosuite (use_camera_obs=False) and cameras are rendered
 on demand with sim.render, the same call robosuite's camera sensor makes, so steps inside an action
-chunk cost physics only. Images are returned exactly as MuJoCo renders them (OpenGL origin: upside
-down); flips and resizes are the orchestrator's job.
+chunk cost physics only. The image is taken when robosuite's camera observable would have sampled it
+(docs/evaluation.md, "Observation timing"): robosuite samples every observable inside env.step, right
+after one physics substep (the 24th of 25 in LIBERO), not after the step returns. A step whose
+observation will be rendered arms a capture; a hook on the env's observable update renders the cameras
+the moment the (always present) proprio observable samples, so the image and the state are of the same
+instant, as in the reference loop with use_camera_obs=True. Images are returned exactly as MuJoCo
+renders them (OpenGL origin: upside down); flips and resizes are the orchestrator's job.
 
 LIBERO-Plus instances run through the `liberoplus` package's own env class (it parses the camera,
 robot and noise suffixes of the instance name). Two things are done here on top of it, both
@@ -36,6 +41,9 @@ from .liberoplus_tasks import InstanceInfo, suite_instance
 BENCHMARKS = ("libero", "liberoplus")
 
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
+
+# The observable whose sampling moment stands for the camera observables' (same rate, same life).
+TIMING_PROBE = "robot0_eef_pos"
 
 
 @dataclass
@@ -72,6 +80,9 @@ class LiberoTask:
         self.init_state_index = 0
         self.frames = 0
         self.pending_textures: dict[int, np.ndarray] = {}
+        # Images rendered at the last observable sampling point, valid until the next step or reset.
+        self.captured: dict[str, np.ndarray] = {}
+        self.capture_armed = False
         self.expert: Expert | None = None
         self.demo: DemoBuffer | None = None
         self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
@@ -112,6 +123,38 @@ class LiberoTask:
             # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; we render
             # on demand and corrupt in render() instead.
             self.env.noise = 0
+        self._hook_observable_update()
+
+    def _hook_observable_update(self) -> None:
+        """Renders the cameras, when a capture is armed, inside the observable update in which the
+        timing probe samples: the moment robosuite's camera observables would have rendered."""
+        assert self.env is not None
+        inner = self.env.env
+        original = inner._update_observables
+
+        def update(force: bool = False) -> None:
+            probe = inner._observables[TIMING_PROBE]
+            before = probe._current_observed_value
+            original(force)
+            if self.capture_armed and probe._current_observed_value is not before:
+                self.capture_armed = False
+                self.captured = {cam: self._render_raw(cam) for cam in self.cameras}
+
+        inner._update_observables = update
+
+    def _regenerate_obs(self) -> dict:
+        """`regenerate_obs_from_state` without its side effect on observation timing: the forced
+        observable update it makes advances every observable's sampling clock by one substep, which
+        would move all later samples (and images) one substep earlier than the reference loop's.
+        Used where fomo-eval sets state that the reference loop does not (perturbations, a Robot
+        instance's joints)."""
+        assert self.env is not None
+        observables = self.env.env._observables.values()
+        clocks = [(o, o._time_since_last_sample, o._sampled, o._current_delay) for o in observables]
+        obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
+        for o, t, sampled, delay in clocks:
+            o._time_since_last_sample, o._sampled, o._current_delay = t, sampled, delay
+        return obs
 
     def reset(
         self,
@@ -153,35 +196,45 @@ class LiberoTask:
         if arm is not None:
             self.env.sim.data.qpos[robot._ref_joint_pos_indexes] = arm
             self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
-            self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
+            self.obs = self._regenerate_obs()
         self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
         self.pending_textures = {}
+        # The reference's reset observation is sampled (forced) right after set_init_state: a
+        # render now is of that instant.
+        self.captured, self.capture_armed = {}, False
         self.expert = None
         self.demo = DemoBuffer() if demo else None
         if not perturbation:
             return {}
         applied = perturb.apply(self.env, perturbation)
         self.pending_textures = applied.textures
-        self.obs = self.env.regenerate_obs_from_state(self.env.sim.get_state().flatten())
+        self.obs = self._regenerate_obs()
         return applied.details
 
     def _robot_variant(self) -> bool:
         return isinstance(self.info, InstanceInfo) and self.info.robot_variant != 0
 
-    def step(self, actions: np.ndarray) -> StepResult:
+    def step(self, actions: np.ndarray, capture: bool = False) -> StepResult:
+        """`capture`: the observation after the chunk will be rendered, so its last step takes the
+        images at the observable sampling point. (A chunk cut short by success ends with a frame
+        rendered after that step instead; no policy sees it.)"""
         assert self.env is not None, "reset before step"
         executed, done, reward = 0, False, 0.0
-        for action in actions:
+        self.captured = {}
+        for i, action in enumerate(actions):
             if not np.all(np.isfinite(action)):
                 raise ValueError(f"non-finite action at chunk index {executed}: {action.tolist()}")
+            # A demonstration renders before each expert action, the first right after warm-up.
+            self.capture_armed = (capture or self.demo is not None) and i == len(actions) - 1
             self.obs, r, done, _ = self.env.step(action.tolist())
+            self.capture_armed = False
             executed += 1
             reward += float(r)
             if done:
                 break
         return StepResult(executed, bool(done), reward)
 
-    def expert_step(self, max_actions: int) -> tuple[np.ndarray, StepResult, str]:
+    def expert_step(self, max_actions: int, render: bool = False) -> tuple[np.ndarray, StepResult, str]:
         """Runs the expert for up to `max_actions` env steps. It is built on its first call, after
         the orchestrator's warm-up, so it plans from the settled scene."""
         assert self.env is not None, "reset before expert_step"
@@ -197,7 +250,8 @@ class LiberoTask:
             if self.demo is not None:
                 self.demo.act(action)
             taken.append(action)
-            result = self.step(action[None, :])
+            # A recorded episode renders after the last action (demonstrations after every one).
+            result = self.step(action[None, :], capture=render and len(taken) == max_actions)
             executed += result.executed
             reward += result.reward
             if result.done:
@@ -219,6 +273,18 @@ class LiberoTask:
         return bool(self.env.check_success())
 
     def render(self, camera: str) -> np.ndarray:
+        """The camera's image of the current observation: the one captured at the sampling point
+        of the last step if there is one, else rendered now (after a reset: the reference's
+        instant too). Sensor noise corrupts it either way."""
+        img = self.captured.get(camera)
+        if img is None:
+            img = self._render_raw(camera)
+        if self.noise and camera == "agentview":  # upstream corrupts the agentview image only
+            self.frames += 1
+            img = sensor_noise.apply(self.noise, img, self.seed, self.init_state_index, self.frames)
+        return img
+
+    def _render_raw(self, camera: str) -> np.ndarray:
         assert self.env is not None
         try:
             img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
@@ -235,11 +301,7 @@ class LiberoTask:
                 mujoco.mjr_uploadTexture(self.env.sim.model._model, ctx.con, tid)
             self.pending_textures = {}
             img = self.env.sim.render(camera_name=camera, width=self.width, height=self.height)
-        img = np.ascontiguousarray(img, dtype=np.uint8)
-        if self.noise and camera == "agentview":  # upstream corrupts the agentview image only
-            self.frames += 1
-            img = sensor_noise.apply(self.noise, img, self.seed, self.init_state_index, self.frames)
-        return img
+        return np.ascontiguousarray(img, dtype=np.uint8)
 
     def proprio(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(self.obs[k], dtype=np.float64) for k in PROPRIO_KEYS if k in self.obs}

@@ -117,14 +117,14 @@ class Worker:
         actions = msg.blobs.get("actions")
         if actions is None or actions.ndim != 2:
             raise ValueError("step needs an `actions` blob of shape [n, action_dim]")
-        result = task.step(np.asarray(actions, dtype=np.float64))
+        result = task.step(np.asarray(actions, dtype=np.float64), capture=bool(msg.header.get("render", True)))
         return self._observation(msg, result.executed, result.done, result.reward)
 
     def expert_step(self, msg: Message) -> Message:
         """Up to `max_actions` steps chosen by the privileged expert (docs/expert.md); the actions it
         executed come back in the `expert_actions` blob so the orchestrator records them."""
         task = self._task()
-        actions, result, phase = task.expert_step(int(msg.header["max_actions"]))
+        actions, result, phase = task.expert_step(int(msg.header["max_actions"]), render=bool(msg.header.get("render", True)))
         reply = self._observation(msg, result.executed, result.done, result.reward)
         reply.blobs["expert_actions"] = actions
         reply.header["expert_phase"] = phase

@@ -1,0 +1,116 @@
+"""The worker's observations against the reference LIBERO evaluation loop, side by side.
+
+The reference is written here as the field's scripts make their env calls (openpi
+examples/libero/main.py, openvla run_libero_eval.py): np.random.seed(seed) once, one
+OffScreenRenderEnv with robosuite's camera observables on (use_camera_obs=True, the default),
+env.seed(seed), reset(), set_init_state(init_states[k]), 10 warm-up steps, then the observation
+dict of every env.step. The worker (LiberoTask) renders only when an observation is asked for,
+after a chunk of steps. Both are driven with the same deterministic actions; at every request the
+images (raw, before the orchestrator's flip and resize), the proprio and the sim state must be
+identical.
+
+Trial 0 of each task: the reference's later trials sit in a scene re-placed by further resets of
+the same env, which the worker does not reproduce yet (issue 14, reset schedule).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("LIBERO_CONFIG_PATH", tempfile.mkdtemp(prefix="libero-config-"))
+
+from fomo_bridge.libero_env import PROPRIO_KEYS, LiberoTask  # noqa: E402
+
+SEED = 7
+CAMERAS = ["agentview", "robot0_eye_in_hand"]
+SIZE = 256
+WARMUP = [0.0] * 6 + [-1.0]
+CHUNK = 5
+CHUNKS = 3
+
+
+def actions(n: int) -> np.ndarray:
+    """A fixed smooth action sequence that moves the arm (and so the wrist camera)."""
+    t = np.arange(n)[:, None]
+    a = np.concatenate([0.4 * np.sin(0.3 * t + np.arange(6)), np.where(t % 8 < 4, -1.0, 1.0)], axis=1)
+    return a.astype(np.float64)
+
+
+def reference_loop(env_class, bddl_file: str, init_state: np.ndarray, requests: list[int], plan: np.ndarray) -> list[dict]:
+    """The reference's env calls; returns the observation at each step index in `requests`
+    (counted after warm-up, 0 = the first policy observation)."""
+    np.random.seed(SEED)
+    env = env_class(bddl_file_name=bddl_file, camera_heights=SIZE, camera_widths=SIZE)
+    try:
+        env.seed(SEED)
+        env.reset()
+        obs = env.set_init_state(init_state)
+        for _ in range(10):
+            obs, _, _, _ = env.step(WARMUP)
+        out = []
+        for t in range(max(requests) + 1):
+            if t in requests:
+                out.append({k: np.array(v) for k, v in obs.items()} | {"sim_state": np.array(env.get_sim_state())})
+            if t < len(plan):
+                obs, _, _, _ = env.step(plan[t].tolist())
+        return out
+    finally:
+        env.close()
+
+
+def worker_loop(task: LiberoTask, requests: list[int], plan: np.ndarray) -> tuple[list[dict], list[dict]]:
+    """The worker as the orchestrator drives it: reset, one warm-up chunk, then chunks of CHUNK
+    actions, rendering after each. Also returns the images a render after the step would give
+    (the timing before this fix), to show the difference is real."""
+    task.reset(0, SEED)
+    task.step(np.array([WARMUP] * 10), capture=True)
+    got, late = [], []
+    t = 0
+    while True:
+        if t in requests:
+            got.append({c: task.render(c) for c in CAMERAS} | {k: v for k, v in task.proprio().items()} | {"sim_state": task.sim_state()})
+            late.append({c: task._render_raw(c) for c in CAMERAS})
+        if t >= max(requests):
+            return got, late
+        task.step(plan[t : t + CHUNK], capture=True)
+        t += CHUNK
+
+
+CASES = [
+    ("libero", "libero_spatial", 0),
+    ("libero", "libero_goal", 1),  # stove and cabinet fixtures
+    # A LIBERO-Plus Camera instance (its env moves the camera; upstream runs one trial per instance).
+    ("liberoplus", "libero_spatial", 608),
+]
+
+
+@pytest.mark.parametrize("benchmark,suite,task_index", CASES)
+def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_index: int) -> None:
+    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark)
+    requests = [CHUNK * i for i in range(CHUNKS + 1)]
+    plan = actions(CHUNK * CHUNKS)
+    try:
+        got, late = worker_loop(task, requests, plan)
+        env_class = task._env_class()
+    finally:
+        task.close()
+    want = reference_loop(env_class, task.info.bddl_file, task.init_states[0], requests, plan)
+    late_differs = 0
+    for t, g, w, l in zip(requests, got, want, late):
+        for cam in CAMERAS:
+            ref = w[f"{cam}_image"]
+            assert g[cam].shape == ref.shape and g[cam].dtype == ref.dtype
+            diff = int(np.count_nonzero(g[cam] != ref))
+            assert diff == 0, f"{suite} task {task_index} step {t} {cam}: {diff} values differ from the reference's image"
+            late_differs += int(not np.array_equal(l[cam], ref))
+        for k in PROPRIO_KEYS:
+            if k in w:
+                assert np.array_equal(g[k], w[k]), (t, k)
+        assert hashlib.sha256(g["sim_state"].tobytes()).digest() == hashlib.sha256(w["sim_state"].tobytes()).digest(), t
+    # Rendering after env.step returned (one physics substep later) does not give these images.
+    assert late_differs > 0
