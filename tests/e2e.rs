@@ -275,6 +275,6 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     let o = run(&["--python", wrapper.to_str().unwrap(), "run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "2", "--out", &out], 3 * MIN);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(stderr.contains("protocol version mismatch") && stderr.contains("protocol 3") && stderr.contains("protocol 99"), "{}", text(&o));
+    assert!(stderr.contains("protocol version mismatch") && stderr.contains("protocol 4") && stderr.contains("protocol 99"), "{}", text(&o));
     assert!(episodes(out.as_ref()).is_empty(), "nothing is journaled by a worker that was refused");
 }

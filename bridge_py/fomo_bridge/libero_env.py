@@ -1,9 +1,14 @@
 """One LIBERO task in one MuJoCo simulator, stepped and rendered on request.
 
-Determinism: LIBERO re-places fixtures with numpy's global RNG on every reset, and a reused env's
-placement also depends on its reset history. We therefore rebuild the env for every episode and seed
-numpy and `random` before construction and again before reset, so an episode is a pure function of
-(task, init state, seed) whichever worker runs it and whatever ran before (costs ~4-5 s per episode).
+Determinism and the reset schedule (docs/evaluation.md): LIBERO re-places fixtures with numpy's global
+RNG on every reset, and the reference loop seeds once per task and resets once per trial, so trial k
+sits in the scene of the (k+1)-th reset after `env.seed(seed)`. With the `reference` schedule the
+worker reaches exactly that scene: it keeps its env per task and scene and, for trial k, resets it
+until it has been reset k+1 times since it was built and seeded (rebuilding first if it is already
+past that count). Stepping does not consume the RNG, so what ran in between does not matter: an
+episode is a pure function of (task, scene, trial, init state, seed), whichever worker runs it and
+whatever ran before. The `rebuild` schedule (runs made before it existed) builds and seeds a new env
+for every episode: every trial in trial 0's scene.
 
 Rendering: camera observables are left out of robosuite (use_camera_obs=False) and cameras are rendered
 on demand with sim.render, the same call robosuite's camera sensor makes, so steps inside an action
@@ -39,6 +44,7 @@ from .libero_tasks import TaskInfo, suite_tasks
 from .liberoplus_tasks import InstanceInfo, suite_instance
 
 BENCHMARKS = ("libero", "liberoplus")
+RESET_SCHEDULES = ("reference", "rebuild")
 
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
 
@@ -75,6 +81,10 @@ class LiberoTask:
         self.init_states = load_init_states(self.info.init_states_file, single=single)
         self.noise = self.info.noise if isinstance(self.info, InstanceInfo) else 0
         self.env = None
+        # What the env was built for (scene file, its text, seed) and how often it was reset since.
+        self.env_key: tuple[str, str, int] | None = None
+        self.resets = 0
+        self.rebuilt = False
         self.obs: dict[str, np.ndarray] = {}
         self.seed = 0
         self.init_state_index = 0
@@ -106,6 +116,7 @@ class LiberoTask:
     def _build(self, seed: int, bddl_file: str | None = None) -> None:
         OffScreenRenderEnv = self._env_class()
         self.close()
+        self.rebuilt = True
         np.random.seed(seed)
         random.seed(seed)
         try:
@@ -163,29 +174,30 @@ class LiberoTask:
         init_state: np.ndarray | None = None,
         perturbation: dict | None = None,
         demo: bool = False,
+        trial: int = 0,
+        schedule: str = "reference",
     ) -> dict:
         """Official order: seed, reset, then set the fixed init state; then the harness's own
         perturbation, if any (perturb.py). Returns what the perturbation did."""
+        if schedule not in RESET_SCHEDULES:
+            raise ValueError(f"unknown reset schedule {schedule!r}; known: {', '.join(RESET_SCHEDULES)}")
+        if init_state is None and not 0 <= init_state_index < len(self.init_states):
+            raise IndexError(f"task has init states 0..{len(self.init_states) - 1}, not {init_state_index}")
         layout = (perturbation or {}).get("layout") or {}
         distractors: list[str] = []
+        scene, text = self.info.bddl_file, ""
         if int(layout.get("distractors", 0)) > 0:
             # Distractor objects need a scene that has them: the task's BDDL with objects added.
             with open(self.info.bddl_file, encoding="utf-8") as f:
                 text, distractors = perturb.with_distractors(f.read(), layout)
             os.makedirs(self._scratch, exist_ok=True)
-            path = os.path.join(self._scratch, os.path.basename(self.info.bddl_file))
-            with open(path, "w", encoding="utf-8") as f:
+            scene = os.path.join(self._scratch, os.path.basename(self.info.bddl_file))
+            with open(scene, "w", encoding="utf-8") as f:
                 f.write(text)
-            self._build(seed, path)
-        else:
-            self._build(seed)
+        self._reach_scene((scene, text, seed), trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
         assert self.env is not None
         if init_state is None:
-            if not 0 <= init_state_index < len(self.init_states):
-                raise IndexError(f"task has init states 0..{len(self.init_states) - 1}, not {init_state_index}")
             init_state = self.init_states[init_state_index]
-        self.env.seed(seed)
-        self.env.reset()
         if distractors:
             init_state = perturb.extend_state(self.env, np.asarray(init_state, dtype=np.float64), distractors)
         # A LIBERO-Plus Robot instance's arm starts where reset() put it (its variant's joints);
@@ -210,6 +222,23 @@ class LiberoTask:
         self.pending_textures = applied.textures
         self.obs = self._regenerate_obs()
         return applied.details
+
+    def _reach_scene(self, key: tuple[str, str, int], trial: int, fresh: bool) -> None:
+        """Leaves the env just reset for the (trial+1)-th time since it was built for `key` and
+        seeded: the reference loop's scene for that trial. Reuses the env when it was built for the
+        same scene and seed and is not past that count; `fresh` always builds anew (the rebuild
+        schedule)."""
+        scene, _, seed = key
+        self.rebuilt = False
+        if fresh or self.env is None or self.env_key != key or self.resets > trial:
+            self._build(seed, scene)
+            assert self.env is not None
+            self.env.seed(seed)
+            self.env_key, self.resets = key, 0
+        assert self.env is not None
+        while self.resets <= trial:
+            self.env.reset()
+            self.resets += 1
 
     def _robot_variant(self) -> bool:
         return isinstance(self.info, InstanceInfo) and self.info.robot_variant != 0
@@ -314,6 +343,7 @@ class LiberoTask:
         if self.env is not None:
             self.env.close()
             self.env = None
+        self.env_key, self.resets = None, 0
 
 
 def render_backend() -> str:

@@ -106,8 +106,12 @@ class Worker:
             msg.blobs.get("init_state"),
             msg.header.get("perturbation"),
             demo=bool(msg.header.get("demo", False)),
+            trial=int(msg.header["trial"]),
+            schedule=str(msg.header["reset_schedule"]),
         )
         reply = self._observation(msg, executed=0, done=False, reward=0.0)
+        reply.header["env_rebuilt"] = task.rebuilt
+        reply.header["resets"] = task.resets
         if applied:
             reply.header["perturbation_applied"] = applied
         return reply

@@ -9,8 +9,9 @@ after a chunk of steps. Both are driven with the same deterministic actions; at 
 images (raw, before the orchestrator's flip and resize), the proprio and the sim state must be
 identical.
 
-Trial 0 of each task: the reference's later trials sit in a scene re-placed by further resets of
-the same env, which the worker does not reproduce yet (issue 14, reset schedule).
+The reference's trial k sits in the scene of the (k+1)-th reset of its env after env.seed: the
+worker's `reference` reset schedule must reach that scene whatever it ran before (in order, or
+jumping ahead and back on one worker).
 """
 
 from __future__ import annotations
@@ -41,33 +42,39 @@ def actions(n: int) -> np.ndarray:
     return a.astype(np.float64)
 
 
-def reference_loop(env_class, bddl_file: str, init_state: np.ndarray, requests: list[int], plan: np.ndarray) -> list[dict]:
-    """The reference's env calls; returns the observation at each step index in `requests`
-    (counted after warm-up, 0 = the first policy observation)."""
+def reference_loop(env_class, bddl_file: str, init_states: np.ndarray, trials: int, requests: list[int], plan: np.ndarray) -> list[list[dict]]:
+    """The reference's env calls for trials 0..trials-1 of one task; returns, per trial, the
+    observation at each step index in `requests` (counted after warm-up, 0 = the first policy
+    observation)."""
     np.random.seed(SEED)
     env = env_class(bddl_file_name=bddl_file, camera_heights=SIZE, camera_widths=SIZE)
     try:
         env.seed(SEED)
-        env.reset()
-        obs = env.set_init_state(init_state)
-        for _ in range(10):
-            obs, _, _, _ = env.step(WARMUP)
-        out = []
-        for t in range(max(requests) + 1):
-            if t in requests:
-                out.append({k: np.array(v) for k, v in obs.items()} | {"sim_state": np.array(env.get_sim_state())})
-            if t < len(plan):
-                obs, _, _, _ = env.step(plan[t].tolist())
-        return out
+        per_trial = []
+        for k in range(trials):
+            env.reset()
+            obs = env.set_init_state(init_states[k])
+            for _ in range(10):
+                obs, _, _, _ = env.step(WARMUP)
+            out = []
+            for t in range(max(requests) + 1):
+                if t in requests:
+                    out.append({key: np.array(v) for key, v in obs.items()} | {"sim_state": np.array(env.get_sim_state())})
+                if t < len(plan) and t < max(requests):
+                    obs, _, _, _ = env.step(plan[t].tolist())
+            per_trial.append(out)
+        return per_trial
     finally:
         env.close()
 
 
-def worker_loop(task: LiberoTask, requests: list[int], plan: np.ndarray) -> tuple[list[dict], list[dict]]:
+def worker_loop(
+    task: LiberoTask, requests: list[int], plan: np.ndarray, trial: int = 0, schedule: str = "reference"
+) -> tuple[list[dict], list[dict]]:
     """The worker as the orchestrator drives it: reset, one warm-up chunk, then chunks of CHUNK
     actions, rendering after each. Also returns the images a render after the step would give
     (the timing before this fix), to show the difference is real."""
-    task.reset(0, SEED)
+    task.reset(trial, SEED, trial=trial, schedule=schedule)
     task.step(np.array([WARMUP] * 10), capture=True)
     got, late = [], []
     t = 0
@@ -83,10 +90,21 @@ def worker_loop(task: LiberoTask, requests: list[int], plan: np.ndarray) -> tupl
 
 CASES = [
     ("libero", "libero_spatial", 0),
-    ("libero", "libero_goal", 1),  # stove and cabinet fixtures
     # A LIBERO-Plus Camera instance (its env moves the camera; upstream runs one trial per instance).
     ("liberoplus", "libero_spatial", 608),
 ]
+
+
+def assert_same(where: str, g: dict, w: dict) -> None:
+    for cam in CAMERAS:
+        ref = w[f"{cam}_image"]
+        assert g[cam].shape == ref.shape and g[cam].dtype == ref.dtype
+        diff = int(np.count_nonzero(g[cam] != ref))
+        assert diff == 0, f"{where} {cam}: {diff} values differ from the reference's image"
+    for k in PROPRIO_KEYS:
+        if k in w:
+            assert np.array_equal(g[k], w[k]), (where, k)
+    assert hashlib.sha256(g["sim_state"].tobytes()).digest() == hashlib.sha256(w["sim_state"].tobytes()).digest(), where
 
 
 @pytest.mark.parametrize("benchmark,suite,task_index", CASES)
@@ -99,18 +117,46 @@ def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_i
         env_class = task._env_class()
     finally:
         task.close()
-    want = reference_loop(env_class, task.info.bddl_file, task.init_states[0], requests, plan)
+    (want,) = reference_loop(env_class, task.info.bddl_file, task.init_states, 1, requests, plan)
     late_differs = 0
     for t, g, w, l in zip(requests, got, want, late):
-        for cam in CAMERAS:
-            ref = w[f"{cam}_image"]
-            assert g[cam].shape == ref.shape and g[cam].dtype == ref.dtype
-            diff = int(np.count_nonzero(g[cam] != ref))
-            assert diff == 0, f"{suite} task {task_index} step {t} {cam}: {diff} values differ from the reference's image"
-            late_differs += int(not np.array_equal(l[cam], ref))
-        for k in PROPRIO_KEYS:
-            if k in w:
-                assert np.array_equal(g[k], w[k]), (t, k)
-        assert hashlib.sha256(g["sim_state"].tobytes()).digest() == hashlib.sha256(w["sim_state"].tobytes()).digest(), t
+        assert_same(f"{suite} task {task_index} step {t}", g, w)
+        late_differs += sum(int(not np.array_equal(l[cam], w[f"{cam}_image"])) for cam in CAMERAS)
     # Rendering after env.step returned (one physics substep later) does not give these images.
     assert late_differs > 0
+
+
+def test_trials_sit_in_the_reference_loops_scenes_in_any_order() -> None:
+    """libero_goal task 1 (stove and cabinet fixtures, which every reset re-places), trials 0-2:
+    the reference runs them in order on one env; one worker runs them in order (reusing its env),
+    another jumps to trial 2 first and then back to trial 0 (rebuilding and replaying resets)."""
+    requests = [0, CHUNK]
+    plan = actions(CHUNK)
+    in_order = LiberoTask("libero_goal", 1, CAMERAS, SIZE, SIZE, horizon=600)
+    jumping = LiberoTask("libero_goal", 1, CAMERAS, SIZE, SIZE, horizon=600)
+    rebuilding = LiberoTask("libero_goal", 1, CAMERAS, SIZE, SIZE, horizon=600)
+    try:
+        # The `rebuild` schedule (runs made before the reference one): trial 1 in trial 0's scene.
+        old, _ = worker_loop(rebuilding, [0], plan, trial=1, schedule="rebuild")
+        got = {}
+        for k in (0, 1, 2):
+            got[k], _ = worker_loop(in_order, requests, plan, trial=k)
+            assert in_order.rebuilt == (k == 0) and in_order.resets == k + 1, (k, in_order.rebuilt, in_order.resets)
+        jumped = {}
+        for k in (2, 0):
+            jumped[k], _ = worker_loop(jumping, requests, plan, trial=k)
+            assert jumping.rebuilt and jumping.resets == k + 1
+        env_class, bddl, init_states = in_order._env_class(), in_order.info.bddl_file, in_order.init_states
+    finally:
+        in_order.close()
+        jumping.close()
+        rebuilding.close()
+    want = reference_loop(env_class, bddl, init_states, 3, requests, plan)
+    for k in (0, 1, 2):
+        for t, g, w in zip(requests, got[k], want[k]):
+            assert_same(f"in order: trial {k} step {t}", g, w)
+    for k in (2, 0):
+        for t, g, w in zip(requests, jumped[k], want[k]):
+            assert_same(f"out of order: trial {k} step {t}", g, w)
+    # The scenes really differ: trial 1 rebuilt into trial 0's placement is not the reference's trial 1.
+    assert not np.array_equal(old[0]["agentview"], want[1][0]["agentview_image"])

@@ -65,6 +65,12 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
     check("actions executed per chunk", replan(ma), replan(mb));
     let prompts = |m: &crate::manifest::Manifest| if m.config.upstream_prompts { "upstream file-name prompts" } else { "clean prompts" }.to_string();
     check("LIBERO-Plus prompts", prompts(ma), prompts(mb));
+    // Trial 0 starts in the same scene under both schedules; later trials do not.
+    let schedule = |run: &RunData| {
+        let s = if run.records.iter().all(|r| r.trial == 0) { crate::plan::ResetSchedule::Reference } else { run.manifest.config.reset_schedule };
+        s.as_str().to_string()
+    };
+    check("reset schedule (--reset-schedule)", schedule(a), schedule(b));
     let ka: BTreeSet<String> = a.records.iter().map(|r| r.key()).collect();
     let kb: BTreeSet<String> = b.records.iter().map(|r| r.key()).collect();
     if ka != kb {
@@ -221,8 +227,12 @@ mod tests {
         let base = constructed_run(&tmp.path().join("a"), "a", &[("libero_spatial", 0, 5, 5, 0)]);
         let mut cand = constructed_run(&tmp.path().join("b"), "b", &[("libero_spatial", 0, 5, 4, 0)]);
         cand.manifest.config.seed = 0;
+        // The fixture's run.json predates --reset-schedule: such runs were made with `rebuild`.
+        assert_eq!(base.manifest.config.reset_schedule, crate::plan::ResetSchedule::Rebuild);
+        cand.manifest.config.reset_schedule = crate::plan::ResetSchedule::Reference;
         let d = differences(&base, &cand).join("\n");
         assert!(d.contains("seed: baseline 7, candidate 0"), "{d}");
+        assert!(d.contains("reset schedule (--reset-schedule): baseline rebuild, candidate reference"), "{d}");
         assert!(d.contains("instance sets differ: 1 only in the baseline (libero_spatial/0/9); none only in the candidate"), "{d}");
     }
 }

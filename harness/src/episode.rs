@@ -32,6 +32,7 @@ pub struct EpisodeSettings {
     pub policy_name: String,
     /// `fomo-eval demos`: where successful expert episodes are written as part files.
     pub demos: Option<std::path::PathBuf>,
+    pub reset_schedule: crate::plan::ResetSchedule,
 }
 
 #[derive(Debug, Clone)]
@@ -78,7 +79,8 @@ pub async fn run(
     };
     let mut applied = None;
     let mut phase = None;
-    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase).await;
+    let mut env_built = None;
+    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase, &mut env_built).await;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
@@ -108,6 +110,7 @@ pub async fn run(
         frames_sha256: hex::encode(frames.finalize()),
         final_state_sha256: final_state,
         expert_phase: phase,
+        env_built,
         ..base
     };
     if let Some(r) = recorder {
@@ -161,6 +164,7 @@ async fn drive(
     recorder: &mut Option<crate::record::EpisodeRecorder>,
     applied: &mut Option<serde_json::Value>,
     phase: &mut Option<String>,
+    env_built: &mut Option<bool>,
 ) -> Result<(bool, String), EpisodeError> {
     let want = (plan.member.benchmark.clone(), plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
@@ -198,11 +202,15 @@ async fn drive(
     let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
     let mut obs = protocol::reset(
         &mut slot.handle,
-        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders, demo: s.demos.is_some() && policy.spec.runs_in_worker },
+        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders, demo: s.demos.is_some() && policy.spec.runs_in_worker,
+            trial: plan.key.trial,
+            reset_schedule: s.reset_schedule,
+        },
         s.timeouts.reset,
     )
     .await?;
     *applied = obs.perturbation_applied.take();
+    *env_built = obs.env_rebuilt;
     if s.warmup_steps > 0 {
         let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
         obs = protocol::step(&mut slot.handle, &noop, renders, step_timeout(s, noop.len())).await?;

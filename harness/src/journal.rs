@@ -53,6 +53,10 @@ pub struct EpisodeRecord {
     /// `--policy expert`: the expert's phase when the episode ended (what failed, for failures).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_phase: Option<String>,
+    /// Whether the worker built a new env for this episode (false: it reset the one it had for the
+    /// same scene; the outcome is the same either way, this only explains the wall time).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_built: Option<bool>,
 }
 
 impl EpisodeRecord {
@@ -157,6 +161,7 @@ pub(crate) mod tests {
             difficulty: None,
             perturbation: None,
             expert_phase: None,
+            env_built: None,
         }
     }
 

@@ -3,6 +3,7 @@
 mod catalog;
 mod compare;
 mod demos;
+mod dispatch;
 mod doctor;
 mod episode;
 mod history;
@@ -317,6 +318,13 @@ struct RunArgs {
     /// Permute the episode schedule with this seed (results must not change)
     #[arg(long)]
     shuffle: Option<u64>,
+    /// Which scene trial k of a task starts in. reference: the reference loop's, the (k+1)-th reset
+    /// after seeding the task's env (LIBERO re-places fixtures on every reset), whichever worker runs
+    /// it; rebuild: a fresh env per episode, every trial in trial 0's scene (runs made before this
+    /// option). Recorded in run.json; `compare` refuses runs made under different schedules
+    /// [default: reference]
+    #[arg(long, value_enum)]
+    reset_schedule: Option<plan::ResetSchedule>,
     /// Replace the official init states with rows of this JSON file (a deviation; for tests and studies)
     #[arg(long, value_name = "JSON")]
     init_states: Option<PathBuf>,
@@ -461,6 +469,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             ("--replan-every", args.replan_every.is_some()),
             ("--resize", args.resize.is_some()),
             ("--shuffle", args.shuffle.is_some()),
+            ("--reset-schedule", args.reset_schedule.is_some()),
             ("--init-states", args.init_states.is_some()),
             ("--zero-shot", args.zero_shot),
             ("--sample", args.sample.is_some()),
@@ -508,6 +517,7 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
             upstream_prompts: args.upstream_prompts,
             classification: args.classification.clone().map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             demos: args.demos.clone(),
+            reset_schedule: args.reset_schedule.unwrap_or(plan::ResetSchedule::Reference),
             suite: def,
         };
         let out = args.out.clone().unwrap_or_else(|| {

@@ -64,6 +64,34 @@ pub struct RunConfig {
     /// `fomo-eval demos`: successful expert episodes become LIBERO-layout demonstrations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub demos: Option<crate::demos::DemosConfig>,
+    /// `--reset-schedule`: which scene each trial of a task starts in. A run.json written before
+    /// the option existed holds none: those runs were made with `rebuild` and resume with it.
+    #[serde(default = "ResetSchedule::before_it_was_recorded")]
+    pub reset_schedule: ResetSchedule,
+}
+
+/// Which scene trial k of a task starts in (docs/evaluation.md, "Reset schedule").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ResetSchedule {
+    /// The reference loop's: the scene of the (k+1)-th reset after seeding the task's env (LIBERO
+    /// re-places its fixtures on every reset); reached the same way whichever worker runs trial k.
+    Reference,
+    /// A freshly built and seeded env for every episode: every trial in trial 0's scene.
+    Rebuild,
+}
+
+impl ResetSchedule {
+    fn before_it_was_recorded() -> Self {
+        ResetSchedule::Rebuild
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ResetSchedule::Reference => "reference",
+            ResetSchedule::Rebuild => "rebuild",
+        }
+    }
 }
 
 /// A selected instance that cannot run here because assets are missing: reported, never run,
@@ -104,6 +132,7 @@ impl EpisodePlan {
             difficulty: self.task.difficulty,
             perturbation: self.task.perturbation.clone(),
             expert_phase: None,
+            env_built: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,
@@ -155,6 +184,9 @@ impl RunConfig {
             if k != policy_chunk {
                 out.push(format!("replan every {k} steps (policy chunk length {policy_chunk})"));
             }
+        }
+        if self.reset_schedule == ResetSchedule::Rebuild && self.trials > 1 {
+            out.push("reset schedule `rebuild`: every trial of a task starts in trial 0's scene (the reference loop re-places fixtures per trial)".into());
         }
         out
     }
@@ -270,9 +302,14 @@ fn shuffle<T>(items: &mut [T], seed: u64) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::suite::SuiteDefaults;
+
+    /// A plan of `trials` trials for each of `tasks` (libero_goal), in plan order.
+    pub(crate) fn plan_of(tasks: &[usize], trials: u32) -> Vec<EpisodePlan> {
+        config(Some(tasks.to_vec()), trials, None).plan(&catalog()).unwrap()
+    }
 
     fn config(tasks: Option<Vec<usize>>, trials: u32, shuffle: Option<u64>) -> RunConfig {
         RunConfig {
@@ -297,6 +334,7 @@ mod tests {
             seed: 7,
             policy: "zero".into(),
             replan_every: None,
+            reset_schedule: ResetSchedule::Reference,
             resize: None,
             policy_config: None,
             policy_device: None,

@@ -15,6 +15,7 @@ use serde_json::Value;
 use tokio::task::JoinSet;
 
 use crate::catalog::{self, TaskEntry};
+use crate::dispatch::{self, Dispatch, TaskKey};
 use crate::perturb::liberoplus;
 use crate::suite::Member;
 use crate::episode::{self, EpisodeSettings, Timeouts, WorkerSlot};
@@ -49,7 +50,7 @@ pub enum RunExit {
 }
 
 struct Shared {
-    queue: Mutex<VecDeque<EpisodePlan>>,
+    queue: Mutex<Dispatch>,
     journal: Mutex<Journal>,
     progress: Mutex<Progress>,
     finished: Mutex<Vec<EpisodeRecord>>,
@@ -184,6 +185,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
         demos: config.demos.as_ref().map(|d| d.parts_dir()),
+        reset_schedule: config.reset_schedule,
     });
     if let Some(r) = &settings.recording {
         let stale = r.clean_partials()?;
@@ -192,7 +194,7 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         }
     }
     let shared = Arc::new(Shared {
-        queue: Mutex::new(remaining),
+        queue: Mutex::new(Dispatch::new(remaining)),
         journal: Mutex::new(journal),
         progress: Mutex::new(progress),
         finished: Mutex::new(Vec::new()),
@@ -361,8 +363,11 @@ async fn worker_loop(
 ) -> Result<()> {
     let mut generation = 0u32;
     let mut slot: Option<WorkerSlot> = None;
+    // The task whose env this worker holds (docs/evaluation.md: the next trial of it is cheapest).
+    let mut held: Option<TaskKey> = None;
     loop {
-        let Some(plan) = shared.queue.lock().unwrap().pop_front() else { break };
+        let Some(plan) = shared.queue.lock().unwrap().next(held.as_ref()) else { break };
+        held = Some(dispatch::task_of(&plan));
         let mut attempt = 0u32;
         let record = loop {
             attempt += 1;

@@ -361,6 +361,7 @@ pub(crate) mod tests {
                     difficulty: family(task).and_then(|x| x.1),
                     perturbation: None,
                     expert_phase: None,
+                    env_built: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');

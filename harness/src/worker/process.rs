@@ -11,7 +11,7 @@ use zeromq::{DealerSocket, Socket, SocketRecv, SocketSend};
 use super::wire::{Message, WireError};
 use crate::paths::Paths;
 
-pub const PROTOCOL_VERSION: u64 = 3;
+pub const PROTOCOL_VERSION: u64 = 4;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {

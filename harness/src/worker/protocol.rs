@@ -30,6 +30,8 @@ pub struct RawObservation {
     pub perturbation_applied: Option<Value>,
     /// `expert_step`: the expert's phase after the last executed action (docs/expert.md).
     pub expert_phase: Option<String>,
+    /// `reset`: whether the worker built a new env for this episode (else it reset the one it had).
+    pub env_rebuilt: Option<bool>,
 }
 
 pub struct LoadTask<'a> {
@@ -69,11 +71,19 @@ pub struct Reset<'a> {
     pub render: bool,
     /// Buffer the episode in the worker for `save_demo` (`fomo-eval demos`).
     pub demo: bool,
+    /// The trial and the reset schedule decide which scene the episode starts in.
+    pub trial: u32,
+    pub reset_schedule: crate::plan::ResetSchedule,
 }
 
 pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> Result<RawObservation, WorkerError> {
     let mut msg =
-        Message::new("reset").with("init_state_index", req.init_state_index).with("seed", req.seed).with("render", req.render);
+        Message::new("reset")
+            .with("init_state_index", req.init_state_index)
+            .with("seed", req.seed)
+            .with("render", req.render)
+            .with("trial", req.trial)
+            .with("reset_schedule", req.reset_schedule.as_str());
     if let Some(p) = req.perturbation {
         msg = msg.with("perturbation", p.clone());
     }
@@ -164,5 +174,6 @@ fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation,
         proprio,
         perturbation_applied: h.get("perturbation_applied").filter(|v| !v.is_null()).cloned(),
         expert_phase: h.get("expert_phase").and_then(Value::as_str).map(str::to_string),
+        env_rebuilt: h.get("env_rebuilt").and_then(Value::as_bool),
     })
 }
