@@ -28,14 +28,17 @@ else
 fi
 
 # 2. Worker virtualenv -------------------------------------------------------------------------
-REQ=bridge_py/requirements.txt
+# Installed from the lock (every package pinned with its archive's sha256; regenerate it with
+# scripts/lock_worker_env.py after editing bridge_py/requirements.txt), so machines set up months
+# apart evaluate with the same bytes.
+REQ=bridge_py/requirements.lock
 STAMP=.venv/.fomo-requirements.sha256
 want=$(sha256sum "$REQ" | cut -d' ' -f1)
 if [ ! -x .venv/bin/python ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; then
-  log "creating the worker virtualenv (.venv)"
+  log "creating the worker virtualenv (.venv) from $REQ"
   [ -x .venv/bin/python ] || "$PY" -m venv .venv
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -r "$REQ"
+  .venv/bin/python -m pip install -q --require-hashes -r "$REQ"
   echo "$want" > "$STAMP"
 else
   log "worker virtualenv up to date"

@@ -13,7 +13,7 @@ from typing import Any, Callable
 import numpy as np
 import zmq
 
-from . import PROTOCOL_VERSION, WORKER_VERSION
+from . import PROTOCOL_VERSION, WORKER_VERSION, lock
 from .libero_env import LiberoTask, render_backend
 from .parent_watch import orphaned
 from .wire import Message, decode, encode
@@ -22,6 +22,8 @@ POLL_MS = 500
 
 
 def versions() -> dict[str, str]:
+    """What the run manifest records of the worker environment, with every difference from the
+    lock (bridge_py/requirements.lock) in `lock_drift` ("none" when it matches)."""
     out = {"python": platform.python_version(), "numpy": np.__version__, "pyzmq": zmq.__version__}
     for module in ("mujoco", "robosuite"):
         try:
@@ -35,6 +37,7 @@ def versions() -> dict[str, str]:
             out[dist] = version(dist)
         except PackageNotFoundError:
             pass
+    out["lock_drift"] = "; ".join(lock.drift()) or "none"
     return out
 
 

@@ -42,6 +42,15 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
         };
         checks.push(Check { name: "rendering", result: ok_or("render", render_fix).map(|_| format!("ok (MUJOCO_GL={backend})")) });
         if let Some(v) = report.get("versions") {
+            let drift = v.get("lock_drift").and_then(Value::as_str).unwrap_or("not reported").to_string();
+            checks.push(Check {
+                name: "worker env lock",
+                result: if drift == "none" {
+                    Ok("matches bridge_py/requirements.lock".into())
+                } else {
+                    Err((drift, "run `make setup` (installs bridge_py/requirements.lock with --require-hashes)".into()))
+                },
+            });
             checks.push(Check { name: "versions", result: Ok(v.to_string()) });
         }
     }
