@@ -20,9 +20,9 @@ run: setup
 	$(BIN) run libero-plus --zero-shot --sample 14 --policy fomovla:$(DEMO) --workers 2 \
 	  $(if $(CLASSIFICATION),--classification $(CLASSIFICATION)) --out runs/main-$$(date +%Y%m%d-%H%M%S)
 
-test: setup
-	cargo test --release --locked
-	.venv/bin/python -m pytest -q bridge_py/tests
+# Every test stage timed, with a summary at the end (scripts/test.sh runs the set-up first).
+test:
+	bash scripts/test.sh
 
 bench: setup
 	.venv/bin/python scripts/bench_overhead.py

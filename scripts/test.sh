@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The test command of the README (`make test`, which .ci/run calls): set-up if needed, then every
+# test, each stage timed; a per-stage summary is printed at the end, also when a stage fails.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+summary=()
+status=0
+stage() {
+  local name=$1
+  shift
+  local t0=$SECONDS
+  "$@"
+  local rc=$?
+  summary+=("$(printf '%-24s %6ss  %s' "$name" $((SECONDS - t0)) "$([ $rc -eq 0 ] && echo ok || echo "FAILED ($rc)")")")
+  return $rc
+}
+report() {
+  printf '\n\033[1m[test] stage times\033[0m\n'
+  printf '  %s\n' "${summary[@]}"
+  printf '  %-24s %6ss\n' total "$SECONDS"
+}
+trap report EXIT
+stage setup bash scripts/setup.sh || exit 1
+stage "cargo test (unit)" cargo test --release --locked --bin fomo-eval || status=1
+for t in tests/*.rs; do
+  name=$(basename "$t" .rs)
+  stage "cargo test $name" cargo test --release --locked --test "$name" || status=1
+done
+stage pytest .venv/bin/python -m pytest -q bridge_py/tests || status=1
+exit $status
