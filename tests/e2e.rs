@@ -43,7 +43,10 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
     assert_eq!(manifest["status"], "completed");
     assert_eq!(manifest["config"]["max_steps"], 8);
     assert!(manifest["deviations"].to_string().contains("max_steps overridden to 8"), "{}", manifest["deviations"]);
-    assert_eq!(manifest["simulator"]["mujoco"], "3.3.7", "{}", manifest["simulator"]);
+    // The reference LIBERO client's MuJoCo (bridge_py/requirements.lock), installed exactly as locked.
+    assert_eq!(manifest["simulator"]["mujoco"], "3.2.3", "{}", manifest["simulator"]);
+    assert_eq!(manifest["simulator"]["lock_drift"], "none", "{}", manifest["simulator"]);
+    assert_eq!(manifest["config"]["reset_schedule"], "reference");
     assert_eq!(manifest["simulator"]["robosuite"], "1.4.1");
     assert_eq!(manifest["render_backend"], "egl");
     assert_eq!(manifest["policy"]["cameras"], serde_json::json!(["agentview", "robot0_eye_in_hand"]));

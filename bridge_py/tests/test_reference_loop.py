@@ -126,6 +126,23 @@ def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_i
     assert late_differs > 0
 
 
+@pytest.mark.parametrize("suite,task_index", [("libero_spatial", 0), ("libero_spatial", 1), ("libero_goal", 0)])
+def test_trials_in_order_sit_in_the_reference_loops_scenes(suite: str, task_index: int) -> None:
+    """Trials 0-2 of two tasks of each of two suites whose fixtures (cabinet, stove) every reset
+    re-places, at the first policy observation of each trial (after warm-up): one worker, in order,
+    reusing its env. (libero_goal task 1 runs below, also out of order.)"""
+    requests = [0]
+    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600)
+    try:
+        got = {k: worker_loop(task, requests, actions(0), trial=k)[0] for k in (0, 1, 2)}
+        env_class, bddl, init_states = task._env_class(), task.info.bddl_file, task.init_states
+    finally:
+        task.close()
+    want = reference_loop(env_class, bddl, init_states, 3, requests, actions(0))
+    for k in (0, 1, 2):
+        assert_same(f"{suite} task {task_index} trial {k}", got[k][0], want[k][0])
+
+
 def test_trials_sit_in_the_reference_loops_scenes_in_any_order() -> None:
     """libero_goal task 1 (stove and cabinet fixtures, which every reset re-places), trials 0-2:
     the reference runs them in order on one env; one worker runs them in order (reusing its env),
