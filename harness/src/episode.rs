@@ -202,7 +202,13 @@ async fn drive(
     let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
     let mut obs = protocol::reset(
         &mut slot.handle,
-        &protocol::Reset { init_state_index: plan.key.init_state_index, init_state, perturbation, seed: plan.key.seed, render: s.warmup_steps == 0 && renders, demo: s.demos.is_some() && policy.spec.runs_in_worker,
+        &protocol::Reset {
+            init_state_index: plan.key.init_state_index,
+            init_state,
+            perturbation,
+            seed: plan.key.seed,
+            render: s.warmup_steps == 0 && renders,
+            demo: s.demos.is_some() && policy.spec.runs_in_worker,
             trial: plan.key.trial,
             reset_schedule: s.reset_schedule,
         },
