@@ -19,7 +19,22 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
     let o = run(
-        &["run", "libero-goal", "--tasks", "0,1", "--trials", "1", "--max-steps", "8", "--workers", "2", "--policy", "random:1", "--out", &out],
+        &[
+            "run",
+            "libero-goal",
+            "--tasks",
+            "0,1",
+            "--trials",
+            "1",
+            "--max-steps",
+            "8",
+            "--workers",
+            "2",
+            "--policy",
+            "random:1",
+            "--out",
+            &out,
+        ],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
@@ -125,7 +140,8 @@ fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
 fn a_killed_worker_is_replaced_and_its_episode_retried() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let child = spawn_piped(&["run", "libero-goal", "--tasks", "4", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--out", &out]);
+    let child =
+        spawn_piped(&["run", "libero-goal", "--tasks", "4", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
     let mut first = Vec::new();
     wait_until(2 * MIN, "a worker process", || {
@@ -150,7 +166,20 @@ fn a_hung_worker_times_out_and_is_replaced() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
     let child = spawn_piped(&[
-        "run", "libero-goal", "--tasks", "5", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--reset-timeout", "40", "--out", &out,
+        "run",
+        "libero-goal",
+        "--tasks",
+        "5",
+        "--trials",
+        "2",
+        "--max-steps",
+        "8",
+        "--policy",
+        "zero",
+        "--reset-timeout",
+        "40",
+        "--out",
+        &out,
     ]);
     let orchestrator = child.id();
     wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
@@ -170,7 +199,8 @@ fn a_hung_worker_times_out_and_is_replaced() {
 fn ctrl_c_flushes_stops_workers_and_exits_130() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let child = spawn_piped(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out]);
+    let child =
+        spawn_piped(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
     wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
     signal(orchestrator, "INT");
@@ -198,8 +228,22 @@ fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
     let out = out_dir(&tmp, "run");
     let o = run(
         &[
-            "run", "libero-goal", "--tasks", "8", "--trials", "1", "--max-steps", "20", "--init-states", states.to_str().unwrap(), "--out", &out,
-            "--record", "mcap,video", "--record-episodes", "failures",
+            "run",
+            "libero-goal",
+            "--tasks",
+            "8",
+            "--trials",
+            "1",
+            "--max-steps",
+            "20",
+            "--init-states",
+            states.to_str().unwrap(),
+            "--out",
+            &out,
+            "--record",
+            "mcap,video",
+            "--record-episodes",
+            "failures",
         ],
         3 * MIN,
     );
@@ -275,9 +319,16 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     .unwrap();
     std::fs::set_permissions(&wrapper, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
     let out = out_dir(&tmp, "run");
-    let o = run(&["--python", wrapper.to_str().unwrap(), "run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "2", "--out", &out], 3 * MIN);
+    let o = run(
+        &["--python", wrapper.to_str().unwrap(), "run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "2", "--out", &out],
+        3 * MIN,
+    );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(stderr.contains("protocol version mismatch") && stderr.contains("protocol 4") && stderr.contains("protocol 99"), "{}", text(&o));
+    assert!(
+        stderr.contains("protocol version mismatch") && stderr.contains("protocol 4") && stderr.contains("protocol 99"),
+        "{}",
+        text(&o)
+    );
     assert!(episodes(out.as_ref()).is_empty(), "nothing is journaled by a worker that was refused");
 }

@@ -15,7 +15,8 @@ const MIN: Duration = Duration::from_secs(60);
 fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
     let tmp = tempfile::tempdir().unwrap();
     let val = tmp.path().join("validate");
-    let o = run(&["validate", "libero-object", "--tasks", "1", "--trials", "1", "--record", "mcap", "--out", val.to_str().unwrap()], 5 * MIN);
+    let o =
+        run(&["validate", "libero-object", "--tasks", "1", "--trials", "1", "--record", "mcap", "--out", val.to_str().unwrap()], 5 * MIN);
     assert!(o.status.success(), "{}", text(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("expert ceiling: 1/1 solved"), "{}", text(&o));
 
@@ -45,7 +46,8 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
 
     // The same instance under `run --policy expert`, without recording (no renders): same episode.
     let again = tmp.path().join("run");
-    let o = run(&["run", "libero-object", "--tasks", "1", "--trials", "1", "--policy", "expert", "--out", again.to_str().unwrap()], 5 * MIN);
+    let o =
+        run(&["run", "libero-object", "--tasks", "1", "--trials", "1", "--policy", "expert", "--out", again.to_str().unwrap()], 5 * MIN);
     assert!(o.status.success(), "{}", text(&o));
     let e2 = &episodes(&again)[0];
     assert_eq!(e2["steps"], e["steps"], "the expert is deterministic: {e2}");
@@ -53,13 +55,15 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
 
     // A report with the oracle: the expert's ceiling becomes a column.
     let rep = tmp.path().join("report");
-    let o = run(&["report", again.to_str().unwrap(), "--oracle", val.to_str().unwrap(), "--format", "md", "--out", rep.to_str().unwrap()], MIN);
+    let o =
+        run(&["report", again.to_str().unwrap(), "--oracle", val.to_str().unwrap(), "--format", "md", "--out", rep.to_str().unwrap()], MIN);
     assert!(o.status.success(), "{}", text(&o));
     let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
     assert!(md.contains("oracle (expert)") && md.contains("Instances the expert could not solve (0 of 1 episodes)"), "{md}");
 
     // An oracle that is not a validate run, and validate with another policy, are refused.
-    let o = run(&["report", val.to_str().unwrap(), "--oracle", again.to_str().unwrap(), "--format", "md", "--out", rep.to_str().unwrap()], MIN);
+    let o =
+        run(&["report", val.to_str().unwrap(), "--oracle", again.to_str().unwrap(), "--format", "md", "--out", rep.to_str().unwrap()], MIN);
     assert!(o.status.success(), "a `run --policy expert` is an expert run too: {}", text(&o));
     let o = run(&["validate", "libero-object", "--policy", "random:0", "--out", tmp.path().join("x").to_str().unwrap()], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
@@ -70,7 +74,10 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
 fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demos");
-    let o = run(&["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--out", out.to_str().unwrap()], 5 * MIN);
+    let o = run(
+        &["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--out", out.to_str().unwrap()],
+        5 * MIN,
+    );
     assert!(o.status.success(), "{}", text(&o));
     let index = json(&out.join("demos.json"));
     assert_eq!(index[0]["saved"], 1, "{index}");
@@ -90,7 +97,8 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
         .output()
         .unwrap();
     assert!(check.status.success(), "{}", text(&check));
-    let s: serde_json::Value = serde_json::from_slice(check.stdout.split(|b| *b == b'\n').filter(|l| l.starts_with(b"{")).last().unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_slice(check.stdout.split(|b| *b == b'\n').filter(|l| l.starts_with(b"{")).last().unwrap()).unwrap();
     assert_eq!(s["errors"], serde_json::json!([]), "{s}");
     assert!(s["total_matches"].as_bool().unwrap(), "{s}");
     let demo = &s["demos"][0];

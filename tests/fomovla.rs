@@ -29,7 +29,12 @@ fn demo_checkpoint_drives_libero_and_batching_changes_nothing() {
     assert!(info.status.success(), "{}", text(&info));
     let shown = String::from_utf8_lossy(&info.stdout);
     assert!(shown.contains("foresight tokens K=16"), "{shown}");
-    assert!(shown.contains("foresight_decoder (drawn in recordings), track_projector (drawn in recordings), visibility_head (drawn in recordings)"), "{shown}");
+    assert!(
+        shown.contains(
+            "foresight_decoder (drawn in recordings), track_projector (drawn in recordings), visibility_head (drawn in recordings)"
+        ),
+        "{shown}"
+    );
     assert!(!shown.contains("differs"), "checkpoint and config disagree:\n{shown}");
 
     let policy = format!("fomovla:{}", ckpt.display());
@@ -59,7 +64,10 @@ fn demo_checkpoint_drives_libero_and_batching_changes_nothing() {
 
 fn run_fails_with(policy: &str, tmp: &Path, needles: &[&str]) {
     let out = tmp.join(format!("run-{}", needles[0].len()));
-    let o = run(&["run", "libero-spatial", "--tasks", "0", "--trials", "1", "--max-steps", "4", "--policy", policy, "--out", out.to_str().unwrap()], 2 * MIN);
+    let o = run(
+        &["run", "libero-spatial", "--tasks", "0", "--trials", "1", "--max-steps", "4", "--policy", policy, "--out", out.to_str().unwrap()],
+        2 * MIN,
+    );
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
     for n in needles {
@@ -76,7 +84,8 @@ fn broken_checkpoints_are_refused_with_every_problem_named() {
     // An unknown config key.
     let ckpt = tmp.path().join("typo");
     init_demo(&ckpt);
-    let cfg = std::fs::read_to_string(ckpt.join("config.json")).unwrap().replacen("\"num_foresight_tokens\"", "\"num_foresigth_tokens\"", 1);
+    let cfg =
+        std::fs::read_to_string(ckpt.join("config.json")).unwrap().replacen("\"num_foresight_tokens\"", "\"num_foresigth_tokens\"", 1);
     std::fs::write(ckpt.join("config.json"), cfg).unwrap();
     run_fails_with(&format!("fomovla:{}", ckpt.display()), tmp.path(), &["num_foresigth_tokens"]);
 
@@ -92,7 +101,11 @@ fn broken_checkpoints_are_refused_with_every_problem_named() {
     run_fails_with(
         &format!("fomovla:{}", ckpt.display()),
         tmp.path(),
-        &["missing tensor action_model.action_decoder.layer2.bias", "unexpected tensor action_model.action_decoder.layer2.biaz", "2 problems"],
+        &[
+            "missing tensor action_model.action_decoder.layer2.bias",
+            "unexpected tensor action_model.action_decoder.layer2.biaz",
+            "2 problems",
+        ],
     );
 }
 
@@ -110,8 +123,16 @@ fn starvla_checkpoints_convert_byte_for_byte() {
     std::fs::create_dir_all(&base).unwrap();
     let mut text_config = t.clone();
     text_config["rope_parameters"] = serde_json::json!({"rope_theta": t["rope_theta"], "mrope_section": t["mrope_section"]});
-    std::fs::write(base.join("config.json"), serde_json::json!({"vision_config": v, "text_config": text_config, "tie_word_embeddings": false}).to_string()).unwrap();
-    std::fs::write(base.join("preprocessor_config.json"), r#"{"min_pixels": 65536, "max_pixels": 16777216, "image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}"#).unwrap();
+    std::fs::write(
+        base.join("config.json"),
+        serde_json::json!({"vision_config": v, "text_config": text_config, "tie_word_embeddings": false}).to_string(),
+    )
+    .unwrap();
+    std::fs::write(
+        base.join("preprocessor_config.json"),
+        r#"{"min_pixels": 65536, "max_pixels": 16777216, "image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}"#,
+    )
+    .unwrap();
     std::fs::copy(fixture.join("tokenizer.json"), base.join("tokenizer.json")).unwrap();
     let dit = &am["dit"];
     let starvla = serde_json::json!({
@@ -128,8 +149,22 @@ fn starvla_checkpoints_convert_byte_for_byte() {
     let convert = |checkpoint: &Path, out: &Path, extra: &[&str]| {
         let o = std::process::Command::new(python())
             .arg(repo().join("scripts/convert_starvla_checkpoint.py"))
-            .args(["--checkpoint", checkpoint.to_str().unwrap(), "--starvla-config", starvla_file.to_str().unwrap(), "--base-vlm", base.to_str().unwrap()])
-            .args(["--statistics", fixture.join("dataset_statistics.json").to_str().unwrap(), "--dataset", "libero_spatial_no_noops", "--out", out.to_str().unwrap()])
+            .args([
+                "--checkpoint",
+                checkpoint.to_str().unwrap(),
+                "--starvla-config",
+                starvla_file.to_str().unwrap(),
+                "--base-vlm",
+                base.to_str().unwrap(),
+            ])
+            .args([
+                "--statistics",
+                fixture.join("dataset_statistics.json").to_str().unwrap(),
+                "--dataset",
+                "libero_spatial_no_noops",
+                "--out",
+                out.to_str().unwrap(),
+            ])
             .args(["--fomovla", "--foresight-tokens", "4"])
             .args(extra)
             .output()

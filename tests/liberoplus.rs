@@ -16,7 +16,8 @@ fn classification() -> String {
 /// Words that only the file-name suffix of an instance puts into a prompt.
 fn leaks(prompt: &str) -> bool {
     let w: Vec<&str> = prompt.split_whitespace().collect();
-    w.windows(2).any(|p| ["view", "initstate", "noise", "light", "table", "tb", "add", "language"].contains(&p[0]) && p[1].parse::<i64>().is_ok())
+    w.windows(2)
+        .any(|p| ["view", "initstate", "noise", "light", "table", "tb", "add", "language"].contains(&p[0]) && p[1].parse::<i64>().is_ok())
 }
 
 #[test]
@@ -26,8 +27,21 @@ fn zero_shot_sample_of_seven_covers_every_family() {
     let cls = classification();
     let o = run(
         &[
-            "run", "libero-plus", "--zero-shot", "--sample", "7", "--max-steps", "2", "--workers", "2", "--policy", "random:1",
-            "--classification", &cls, "--out", out.to_str().unwrap(),
+            "run",
+            "libero-plus",
+            "--zero-shot",
+            "--sample",
+            "7",
+            "--max-steps",
+            "2",
+            "--workers",
+            "2",
+            "--policy",
+            "random:1",
+            "--classification",
+            &cls,
+            "--out",
+            out.to_str().unwrap(),
         ],
         8 * MIN,
     );
@@ -39,8 +53,7 @@ fn zero_shot_sample_of_seven_covers_every_family() {
     assert!(!unavailable.is_empty(), "Light has no registry assets, so it is unavailable here");
 
     // every family is in the sample: evaluated or reported unavailable, never dropped
-    let families: BTreeSet<String> =
-        eps.iter().chain(unavailable.iter()).map(|e| e["family"].as_str().unwrap().to_string()).collect();
+    let families: BTreeSet<String> = eps.iter().chain(unavailable.iter()).map(|e| e["family"].as_str().unwrap().to_string()).collect();
     assert_eq!(families.len(), 7, "{families:?}");
     for u in &unavailable {
         assert!(!u["missing_assets"].as_array().unwrap().is_empty(), "{u}");
@@ -76,7 +89,19 @@ fn upstream_prompts_reproduce_the_leaderboard_leak_and_say_so() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let o = run(
-        &["run", "libero-plus", "--families", "camera", "--sample", "1", "--max-steps", "1", "--upstream-prompts", "--out", out.to_str().unwrap()],
+        &[
+            "run",
+            "libero-plus",
+            "--families",
+            "camera",
+            "--sample",
+            "1",
+            "--max-steps",
+            "1",
+            "--upstream-prompts",
+            "--out",
+            out.to_str().unwrap(),
+        ],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));

@@ -56,7 +56,23 @@ fn fomo_plus_sample_runs_every_family_reproducibly_and_records_it() {
     assert!(list.status.success(), "{}", text(&list));
     let index = base_task_index(&String::from_utf8_lossy(&list.stdout), noisy["instruction"].as_str().unwrap()).expect("the base task");
     let plain = tmp.path().join("plain");
-    let o = run(&["run", &suite_name, "--tasks", &index.to_string(), "--trials", "1", "--max-steps", "2", "--policy", "zero", "--out", plain.to_str().unwrap()], 4 * MIN);
+    let o = run(
+        &[
+            "run",
+            &suite_name,
+            "--tasks",
+            &index.to_string(),
+            "--trials",
+            "1",
+            "--max-steps",
+            "2",
+            "--policy",
+            "zero",
+            "--out",
+            plain.to_str().unwrap(),
+        ],
+        4 * MIN,
+    );
     assert!(o.status.success(), "{}", text(&o));
     let base = &episodes(&plain)[0];
     assert_eq!(base["task_name"], base_name);

@@ -110,7 +110,11 @@ fn an_unreachable_server_is_a_clear_error_before_any_episode() {
     let out = tmp.path().join("run").to_string_lossy().into_owned();
     let o = eval(&format!("openpi+ws://127.0.0.1:{port}"), &["--connect-timeout", "1"], &out);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains(&format!("cannot reach the policy server at ws://127.0.0.1:{port}")), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains(&format!("cannot reach the policy server at ws://127.0.0.1:{port}")),
+        "{}",
+        text(&o)
+    );
     assert!(episodes(out.as_ref()).is_empty());
 }
 
@@ -174,7 +178,11 @@ fn older_starvla_servers_are_unnormalized_like_their_client() {
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(outcomes(&out), ["failure"]);
     let reqs = server.requests();
-    assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "use_ddim"]), "older servers get no unnorm_key");
+    assert_eq!(
+        reqs[0]["keys"],
+        serde_json::json!(["do_sample", "examples", "num_ddim_steps", "use_ddim"]),
+        "older servers get no unnorm_key"
+    );
 
     // Without the statistics the normalized actions cannot be used: each episode says so.
     let out = tmp.path().join("nostats").to_string_lossy().into_owned();
@@ -223,6 +231,10 @@ fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &[], &out);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("video keys: the server wants [video.front, video.wrist_image], the preset sends [video.image, video.wrist_image]"), "{}", text(&o));
+    assert!(
+        err.contains("video keys: the server wants [video.front, video.wrist_image], the preset sends [video.image, video.wrist_image]"),
+        "{}",
+        text(&o)
+    );
     assert!(episodes(out.as_ref()).is_empty() && server.requests().is_empty());
 }

@@ -14,7 +14,8 @@ const MIN: Duration = Duration::from_secs(60);
 /// Rows per entity path of an .rrd file, from `rerun rrd print -v` (after `rerun rrd verify` passed).
 fn rrd_rows(file: &std::path::Path) -> std::collections::BTreeMap<String, u64> {
     let rerun = repo().join(".venv-rerun/bin/rerun");
-    let o = std::process::Command::new(&rerun).args(["rrd", "verify"]).arg(file).output().expect("rerun from .venv-rerun (scripts/setup.sh)");
+    let o =
+        std::process::Command::new(&rerun).args(["rrd", "verify"]).arg(file).output().expect("rerun from .venv-rerun (scripts/setup.sh)");
     assert!(o.status.success(), "rerun rrd verify: {}", text(&o));
     let o = std::process::Command::new(&rerun).args(["rrd", "print", "-v"]).arg(file).output().unwrap();
     assert!(o.status.success(), "{}", text(&o));
@@ -39,14 +40,35 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let o = run(
-        &["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "12", "--policy", "random:2", "--record", "mcap,rerun,video", "--record-episodes", "1", "--out", out.to_str().unwrap()],
+        &[
+            "run",
+            "libero-goal",
+            "--tasks",
+            "0",
+            "--trials",
+            "2",
+            "--max-steps",
+            "12",
+            "--policy",
+            "random:2",
+            "--record",
+            "mcap,rerun,video",
+            "--record-episodes",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
     let dir = out.join("recordings/libero_goal");
     let mut files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     files.sort();
-    assert_eq!(files, vec!["task00_trial00.mcap", "task00_trial00.mp4", "task00_trial00.rrd"], "--record-episodes 1 records the first trial of each task only");
+    assert_eq!(
+        files,
+        vec!["task00_trial00.mcap", "task00_trial00.mp4", "task00_trial00.rrd"],
+        "--record-episodes 1 records the first trial of each task only"
+    );
     // The .rrd: both cameras at each of the 2 policy calls, 12 actions per dimension on the step
     // timeline, the proprio state, and the instruction and outcome events.
     let rows = rrd_rows(&dir.join("task00_trial00.rrd"));
@@ -57,7 +79,17 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert!(rows.get("/events").copied().unwrap_or(0) >= 2, "{rows:?}");
     // The MP4: H.264 in yuv420p, both 224x224 cameras side by side, one frame per policy call.
     let probe = std::process::Command::new("ffprobe")
-        .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries", "stream=codec_name,pix_fmt,width,height,nb_read_frames", "-of", "json"])
+        .args([
+            "-v",
+            "error",
+            "-count_frames",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+            "stream=codec_name,pix_fmt,width,height,nb_read_frames",
+            "-of",
+            "json",
+        ])
         .arg(dir.join("task00_trial00.mp4"))
         .output()
         .unwrap();
@@ -68,13 +100,24 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert_eq!((stream["width"].as_u64(), stream["height"].as_u64()), (Some(448), Some(224)));
     assert_eq!(stream["nb_read_frames"], "2");
     let summary = check(&dir.join("task00_trial00.mcap"));
-    assert_eq!(summary["schemas"], serde_json::json!(["fomo.Action:jsonschema", "fomo.EpisodeEvent:jsonschema", "fomo.State:jsonschema", "foxglove.RawImage:protobuf"]));
+    assert_eq!(
+        summary["schemas"],
+        serde_json::json!([
+            "fomo.Action:jsonschema",
+            "fomo.EpisodeEvent:jsonschema",
+            "fomo.State:jsonschema",
+            "foxglove.RawImage:protobuf"
+        ])
+    );
     // random:2 runs 8-action chunks: 12 steps = 2 policy calls, 12 executed actions; both cameras.
     assert_eq!(summary["topics"]["/camera/agentview"], 2, "{summary}");
     assert_eq!(summary["topics"]["/camera/robot0_eye_in_hand"], 2, "{summary}");
     assert_eq!(summary["actions"], 12);
     let img = &summary["images"][1];
-    assert_eq!((img[1].as_u64(), img[2].as_u64(), img[3].as_str(), img[4].as_u64()), (Some(224), Some(224), Some("rgb8"), Some(224 * 224 * 3)));
+    assert_eq!(
+        (img[1].as_u64(), img[2].as_u64(), img[3].as_str(), img[4].as_u64()),
+        (Some(224), Some(224), Some("rgb8"), Some(224 * 224 * 3))
+    );
     let rec = &episodes(&out)[0];
     let meta = &summary["metadata"]["episode"];
     assert_eq!(meta["outcome"], rec["outcome"]);
@@ -111,7 +154,25 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     assert!(o.status.success(), "{}", text(&o));
     let out = tmp.path().join("run");
     let policy = format!("fomovla:{}", ckpt.display());
-    let o = run(&["run", "libero-spatial", "--tasks", "0", "--trials", "1", "--max-steps", "16", "--policy", &policy, "--record", "mcap,rerun,video", "--out", out.to_str().unwrap()], 5 * MIN);
+    let o = run(
+        &[
+            "run",
+            "libero-spatial",
+            "--tasks",
+            "0",
+            "--trials",
+            "1",
+            "--max-steps",
+            "16",
+            "--policy",
+            &policy,
+            "--record",
+            "mcap,rerun,video",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        5 * MIN,
+    );
     assert!(o.status.success(), "{}", text(&o));
     let dir = out.join("recordings/libero_spatial");
     let summary = check(&dir.join("task00_trial00.mcap"));
@@ -121,7 +182,11 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     assert_eq!(summary["topics"]["/foresight"], 2, "{summary}");
     let a = &summary["annotations"][1];
     // 64 tokens (8x8) -> 64 tracks of the query and T = 8 future points, one colour per segment.
-    assert_eq!((a["strips"].as_u64(), a["strip_points"].as_u64(), a["segment_colors"].as_u64(), a["dots"].as_u64()), (Some(64), Some(9), Some(8), Some(64)), "{a}");
+    assert_eq!(
+        (a["strips"].as_u64(), a["strip_points"].as_u64(), a["segment_colors"].as_u64(), a["dots"].as_u64()),
+        (Some(64), Some(9), Some(8), Some(64)),
+        "{a}"
+    );
     assert_eq!(a["first"], serde_json::json!([14.0, 14.0]), "token 0's centre in 224x224 pixels");
     assert_eq!(a["log_time"], 8 * 50_000_000u64, "drawn at the observation it was predicted from");
     let heat = summary["images"].as_array().unwrap().iter().find(|i| i[6] == "/foresight/agentview/change").unwrap();
@@ -150,7 +215,25 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     std::fs::write(plain.join("config.json"), config.to_string()).unwrap();
     let out2 = tmp.path().join("run-plain");
     let policy2 = format!("fomovla:{}", plain.display());
-    let o = run(&["run", "libero-spatial", "--tasks", "0", "--trials", "1", "--max-steps", "16", "--policy", &policy2, "--record", "video", "--out", out2.to_str().unwrap()], 5 * MIN);
+    let o = run(
+        &[
+            "run",
+            "libero-spatial",
+            "--tasks",
+            "0",
+            "--trials",
+            "1",
+            "--max-steps",
+            "16",
+            "--policy",
+            &policy2,
+            "--record",
+            "video",
+            "--out",
+            out2.to_str().unwrap(),
+        ],
+        5 * MIN,
+    );
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(episodes(&out)[0]["frames_sha256"], episodes(&out2)[0]["frames_sha256"], "the heads never change the episode");
     let frame = |run: &std::path::Path| {

@@ -132,7 +132,10 @@ fn nightly_plan_runs_registers_and_gates() {
     let runs = tmp.path().join("nightly");
     std::fs::write(
         &plan,
-        format!("suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\n", runs.display()),
+        format!(
+            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\n",
+            runs.display()
+        ),
     )
     .unwrap();
     let first = run(&["nightly", plan.to_str().unwrap()], 5 * MIN);

@@ -94,8 +94,7 @@ pub async fn suite_tasks(paths: &Paths, benchmark: &str, suite: &str) -> Result<
     // The simulator may print banners; the catalogue is the last line.
     let stdout = String::from_utf8_lossy(&out.stdout);
     let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_default();
-    let mut reply: Catalog =
-        serde_json::from_str(line).with_context(|| format!("unreadable task list for {suite}: {line:.200}"))?;
+    let mut reply: Catalog = serde_json::from_str(line).with_context(|| format!("unreadable task list for {suite}: {line:.200}"))?;
     if benchmark == "liberoplus" {
         liberoplus::annotate_names(&mut reply.tasks);
     }

@@ -53,7 +53,13 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
     };
     check("suite", ma.config.suite.name.clone(), mb.config.suite.name.clone());
     let budgets = |m: &crate::manifest::Manifest| {
-        m.config.suite.members.iter().map(|x| format!("{}={}", x.suite, m.config.max_steps.unwrap_or(x.max_steps))).collect::<Vec<_>>().join(",")
+        m.config
+            .suite
+            .members
+            .iter()
+            .map(|x| format!("{}={}", x.suite, m.config.max_steps.unwrap_or(x.max_steps)))
+            .collect::<Vec<_>>()
+            .join(",")
     };
     check("step budgets", budgets(ma), budgets(mb));
     check("seed", ma.config.seed.to_string(), mb.config.seed.to_string());
@@ -63,11 +69,16 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
     check("init states", format!("{:?}", ma.config.init_states_file), format!("{:?}", mb.config.init_states_file));
     let replan = |m: &crate::manifest::Manifest| m.config.replan_every.unwrap_or(m.policy.chunk_len).to_string();
     check("actions executed per chunk", replan(ma), replan(mb));
-    let prompts = |m: &crate::manifest::Manifest| if m.config.upstream_prompts { "upstream file-name prompts" } else { "clean prompts" }.to_string();
+    let prompts =
+        |m: &crate::manifest::Manifest| if m.config.upstream_prompts { "upstream file-name prompts" } else { "clean prompts" }.to_string();
     check("LIBERO-Plus prompts", prompts(ma), prompts(mb));
     // Trial 0 starts in the same scene under both schedules; later trials do not.
     let schedule = |run: &RunData| {
-        let s = if run.records.iter().all(|r| r.trial == 0) { crate::plan::ResetSchedule::Reference } else { run.manifest.config.reset_schedule };
+        let s = if run.records.iter().all(|r| r.trial == 0) {
+            crate::plan::ResetSchedule::Reference
+        } else {
+            run.manifest.config.reset_schedule
+        };
         s.as_str().to_string()
     };
     check("reset schedule (--reset-schedule)", schedule(a), schedule(b));
@@ -183,8 +194,26 @@ mod tests {
     #[test]
     fn each_verdict_on_constructed_journals() {
         let tmp = tempfile::tempdir().unwrap();
-        let base = constructed_run(&tmp.path().join("a"), "a", &[("libero_spatial", 0, 45, 5, 0), ("libero_spatial", 1, 10, 40, 0), ("libero_spatial", 2, 25, 25, 0), ("libero_spatial", 3, 2, 1, 0)]);
-        let cand = constructed_run(&tmp.path().join("b"), "b", &[("libero_spatial", 0, 30, 20, 0), ("libero_spatial", 1, 30, 20, 0), ("libero_spatial", 2, 27, 23, 0), ("libero_spatial", 3, 0, 3, 0)]);
+        let base = constructed_run(
+            &tmp.path().join("a"),
+            "a",
+            &[
+                ("libero_spatial", 0, 45, 5, 0),
+                ("libero_spatial", 1, 10, 40, 0),
+                ("libero_spatial", 2, 25, 25, 0),
+                ("libero_spatial", 3, 2, 1, 0),
+            ],
+        );
+        let cand = constructed_run(
+            &tmp.path().join("b"),
+            "b",
+            &[
+                ("libero_spatial", 0, 30, 20, 0),
+                ("libero_spatial", 1, 30, 20, 0),
+                ("libero_spatial", 2, 27, 23, 0),
+                ("libero_spatial", 3, 0, 3, 0),
+            ],
+        );
         assert!(differences(&base, &cand).is_empty());
         let rows = compare(&base, &cand, O);
         assert_eq!(verdict(&rows, "libero_spatial/0"), Verdict::Regressed, "45/50 -> 30/50, p = 9.7e-4");

@@ -26,7 +26,11 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
         let field = |k: &str| report.get(k).and_then(Value::as_str).unwrap_or("probe did not run").to_string();
         let ok_or = |k: &str, fix: &str| {
             let v = field(k);
-            if v == "ok" { Ok("ok".to_string()) } else { Err((v, fix.to_string())) }
+            if v == "ok" {
+                Ok("ok".to_string())
+            } else {
+                Err((v, fix.to_string()))
+            }
         };
         checks.push(Check {
             name: "simulator import",
@@ -60,7 +64,10 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
         result: if libtorch.exists() {
             Ok(libtorch.display().to_string())
         } else {
-            Err((format!("{} is missing", libtorch.display()), "run `make setup` (unpacks the CPU libtorch from the PyPI torch wheel)".into()))
+            Err((
+                format!("{} is missing", libtorch.display()),
+                "run `make setup` (unpacks the CPU libtorch from the PyPI torch wheel)".into(),
+            ))
         },
     });
     let mut failed = 0;

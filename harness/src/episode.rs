@@ -44,7 +44,6 @@ pub struct Timeouts {
     pub step_base: Duration,
 }
 
-
 /// A worker plus what it currently has loaded, so consecutive episodes of a task skip `load_task`.
 pub struct WorkerSlot {
     pub handle: WorkerHandle,
@@ -80,7 +79,8 @@ pub async fn run(
     let mut applied = None;
     let mut phase = None;
     let mut env_built = None;
-    let outcome = drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase, &mut env_built).await;
+    let outcome =
+        drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase, &mut env_built).await;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
@@ -122,7 +122,11 @@ pub async fn run(
 }
 
 /// Feeds the recorder, if any; a failing recorder is dropped (its partial file removed).
-fn record(recorder: &mut Option<crate::record::EpisodeRecorder>, plan: &EpisodePlan, f: impl FnOnce(&mut crate::record::EpisodeRecorder) -> anyhow::Result<()>) {
+fn record(
+    recorder: &mut Option<crate::record::EpisodeRecorder>,
+    plan: &EpisodePlan,
+    f: impl FnOnce(&mut crate::record::EpisodeRecorder) -> anyhow::Result<()>,
+) {
     if let Some(r) = recorder.as_mut() {
         if let Err(e) = f(r) {
             eprintln!("warning: stopped recording {}: {e:#}", plan.id());
@@ -228,7 +232,8 @@ async fn drive(
     let in_worker = policy.spec.runs_in_worker;
     while *steps < budget {
         // The expert needs no observation from here; one is built only when it is recorded.
-        let policy_obs = (!in_worker || recorder.is_some()).then(|| to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise));
+        let policy_obs =
+            (!in_worker || recorder.is_some()).then(|| to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise));
         if let Some(o) = &policy_obs {
             record(recorder, plan, |r| r.observation(*steps, o));
         }
@@ -261,7 +266,9 @@ async fn drive(
             if let (Some(dir), true) = (&s.demos, in_worker) {
                 // A demonstration is a by-product: failing to write one never changes the outcome.
                 let path = crate::demos::part_path(dir, &plan.key.suite, &plan.task.name, plan.key.trial);
-                if let Err(e) = protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await {
+                if let Err(e) =
+                    protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await
+                {
                     eprintln!("warning: demonstration of {} not saved: {e}", plan.id());
                 }
             }
@@ -312,11 +319,5 @@ fn to_policy_observation(
             (cam.clone(), img.resize(size[0] as usize, size[1] as usize, s.resize))
         })
         .collect();
-    Observation {
-        episode: plan.key.clone(),
-        step,
-        instruction: plan.prompt.clone(),
-        images,
-        proprio: obs.proprio.clone(),
-    }
+    Observation { episode: plan.key.clone(), step, instruction: plan.prompt.clone(), images, proprio: obs.proprio.clone() }
 }

@@ -85,7 +85,10 @@ impl History {
         // IMMEDIATE: take the write lock up front; a deferred transaction that reads first cannot
         // wait for the lock when it upgrades and fails with "database is locked" under concurrency.
         let tx = self.conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
-        let accepted: bool = tx.query_row("SELECT accepted FROM runs WHERE run_dir = ?1", [dir.to_string_lossy()], |r| r.get(0)).optional()?.unwrap_or(false);
+        let accepted: bool = tx
+            .query_row("SELECT accepted FROM runs WHERE run_dir = ?1", [dir.to_string_lossy()], |r| r.get(0))
+            .optional()?
+            .unwrap_or(false);
         tx.execute("DELETE FROM runs WHERE run_dir = ?1", [dir.to_string_lossy()])?;
         tx.execute(
             "INSERT INTO runs (run_dir, suite, policy, label, status, started_at, registered_at, git_revision, evaluated, successes, errors, success_rate, accepted, manifest)
@@ -114,10 +117,32 @@ impl History {
             )?;
             for s in &run.results.suites {
                 let c = &s.cell;
-                cell.execute(params![id, s.suite, None::<i64>, None::<String>, c.n as i64, c.successes as i64, c.errors as i64, c.success_rate, c.ci95[0], c.ci95[1]])?;
+                cell.execute(params![
+                    id,
+                    s.suite,
+                    None::<i64>,
+                    None::<String>,
+                    c.n as i64,
+                    c.successes as i64,
+                    c.errors as i64,
+                    c.success_rate,
+                    c.ci95[0],
+                    c.ci95[1]
+                ])?;
                 for t in &s.tasks {
                     let c = &t.cell;
-                    cell.execute(params![id, s.suite, t.task_index as i64, t.task_name, c.n as i64, c.successes as i64, c.errors as i64, c.success_rate, c.ci95[0], c.ci95[1]])?;
+                    cell.execute(params![
+                        id,
+                        s.suite,
+                        t.task_index as i64,
+                        t.task_name,
+                        c.n as i64,
+                        c.successes as i64,
+                        c.errors as i64,
+                        c.success_rate,
+                        c.ci95[0],
+                        c.ci95[1]
+                    ])?;
                 }
             }
         }
@@ -176,7 +201,10 @@ impl History {
         let mut current = String::new();
         for p in self.trend_points(suite)? {
             if p.suite != current {
-                out.push_str(&format!("\n{}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n", p.suite, "started", "method", "succ/n", "rate"));
+                out.push_str(&format!(
+                    "\n{}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n",
+                    p.suite, "started", "method", "succ/n", "rate"
+                ));
                 current = p.suite.clone();
             }
             out.push_str(&format!(

@@ -16,8 +16,8 @@ mod perturb;
 mod plan;
 mod policy;
 mod probe;
-mod record;
 mod progress;
+mod record;
 mod report;
 mod results;
 mod rng;
@@ -216,8 +216,11 @@ enum PolicyCommand {
     },
     /// Write a tiny FoMoVLA checkpoint with deterministic RANDOM weights (real format, real inference
     /// path, meaningless actions) for trying the harness without a trained model
-    #[command(name = "init-demo", after_help = "Example:\n  fomo-eval policy init-demo runs/demo-fomovla\n  \
-        fomo-eval run libero-spatial --policy fomovla:runs/demo-fomovla --trials 1")]
+    #[command(
+        name = "init-demo",
+        after_help = "Example:\n  fomo-eval policy init-demo runs/demo-fomovla\n  \
+        fomo-eval run libero-spatial --policy fomovla:runs/demo-fomovla --trials 1"
+    )]
     InitDemo {
         dir: PathBuf,
         /// Seed of the random weights
@@ -495,7 +498,10 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         }
         (config, dir.clone(), true)
     } else {
-        let name = args.suite.clone().ok_or_else(|| BadInput(anyhow::anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`")))?;
+        let name = args
+            .suite
+            .clone()
+            .ok_or_else(|| BadInput(anyhow::anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`")))?;
         let def = catalog.get(&name).map_err(BadInput::from)?.clone();
         let config = plan::RunConfig {
             tasks: args.tasks.clone(),
@@ -574,7 +580,9 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
 
 async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
     if args.policy.as_deref().is_some_and(|p| p != "expert") {
-        return Err(BadInput(anyhow::anyhow!("validate always runs the expert; use `fomo-eval run --policy ...` for other policies")).into());
+        return Err(
+            BadInput(anyhow::anyhow!("validate always runs the expert; use `fomo-eval run --policy ...` for other policies")).into()
+        );
     }
     if args.resume.is_none() {
         args.policy = Some("expert".into());
@@ -587,7 +595,9 @@ async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Res
     let exit = run_command(args, paths).await?;
     let run = report::RunData::load(&dir)?;
     if run.manifest.policy.name != "expert" {
-        return Err(BadInput(anyhow::anyhow!("{} is not a validate run (its policy is {})", dir.display(), run.manifest.policy.name)).into());
+        return Err(
+            BadInput(anyhow::anyhow!("{} is not a validate run (its policy is {})", dir.display(), run.manifest.policy.name)).into()
+        );
     }
     let table = solvability::from_records(&run.records);
     solvability::write(&dir, &table, &run.manifest.config.suite.name)?;

@@ -7,8 +7,8 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::plan::RunConfig;
 use crate::image::ResizeMethod;
+use crate::plan::RunConfig;
 use crate::policy::PolicySpec;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -73,7 +73,8 @@ impl Plan {
 
     /// The `fomo-eval run` command line this plan stands for.
     pub fn run_args(&self, out: &Path) -> Vec<String> {
-        let mut a: Vec<String> = ["fomo-eval", "run", &self.suite, "--policy", &self.policy, "--workers", &self.workers.to_string()].map(String::from).to_vec();
+        let mut a: Vec<String> =
+            ["fomo-eval", "run", &self.suite, "--policy", &self.policy, "--workers", &self.workers.to_string()].map(String::from).to_vec();
         let mut opt = |flag: &str, v: Option<String>| {
             if let Some(v) = v {
                 a.push(flag.into());
@@ -100,7 +101,13 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     history.register(&candidate)?;
     let Some(baseline_dir) = history.last_accepted(&candidate.manifest.config.suite.name, run_dir)? else {
         history.accept(run_dir)?;
-        report::write(&[run_dir.to_path_buf()], &[plan.name.clone()], &[Format::Markdown, Format::Html, Format::Csv], &run_dir.join("report"), None)?;
+        report::write(
+            &[run_dir.to_path_buf()],
+            &[plan.name.clone()],
+            &[Format::Markdown, Format::Html, Format::Csv],
+            &run_dir.join("report"),
+            None,
+        )?;
         println!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
         return Ok(ExitCode::SUCCESS);
     };
@@ -118,9 +125,21 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     let rows = compare::compare(&baseline, &candidate, o);
     print!("{}", compare::render(&rows, o));
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
-    let labels = [format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()), plan.name.clone()];
-    report::write(&[baseline_dir.clone(), run_dir.to_path_buf()], &labels, &[Format::Markdown, Format::Html, Format::Latex, Format::Csv], &run_dir.join("report"), None)?;
-    std::fs::write(run_dir.join("report/trend.html"), report::html::trend_page(&history.trend_points(Some(&candidate.manifest.config.suite.name))?))?;
+    let labels = [
+        format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+        plan.name.clone(),
+    ];
+    report::write(
+        &[baseline_dir.clone(), run_dir.to_path_buf()],
+        &labels,
+        &[Format::Markdown, Format::Html, Format::Latex, Format::Csv],
+        &run_dir.join("report"),
+        None,
+    )?;
+    std::fs::write(
+        run_dir.join("report/trend.html"),
+        report::html::trend_page(&history.trend_points(Some(&candidate.manifest.config.suite.name))?),
+    )?;
     if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
         println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());
         Ok(ExitCode::from(1))
@@ -152,7 +171,9 @@ mod tests {
         let worse = tmp.path().join("n2");
         constructed_run(&worse, "zero", &[("libero_spatial", 0, 30, 20, 0)]);
         assert_eq!(gate(&p, &worse).unwrap(), ExitCode::from(1));
-        assert!(worse.join("comparison.json").exists() && worse.join("report/table.tex").exists() && worse.join("report/trend.html").exists());
+        assert!(
+            worse.join("comparison.json").exists() && worse.join("report/table.tex").exists() && worse.join("report/trend.html").exists()
+        );
 
         let fine = tmp.path().join("n3");
         constructed_run(&fine, "zero", &[("libero_spatial", 0, 44, 6, 0)]);

@@ -21,12 +21,9 @@ impl Paths {
     pub fn resolve(python: Option<PathBuf>, suites: Option<PathBuf>) -> Self {
         let home = std::env::var_os("FOMO_EVAL_HOME").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(BUILD_ROOT));
         let home = home.canonicalize().unwrap_or(home);
-        let python = python
-            .or_else(|| std::env::var_os("FOMO_EVAL_PYTHON").map(PathBuf::from))
-            .unwrap_or_else(|| home.join(".venv/bin/python"));
-        let suites_dir = suites
-            .or_else(|| std::env::var_os("FOMO_EVAL_SUITES").map(PathBuf::from))
-            .unwrap_or_else(|| home.join("suites"));
+        let python =
+            python.or_else(|| std::env::var_os("FOMO_EVAL_PYTHON").map(PathBuf::from)).unwrap_or_else(|| home.join(".venv/bin/python"));
+        let suites_dir = suites.or_else(|| std::env::var_os("FOMO_EVAL_SUITES").map(PathBuf::from)).unwrap_or_else(|| home.join("suites"));
         Self { python, bridge_dir: home.join("bridge_py"), suites_dir }
     }
 
@@ -39,10 +36,7 @@ impl Paths {
             );
         }
         if !self.bridge_dir.join("fomo_bridge").is_dir() {
-            bail!(
-                "the worker package is missing at {}.\n  fix: set FOMO_EVAL_HOME to the fomo-eval checkout",
-                self.bridge_dir.display()
-            );
+            bail!("the worker package is missing at {}.\n  fix: set FOMO_EVAL_HOME to the fomo-eval checkout", self.bridge_dir.display());
         }
         Ok(())
     }

@@ -6,10 +6,10 @@ use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::catalog::TaskEntry;
-use crate::perturb::sample::{self, Stratum};
-use crate::perturb::Family;
 use crate::image::ResizeMethod;
 use crate::journal::{episode_id, EpisodeRecord, Outcome};
+use crate::perturb::sample::{self, Stratum};
+use crate::perturb::Family;
 use crate::policy::EpisodeKey;
 use crate::suite::{Member, SuiteDef};
 
@@ -226,10 +226,8 @@ impl RunConfig {
             }
         }
         if let Some(n) = self.sample {
-            let strata: Vec<Stratum> = out
-                .iter()
-                .map(|(m, t)| Stratum { family: t.family, suite: m.suite.clone(), difficulty: t.difficulty })
-                .collect();
+            let strata: Vec<Stratum> =
+                out.iter().map(|(m, t)| Stratum { family: t.family, suite: m.suite.clone(), difficulty: t.difficulty }).collect();
             let keep = sample::stratified(&strata, n, self.seed);
             out = keep.into_iter().map(|i| out[i]).collect();
         }
@@ -353,9 +351,7 @@ pub(crate) mod tests {
 
     fn catalog() -> Vec<(Member, Vec<TaskEntry>)> {
         let member = Member { benchmark: "libero".into(), suite: "libero_goal".into(), max_steps: 300 };
-        let tasks = (0..3)
-            .map(|i| TaskEntry::new(i, &format!("t{i}"), "", 50))
-            .collect();
+        let tasks = (0..3).map(|i| TaskEntry::new(i, &format!("t{i}"), "", 50)).collect();
         vec![(member, tasks)]
     }
 

@@ -66,8 +66,11 @@ fn time_calls(policy: &dyn Policy, batch: &[Observation], calls: usize, visuals:
     let mut times = Vec::with_capacity(calls);
     for _ in 0..calls {
         let start = Instant::now();
-        let results: Vec<Result<()>> =
-            if visuals { policy.act_with_visuals(batch).into_iter().map(|r| r.map(drop)).collect() } else { policy.act(batch).into_iter().map(|r| r.map(drop)).collect() };
+        let results: Vec<Result<()>> = if visuals {
+            policy.act_with_visuals(batch).into_iter().map(|r| r.map(drop)).collect()
+        } else {
+            policy.act(batch).into_iter().map(|r| r.map(drop)).collect()
+        };
         for r in results {
             r.map_err(|e| anyhow!("request failed: {e:#}"))?;
         }

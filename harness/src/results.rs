@@ -261,12 +261,22 @@ pub fn render_family_table(t: &FamilyTable) -> String {
     }
     out.push_str(&format!("{}{}\n", row("Total (micro: episode-weighted, official)", &t.total_micro), unavailable_note(t.unavailable)));
     match t.total_macro {
-        Some(m) => out.push_str(&format!("{:<58} {:>9}  {}%  (mean of {} families)\n", "Total (macro: mean of families)", "", pct(m), t.macro_families)),
+        Some(m) => out.push_str(&format!(
+            "{:<58} {:>9}  {}%  (mean of {} families)\n",
+            "Total (macro: mean of families)",
+            "",
+            pct(m),
+            t.macro_families
+        )),
         None => out.push_str("Total (macro: mean of families)                            no family evaluated\n"),
     }
     for s in &t.by_suite {
         for r in &s.rows {
-            out.push_str(&format!("{}{}\n", row(&format!("  {} / {}", s.suite, r.family.label()), &r.cell), unavailable_note(r.unavailable)));
+            out.push_str(&format!(
+                "{}{}\n",
+                row(&format!("  {} / {}", s.suite, r.family.label()), &r.cell),
+                unavailable_note(r.unavailable)
+            ));
         }
     }
     for d in &t.by_difficulty {

@@ -16,16 +16,16 @@ use tokio::task::JoinSet;
 
 use crate::catalog::{self, TaskEntry};
 use crate::dispatch::{self, Dispatch, TaskKey};
-use crate::perturb::liberoplus;
-use crate::suite::Member;
 use crate::episode::{self, EpisodeSettings, Timeouts, WorkerSlot};
 use crate::journal::{EpisodeRecord, Journal, Outcome};
 use crate::manifest::{self, Machine, Manifest, Session};
 use crate::paths::Paths;
+use crate::perturb::liberoplus;
 use crate::plan::{EpisodePlan, RunConfig};
 use crate::policy::{self, runtime::PolicyClient};
 use crate::progress::Progress;
 use crate::results;
+use crate::suite::Member;
 use crate::worker::{WorkerError, WorkerHandle, WorkerLaunch};
 use crate::BadInput;
 
@@ -107,7 +107,10 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
     }
     if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
-        bail!(BadInput(anyhow!("--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, fomo-plus), not {}", config.suite.name)));
+        bail!(BadInput(anyhow!(
+            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, fomo-plus), not {}",
+            config.suite.name
+        )));
     }
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
@@ -182,7 +185,10 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
         replan_every: config.replan_every.unwrap_or(spec.chunk_len),
         init_states,
         timeouts: opts.timeouts.clone(),
-        recording: config.record.clone().map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
+        recording: config
+            .record
+            .clone()
+            .map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
         demos: config.demos.as_ref().map(|d| d.parts_dir()),
         reset_schedule: config.reset_schedule,

@@ -174,7 +174,8 @@ fn row(label: &str, c: &Ceiling) -> String {
 }
 
 pub fn render_markdown(s: &Solvability, suite: &str) -> String {
-    let head = "| | solved | ceiling % [Wilson 95%] | unsupported | no grasp | errors | failures by phase |\n|---|---|---|---|---|---|---|\n";
+    let head =
+        "| | solved | ceiling % [Wilson 95%] | unsupported | no grasp | errors | failures by phase |\n|---|---|---|---|---|---|---|\n";
     let mut out = format!(
         "# Solvability of {suite} (privileged scripted expert)\n\nThe expert reads the simulator's state (docs/expert.md); its success rate is a ceiling that a policy \
          can be measured against, and an instance it cannot solve is flagged in reports (`fomo-eval report RUN --oracle THIS_RUN`).\n\n## Overall\n\n{head}"

@@ -84,17 +84,13 @@ pub struct SuiteCatalog {
 impl SuiteCatalog {
     pub fn load(dir: &Path) -> Result<Self> {
         let mut suites = BTreeMap::new();
-        let entries = std::fs::read_dir(dir)
-            .with_context(|| format!("cannot read the suites directory {}", dir.display()))?;
-        let mut paths: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-            .collect();
+        let entries = std::fs::read_dir(dir).with_context(|| format!("cannot read the suites directory {}", dir.display()))?;
+        let mut paths: Vec<PathBuf> =
+            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
         paths.sort();
         for path in paths {
             let text = std::fs::read_to_string(&path)?;
-            let def: SuiteDef =
-                toml::from_str(&text).with_context(|| format!("invalid suite file {}", path.display()))?;
+            let def: SuiteDef = toml::from_str(&text).with_context(|| format!("invalid suite file {}", path.display()))?;
             def.validate().with_context(|| format!("invalid suite file {}", path.display()))?;
             suites.insert(def.name.clone(), def);
         }
@@ -126,16 +122,10 @@ mod tests {
         assert_eq!(budget("libero-goal"), 300);
         assert_eq!(budget("libero-10"), 520);
         assert_eq!(budget("libero-90"), 400);
-        let all: Vec<(String, u32)> =
-            cat.get("libero").unwrap().members.iter().map(|m| (m.suite.clone(), m.max_steps)).collect();
+        let all: Vec<(String, u32)> = cat.get("libero").unwrap().members.iter().map(|m| (m.suite.clone(), m.max_steps)).collect();
         assert_eq!(
             all,
-            vec![
-                ("libero_spatial".into(), 220),
-                ("libero_object".into(), 280),
-                ("libero_goal".into(), 300),
-                ("libero_10".into(), 520)
-            ]
+            vec![("libero_spatial".into(), 220), ("libero_object".into(), 280), ("libero_goal".into(), 300), ("libero_10".into(), 520)]
         );
     }
 

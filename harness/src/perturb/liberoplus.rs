@@ -91,7 +91,13 @@ pub fn perturbation_of(name: &str) -> Value {
             p["noise"] = json!({ "id": n, "kind": NOISE_KINDS[(n as usize - 1) / 10], "severity": (n - 1) % 10 + 1 });
         }
     }
-    for (tag, key) in [("_language_", "language_rewrite"), ("_light_", "light_variant"), ("_table_", "table_texture"), ("_tb_", "table_and_wall_texture"), ("_add_", "added_objects_variant")] {
+    for (tag, key) in [
+        ("_language_", "language_rewrite"),
+        ("_light_", "light_variant"),
+        ("_table_", "table_texture"),
+        ("_tb_", "table_and_wall_texture"),
+        ("_add_", "added_objects_variant"),
+    ] {
         if let Some(n) = numbered(name, tag) {
             p[key] = json!(n);
         }
@@ -257,7 +263,10 @@ mod tests {
             assert_eq!(family_of(name), *family, "{suite} {name}");
             *per_suite.entry(suite).or_default() += 1;
         }
-        assert_eq!(per_suite, BTreeMap::from([("libero_10", 2519), ("libero_goal", 2591), ("libero_object", 2518), ("libero_spatial", 2402)]));
+        assert_eq!(
+            per_suite,
+            BTreeMap::from([("libero_10", 2519), ("libero_goal", 2591), ("libero_object", 2518), ("libero_spatial", 2402)])
+        );
     }
 
     #[test]

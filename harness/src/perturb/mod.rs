@@ -60,9 +60,10 @@ impl Family {
 impl std::str::FromStr for Family {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Family::ALL.into_iter().find(|f| f.key() == s.trim().to_ascii_lowercase()).ok_or_else(|| {
-            format!("unknown perturbation family {s:?}; known: {}", Family::ALL.map(Family::key).join(", "))
-        })
+        Family::ALL
+            .into_iter()
+            .find(|f| f.key() == s.trim().to_ascii_lowercase())
+            .ok_or_else(|| format!("unknown perturbation family {s:?}; known: {}", Family::ALL.map(Family::key).join(", ")))
     }
 }
 

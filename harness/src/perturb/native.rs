@@ -27,8 +27,17 @@ pub struct PerturbationSpec {
 /// Small graspable LIBERO objects (all in the registry's asset tree). A category the scene already
 /// has is skipped by the worker, so an instruction never becomes ambiguous.
 const DISTRACTORS: &[&str] = &[
-    "alphabet_soup", "bbq_sauce", "butter", "chocolate_pudding", "cookies", "cream_cheese", "ketchup", "milk", "orange_juice",
-    "salad_dressing", "tomato_sauce",
+    "alphabet_soup",
+    "bbq_sauce",
+    "butter",
+    "chocolate_pudding",
+    "cookies",
+    "cream_cheese",
+    "ketchup",
+    "milk",
+    "orange_juice",
+    "salad_dressing",
+    "tomato_sauce",
 ];
 
 fn agentview() -> String {
@@ -167,7 +176,10 @@ mod tests {
     }
 
     fn base() -> Vec<TaskEntry> {
-        vec![TaskEntry::new(0, "put_the_bowl_on_the_plate", "put the bowl on the plate", 50), TaskEntry::new(1, "turn_on_the_stove", "turn on the stove", 50)]
+        vec![
+            TaskEntry::new(0, "put_the_bowl_on_the_plate", "put the bowl on the plate", 50),
+            TaskEntry::new(1, "turn_on_the_stove", "turn on the stove", 50),
+        ]
     }
 
     #[test]
@@ -193,8 +205,13 @@ mod tests {
         let az = |s| at(Family::Camera, s)["camera"]["azimuth_deg"].as_f64().unwrap().abs();
         assert!(az(5) > az(1));
         assert_eq!(at(Family::Robot, 5)["robot"]["norm_rad"], 0.15);
-        assert!(at(Family::Layout, 4)["layout"]["displacement_m"].as_f64().unwrap() > at(Family::Layout, 1)["layout"]["displacement_m"].as_f64().unwrap());
-        assert!(at(Family::Background, 2)["background"]["texture"].is_null() && at(Family::Background, 5)["background"]["texture"].is_string());
+        assert!(
+            at(Family::Layout, 4)["layout"]["displacement_m"].as_f64().unwrap()
+                > at(Family::Layout, 1)["layout"]["displacement_m"].as_f64().unwrap()
+        );
+        assert!(
+            at(Family::Background, 2)["background"]["texture"].is_null() && at(Family::Background, 5)["background"]["texture"].is_string()
+        );
         assert_ne!(at(Family::Language, 3)["language"]["instruction"], "put the bowl on the plate");
         assert!(noise_of(Some(&at(Family::Noise, 2))).is_some());
     }

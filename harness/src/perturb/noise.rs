@@ -124,11 +124,7 @@ fn jpeg(img: &Image, quality: f64) -> Image {
     let mut ycc = vec![[0.0f64; 3]; h * w];
     for (i, px) in img.data.chunks_exact(3).enumerate() {
         let (r, g, b) = (px[0] as f64, px[1] as f64, px[2] as f64);
-        ycc[i] = [
-            0.299 * r + 0.587 * g + 0.114 * b - 128.0,
-            -0.168736 * r - 0.331264 * g + 0.5 * b,
-            0.5 * r - 0.418688 * g - 0.081312 * b,
-        ];
+        ycc[i] = [0.299 * r + 0.587 * g + 0.114 * b - 128.0, -0.168736 * r - 0.331264 * g + 0.5 * b, 0.5 * r - 0.418688 * g - 0.081312 * b];
     }
     let cos: Vec<f64> = (0..64).map(|i| (((2 * (i / 8) + 1) * (i % 8)) as f64 * std::f64::consts::PI / 16.0).cos()).collect();
     let a = |u: usize| if u == 0 { std::f64::consts::FRAC_1_SQRT_2 } else { 1.0 };
@@ -191,7 +187,9 @@ pub fn apply(img: &Image, kind: NoiseKind, severity: u8, rng: &mut Rng) -> Image
             let half = severity.clamp(1, 5) as isize;
             let angle = rng.range(0.0, std::f64::consts::PI);
             let taps: Vec<(isize, isize, f64)> = (-half..=half)
-                .map(|t| ((t as f64 * angle.sin()).round() as isize, (t as f64 * angle.cos()).round() as isize, 1.0 / (2 * half + 1) as f64))
+                .map(|t| {
+                    ((t as f64 * angle.sin()).round() as isize, (t as f64 * angle.cos()).round() as isize, 1.0 / (2 * half + 1) as f64)
+                })
                 .collect();
             to_image(img, &convolve(img, &v, &taps))
         }

@@ -26,7 +26,8 @@ pub enum NormMode {
 impl std::str::FromStr for NormMode {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
-        serde_json::from_value(serde_json::Value::String(s.into())).map_err(|_| anyhow!("unknown normalization {s:?} (min_max, q99, mean_std, none)"))
+        serde_json::from_value(serde_json::Value::String(s.into()))
+            .map_err(|_| anyhow!("unknown normalization {s:?} (min_max, q99, mean_std, none)"))
     }
 }
 
@@ -93,7 +94,11 @@ impl ActionStats {
             None => bail!("{} holds several datasets ({}); name one", path.display(), names()),
         };
         let entry = obj.get(&key).ok_or_else(|| anyhow!("{} has no dataset {key:?} (it has: {})", path.display(), names()))?;
-        let stats = entry.get("abs").and_then(|a| a.get("action")).or_else(|| entry.get("action")).ok_or_else(|| anyhow!("{key}: no action statistics"))?;
+        let stats = entry
+            .get("abs")
+            .and_then(|a| a.get("action"))
+            .or_else(|| entry.get("action"))
+            .ok_or_else(|| anyhow!("{key}: no action statistics"))?;
         let vec = |k: &str| -> Result<Vec<f64>> {
             match stats.get(k) {
                 None => Ok(Vec::new()),
@@ -144,7 +149,9 @@ impl Unnormalizer {
                 Ok(match m {
                     NormMode::MinMax => Rule::Range { low: stats.field("min", &stats.min, d)?, high: stats.field("max", &stats.max, d)? },
                     NormMode::Q99 => Rule::Range { low: stats.field("q01", &stats.q01, d)?, high: stats.field("q99", &stats.q99, d)? },
-                    NormMode::MeanStd => Rule::Affine { mean: stats.field("mean", &stats.mean, d)?, std: stats.field("std", &stats.std, d)? },
+                    NormMode::MeanStd => {
+                        Rule::Affine { mean: stats.field("mean", &stats.mean, d)?, std: stats.field("std", &stats.std, d)? }
+                    }
                     NormMode::None => Rule::Identity,
                 })
             })

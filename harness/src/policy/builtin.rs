@@ -112,7 +112,14 @@ impl Policy for RandomPolicy {
 /// A random stream for one policy call that depends only on (seed, episode, step), never on
 /// batching or scheduling: the random policy's actions and FoMoVLA's flow-matching noise use it.
 pub fn observation_rng(seed: u64, episode: &EpisodeKey, step: usize) -> SplitMix64 {
-    SplitMix64::new(mix(&[seed, fnv1a(episode.suite.as_bytes()), episode.task_index as u64, episode.trial as u64, episode.seed, step as u64]))
+    SplitMix64::new(mix(&[
+        seed,
+        fnv1a(episode.suite.as_bytes()),
+        episode.task_index as u64,
+        episode.trial as u64,
+        episode.seed,
+        step as u64,
+    ]))
 }
 
 fn mix(parts: &[u64]) -> u64 {

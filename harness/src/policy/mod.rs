@@ -165,7 +165,11 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             ..Default::default()
         };
         let path = std::path::Path::new(path);
-        return Ok(Arc::new(if random { fomovla::policy::FomoVlaPolicy::random(path, ropts)? } else { fomovla::policy::FomoVlaPolicy::load(path, ropts)? }));
+        return Ok(Arc::new(if random {
+            fomovla::policy::FomoVlaPolicy::random(path, ropts)?
+        } else {
+            fomovla::policy::FomoVlaPolicy::load(path, ropts)?
+        }));
     }
     if opts.device.is_some() || opts.dtype.is_some() {
         bail!("--device and --dtype apply to in-process models (fomovla:DIR), not {spec:?}");

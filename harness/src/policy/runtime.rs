@@ -59,7 +59,11 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
             let (observations, replies): (Vec<Observation>, Vec<_>) = batch.into_iter().map(|r| (r.obs, r.reply)).unzip();
             let p = policy.clone();
             let result = tokio::task::spawn_blocking(move || {
-                let chunks = if visuals { p.act_with_visuals(&observations) } else { p.act(&observations).into_iter().map(|r| r.map(|c| (c, None))).collect() };
+                let chunks = if visuals {
+                    p.act_with_visuals(&observations)
+                } else {
+                    p.act(&observations).into_iter().map(|r| r.map(|c| (c, None))).collect()
+                };
                 if chunks.len() != observations.len() {
                     bail!("policy returned {} results for {} observations", chunks.len(), observations.len());
                 }

@@ -47,7 +47,11 @@ const FORESIGHT_SCHEMA: &str = r#"{"title":"fomo.Foresight","type":"object","pro
 impl McapEpisode {
     pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>) -> Result<Self> {
         let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
-        let mut w = mcap::WriteOptions::new().compression(None).profile("").library(format!("fomo-eval {}", crate::VERSION)).create(BufWriter::new(file))?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(format!("fomo-eval {}", crate::VERSION))
+            .create(BufWriter::new(file))?;
         let none = BTreeMap::new();
         let image_schema = w.add_schema("foxglove.RawImage", "protobuf", &protobuf::raw_image_descriptor_set())?;
         let mut json_channel = |schema: &str, text: &str, topic: &str| -> Result<u16> {
@@ -60,7 +64,11 @@ impl McapEpisode {
         let mut r = McapEpisode { writer: Some(w), image_schema, action, state, event, sequence: 0, lazy: BTreeMap::new() };
         r.json(r.event, 0, &serde_json::json!({"step": 0, "event": "instruction", "text": instruction}))?;
         if let Some(p) = perturbation {
-            let id = r.writer.as_mut().expect("recorder is open").add_schema("fomo.Perturbation", "jsonschema", PERTURBATION_SCHEMA.as_bytes())?;
+            let id = r.writer.as_mut().expect("recorder is open").add_schema(
+                "fomo.Perturbation",
+                "jsonschema",
+                PERTURBATION_SCHEMA.as_bytes(),
+            )?;
             let channel = r.writer.as_mut().expect("recorder is open").add_channel(id, "/perturbation", "json", &none)?;
             r.json(channel, 0, p)?;
         }
@@ -97,7 +105,9 @@ impl McapEpisode {
         let w = self.writer.as_mut().expect("recorder is open");
         let (id, encoding) = match schema {
             Schema::RawImage => (self.image_schema, "protobuf"),
-            Schema::ImageAnnotations => (w.add_schema("foxglove.ImageAnnotations", "protobuf", &protobuf::image_annotations_descriptor_set())?, "protobuf"),
+            Schema::ImageAnnotations => {
+                (w.add_schema("foxglove.ImageAnnotations", "protobuf", &protobuf::image_annotations_descriptor_set())?, "protobuf")
+            }
             Schema::Json(name, text) => (w.add_schema(name, "jsonschema", text.as_bytes())?, "json"),
         };
         let c = w.add_channel(id, topic, encoding, &BTreeMap::new())?;
@@ -122,11 +132,18 @@ impl McapEpisode {
                     .map(|i| protobuf::Points {
                         kind: protobuf::PointsType::LineStrip,
                         points: std::iter::once(&tracks.queries[i]).chain(&tracks.points[i]).map(px).collect(),
-                        colors: (0..tracks.points[i].len()).map(|k| rgba(i, tracks.visibility.as_ref().map_or(1.0, |v| f64::from(v[i][k])))).collect(),
+                        colors: (0..tracks.points[i].len())
+                            .map(|k| rgba(i, tracks.visibility.as_ref().map_or(1.0, |v| f64::from(v[i][k]))))
+                            .collect(),
                         thickness: 1.0,
                     })
                     .collect();
-                annotations.push(protobuf::Points { kind: protobuf::PointsType::Points, points: tracks.queries.iter().map(px).collect(), colors: (0..n).map(|i| rgba(i, 1.0)).collect(), thickness: 3.0 });
+                annotations.push(protobuf::Points {
+                    kind: protobuf::PointsType::Points,
+                    points: tracks.queries.iter().map(px).collect(),
+                    colors: (0..n).map(|i| rgba(i, 1.0)).collect(),
+                    thickness: 3.0,
+                });
                 let c = self.channel(&format!("/foresight/{}/tracks", cam.camera), Schema::ImageAnnotations)?;
                 self.write(c, step, &protobuf::image_annotations(t, &annotations))?;
             }

@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::image::Image;
 use crate::journal::EpisodeRecord;
 use crate::plan::EpisodePlan;
-use crate::image::Image;
 use crate::policy::{Observation, PolicyVisuals};
 
 const STEP_NS: u64 = 50_000_000;
@@ -46,7 +46,9 @@ impl std::str::FromStr for RecordEpisodes {
         Ok(match s {
             "all" => RecordEpisodes::All,
             "failures" => RecordEpisodes::Failures,
-            n => RecordEpisodes::First(n.parse().map_err(|_| anyhow::anyhow!("--record-episodes takes all, failures or a number, not {n:?}"))?),
+            n => RecordEpisodes::First(
+                n.parse().map_err(|_| anyhow::anyhow!("--record-episodes takes all, failures or a number, not {n:?}"))?,
+            ),
         })
     }
 }
@@ -264,4 +266,3 @@ impl Drop for EpisodeRecorder {
         }
     }
 }
-

@@ -178,7 +178,13 @@ fn file(name: &str, package: &str, deps: &[&str], msg: &str, fields: &[Vec<u8>])
 }
 
 fn timestamp_file() -> Vec<u8> {
-    file("google/protobuf/timestamp.proto", "google.protobuf", &[], "Timestamp", &[field("seconds", 1, TYPE_INT64, None), field("nanos", 2, TYPE_INT32, None)])
+    file(
+        "google/protobuf/timestamp.proto",
+        "google.protobuf",
+        &[],
+        "Timestamp",
+        &[field("seconds", 1, TYPE_INT64, None), field("nanos", 2, TYPE_INT32, None)],
+    )
 }
 
 /// The FileDescriptorSet of `foxglove.RawImage` (with google.protobuf.Timestamp), as MCAP's
@@ -213,7 +219,16 @@ pub fn image_annotations_descriptor_set() -> Vec<u8> {
     let (point, col) = (Some(".foxglove.Point2"), Some(".foxglove.Color"));
     let messages = [
         message("Point2", &[field("x", 1, TYPE_DOUBLE, None), field("y", 2, TYPE_DOUBLE, None)], &[]),
-        message("Color", &[field("r", 1, TYPE_DOUBLE, None), field("g", 2, TYPE_DOUBLE, None), field("b", 3, TYPE_DOUBLE, None), field("a", 4, TYPE_DOUBLE, None)], &[]),
+        message(
+            "Color",
+            &[
+                field("r", 1, TYPE_DOUBLE, None),
+                field("g", 2, TYPE_DOUBLE, None),
+                field("b", 3, TYPE_DOUBLE, None),
+                field("a", 4, TYPE_DOUBLE, None),
+            ],
+            &[],
+        ),
         message(
             "CircleAnnotation",
             &[
@@ -253,7 +268,11 @@ pub fn image_annotations_descriptor_set() -> Vec<u8> {
         ),
         message(
             "ImageAnnotations",
-            &[repeated("circles", 1, ".foxglove.CircleAnnotation"), repeated("points", 2, ".foxglove.PointsAnnotation"), repeated("texts", 3, ".foxglove.TextAnnotation")],
+            &[
+                repeated("circles", 1, ".foxglove.CircleAnnotation"),
+                repeated("points", 2, ".foxglove.PointsAnnotation"),
+                repeated("texts", 3, ".foxglove.TextAnnotation"),
+            ],
             &[],
         ),
     ];

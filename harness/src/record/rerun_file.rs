@@ -64,14 +64,25 @@ impl RerunEpisode {
             let px = |p: &[f32; 2]| [p[0] * w as f32, p[1] * h as f32];
             if let Some(t) = &cam.tracks {
                 let n = t.queries.len();
-                let colors: Vec<rerun::Color> = (0..n).map(|i| overlay::track_color(i, n)).map(|[r, g, b]| rerun::Color::from_rgb(r, g, b)).collect();
-                let strips: Vec<Vec<[f32; 2]>> = t.queries.iter().zip(&t.points).map(|(q, pts)| std::iter::once(q).chain(pts).map(px).collect()).collect();
-                rec.log(format!("camera/{}/tracks", cam.camera), &rerun::LineStrips2D::new(strips).with_colors(colors.clone()).with_draw_order(10.0))?;
-                rec.log(format!("camera/{}/track_queries", cam.camera), &rerun::Points2D::new(t.queries.iter().map(px)).with_colors(colors).with_radii([1.5]).with_draw_order(11.0))?;
+                let colors: Vec<rerun::Color> =
+                    (0..n).map(|i| overlay::track_color(i, n)).map(|[r, g, b]| rerun::Color::from_rgb(r, g, b)).collect();
+                let strips: Vec<Vec<[f32; 2]>> =
+                    t.queries.iter().zip(&t.points).map(|(q, pts)| std::iter::once(q).chain(pts).map(px).collect()).collect();
+                rec.log(
+                    format!("camera/{}/tracks", cam.camera),
+                    &rerun::LineStrips2D::new(strips).with_colors(colors.clone()).with_draw_order(10.0),
+                )?;
+                rec.log(
+                    format!("camera/{}/track_queries", cam.camera),
+                    &rerun::Points2D::new(t.queries.iter().map(px)).with_colors(colors).with_radii([1.5]).with_draw_order(11.0),
+                )?;
             }
             if let Some(rgb) = overlay::change_image(cam, w, h) {
                 let rgba: Vec<u8> = rgb.chunks(3).flat_map(|c| [c[0], c[1], c[2], 128]).collect();
-                rec.log(format!("camera/{}/change", cam.camera), &rerun::Image::from_rgba32(rgba, [w as u32, h as u32]).with_draw_order(5.0))?;
+                rec.log(
+                    format!("camera/{}/change", cam.camera),
+                    &rerun::Image::from_rgba32(rgba, [w as u32, h as u32]).with_draw_order(5.0),
+                )?;
             }
         }
         Ok(())

@@ -41,7 +41,9 @@ pub fn render(runs: &[RunData]) -> String {
 /// unavailable counts; plus the macro Total.
 pub fn render_families(runs: &[RunData]) -> String {
     let mut s = String::from("method,group,key,evaluated,successes,errors,success_rate,ci95_low,ci95_high,unavailable\n");
-    for (group, lines) in [("family", family_lines(runs)), ("suite_family", suite_family_lines(runs)), ("difficulty", difficulty_lines(runs))] {
+    for (group, lines) in
+        [("family", family_lines(runs)), ("suite_family", suite_family_lines(runs)), ("difficulty", difficulty_lines(runs))]
+    {
         for l in &lines {
             for (k, r) in runs.iter().enumerate() {
                 if let Some((c, u)) = &l.cells[k] {

@@ -2,7 +2,9 @@
 //! time): the runs, per-suite and per-task success bars with Wilson whiskers, and the distribution
 //! of episode lengths.
 
-use super::{cell_text, difficulty_lines, family_lines, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, Flagged, RunData};
+use super::{
+    cell_text, difficulty_lines, family_lines, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, Flagged, RunData,
+};
 
 fn family_bars(lines: &[FamilyLine]) -> String {
     let rows: Vec<(String, Vec<Option<Cell>>)> = lines
@@ -63,7 +65,12 @@ fn bars(rows: &[(String, Vec<Option<Cell>>)]) -> String {
                 ym - 3.0,
                 ym + 3.0
             ));
-            s.push_str(&format!("<text x=\"{:.1}\" y=\"{}\" font-size=\"10\">{}</text>", left + width + 6.0, ym + 3.0, pct(c.success_rate)));
+            s.push_str(&format!(
+                "<text x=\"{:.1}\" y=\"{}\" font-size=\"10\">{}</text>",
+                left + width + 6.0,
+                ym + 3.0,
+                pct(c.success_rate)
+            ));
         }
     }
     s.push_str("</svg>");
@@ -153,7 +160,12 @@ fn recorded_episodes(runs: &[RunData]) -> String {
 
 /// The instances the expert could not solve, with each run's outcome on each of them.
 fn oracle_section(f: &Flagged) -> String {
-    let mut s = format!("<h2>Instances the expert could not solve ({} of {} episodes)</h2>\n<p>{}</p>\n", f.rows.len(), f.episodes, esc(super::FLAGGED_NOTE));
+    let mut s = format!(
+        "<h2>Instances the expert could not solve ({} of {} episodes)</h2>\n<p>{}</p>\n",
+        f.rows.len(),
+        f.episodes,
+        esc(super::FLAGGED_NOTE)
+    );
     if f.rows.is_empty() {
         return s;
     }

@@ -1,6 +1,9 @@
 //! `report.md`: the runs, the overall and per-suite table, and one per-task table per suite.
 
-use super::{cell_text, difficulty_lines, family_cell_text, family_lines, family_macro, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, Flagged, RunData};
+use super::{
+    cell_text, difficulty_lines, family_cell_text, family_lines, family_macro, has_families, layout, pct, suite_family_lines, suite_mean,
+    FamilyLine, Flagged, RunData,
+};
 
 fn family_rows(lines: &[FamilyLine]) -> String {
     lines.iter().map(|l| format!("| {} | {} |\n", l.label, l.cells.iter().map(family_cell_text).collect::<Vec<_>>().join(" | "))).collect()
@@ -69,7 +72,8 @@ pub fn render(runs: &[RunData]) -> String {
 
 /// The instances the expert could not solve, with each run's outcome on each of them.
 pub fn oracle_section(f: &Flagged) -> String {
-    let mut s = format!("\n## Instances the expert could not solve ({} of {} episodes)\n\n{}\n\n", f.rows.len(), f.episodes, super::FLAGGED_NOTE);
+    let mut s =
+        format!("\n## Instances the expert could not solve ({} of {} episodes)\n\n{}\n\n", f.rows.len(), f.episodes, super::FLAGGED_NOTE);
     if f.rows.is_empty() {
         return s;
     }

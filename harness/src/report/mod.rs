@@ -139,7 +139,8 @@ pub fn suite_family_lines(runs: &[RunData]) -> Vec<FamilyLine> {
 
 /// Per difficulty level rows (levels 1-5, then "unknown").
 pub fn difficulty_lines(runs: &[RunData]) -> Vec<FamilyLine> {
-    let mut levels: Vec<Option<u8>> = runs.iter().flat_map(|r| r.results.families.iter().flat_map(|t| t.by_difficulty.iter().map(|d| d.difficulty))).collect();
+    let mut levels: Vec<Option<u8>> =
+        runs.iter().flat_map(|r| r.results.families.iter().flat_map(|t| t.by_difficulty.iter().map(|d| d.difficulty))).collect();
     levels.sort_by_key(|d| (d.is_none(), *d));
     levels.dedup();
     levels
@@ -148,7 +149,9 @@ pub fn difficulty_lines(runs: &[RunData]) -> Vec<FamilyLine> {
             label: d.map_or_else(|| "difficulty unknown".to_string(), |l| format!("difficulty {l}")),
             cells: runs
                 .iter()
-                .map(|r| r.results.families.as_ref()?.by_difficulty.iter().find(|x| x.difficulty == d).map(|x| (x.cell.clone(), x.unavailable)))
+                .map(|r| {
+                    r.results.families.as_ref()?.by_difficulty.iter().find(|x| x.difficulty == d).map(|x| (x.cell.clone(), x.unavailable))
+                })
                 .collect(),
         })
         .collect()
@@ -164,7 +167,11 @@ pub fn family_cell_text(c: &Option<(Cell, u64)>) -> String {
     match c {
         None => "-".into(),
         Some((cell, u)) => {
-            let base = if cell.n == 0 { format!("- (0/0{})", if cell.errors > 0 { format!(", {} err", cell.errors) } else { String::new() }) } else { cell_text(cell) };
+            let base = if cell.n == 0 {
+                format!("- (0/0{})", if cell.errors > 0 { format!(", {} err", cell.errors) } else { String::new() })
+            } else {
+                cell_text(cell)
+            };
             if *u > 0 {
                 format!("{base} +{u} unavailable")
             } else {
@@ -235,13 +242,23 @@ pub fn flagged_instances(runs: &[RunData], oracle: &crate::solvability::Solvabil
                 .map(|r| {
                     r.records
                         .iter()
-                        .find(|e| e.suite == u.suite && e.task_index == u.task_index && e.trial == u.trial && e.init_state_index == u.init_state_index && e.seed == u.seed)
+                        .find(|e| {
+                            e.suite == u.suite
+                                && e.task_index == u.task_index
+                                && e.trial == u.trial
+                                && e.init_state_index == u.init_state_index
+                                && e.seed == u.seed
+                        })
                         .map_or("-".to_string(), |e| format!("{:?}", e.outcome).to_lowercase())
                 })
                 .collect(),
         })
         .collect();
-    Flagged { episodes: (o.attempted + o.unsupported + o.no_grasp + o.errors) as usize, columns: runs.iter().map(|r| r.label.clone()).collect(), rows }
+    Flagged {
+        episodes: (o.attempted + o.unsupported + o.no_grasp + o.errors) as usize,
+        columns: runs.iter().map(|r| r.label.clone()).collect(),
+        rows,
+    }
 }
 
 /// Writes the requested formats into `out`; returns the files written.
@@ -280,7 +297,9 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
     let mut written = Vec::new();
     for f in formats {
         let (name, text) = match f {
-            Format::Markdown => ("report.md", markdown::render(&runs) + &flagged.as_ref().map(markdown::oracle_section).unwrap_or_default()),
+            Format::Markdown => {
+                ("report.md", markdown::render(&runs) + &flagged.as_ref().map(markdown::oracle_section).unwrap_or_default())
+            }
             Format::Html => ("report.html", html::render(&runs, flagged.as_ref())),
             Format::Latex => ("table.tex", latex::render(&runs)),
             Format::Csv => ("results.csv", csv::render(&runs)),
@@ -389,7 +408,10 @@ pub(crate) mod tests {
         assert!(csv.lines().any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318"), "{csv}");
         assert!(csv.lines().any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138"), "{csv}");
         let html = html::render(&runs, None);
-        assert!(html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"), "self-contained");
+        assert!(
+            html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"),
+            "self-contained"
+        );
         assert!(html.contains("method-b") && html.contains("75.0"));
     }
 

@@ -102,8 +102,7 @@ impl WorkerHandle {
             .kill_on_drop(true);
         let child = cmd.spawn().map_err(|e| spawn_err(format!("{}: {e}", launch.paths.python.display())))?;
 
-        let mut handle =
-            WorkerHandle { id: id.clone(), child, socket, next_id: 1, log_path, hello: Message::default(), exited: None };
+        let mut handle = WorkerHandle { id: id.clone(), child, socket, next_id: 1, log_path, hello: Message::default(), exited: None };
         let ready = handle.receive("startup", launch.startup_timeout).await?;
         if ready.kind() != "ready" {
             return Err(WorkerError::Socket { worker: id, detail: format!("expected `ready`, got `{}`", ready.kind()) });
@@ -144,10 +143,7 @@ impl WorkerHandle {
         if let Some(status) = self.exited {
             return Err(self.crashed(&request, status));
         }
-        self.socket
-            .send(msg.encode())
-            .await
-            .map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
+        self.socket.send(msg.encode()).await.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
         loop {
             let reply = self.receive(&request, timeout).await?;
             // A reply to an older request can only follow a timeout we already gave up on: drop it.

@@ -77,13 +77,12 @@ pub struct Reset<'a> {
 }
 
 pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> Result<RawObservation, WorkerError> {
-    let mut msg =
-        Message::new("reset")
-            .with("init_state_index", req.init_state_index)
-            .with("seed", req.seed)
-            .with("render", req.render)
-            .with("trial", req.trial)
-            .with("reset_schedule", req.reset_schedule.as_str());
+    let mut msg = Message::new("reset")
+        .with("init_state_index", req.init_state_index)
+        .with("seed", req.seed)
+        .with("render", req.render)
+        .with("trial", req.trial)
+        .with("reset_schedule", req.reset_schedule.as_str());
     if let Some(p) = req.perturbation {
         msg = msg.with("perturbation", p.clone());
     }
@@ -97,12 +96,7 @@ pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> 
     parse_observation(w, reply)
 }
 
-pub async fn step(
-    w: &mut WorkerHandle,
-    actions: &[Vec<f64>],
-    render: bool,
-    timeout: Duration,
-) -> Result<RawObservation, WorkerError> {
+pub async fn step(w: &mut WorkerHandle, actions: &[Vec<f64>], render: bool, timeout: Duration) -> Result<RawObservation, WorkerError> {
     let dim = actions.first().map_or(0, Vec::len);
     let flat: Vec<f64> = actions.iter().flatten().copied().collect();
     let mut msg = Message::new("step").with("render", render);

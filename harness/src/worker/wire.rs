@@ -51,9 +51,7 @@ impl Blob {
     pub fn to_f64s(&self) -> Result<Vec<f64>, WireError> {
         match self.dtype {
             DType::Float64 => Ok(self.data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()),
-            DType::Float32 => {
-                Ok(self.data.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect())
-            }
+            DType::Float32 => Ok(self.data.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect()),
             DType::Uint8 => Err(WireError(format!("blob {} is uint8, expected floats", self.name))),
         }
     }
@@ -92,11 +90,8 @@ impl Message {
 
     pub fn encode(&self) -> ZmqMessage {
         let mut header = self.header.clone();
-        let descs: Vec<BlobDesc> = self
-            .blobs
-            .iter()
-            .map(|b| BlobDesc { name: b.name.clone(), dtype: b.dtype, shape: b.shape.clone() })
-            .collect();
+        let descs: Vec<BlobDesc> =
+            self.blobs.iter().map(|b| BlobDesc { name: b.name.clone(), dtype: b.dtype, shape: b.shape.clone() }).collect();
         header.insert("blobs".into(), serde_json::to_value(descs).expect("blob descriptors serialize"));
         let head = Bytes::from(serde_json::to_vec(&Value::Object(header)).expect("header serializes"));
         let mut msg = ZmqMessage::from(head);

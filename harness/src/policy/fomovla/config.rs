@@ -90,7 +90,8 @@ fn unknown_keys(value: &serde_json::Value) -> Vec<String> {
             }
         }
     }
-    let complete: FomoVlaConfig = serde_json::from_str(include_str!("../../../presets/fomovla/paper.json")).expect("the paper preset parses");
+    let complete: FomoVlaConfig =
+        serde_json::from_str(include_str!("../../../presets/fomovla/paper.json")).expect("the paper preset parses");
     let known = serde_json::to_value(complete).expect("a config serializes");
     let mut out = Vec::new();
     walk(value, &known, "", &mut out);

@@ -68,7 +68,9 @@ fn init_value(name: &str, shape: &[i64], seed: u64) -> Tensor {
     if shape.len() == 1 && is_norm {
         return Tensor::ones(shape, (Kind::Float, tch::Device::Cpu));
     }
-    let table = ["embed_tokens", "pos_embed", "future_tokens", "position_embedding", "foresight_tokens", "query_embed"].iter().any(|t| name.contains(t));
+    let table = ["embed_tokens", "pos_embed", "future_tokens", "position_embedding", "foresight_tokens", "query_embed"]
+        .iter()
+        .any(|t| name.contains(t));
     let std = if name.starts_with("track_projector.3.") {
         // Random displacements of a few percent of the image keep the demo's tracks in the picture.
         0.05 / (shape.last().copied().unwrap_or(1) as f64).sqrt()

@@ -156,9 +156,8 @@ impl Dit {
     pub fn new(p: nn::Path, c: &DitConfig) -> Self {
         let dim = c.inner_dim();
         let te = &p / "timestep_encoder" / "timestep_embedder";
-        let blocks = (0..c.num_layers)
-            .map(|i| Block::new(&p / "transformer_blocks" / i, c, !(c.interleave_self_attention && i % 2 == 1)))
-            .collect();
+        let blocks =
+            (0..c.num_layers).map(|i| Block::new(&p / "transformer_blocks" / i, c, !(c.interleave_self_attention && i % 2 == 1))).collect();
         Dit {
             t_lin1: linear(&te / "linear_1", 256, dim),
             t_lin2: linear(&te / "linear_2", dim, dim),

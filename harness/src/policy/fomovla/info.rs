@@ -100,7 +100,12 @@ fn print_counts(expected: &BTreeMap<&'static str, u64>, found: Option<&BTreeMap<
     // Deployed: what the action path runs (no LM head, no optional visualization heads).
     let run: u64 = expected.iter().filter(|(k, _)| !k.starts_with('5') && !k.starts_with('6')).map(|(_, v)| v).sum();
     let foresight = expected.get("3 foresight tokens").copied().unwrap_or(0);
-    println!("  {:<34} {}   (vanilla layout without foresight: {})", "deployed (run at inference)", millions(run), millions(run - foresight));
+    println!(
+        "  {:<34} {}   (vanilla layout without foresight: {})",
+        "deployed (run at inference)",
+        millions(run),
+        millions(run - foresight)
+    );
 }
 
 pub fn run(dir: Option<&Path>, config_file: Option<&Path>) -> Result<()> {

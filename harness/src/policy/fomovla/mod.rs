@@ -168,8 +168,11 @@ mod tests {
         for f in ["tokenizer.json", "dataset_statistics.json"] {
             std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
         }
-        let tensors: Vec<(String, Tensor)> =
-            weights::read_tensors(&[&src.join("model.safetensors")]).unwrap().into_iter().filter(|(n, _)| !n.starts_with("foresight_tokens") && !n.starts_with(super::heads::DECODER)).collect();
+        let tensors: Vec<(String, Tensor)> = weights::read_tensors(&[&src.join("model.safetensors")])
+            .unwrap()
+            .into_iter()
+            .filter(|(n, _)| !n.starts_with("foresight_tokens") && !n.starts_with(super::heads::DECODER))
+            .collect();
         Tensor::write_safetensors(&tensors, tmp.path().join("model.safetensors")).unwrap();
         let model = FomoVla::load(tmp.path(), Device::Cpu, Kind::Float).unwrap();
 
@@ -280,10 +283,15 @@ mod tests {
             for f in ["tokenizer.json", "dataset_statistics.json"] {
                 std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
             }
-            let tensors: Vec<(String, Tensor)> = weights::read_tensors(&[&src.join("model.safetensors")]).unwrap().into_iter().filter(|(n, _)| keep(n)).map(|(n, t)| {
-                let t = edit(&n, t);
-                (n, t)
-            }).collect();
+            let tensors: Vec<(String, Tensor)> = weights::read_tensors(&[&src.join("model.safetensors")])
+                .unwrap()
+                .into_iter()
+                .filter(|(n, _)| keep(n))
+                .map(|(n, t)| {
+                    let t = edit(&n, t);
+                    (n, t)
+                })
+                .collect();
             Tensor::write_safetensors(&tensors, tmp.path().join("model.safetensors")).unwrap();
             tmp
         };
@@ -296,7 +304,10 @@ mod tests {
         let f = fomovla_fixture();
         assert_eq!(model.vs.variables().len() + 27, f.model.vs.variables().len(), "27 head tensors in the fixture");
         let unconfigured = copy(&|_| true, &|c| drop(c.as_object_mut().unwrap().remove("heads")), &keep);
-        assert!(!FomoVla::load(unconfigured.path(), Device::Cpu, Kind::Float).unwrap().has_heads(), "no heads section: the tensors are ignored");
+        assert!(
+            !FomoVla::load(unconfigured.path(), Device::Cpu, Kind::Float).unwrap().has_heads(),
+            "no heads section: the tensors are ignored"
+        );
         let only_tracks = copy(&|n| !n.starts_with("visibility_head") && !n.starts_with("foresight_decoder"), &same, &keep);
         let m = FomoVla::load(only_tracks.path(), Device::Cpu, Kind::Float).unwrap();
         let imgs = f.io["images"].shallow_clone();
@@ -304,9 +315,14 @@ mod tests {
         let out = m.forward(&[vec![&img]], &["put the bowl on the stove"], &f.io["noise"].narrow(0, 0, 1), true).unwrap();
         let h = out.heads.unwrap();
         assert!(h.displacements.is_some() && h.visibility.is_none() && h.change.is_none());
-        let broken = copy(&|n| n != "track_projector.1.bias", &same, &|n, t| if n == "track_projector.3.weight" { t.narrow(0, 0, 4) } else { t });
+        let broken =
+            copy(&|n| n != "track_projector.1.bias", &same, &|n, t| if n == "track_projector.3.weight" { t.narrow(0, 0, 4) } else { t });
         let err = format!("{:#}", FomoVla::load(broken.path(), Device::Cpu, Kind::Float).err().unwrap());
-        assert!(err.contains("missing tensor track_projector.1.bias") && err.contains("wrong shape for track_projector.3.weight: expected [6, 24], found [4, 24]"), "{err}");
+        assert!(
+            err.contains("missing tensor track_projector.1.bias")
+                && err.contains("wrong shape for track_projector.3.weight: expected [6, 24], found [4, 24]"),
+            "{err}"
+        );
     }
 
     #[test]

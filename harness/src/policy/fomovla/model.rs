@@ -109,13 +109,28 @@ impl FomoVla {
             }
             _ => Heads::none(),
         };
-        Ok(FomoVla { config, vs, vision, text, foresight, head, heads, processor, prompt, unnormalizer, device, kind: Kind::Float, stage_log: None })
+        Ok(FomoVla {
+            config,
+            vs,
+            vision,
+            text,
+            foresight,
+            head,
+            heads,
+            processor,
+            prompt,
+            unnormalizer,
+            device,
+            kind: Kind::Float,
+            stage_log: None,
+        })
     }
 
     /// Loads a checkpoint directory: config.json, tokenizer.json, dataset_statistics.json and the
     /// safetensors weights (memory-mapped, strict).
     pub fn load(dir: &Path, device: Device, kind: Kind) -> Result<Self> {
-        let read = |name: &str| std::fs::read_to_string(dir.join(name)).with_context(|| format!("cannot read {}", dir.join(name).display()));
+        let read =
+            |name: &str| std::fs::read_to_string(dir.join(name)).with_context(|| format!("cannot read {}", dir.join(name).display()));
         let config = FomoVlaConfig::from_json(&read("config.json")?).with_context(|| format!("{}", dir.join("config.json").display()))?;
         let prompt = PromptBuilder::load(&dir.join("tokenizer.json"), &config.prompt, &config.layout)?;
         let stats = ActionStats::load(&dir.join("dataset_statistics.json"), Some(&config.actions.dataset))?;
@@ -230,7 +245,13 @@ impl FomoVla {
     }
 
     /// `act`, plus the optional heads' outputs per sample when `visuals` is set and the checkpoint has heads.
-    pub fn act_with_visuals(&self, images: &[Vec<&Image>], instructions: &[&str], noise: &Tensor, visuals: bool) -> Result<Vec<Result<(ActionChunk, Option<PolicyVisuals>)>>> {
+    pub fn act_with_visuals(
+        &self,
+        images: &[Vec<&Image>],
+        instructions: &[&str],
+        noise: &Tensor,
+        visuals: bool,
+    ) -> Result<Vec<Result<(ActionChunk, Option<PolicyVisuals>)>>> {
         let out = self.forward(images, instructions, noise, visuals)?;
         let mut shown = match &out.heads {
             Some(h) => self.visuals(h, out.grid)?.into_iter().map(Some).collect(),
@@ -241,7 +262,8 @@ impl FomoVla {
         let flat = Vec::<f64>::try_from(actions.flatten(0, -1))?;
         Ok((0..b as usize)
             .map(|s| {
-                let chunk: ActionChunk = (0..t as usize).map(|k| flat[(s * t as usize + k) * d as usize..][..d as usize].to_vec()).collect();
+                let chunk: ActionChunk =
+                    (0..t as usize).map(|k| flat[(s * t as usize + k) * d as usize..][..d as usize].to_vec()).collect();
                 if chunk.iter().flatten().any(|v| !v.is_finite()) {
                     bail!("the model produced a non-finite action for {:?}", instructions[s]);
                 }
@@ -258,14 +280,17 @@ impl FomoVla {
     fn visuals(&self, h: &HeadOutput, (rows, cols): (usize, usize)) -> Result<Vec<PolicyVisuals>> {
         let per_image = rows * cols;
         let floats = |t: &Option<Tensor>| -> Result<Option<(Vec<f32>, Vec<i64>)>> {
-            t.as_ref().map(|t| Ok((Vec::<f32>::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?, t.size()))).transpose()
+            t.as_ref()
+                .map(|t| Ok((Vec::<f32>::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?, t.size())))
+                .transpose()
         };
         let (disp, vis, change) = (floats(&h.displacements)?, floats(&h.visibility)?, floats(&h.change)?);
         let b = [&disp, &vis, &change].iter().find_map(|x| x.as_ref().map(|(_, s)| s[0] as usize)).unwrap_or(0);
         let horizon = self.config.heads.as_ref().map_or(0, |c| c.track_horizon);
         let n = per_image * self.config.cameras.len();
         // Every track starts at its token's centre, the same for every sample and camera.
-        let queries: Vec<[f32; 2]> = (0..per_image).map(|j| [((j % cols) as f32 + 0.5) / cols as f32, ((j / cols) as f32 + 0.5) / rows as f32]).collect();
+        let queries: Vec<[f32; 2]> =
+            (0..per_image).map(|j| [((j % cols) as f32 + 0.5) / cols as f32, ((j / cols) as f32 + 0.5) / rows as f32]).collect();
         let mut out = Vec::with_capacity(b);
         for s in 0..b {
             let cameras = self
@@ -276,11 +301,22 @@ impl FomoVla {
                 .map(|(c, camera)| {
                     let tokens = (0..per_image).map(|j| s * n + c * per_image + j);
                     let tracks = disp.as_ref().map(|(d, _)| PointTracks {
-                        points: tokens.clone().zip(&queries).map(|(i, q)| (0..horizon).map(|t| [q[0] + d[(i * horizon + t) * 2], q[1] + d[(i * horizon + t) * 2 + 1]]).collect()).collect(),
+                        points: tokens
+                            .clone()
+                            .zip(&queries)
+                            .map(|(i, q)| {
+                                (0..horizon).map(|t| [q[0] + d[(i * horizon + t) * 2], q[1] + d[(i * horizon + t) * 2 + 1]]).collect()
+                            })
+                            .collect(),
                         visibility: vis.as_ref().map(|(v, _)| tokens.clone().map(|i| v[i * horizon..(i + 1) * horizon].to_vec()).collect()),
                         queries: queries.clone(),
                     });
-                    CameraVisuals { camera: camera.clone(), grid: [rows, cols], tracks, change: change.as_ref().map(|(v, _)| tokens.clone().map(|i| v[i]).collect()) }
+                    CameraVisuals {
+                        camera: camera.clone(),
+                        grid: [rows, cols],
+                        tracks,
+                        change: change.as_ref().map(|(v, _)| tokens.clone().map(|i| v[i]).collect()),
+                    }
                 })
                 .collect();
             out.push(PolicyVisuals { cameras });

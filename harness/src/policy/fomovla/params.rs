@@ -15,7 +15,11 @@ pub fn vision(c: &VisionConfig) -> u64 {
     let m2 = c.spatial_merge_size * c.spatial_merge_size;
     let patch = linear(c.in_channels * c.temporal_patch_size * c.patch_size * c.patch_size, d, true);
     let pos = (c.num_position_embeddings * d) as u64;
-    let block = 4 * d as u64 + linear(d, 3 * d, true) + linear(d, d, true) + linear(d, c.intermediate_size, true) + linear(c.intermediate_size, d, true);
+    let block = 4 * d as u64
+        + linear(d, 3 * d, true)
+        + linear(d, d, true)
+        + linear(d, c.intermediate_size, true)
+        + linear(c.intermediate_size, d, true);
     let fcs = linear(d * m2, d * m2, true) + linear(d * m2, c.out_hidden_size, true);
     let merger = 2 * d as u64 + fcs;
     let deepstack = (2 * d * m2) as u64 + fcs;
@@ -25,7 +29,10 @@ pub fn vision(c: &VisionConfig) -> u64 {
 /// The decoder, embeddings included; the LM head separately (it is never run).
 pub fn text(c: &TextConfig) -> (u64, u64) {
     let (h, hd) = (c.hidden_size, c.head_dim);
-    let attn = linear(h, c.num_attention_heads * hd, false) + 2 * linear(h, c.num_key_value_heads * hd, false) + linear(c.num_attention_heads * hd, h, false) + 2 * hd as u64;
+    let attn = linear(h, c.num_attention_heads * hd, false)
+        + 2 * linear(h, c.num_key_value_heads * hd, false)
+        + linear(c.num_attention_heads * hd, h, false)
+        + 2 * hd as u64;
     let mlp = 3 * linear(h, c.intermediate_size, false);
     let layer = attn + mlp + 2 * h as u64;
     let embed = (c.vocab_size * h) as u64;
@@ -36,8 +43,17 @@ pub fn text(c: &TextConfig) -> (u64, u64) {
 pub fn action_head(c: &ActionHeadConfig) -> u64 {
     let d = c.dit.inner_dim();
     let temb = linear(256, d, true) + linear(d, d, true);
-    let block = |ctx: usize| linear(d, 2 * d, true) + linear(d, d, true) + 2 * linear(ctx, d, true) + linear(d, d, true) + linear(d, 4 * d, true) + linear(4 * d, d, true);
-    let blocks: u64 = (0..c.dit.num_layers).map(|i| block(if c.dit.interleave_self_attention && i % 2 == 1 { d } else { c.dit.cross_attention_dim })).sum();
+    let block = |ctx: usize| {
+        linear(d, 2 * d, true)
+            + linear(d, d, true)
+            + 2 * linear(ctx, d, true)
+            + linear(d, d, true)
+            + linear(d, 4 * d, true)
+            + linear(4 * d, d, true)
+    };
+    let blocks: u64 = (0..c.dit.num_layers)
+        .map(|i| block(if c.dit.interleave_self_attention && i % 2 == 1 { d } else { c.dit.cross_attention_dim }))
+        .sum();
     let dit = temb + blocks + linear(d, 2 * d, true) + linear(d, c.dit.output_dim, true);
     let encoder = linear(c.action_dim, d, true) + linear(2 * d, d, true) + linear(d, d, true);
     let decoder = linear(c.hidden_size, c.hidden_size, true) + linear(c.hidden_size, c.action_dim, true);
@@ -113,7 +129,14 @@ mod tests {
         let c = config("demo");
         let prompt = crate::policy::fomovla::demo::demo_prompt(&c).unwrap();
         let stats = crate::policy::fomovla::demo::demo_statistics(&c);
-        let model = crate::policy::fomovla::model::FomoVla::build(c.clone(), prompt, &stats, tch::Device::Cpu, &crate::policy::fomovla::heads::RUNNABLE).unwrap();
+        let model = crate::policy::fomovla::model::FomoVla::build(
+            c.clone(),
+            prompt,
+            &stats,
+            tch::Device::Cpu,
+            &crate::policy::fomovla::heads::RUNNABLE,
+        )
+        .unwrap();
         let mut built: BTreeMap<String, u64> = BTreeMap::new();
         for (name, t) in model.vs.variables() {
             *built.entry(module_of(&name)).or_default() += t.numel() as u64;

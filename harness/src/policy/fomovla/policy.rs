@@ -42,7 +42,10 @@ pub fn parse_device(s: &str) -> Result<Device> {
     })
     .and_then(|d| match d {
         Device::Cuda(n) if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize => {
-            bail!("device {s} requested but this libtorch sees {} CUDA device(s)", if tch::Cuda::is_available() { tch::Cuda::device_count() } else { 0 })
+            bail!(
+                "device {s} requested but this libtorch sees {} CUDA device(s)",
+                if tch::Cuda::is_available() { tch::Cuda::device_count() } else { 0 }
+            )
         }
         d => Ok(d),
     })
@@ -117,7 +120,11 @@ impl FomoVlaPolicy {
         let images: Vec<Vec<&Image>> = batch
             .iter()
             .map(|o| {
-                self.spec.cameras.iter().map(|c| o.images.get(c).ok_or_else(|| anyhow!("observation lacks camera {c:?}"))).collect::<Result<Vec<_>>>()
+                self.spec
+                    .cameras
+                    .iter()
+                    .map(|c| o.images.get(c).ok_or_else(|| anyhow!("observation lacks camera {c:?}")))
+                    .collect::<Result<Vec<_>>>()
             })
             .collect::<Result<_>>()?;
         let instructions: Vec<&str> = batch.iter().map(|o| o.instruction.as_str()).collect();
@@ -130,7 +137,9 @@ impl FomoVlaPolicy {
     fn run_each(&self, batch: &[Observation], visuals: bool) -> Vec<Result<WithVisuals>> {
         match self.run(batch, visuals) {
             Ok(chunks) => chunks,
-            Err(_) if batch.len() > 1 => batch.iter().map(|o| self.run(std::slice::from_ref(o), visuals).and_then(|mut r| r.remove(0))).collect(),
+            Err(_) if batch.len() > 1 => {
+                batch.iter().map(|o| self.run(std::slice::from_ref(o), visuals).and_then(|mut r| r.remove(0))).collect()
+            }
             Err(e) => vec![Err(e)],
         }
     }

@@ -77,7 +77,10 @@ impl ImageProcessor {
         }
         let per = images.len().div_ceil(threads);
         std::thread::scope(|s| {
-            let jobs: Vec<_> = images.chunks(per).map(|chunk| s.spawn(move || chunk.iter().map(|i| self.process(i)).collect::<Result<Vec<_>>>())).collect();
+            let jobs: Vec<_> = images
+                .chunks(per)
+                .map(|chunk| s.spawn(move || chunk.iter().map(|i| self.process(i)).collect::<Result<Vec<_>>>()))
+                .collect();
             let mut out = Vec::with_capacity(images.len());
             for j in jobs {
                 out.extend(j.join().map_err(|_| anyhow::anyhow!("image processing panicked"))??);

@@ -134,7 +134,15 @@ impl TextModel {
         let exps = Tensor::arange_start_step(0, hd, 2, (Kind::Float, dev)) / hd as f64;
         let inv_freq = Tensor::pow_scalar(self.config.rope_theta, &exps).reciprocal();
         let [_, sh, sw] = self.config.mrope_section;
-        let axis = |j: usize| if j % 3 == 1 && j < 3 * sh { 1 } else if j % 3 == 2 && j < 3 * sw { 2 } else { 0 };
+        let axis = |j: usize| {
+            if j % 3 == 1 && j < 3 * sh {
+                1
+            } else if j % 3 == 2 && j < 3 * sw {
+                2
+            } else {
+                0
+            }
+        };
         let pos = position_ids.to_kind(Kind::Float);
         let mut angles: Option<Tensor> = None;
         for a in 0..3 {

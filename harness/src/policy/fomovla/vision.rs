@@ -187,7 +187,11 @@ impl VisionTower {
         let n = order.len() as i64;
         let idx = Tensor::from_slice(&idx).to_device(dev);
         let w = Tensor::from_slice(&w).view([n, 4, 1]).to_device(dev);
-        (self.pos_embed.to_kind(Kind::Float).index_select(0, &idx).view([n, 4, -1]) * w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+        (self.pos_embed.to_kind(Kind::Float).index_select(0, &idx).view([n, 4, -1]) * w).sum_dim_intlist(
+            [1i64].as_slice(),
+            false,
+            Kind::Float,
+        )
     }
 
     /// 2D rotary tables [N, head_dim]: half the frequencies follow the row, half the column.

@@ -80,7 +80,8 @@ impl Checkpoint {
             let file = std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
             // SAFETY: the file is only read; a checkpoint modified while a run holds it is not supported.
             let map = unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot map {}", f.display()))?;
-            let (header, meta) = SafeTensors::read_metadata(&map).map_err(|e| anyhow!("{} is not a safetensors file: {e:?}", f.display()))?;
+            let (header, meta) =
+                SafeTensors::read_metadata(&map).map_err(|e| anyhow!("{} is not a safetensors file: {e:?}", f.display()))?;
             // Checks offsets and sizes once; later reads index the mapped bytes directly.
             SafeTensors::deserialize(&map).map_err(|e| anyhow!("{} is not a valid safetensors file: {e:?}", f.display()))?;
             let data = 8 + header;
@@ -118,8 +119,12 @@ impl Checkpoint {
         for (name, var) in &vars {
             match self.tensors.get(name) {
                 None => problems.push(format!("missing tensor {name} (expected shape {:?})", var.size())),
-                Some(t) if t.shape != var.size() => problems.push(format!("wrong shape for {name}: expected {:?}, found {:?}", var.size(), t.shape)),
-                Some(t) if kind_of(t.dtype).is_none() => problems.push(format!("unsupported dtype {:?} for {name} (f32, bf16, f16, f64)", t.dtype)),
+                Some(t) if t.shape != var.size() => {
+                    problems.push(format!("wrong shape for {name}: expected {:?}, found {:?}", var.size(), t.shape))
+                }
+                Some(t) if kind_of(t.dtype).is_none() => {
+                    problems.push(format!("unsupported dtype {:?} for {name} (f32, bf16, f16, f64)", t.dtype))
+                }
                 Some(_) => {}
             }
         }

@@ -39,7 +39,8 @@ impl NdArray {
     }
 
     fn check(&self) -> Result<()> {
-        let n = self.shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or_else(|| anyhow!("shape {:?} overflows", self.shape))?;
+        let n =
+            self.shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or_else(|| anyhow!("shape {:?} overflows", self.shape))?;
         let want = n.checked_mul(Self::item_size(&self.dtype)?).ok_or_else(|| anyhow!("shape {:?} overflows", self.shape))?;
         if want != self.data.len() {
             bail!("array of dtype {} and shape {:?} needs {want} bytes, got {}", self.dtype, self.shape, self.data.len());

@@ -112,7 +112,12 @@ fn parse_modality_config(reply: &Value) -> Result<Option<(ModalityConfig, Wire, 
         let json = get(v, "as_json").ok_or_else(|| anyhow!("ModalityConfig `{name}` without as_json"))?;
         modality_from(json).with_context(|| format!("the server's modality config `{name}`"))
     };
-    let config = ModalityConfig { video: modality("video")?, state: modality("state")?, action: modality("action")?, language: modality("language")? };
+    let config = ModalityConfig {
+        video: modality("video")?,
+        state: modality("state")?,
+        action: modality("action")?,
+        language: modality("language")?,
+    };
     let (w, marker) = wire.expect("four modalities parsed");
     Ok(Some((config, w, marker)))
 }
@@ -128,7 +133,8 @@ fn modality_from(json: &Value) -> Result<Modality> {
         other => other,
     };
     let list = |key: &str| get(json, key).and_then(Value::as_array).ok_or_else(|| anyhow!("no `{key}` list"));
-    let delta_indices = list("delta_indices")?.iter().map(|d| d.as_i64().ok_or_else(|| anyhow!("delta_indices holds {d}"))).collect::<Result<_>>()?;
+    let delta_indices =
+        list("delta_indices")?.iter().map(|d| d.as_i64().ok_or_else(|| anyhow!("delta_indices holds {d}"))).collect::<Result<_>>()?;
     let modality_keys = list("modality_keys")?
         .iter()
         .map(|k| k.as_str().map(str::to_string).ok_or_else(|| anyhow!("modality_keys holds {k}")))
@@ -166,11 +172,19 @@ fn check_against_preset(config: &ModalityConfig, preset: &Preset, g: &Gr00tSetti
     same_keys("language", "", &config.language.modality_keys, vec![preset.prompt_key.as_str()]);
     for (what, m) in [("video", &config.video), ("state", &config.state)] {
         if m.delta_indices.len() != 1 {
-            problems.push(format!("{what} horizon: the server wants {} steps ({:?}), fomo-eval sends the current one", m.delta_indices.len(), m.delta_indices));
+            problems.push(format!(
+                "{what} horizon: the server wants {} steps ({:?}), fomo-eval sends the current one",
+                m.delta_indices.len(),
+                m.delta_indices
+            ));
         }
     }
     if config.action.delta_indices.len() < preset.replan_every {
-        problems.push(format!("action horizon: the server predicts {} steps, the preset executes {}", config.action.delta_indices.len(), preset.replan_every));
+        problems.push(format!(
+            "action horizon: the server predicts {} steps, the preset executes {}",
+            config.action.delta_indices.len(),
+            preset.replan_every
+        ));
     }
     if !problems.is_empty() {
         bail!("the GR00T server's modality config does not match the preset: {} (adjust it with --policy-config)", problems.join("; "));
@@ -279,7 +293,8 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(b, o)| {
-                let proprio = o["proprio_f64le"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), peers::f64s(v.as_str().unwrap()))).collect();
+                let proprio =
+                    o["proprio_f64le"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), peers::f64s(v.as_str().unwrap()))).collect();
                 peers::observation(b as u32, o["instruction"].as_str().unwrap(), proprio)
             })
             .collect()
@@ -297,7 +312,13 @@ mod tests {
         for (wire, file) in [(Wire::MsgpackNumpy, "request.msgpack"), (Wire::Npy, "request_legacy.msgpack")] {
             let req = codec::encode(&request(&preset(), &batch(), wire).unwrap());
             let want = peers::bytes("gr00t", file);
-            assert!(req == want, "{file}: {} bytes vs the peer's {}, first difference at {:?}", req.len(), want.len(), req.iter().zip(&want).position(|(a, b)| a != b));
+            assert!(
+                req == want,
+                "{file}: {} bytes vs the peer's {}, first difference at {:?}",
+                req.len(),
+                want.len(),
+                req.iter().zip(&want).position(|(a, b)| a != b)
+            );
         }
     }
 
@@ -342,10 +363,19 @@ mod tests {
     fn a_mismatching_modality_config_is_refused_in_one_line() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.toml");
-        std::fs::write(&path, "cameras = [[\"agentview\", \"video.front\"], [\"robot0_eye_in_hand\", \"video.wrist_image\"]]\nreplan_every = 20\n").unwrap();
+        std::fs::write(
+            &path,
+            "cameras = [[\"agentview\", \"video.front\"], [\"robot0_eye_in_hand\", \"video.wrist_image\"]]\nreplan_every = 20\n",
+        )
+        .unwrap();
         let p = Preset::load(Protocol::Gr00t, Some(&path)).unwrap();
         let err = handshake(&p, &modality("modality_config.msgpack")).unwrap_err().to_string();
-        assert!(err.contains("video keys: the server wants [video.image, video.wrist_image], the preset sends [video.front, video.wrist_image]"), "{err}");
+        assert!(
+            err.contains(
+                "video keys: the server wants [video.image, video.wrist_image], the preset sends [video.front, video.wrist_image]"
+            ),
+            "{err}"
+        );
         assert!(err.contains("the server predicts 16 steps, the preset executes 20"), "{err}");
         assert!(!err.contains('\n'));
         std::fs::write(&path, "[gr00t]\nwire = \"npy\"\n").unwrap();

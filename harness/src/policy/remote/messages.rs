@@ -130,7 +130,12 @@ fn decode_actions(v: &Value) -> Result<NdArray> {
         match v {
             Value::Array(items) => items.iter().try_for_each(|i| walk(i, out)),
             other => {
-                out.push(other.as_f64().or_else(|| other.as_i64().map(|i| i as f64)).ok_or_else(|| anyhow!("non-numeric action value {other}"))?);
+                out.push(
+                    other
+                        .as_f64()
+                        .or_else(|| other.as_i64().map(|i| i as f64))
+                        .ok_or_else(|| anyhow!("non-numeric action value {other}"))?,
+                );
                 Ok(())
             }
         }
@@ -169,11 +174,12 @@ fn toml_to_msgpack(v: &toml::Value) -> Result<Value> {
         toml::Value::Float(f) => Value::F64(*f),
         toml::Value::Boolean(b) => Value::Boolean(*b),
         toml::Value::Array(a) => Value::Array(a.iter().map(toml_to_msgpack).collect::<Result<_>>()?),
-        toml::Value::Table(t) => Value::Map(t.iter().map(|(k, v)| Ok((Value::from(k.as_str()), toml_to_msgpack(v)?))).collect::<Result<_>>()?),
+        toml::Value::Table(t) => {
+            Value::Map(t.iter().map(|(k, v)| Ok((Value::from(k.as_str()), toml_to_msgpack(v)?))).collect::<Result<_>>()?)
+        }
         toml::Value::Datetime(d) => Value::from(d.to_string()),
     })
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -187,7 +193,6 @@ mod tests {
         assert!((aa[2] - std::f64::consts::FRAC_PI_2).abs() < 1e-12 && aa[0] == 0.0);
         assert_eq!(quat_to_axis_angle(&[0.0, 0.0, 0.0, 1.0]).unwrap(), [0.0; 3]);
     }
-
 
     use std::collections::BTreeMap;
 
@@ -271,7 +276,13 @@ mod tests {
         for (file, key) in [("request_no_key.msgpack", Value::Nil), ("request_with_key.msgpack", Value::from("libero_goal_no_noops"))] {
             let req = codec::encode(&starvla_request(&preset, std::slice::from_ref(&obs), Some(&key)).unwrap());
             let want = peers::bytes("starvla", file);
-            assert!(req == want, "{file}: {} bytes vs the peer's {}, first difference at {:?}", req.len(), want.len(), req.iter().zip(&want).position(|(a, b)| a != b));
+            assert!(
+                req == want,
+                "{file}: {} bytes vs the peer's {}, first difference at {:?}",
+                req.len(),
+                want.len(),
+                req.iter().zip(&want).position(|(a, b)| a != b)
+            );
         }
     }
 

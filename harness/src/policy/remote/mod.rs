@@ -93,7 +93,8 @@ impl RemotePolicy {
         };
         let gr00t = match &mut first {
             Conn::Zmq(z) => {
-                let asked = z.call(codec::encode(&gr00t::modality_config_request(&preset)), timeouts.request).map_err(|e| anyhow!("{e}"))?;
+                let asked =
+                    z.call(codec::encode(&gr00t::modality_config_request(&preset)), timeouts.request).map_err(|e| anyhow!("{e}"))?;
                 let reply = codec::decode(&asked).context("the GR00T server's answer to get_modality_config")?;
                 Some(gr00t::handshake(&preset, &reply)?)
             }

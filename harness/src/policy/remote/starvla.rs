@@ -90,10 +90,16 @@ mod tests {
 
     #[test]
     fn ambiguous_or_unknown_keys_are_refused() {
-        let several = meta(vec![("available_unnorm_keys", Value::Array(vec![Value::from("a"), Value::from("b")])), ("default_unnorm_key", Value::Nil)]);
+        let several = meta(vec![
+            ("available_unnorm_keys", Value::Array(vec![Value::from("a"), Value::from("b")])),
+            ("default_unnorm_key", Value::Nil),
+        ]);
         let err = Session::from_metadata(&several, &preset_with_key("")).unwrap_err().to_string();
         assert!(err.contains("several datasets (a, b)"), "{err}");
-        assert!(Session::from_metadata(&several, &preset_with_key("c")).unwrap_err().to_string().contains("not one the StarVLA server serves"));
+        assert!(Session::from_metadata(&several, &preset_with_key("c"))
+            .unwrap_err()
+            .to_string()
+            .contains("not one the StarVLA server serves"));
         assert_eq!(Session::from_metadata(&several, &preset_with_key("b")).unwrap().unnorm_key.as_deref(), Some("b"));
     }
 

@@ -143,8 +143,8 @@ pub struct ZmqReq {
 impl ZmqReq {
     pub fn connect(endpoint: &str, t: &Timeouts) -> Result<ZmqReq, CallError> {
         use zeromq::Socket;
-        let handle = tokio::runtime::Handle::try_current()
-            .map_err(|_| CallError::Connection("the GR00T client needs the tokio runtime".into()))?;
+        let handle =
+            tokio::runtime::Handle::try_current().map_err(|_| CallError::Connection("the GR00T client needs the tokio runtime".into()))?;
         with_backoff(endpoint, t.connect, || {
             handle.block_on(async {
                 let mut socket = zeromq::ReqSocket::new();
