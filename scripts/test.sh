@@ -21,7 +21,9 @@ report() {
 }
 trap report EXIT
 stage setup bash scripts/setup.sh || exit 1
-stage "cargo test (unit)" cargo test --release --locked --bin fomo-eval || status=1
+stage "rustfmt --check" cargo fmt --all -- --check || status=1
+stage "clippy -D warnings" cargo clippy --release --locked --workspace --all-targets -q -- -D warnings || status=1
+stage "cargo test (unit)" cargo test --release --locked --workspace --lib --bins || status=1
 for t in tests/*.rs; do
   name=$(basename "$t" .rs)
   stage "cargo test $name" cargo test --release --locked --test "$name" || status=1

@@ -130,10 +130,15 @@ fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
     assert_eq!(json(&format!("{killed}/results.json").as_ref()), json(&format!("{reference}/results.json").as_ref()));
     assert_eq!(by_key(&resumed), by_key(&episodes(reference.as_ref())));
 
-    // A finished run resumed again runs nothing and changes nothing.
+    // A finished run resumed again runs nothing and changes nothing; a changed protocol argument
+    // is refused with both values.
     let o = run(&["run", "--resume", &killed], 2 * MIN);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(episodes(killed.as_ref()).len(), 4);
+    let o = run(&["run", "--resume", &killed, "--trials", "3", "--policy", "random:9"], MIN);
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("--trials: stored 2, given 3") && !stderr.contains("--policy"), "{}", text(&o));
 }
 
 #[test]
@@ -283,7 +288,7 @@ fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
 
     let o = run(&["run", "--resume", tmp.path().to_str().unwrap(), "--trials", "3"], MIN);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--trials cannot change it"), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("run.json"), "{}", text(&o));
 
     let o = run(&["--python", "/nonexistent/python", "run", "libero-goal", "--out", &out_dir(&tmp, "y")], MIN);
     assert_eq!(o.status.code(), Some(1));

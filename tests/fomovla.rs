@@ -60,6 +60,23 @@ fn demo_checkpoint_drives_libero_and_batching_changes_nothing() {
     assert_eq!(m["policy_details"]["architecture"], "fomovla", "{}", m["policy_details"]);
     assert_eq!(m["policy_details"]["dtype"], "Float");
     assert_eq!(m["resize"], "bilinear", "the policy's own resize convention is used and recorded");
+
+    // Resuming: the device is runtime, so it may change; the first command again with `--resume`
+    // added is accepted; a protocol argument that differs is refused by name, with both values.
+    let a_dir = a.to_str().unwrap();
+    let o = run(&["run", "--resume", a_dir, "--device", "cpu"], 2 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = run(&[&common[..], &["--record", "mcap", "--resume", a_dir]].concat(), 2 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = run(&["run", "--resume", a_dir, "--trials", "3", "--max-steps", "16"], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--trials: stored 2, given 3"), "{}", text(&o));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("--max-steps"), "an equal value is no difference: {}", text(&o));
+    assert_eq!(episodes(&a).len(), 2, "nothing ran again");
+    let sessions = json(&a.join("run.json"))["sessions"].clone();
+    assert_eq!(sessions.as_array().unwrap().len(), 3, "{sessions}");
+    assert_eq!((&sessions[1]["device"], &sessions[1]["workers_asked"]), (&serde_json::json!("cpu"), &serde_json::json!(2)), "{sessions}");
+    assert_eq!(sessions[2]["device"], "cpu", "a resume without --device keeps the last one: {sessions}");
 }
 
 fn run_fails_with(policy: &str, tmp: &Path, needles: &[&str]) {

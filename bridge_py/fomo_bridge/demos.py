@@ -15,7 +15,7 @@ robomimic's SequenceDataset and LIBERO's own training code read):
 The worker buffers one episode (observation before each action, then the action) and writes it
 to a part file when the orchestrator says the episode succeeded; `merge` then writes each task's
 file with the demos numbered in the orchestrator's order. Which episodes become demos, and in
-which order, is decided in Rust (harness/src/demos.rs).
+which order, is decided in Rust (harness/fomo-eval/src/demos.rs).
 """
 
 from __future__ import annotations

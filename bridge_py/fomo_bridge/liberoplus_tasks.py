@@ -13,7 +13,7 @@ its benchmark module (which imports torch and reshuffles the global RNG at impor
   `upstream_language` is what the upstream scripts send instead (words of the whole instance name,
   suffix included) and is kept only so `--upstream-prompts` can reproduce the leaderboard.
 
-Which family an instance belongs to is decided in Rust (harness/src/liberoplus/), not here.
+Which family an instance belongs to is decided in Rust (harness/core/src/perturb/liberoplus.rs), not here.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Applies the harness's own perturbations (fomo-plus) to a LIBERO scene after its init state is set.
 
-The parameters are drawn in Rust (harness/src/perturb/native.rs) from the run seed and arrive in the
+The parameters are drawn in Rust (harness/core/src/perturb/native.rs) from the run seed and arrive in the
 `reset` request; this module only writes them into the MuJoCo model and state, and reports what it
 did (which object moved where, which camera, which joints) so the journal records the realised
 perturbation. Sensor noise and instruction rewrites never reach the simulator: Rust applies them.

@@ -1,5 +1,5 @@
 """Writes tests/fixtures/cv2_area.json: OpenCV's INTER_AREA shrink of one image to a few sizes, the
-reference for the `area` resize in harness/src/image.rs (StarVLA's LIBERO client resizes with it).
+reference for the `area` resize in harness/core/src/image.rs (StarVLA's LIBERO client resizes with it).
 
 Usage: .venv/bin/python tests/support/cv2_area_fixture.py
 """

@@ -2,7 +2,7 @@
 built from diffusers' own modules (Timesteps, TimestepEmbedding, Attention, FeedForward,
 SinusoidalPositionalEmbedding), with StarVLA's module tree so the state_dict names are the ones a
 converted StarVLA checkpoint has, plus fixed inputs, fixed noise and the reference outputs of every
-Euler step. The Rust head (harness/src/policy/fomovla/dit.rs) must reproduce them to 1e-4.
+Euler step. The Rust head (harness/fomovla/src/dit.rs) must reproduce them to 1e-4.
 
 Needs torch + diffusers, which CI does not install: `bash scripts/setup_oracle.sh`, then
 `.venv-oracle/bin/python tests/support/make_dit_fixture.py`. The fixture is committed.

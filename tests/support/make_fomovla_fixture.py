@@ -1,13 +1,13 @@
 """Writes tests/fixtures/fomovla/: a complete tiny FoMoVLA checkpoint directory and the reference
 outputs of every stage, computed by HF transformers' own Qwen3-VL (a randomly initialised
 `Qwen3VLForConditionalGeneration` built from a config alone, nothing downloaded) and the PyTorch DiT
-reference of tests/support/make_dit_fixture.py. The Rust model (harness/src/policy/fomovla/) must
+reference of tests/support/make_dit_fixture.py. The Rust model (harness/fomovla/src/) must
 reproduce them to 1e-4 in fp32.
 
 What it writes:
 - `tokenizer.json`: a tiny byte-level BPE with Qwen2's pre-tokenizer and Qwen-VL's special tokens
   plus `<Foresight>`, trained here on LIBERO-like instructions (also copied to
-  harness/assets/demo-tokenizer.json, the tokenizer of `fomo-eval policy init-demo`);
+  harness/fomovla/assets/demo-tokenizer.json, the tokenizer of `fomo-eval policy init-demo`);
 - `config.json`, `model.safetensors` (StarVLA's tensor names: `qwen_vl_interface.model.*`,
   `action_model.*`, plus `foresight_tokens.weight`), `dataset_statistics.json`;
 - `io.safetensors` + `expected.json`: two 224x224 images with instructions of different lengths

@@ -1,5 +1,5 @@
 """Writes tests/fixtures/pil_resize.json: Pillow's resize of one small image with each filter, the
-reference for harness/src/image.rs (StarVLA's and openpi's clients resize with PIL).
+reference for harness/core/src/image.rs (StarVLA's and openpi's clients resize with PIL).
 
 Usage: .venv/bin/python tests/support/pil_resize_fixture.py
 """

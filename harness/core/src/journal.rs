@@ -1,0 +1,278 @@
+//! The append-only episode journal (`episodes.jsonl`): one JSON line per finished episode, written
+//! and fsynced as it finishes, so a killed run loses at most the episodes still in flight.
+
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    Success,
+    Failure,
+    /// The episode could not be evaluated (worker fault after retries, simulator exception, policy
+    /// error). Never counted as a failure: tables report errors separately.
+    Error,
+}
+
+/// Why an `error` episode could not be evaluated. The journal stores it as the first word of the
+/// record's `error` text (`expert_no_grasp: no collision-free grasp of plate_1`), so journals
+/// written before the type existed read the same; [`ErrorClass::of`] is the one parser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ErrorClass {
+    /// The worker crashed, hung or broke the protocol on every attempt.
+    WorkerFault,
+    /// The simulator raised an exception (it would raise it again).
+    SimulatorError,
+    /// The policy failed or returned an invalid chunk.
+    PolicyError,
+    /// The perturbation could not be applied to this scene (docs/perturbations.md).
+    PerturbationInfeasible,
+    /// The scripted expert has no skill for a goal predicate (docs/expert.md).
+    ExpertUnsupported,
+    /// The scripted expert found no collision-free grasp (docs/expert.md).
+    ExpertNoGrasp,
+}
+
+impl ErrorClass {
+    const ALL: [ErrorClass; 6] = [
+        ErrorClass::WorkerFault,
+        ErrorClass::SimulatorError,
+        ErrorClass::PolicyError,
+        ErrorClass::PerturbationInfeasible,
+        ErrorClass::ExpertUnsupported,
+        ErrorClass::ExpertNoGrasp,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorClass::WorkerFault => "worker_fault",
+            ErrorClass::SimulatorError => "simulator_error",
+            ErrorClass::PolicyError => "policy_error",
+            ErrorClass::PerturbationInfeasible => "perturbation_infeasible",
+            ErrorClass::ExpertUnsupported => "expert_unsupported",
+            ErrorClass::ExpertNoGrasp => "expert_no_grasp",
+        }
+    }
+
+    /// The class of a worker exception that says the instance cannot be attempted as given (not a
+    /// simulator fault, not a failure of the task); other exceptions are `SimulatorError`.
+    pub fn of_instance_exception(python_type: &str) -> Option<ErrorClass> {
+        match python_type {
+            "PerturbationInfeasible" => Some(ErrorClass::PerturbationInfeasible),
+            "ExpertUnsupported" => Some(ErrorClass::ExpertUnsupported),
+            "ExpertNoGrasp" => Some(ErrorClass::ExpertNoGrasp),
+            _ => None,
+        }
+    }
+
+    /// The journal's `error` text for this class.
+    pub fn message(self, detail: &str) -> String {
+        format!("{}: {detail}", self.as_str())
+    }
+
+    /// The class an `error` text starts with (its first word, up to `:` or a space).
+    pub fn of(error: &str) -> Option<ErrorClass> {
+        let word = error.split([':', ' ']).next().unwrap_or_default();
+        ErrorClass::ALL.into_iter().find(|c| c.as_str() == word)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub suite: String,
+    pub task_index: usize,
+    pub task_name: String,
+    pub instruction: String,
+    pub trial: u32,
+    pub init_state_index: usize,
+    pub seed: u64,
+    pub outcome: Outcome,
+    pub success: bool,
+    /// Policy steps executed (warm-up excluded).
+    pub steps: usize,
+    pub max_steps: u32,
+    pub wall_s: f64,
+    /// Why the episode did not end normally (error outcomes only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// SHA-256 over the per-frame digests of every rendered frame, in order.
+    pub frames_sha256: String,
+    /// SHA-256 of the final simulator state.
+    pub final_state_sha256: String,
+    pub attempts: u32,
+    pub worker: String,
+    /// Perturbation suites: the family, difficulty (1-5) and exact parameters of this episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<crate::perturb::Family>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub difficulty: Option<u8>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbation: Option<serde_json::Value>,
+    /// `--policy expert`: the expert's phase when the episode ended (what failed, for failures).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_phase: Option<String>,
+    /// Whether the worker built a new env for this episode (false: it reset the one it had for the
+    /// same scene; the outcome is the same either way, this only explains the wall time).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_built: Option<bool>,
+}
+
+impl EpisodeRecord {
+    /// Why an `error` episode was not evaluated; None for evaluated ones.
+    pub fn error_class(&self) -> Option<ErrorClass> {
+        self.error.as_deref().and_then(ErrorClass::of)
+    }
+}
+
+impl EpisodeRecord {
+    pub fn key(&self) -> String {
+        episode_id(&self.suite, self.task_index, self.trial)
+    }
+}
+
+pub fn episode_id(suite: &str, task_index: usize, trial: u32) -> String {
+    format!("{suite}/{task_index}/{trial}")
+}
+
+/// The finished episodes of a journal, read-only (reports, comparisons): the first record of an
+/// episode wins and a torn last line is ignored, exactly as a resumed run would see them.
+pub fn read(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
+    Ok(parse(path)?.0)
+}
+
+/// Records by episode id, the length of the valid prefix, the file length.
+fn parse(path: &Path) -> Result<(BTreeMap<String, EpisodeRecord>, usize, usize)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut done = BTreeMap::new();
+    let mut valid_len = 0usize;
+    for line in text.split_inclusive('\n') {
+        if !line.ends_with('\n') {
+            break; // torn write
+        }
+        match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
+            Ok(rec) => {
+                // First record wins: an episode is never counted twice.
+                done.entry(rec.key()).or_insert(rec);
+                valid_len += line.len();
+            }
+            Err(e) if valid_len + line.len() == text.len() => {
+                eprintln!("warning: dropping a corrupt last journal line in {}: {e}", path.display());
+                break;
+            }
+            Err(e) => anyhow::bail!("{} is corrupt at byte {valid_len}: {e}", path.display()),
+        }
+    }
+    Ok((done, valid_len, text.len()))
+}
+
+pub struct Journal {
+    path: PathBuf,
+    file: File,
+}
+
+impl Journal {
+    /// Opens (creating if needed) the journal and returns the episodes already finished. A torn last
+    /// line from a killed process is cut off so the next append starts on a clean line.
+    pub fn open(path: &Path) -> Result<(Self, BTreeMap<String, EpisodeRecord>)> {
+        let mut done = BTreeMap::new();
+        if path.exists() {
+            let (records, valid_len, len) = parse(path)?;
+            done = records;
+            if valid_len < len {
+                OpenOptions::new().write(true).open(path)?.set_len(valid_len as u64)?;
+            }
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open the journal {}", path.display()))?;
+        Ok((Self { path: path.to_path_buf(), file }, done))
+    }
+
+    pub fn append(&mut self, rec: &EpisodeRecord) -> Result<()> {
+        let mut line = serde_json::to_vec(rec)?;
+        line.push(b'\n');
+        self.file.write_all(&line).with_context(|| format!("cannot append to {}", self.path.display()))?;
+        self.file.sync_data()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    #[test]
+    fn an_error_text_names_its_class_in_its_first_word() {
+        assert_eq!(ErrorClass::of("expert_no_grasp: no collision-free grasp of plate_1"), Some(ErrorClass::ExpertNoGrasp));
+        assert_eq!(ErrorClass::of("worker_fault after 3 attempts: worker w0 exited"), Some(ErrorClass::WorkerFault));
+        assert_eq!(ErrorClass::of(&ErrorClass::PolicyError.message("bad chunk")), Some(ErrorClass::PolicyError));
+        assert_eq!(ErrorClass::of("expert_no_grasping: x"), None);
+        assert_eq!(ErrorClass::of_instance_exception("ExpertUnsupported"), Some(ErrorClass::ExpertUnsupported));
+        assert_eq!(ErrorClass::of_instance_exception("ValueError"), None);
+    }
+
+    pub fn record(task: usize, trial: u32, outcome: Outcome) -> EpisodeRecord {
+        EpisodeRecord {
+            suite: "libero_goal".into(),
+            task_index: task,
+            task_name: format!("task{task}"),
+            instruction: "do it".into(),
+            trial,
+            init_state_index: trial as usize,
+            seed: 7,
+            outcome,
+            success: outcome == Outcome::Success,
+            steps: 3,
+            max_steps: 300,
+            wall_s: 1.0,
+            error: None,
+            frames_sha256: "ab".into(),
+            final_state_sha256: "cd".into(),
+            attempts: 1,
+            worker: "w0".into(),
+            family: None,
+            difficulty: None,
+            perturbation: None,
+            expert_phase: None,
+            env_built: None,
+        }
+    }
+
+    #[test]
+    fn torn_last_line_is_cut_and_appends_continue() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        {
+            let (mut j, done) = Journal::open(&path).unwrap();
+            assert!(done.is_empty());
+            j.append(&record(0, 0, Outcome::Success)).unwrap();
+        }
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"suite\":\"libero_go").unwrap();
+        drop(f);
+        let (mut j, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.len(), 1);
+        j.append(&record(0, 1, Outcome::Failure)).unwrap();
+        let (_, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.keys().cloned().collect::<Vec<_>>(), vec!["libero_goal/0/0", "libero_goal/0/1"]);
+    }
+
+    #[test]
+    fn duplicate_lines_count_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        let (mut j, _) = Journal::open(&path).unwrap();
+        j.append(&record(1, 0, Outcome::Success)).unwrap();
+        j.append(&record(1, 0, Outcome::Failure)).unwrap();
+        let (_, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.len(), 1);
+        assert_eq!(done["libero_goal/1/0"].outcome, Outcome::Success);
+    }
+}

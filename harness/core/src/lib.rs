@@ -1,0 +1,42 @@
+//! The data of an evaluation, with no simulator, model or native library in sight: suites and their
+//! task catalogues, the plan (which episodes a run holds), the journal (what finished), the run
+//! manifest (run.json), results tables and their statistics, and the perturbation families' draws.
+//! Every other fomo-eval crate builds on this one; it builds and tests in seconds.
+
+pub mod catalog;
+pub mod dispatch;
+pub mod image;
+pub mod journal;
+pub mod manifest;
+pub mod outputs;
+pub mod paths;
+pub mod perturb;
+pub mod plan;
+pub mod policy_spec;
+pub mod results;
+pub mod rng;
+pub mod rundir;
+pub mod solvability;
+pub mod stats;
+pub mod suite;
+
+/// fomo-eval's version (all crates of the workspace share it).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// An error caused by what the user asked for (exit code 2), as opposed to a failure while running.
+#[derive(Debug)]
+pub struct BadInput(pub anyhow::Error);
+
+impl std::fmt::Display for BadInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:#}", self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+impl From<anyhow::Error> for BadInput {
+    fn from(e: anyhow::Error) -> Self {
+        BadInput(e)
+    }
+}

@@ -1,0 +1,112 @@
+//! `run.json`: the resolved configuration plus everything needed to reproduce or question a number.
+
+use std::path::Path;
+use std::time::SystemTime;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::image::ResizeMethod;
+use crate::plan::RunConfig;
+use crate::policy_spec::PolicySpec;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Manifest {
+    pub fomo_eval_version: String,
+    pub git_revision: String,
+    pub config: RunConfig,
+    pub policy: PolicySpec,
+    /// What the policy itself reports: a remote client's server, preset and server metadata.
+    pub policy_details: Value,
+    /// The resize filter the episodes used (`--resize`, else the policy's, else the suite's).
+    pub resize: ResizeMethod,
+    pub deviations: Vec<String>,
+    pub render_backend: String,
+    /// Versions the worker reported in its handshake (Python, MuJoCo, robosuite, LIBERO, numpy).
+    pub simulator: Value,
+    pub machine: Machine,
+    pub started_at: String,
+    pub ended_at: Option<String>,
+    /// running | completed | interrupted | failed
+    pub status: String,
+    /// Each (re)start of the run: `--resume` appends one.
+    pub sessions: Vec<Session>,
+    /// How this run applied the protocol where a reader could not guess it (zero-shot, which
+    /// prompts, how LIBERO-Plus perturbations were realised).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub protocol_notes: Vec<String>,
+    /// Selected instances that could not run here (missing assets): never run, never failures.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unavailable: Vec<crate::plan::Unavailable>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Session {
+    pub started_at: String,
+    /// Workers started (at most one per remaining episode).
+    pub workers: usize,
+    /// `--workers` as asked (or inherited); a resume without `--workers` asks for it again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub workers_asked: Option<usize>,
+    /// `--device` of an in-process model this session ran on; a resume without `--device` keeps it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
+    /// LP_NUM_THREADS each worker rendered with.
+    pub render_threads: String,
+    pub ended_at: Option<String>,
+    pub status: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Machine {
+    pub hostname: String,
+    pub os: String,
+    pub arch: String,
+    pub cpus: usize,
+    pub memory_gib: f64,
+}
+
+impl Machine {
+    pub fn detect() -> Self {
+        let hostname = std::fs::read_to_string("/etc/hostname").unwrap_or_default().trim().to_string();
+        let memory_gib = std::fs::read_to_string("/proc/meminfo")
+            .ok()
+            .and_then(|t| t.lines().find(|l| l.starts_with("MemTotal:")).map(str::to_string))
+            .and_then(|l| l.split_whitespace().nth(1).and_then(|kb| kb.parse::<f64>().ok()))
+            .map_or(0.0, |kb| (kb / 1024.0 / 1024.0 * 10.0).round() / 10.0);
+        Machine {
+            hostname,
+            os: std::env::consts::OS.into(),
+            arch: std::env::consts::ARCH.into(),
+            cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            memory_gib,
+        }
+    }
+}
+
+pub fn now() -> String {
+    humantime::format_rfc3339_seconds(SystemTime::now()).to_string()
+}
+
+impl Manifest {
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = dir.join("run.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval run manifest", path.display()))
+    }
+
+    /// Written to a temporary file and renamed, so run.json is never half-written.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        write_json_atomic(&dir.join("run.json"), self)
+    }
+}
+
+pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let mut text = serde_json::to_string_pretty(value)?;
+    text.push('\n');
+    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

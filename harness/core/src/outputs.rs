@@ -1,0 +1,66 @@
+//! What a run writes beside its journal, as stored in run.json and named on disk: which episodes
+//! are recorded and where a recording goes (the recorders are `fomo_record`), and the part files
+//! of a demonstration dataset (`fomo-eval demos`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+
+/// Which episodes are recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordEpisodes {
+    All,
+    /// Kept only when the episode did not succeed.
+    Failures,
+    /// The first N trials of every task.
+    First(u32),
+}
+
+impl std::str::FromStr for RecordEpisodes {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s {
+            "all" => RecordEpisodes::All,
+            "failures" => RecordEpisodes::Failures,
+            n => RecordEpisodes::First(
+                n.parse().map_err(|_| anyhow::anyhow!("--record-episodes takes all, failures or a number, not {n:?}"))?,
+            ),
+        })
+    }
+}
+
+/// `--record` and `--record-episodes`, as stored in run.json.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordConfig {
+    pub formats: Vec<String>,
+    pub episodes: RecordEpisodes,
+}
+
+/// `RECORDINGS/SUITE/taskNN_trialNN` (add the format's extension): the one place that names a recording.
+pub fn episode_stem(recordings: &Path, suite: &str, task_index: usize, trial: u32) -> PathBuf {
+    recordings.join(suite).join(format!("task{task_index:02}_trial{trial:02}"))
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct DemosConfig {
+    /// The dataset directory (`--out`); the run itself lives in `DIR/run`.
+    pub dir: PathBuf,
+    /// Camera renders (height, width); LIBERO's released datasets use 128 x 128.
+    pub image_size: [u32; 2],
+}
+
+impl DemosConfig {
+    pub fn parts_dir(&self) -> PathBuf {
+        self.dir.join(".parts")
+    }
+}
+
+pub fn part_path(parts: &Path, suite: &str, task_name: &str, trial: u32) -> PathBuf {
+    parts.join(suite).join(task_name).join(format!("trial{trial:03}.hdf5"))
+}
+
+pub fn part_key(trial: u32) -> String {
+    format!("trial_{trial}")
+}

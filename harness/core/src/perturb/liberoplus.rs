@@ -1,0 +1,294 @@
+//! The official LIBERO-Plus instances: which family an instance belongs to (from its name), the
+//! exact perturbation its name encodes, its difficulty (from the upstream classification file when
+//! one is given), and the zero-shot guard. The simulator side (paths, env, noise) is in
+//! bridge_py/fomo_bridge/liberoplus_tasks.py; docs/liberoplus.md has the protocol.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::Family;
+use crate::catalog::TaskEntry;
+
+/// The upstream camera view that means "unchanged" (horizontal, vertical, distance %, two rotations).
+const IDENTITY_VIEW: [i64; 5] = [0, 0, 100, 0, 0];
+
+/// The `_view_a_b_c_d_e_initstate_k[_noise_n]` suffix of Camera, Robot and Noise instances
+/// (Language instances carry an identity one too).
+#[derive(Debug, Clone, PartialEq)]
+struct ViewSuffix {
+    view: [i64; 5],
+    robot_variant: u32,
+    noise: Option<u32>,
+}
+
+fn parse_view(name: &str) -> Option<ViewSuffix> {
+    let rest = &name[name.find("_view_")? + "_view_".len()..];
+    let (view_part, tail) = rest.split_once("_initstate_")?;
+    let nums: Vec<i64> = view_part.split('_').map(str::parse).collect::<Result<_, _>>().ok()?;
+    let view: [i64; 5] = nums.try_into().ok()?;
+    let (k, noise) = match tail.split_once("_noise_") {
+        Some((k, n)) => (k, Some(n.parse().ok()?)),
+        None => (tail, None),
+    };
+    Some(ViewSuffix { view, robot_variant: k.parse().ok()?, noise })
+}
+
+/// The number after `tag` where `tag` is followed by digits up to the end or the next `_`.
+fn numbered(name: &str, tag: &str) -> Option<u32> {
+    name.match_indices(tag).find_map(|(i, _)| {
+        let digits: String = name[i + tag.len()..].chars().take_while(char::is_ascii_digit).collect();
+        let after = name[i + tag.len() + digits.len()..].chars().next();
+        (!digits.is_empty() && matches!(after, None | Some('_'))).then(|| digits.parse().ok()).flatten()
+    })
+}
+
+/// `_levelL_sampleS`: a layout displacement level and sample.
+fn level_sample(name: &str) -> Option<(u32, u32)> {
+    let level = numbered(name, "_level")?;
+    let sample = numbered(name, "_sample")?;
+    Some((level, sample))
+}
+
+/// The family of an instance, from its name alone; the rules are checked in this order
+/// (they agree with the upstream classification file on all 10,030 instances: tested).
+pub fn family_of(name: &str) -> Family {
+    if name.contains("_language_") {
+        return Family::Language;
+    }
+    if numbered(name, "_light_").is_some() {
+        return Family::Light;
+    }
+    if numbered(name, "_table_").is_some() || numbered(name, "_tb_").is_some() {
+        return Family::Background;
+    }
+    if numbered(name, "_add_").is_some() || level_sample(name).is_some() {
+        return Family::Layout;
+    }
+    match parse_view(name) {
+        Some(v) if v.noise.is_some() => Family::Noise,
+        Some(v) if v.view != IDENTITY_VIEW => Family::Camera,
+        _ => Family::Robot,
+    }
+}
+
+const NOISE_KINDS: [&str; 5] = ["motion_blur", "gaussian_blur", "zoom_blur", "fog", "glass_blur"];
+
+/// The exact perturbation an instance's name encodes, for the journal.
+pub fn perturbation_of(name: &str) -> Value {
+    let family = family_of(name);
+    let mut p = json!({ "source": "liberoplus", "family": family.key() });
+    if let Some(v) = parse_view(name) {
+        p["camera"] = json!({
+            "horizontal_deg": v.view[0], "vertical_deg": v.view[1], "distance_scale": v.view[2] as f64 / 100.0,
+            "rotation_z_deg": v.view[3], "rotation_y_deg": v.view[4],
+        });
+        p["robot_init_variant"] = json!(v.robot_variant);
+        if let Some(n) = v.noise.filter(|n| (1..=50).contains(n)) {
+            p["noise"] = json!({ "id": n, "kind": NOISE_KINDS[(n as usize - 1) / 10], "severity": (n - 1) % 10 + 1 });
+        }
+    }
+    for (tag, key) in [
+        ("_language_", "language_rewrite"),
+        ("_light_", "light_variant"),
+        ("_table_", "table_texture"),
+        ("_tb_", "table_and_wall_texture"),
+        ("_add_", "added_objects_variant"),
+    ] {
+        if let Some(n) = numbered(name, tag) {
+            p[key] = json!(n);
+        }
+    }
+    if let Some((level, sample)) = level_sample(name) {
+        p["layout_displacement"] = json!({ "level": level, "sample": sample });
+    }
+    p
+}
+
+#[derive(Deserialize)]
+struct ClassEntry {
+    id: usize,
+    name: String,
+    category: String,
+    difficulty_level: Option<u8>,
+}
+
+/// The upstream `task_classification.json` (instance -> category + difficulty 1-5).
+pub struct Classification {
+    path: String,
+    /// (suite, task index) -> (name, family, difficulty)
+    entries: BTreeMap<(String, usize), (String, Family, Option<u8>)>,
+}
+
+fn family_of_category(category: &str) -> Option<Family> {
+    Some(match category {
+        "Camera Viewpoints" => Family::Camera,
+        "Robot Initial States" => Family::Robot,
+        "Language Instructions" => Family::Language,
+        "Light Conditions" => Family::Light,
+        "Background Textures" => Family::Background,
+        "Sensor Noise" => Family::Noise,
+        "Objects Layout" => Family::Layout,
+        _ => return None,
+    })
+}
+
+impl Classification {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the classification file {}", path.display()))?;
+        let raw: BTreeMap<String, Vec<ClassEntry>> = serde_json::from_str(&text)
+            .with_context(|| format!("{}: expected {{suite: [{{id, name, category, difficulty_level}}]}}", path.display()))?;
+        let mut entries = BTreeMap::new();
+        let mut problems = Vec::new();
+        for (suite, list) in raw {
+            for e in list {
+                match family_of_category(&e.category) {
+                    None => problems.push(format!("{suite} id {}: unknown category {:?}", e.id, e.category)),
+                    Some(_) if e.id == 0 => problems.push(format!("{suite} {}: ids start at 1", e.name)),
+                    Some(f) => {
+                        if e.difficulty_level.is_some_and(|d| !(1..=5).contains(&d)) {
+                            problems.push(format!("{suite} id {}: difficulty {:?} is not 1-5", e.id, e.difficulty_level));
+                        }
+                        entries.insert((suite.clone(), e.id - 1), (e.name, f, e.difficulty_level));
+                    }
+                }
+            }
+        }
+        if !problems.is_empty() {
+            bail!("{}: {}", path.display(), problems.join("; "));
+        }
+        Ok(Self { path: path.display().to_string(), entries })
+    }
+
+    /// Family and difficulty for every task of `suite`, checked against the catalogue: the file must
+    /// name the same instance at the same index and agree with the name-derived family.
+    pub fn annotate(&self, suite: &str, tasks: &mut [TaskEntry]) -> Result<()> {
+        let mut problems = Vec::new();
+        for t in tasks.iter_mut() {
+            match self.entries.get(&(suite.to_string(), t.index)) {
+                None => problems.push(format!("{suite} task {} ({}) is missing", t.index, t.name)),
+                Some((name, _, _)) if name != &t.name => {
+                    problems.push(format!("{suite} id {} names {name}, the installed package has {}", t.index + 1, t.name))
+                }
+                Some((_, family, _)) if Some(*family) != t.family => problems.push(format!(
+                    "{suite} {}: the file says {family}, the instance name says {}",
+                    t.name,
+                    t.family.map_or("nothing", Family::key)
+                )),
+                Some((_, _, difficulty)) => t.difficulty = *difficulty,
+            }
+        }
+        if !problems.is_empty() {
+            let n = problems.len();
+            problems.truncate(5);
+            bail!("the classification file {} does not match the installed LIBERO-Plus ({n} problems): {}", self.path, problems.join("; "));
+        }
+        Ok(())
+    }
+}
+
+/// Sets every LIBERO-Plus task's family and perturbation from its name.
+pub fn annotate_names(tasks: &mut [TaskEntry]) {
+    for t in tasks {
+        t.family = Some(family_of(&t.name));
+        t.perturbation = Some(perturbation_of(&t.name));
+    }
+}
+
+/// `--zero-shot`: a policy that says it was trained on LIBERO-Plus data is not zero-shot.
+pub fn check_zero_shot(policy: &str, training_data: &[String]) -> Result<()> {
+    let normalize = |s: &str| s.to_ascii_lowercase().chars().filter(char::is_ascii_alphanumeric).collect::<String>();
+    if let Some(d) = training_data.iter().find(|d| normalize(d).contains("liberoplus")) {
+        bail!(
+            "--zero-shot: policy {policy} declares LIBERO-Plus training data ({d:?}), so its LIBERO-Plus numbers would not be zero-shot; \
+             run without --zero-shot to evaluate it anyway (the manifest then says so)"
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shared_classification() -> Option<std::path::PathBuf> {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/liberoplus_task_classification.json");
+        p.exists().then_some(p)
+    }
+
+    #[test]
+    fn families_from_names() {
+        let cases = [
+            ("put_the_bowl_on_the_plate_language_3_view_0_0_100_0_0_initstate_0", Family::Language),
+            ("turn_on_the_stove_light_8", Family::Light),
+            ("pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate_table_12", Family::Background),
+            ("pick_up_the_alphabet_soup_and_place_it_in_the_basket_tb_18", Family::Background),
+            ("put_the_bowl_on_the_plate_add_4", Family::Layout),
+            ("put_the_bowl_on_the_plate_level2_sample7", Family::Layout),
+            ("put_the_bowl_on_the_plate_view_0_0_100_0_0_initstate_0_noise_23", Family::Noise),
+            ("put_the_bowl_on_the_plate_view_15_0_110_0_0_initstate_0", Family::Camera),
+            ("put_the_bowl_on_the_plate_view_0_0_100_0_0_initstate_13", Family::Robot),
+            // "table" inside the task's own words is not a Background suffix.
+            ("pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate_view_0_0_100_0_0_initstate_2", Family::Robot),
+        ];
+        for (name, want) in cases {
+            assert_eq!(family_of(name), want, "{name}");
+        }
+    }
+
+    #[test]
+    fn perturbation_parameters() {
+        let p = perturbation_of("x_view_-10_5_120_3_0_initstate_4_noise_37");
+        assert_eq!(p["family"], "noise");
+        assert_eq!(p["camera"]["horizontal_deg"], -10);
+        assert_eq!(p["camera"]["distance_scale"], 1.2);
+        assert_eq!(p["robot_init_variant"], 4);
+        assert_eq!(p["noise"], json!({"id": 37, "kind": "fog", "severity": 7}));
+        assert_eq!(perturbation_of("x_level3_sample1")["layout_displacement"], json!({"level": 3, "sample": 1}));
+    }
+
+    /// The name rule against the upstream classification file, all 10,030 instances.
+    #[test]
+    fn name_rule_agrees_with_the_upstream_classification() {
+        let Some(path) = shared_classification() else {
+            panic!("../shared/data/liberoplus_task_classification.json is missing beside the checkout");
+        };
+        let c = Classification::load(&path).unwrap();
+        assert_eq!(c.entries.len(), 10_030);
+        let mut per_suite: BTreeMap<&str, usize> = BTreeMap::new();
+        for ((suite, _), (name, family, _)) in &c.entries {
+            assert_eq!(family_of(name), *family, "{suite} {name}");
+            *per_suite.entry(suite).or_default() += 1;
+        }
+        assert_eq!(
+            per_suite,
+            BTreeMap::from([("libero_10", 2519), ("libero_goal", 2591), ("libero_object", 2518), ("libero_spatial", 2402)])
+        );
+    }
+
+    #[test]
+    fn annotate_checks_names_and_families() {
+        let path = shared_classification().expect("shared classification file");
+        let c = Classification::load(&path).unwrap();
+        let name = c.entries[&("libero_goal".to_string(), 0)].0.clone();
+        let mut tasks = vec![TaskEntry::new(0, &name, "x", 50)];
+        annotate_names(&mut tasks);
+        c.annotate("libero_goal", &mut tasks).unwrap();
+        assert_eq!(tasks[0].difficulty, c.entries[&("libero_goal".to_string(), 0)].2);
+        let mut wrong = vec![TaskEntry::new(0, "something_else_light_1", "x", 50)];
+        annotate_names(&mut wrong);
+        let err = c.annotate("libero_goal", &mut wrong).unwrap_err().to_string();
+        assert!(err.contains("the installed package has something_else_light_1"), "{err}");
+    }
+
+    #[test]
+    fn zero_shot_refuses_liberoplus_training_data() {
+        assert!(check_zero_shot("p", &["libero_spatial".into(), "LIBERO-10".into()]).is_ok());
+        let err = check_zero_shot("p", &["libero_plus_mixdata".into()]).unwrap_err().to_string();
+        assert!(err.contains("LIBERO-Plus training data"), "{err}");
+        assert!(check_zero_shot("p", &["LIBERO-Plus".into()]).is_err());
+    }
+}

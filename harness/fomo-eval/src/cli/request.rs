@@ -1,0 +1,199 @@
+//! `fomo-eval run`'s arguments as a request: the protocol (what is computed: suite, tasks, trials,
+//! policy, seed, perturbations, ...), which run.json stores and a resume must keep, and the runtime
+//! (where and how it runs: device, workers, timeouts, sockets), which may change between sessions.
+//!
+//! On `--resume DIR` every unset argument takes the stored value, so re-running the first command
+//! with `--resume DIR` added is accepted; an argument that would change the protocol is refused,
+//! naming each key with the stored and the given value.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::anyhow;
+
+use super::RunArgs;
+use crate::manifest::Manifest;
+use crate::plan::{ResetSchedule, RunConfig};
+use crate::suite::SuiteCatalog;
+use crate::{episode, paths, record, run, BadInput};
+
+pub struct RunRequest {
+    pub protocol: RunConfig,
+    pub runtime: run::RunOptions,
+    /// The run history the finished run is registered in.
+    pub history: PathBuf,
+}
+
+impl RunRequest {
+    pub fn from_args(args: RunArgs, catalog: &SuiteCatalog, paths: paths::Paths) -> Result<Self, BadInput> {
+        let stored = match &args.resume {
+            Some(dir) => Some(Manifest::load(dir)?),
+            None => None,
+        };
+        let protocol = protocol(&args, catalog, stored.as_ref().map(|m| &m.config))?;
+        if let Some(m) = &stored {
+            let changed = m.config.differences(&protocol);
+            if !changed.is_empty() {
+                let lines: Vec<String> =
+                    changed.iter().map(|(key, was, now)| format!("{}: stored {was}, given {now}", flag_of(key))).collect();
+                return Err(BadInput(anyhow!(
+                    "--resume continues the configuration stored in {}/run.json; these arguments would change it \
+                     (start a new run instead):\n  {}",
+                    args.resume.as_deref().unwrap_or(Path::new("")).display(),
+                    lines.join("\n  ")
+                )));
+            }
+        }
+        let last = stored.as_ref().and_then(|m| m.sessions.last());
+        let out = match (&args.resume, &args.out) {
+            (Some(dir), _) => dir.clone(),
+            (None, Some(out)) => out.clone(),
+            (None, None) => PathBuf::from("runs").join(format!("{}-{}", protocol.suite.name, crate::manifest::now().replace(':', "-"))),
+        };
+        let reset = seconds("--reset-timeout", args.reset_timeout)?;
+        let runtime = run::RunOptions {
+            connect_timeout: seconds("--connect-timeout", args.connect_timeout)?,
+            request_timeout: seconds("--request-timeout", args.request_timeout)?,
+            resume: stored.is_some(),
+            workers: args.workers.map(|w| w as usize).or_else(|| last.map(|s| s.workers_asked.unwrap_or(s.workers))).unwrap_or(1),
+            device: args.device.clone().or_else(|| last.and_then(|s| s.device.clone())),
+            max_retries: args.max_retries,
+            render_backend: args.render_backend,
+            tcp: args.tcp,
+            paths,
+            timeouts: episode::Timeouts {
+                per_action: seconds("--step-timeout", args.step_timeout)?,
+                step_base: Duration::from_secs(30),
+                load: reset,
+                reset,
+            },
+            out: out.clone(),
+            message_format: args.message_format,
+        };
+        let history = args.history.unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("history.sqlite"));
+        Ok(RunRequest { protocol, runtime, history })
+    }
+}
+
+/// The protocol the arguments ask for; with `stored`, every unset argument takes its stored value.
+fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) -> Result<RunConfig, BadInput> {
+    let suite = match (&args.suite, stored) {
+        (Some(name), Some(s)) if *name == s.suite.name => s.suite.clone(),
+        (Some(name), _) => catalog.get(name)?.clone(),
+        (None, Some(s)) => s.suite.clone(),
+        (None, None) => return Err(BadInput(anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`"))),
+    };
+    let absolute = |p: &PathBuf| std::path::absolute(p).unwrap_or_else(|_| p.clone());
+    let record = match record::parse_config(&args.record, args.record_episodes)? {
+        Some(r) => Some(r),
+        None => stored.and_then(|s| s.record.clone()),
+    };
+    Ok(RunConfig {
+        tasks: args.tasks.clone().or_else(|| stored.and_then(|s| s.tasks.clone())),
+        trials: args.trials.or(stored.map(|s| s.trials)).unwrap_or(suite.defaults.trials),
+        max_steps: args.max_steps.or(stored.and_then(|s| s.max_steps)),
+        seed: args.seed.or(stored.map(|s| s.seed)).unwrap_or(suite.defaults.seed),
+        policy: args.policy.clone().map(absolute_policy_dir).or_else(|| stored.map(|s| s.policy.clone())).unwrap_or_else(|| "zero".into()),
+        replan_every: args.replan_every.map(|k| k as usize).or(stored.and_then(|s| s.replan_every)),
+        resize: args.resize.or(stored.and_then(|s| s.resize)),
+        policy_config: args.policy_config.as_ref().map(absolute).or_else(|| stored.and_then(|s| s.policy_config.clone())),
+        init_states_file: args.init_states.as_ref().map(absolute).or_else(|| stored.and_then(|s| s.init_states_file.clone())),
+        shuffle: args.shuffle.or(stored.and_then(|s| s.shuffle)),
+        policy_dtype: args.dtype.clone().or_else(|| stored.and_then(|s| s.policy_dtype.clone())),
+        record,
+        families: args.families.clone().or_else(|| stored.and_then(|s| s.families.clone())),
+        sample: args.sample.map(|n| n as usize).or(stored.and_then(|s| s.sample)),
+        zero_shot: args.zero_shot || stored.is_some_and(|s| s.zero_shot),
+        upstream_prompts: args.upstream_prompts || stored.is_some_and(|s| s.upstream_prompts),
+        classification: args
+            .classification
+            .as_ref()
+            .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone()))
+            .or_else(|| stored.and_then(|s| s.classification.clone())),
+        demos: args.demos.clone().or_else(|| stored.and_then(|s| s.demos.clone())),
+        reset_schedule: args.reset_schedule.or(stored.map(|s| s.reset_schedule)).unwrap_or(ResetSchedule::Reference),
+        suite,
+    })
+}
+
+/// The command-line name of a stored protocol key.
+fn flag_of(key: &str) -> &str {
+    match key {
+        "suite" => "SUITE",
+        "max_steps" => "--max-steps",
+        "replan_every" => "--replan-every",
+        "policy_config" => "--policy-config",
+        "init_states_file" => "--init-states",
+        "policy_dtype" => "--dtype",
+        "record" => "--record/--record-episodes",
+        "zero_shot" => "--zero-shot",
+        "upstream_prompts" => "--upstream-prompts",
+        "reset_schedule" => "--reset-schedule",
+        "tasks" => "--tasks",
+        "trials" => "--trials",
+        "seed" => "--seed",
+        "policy" => "--policy",
+        "resize" => "--resize",
+        "shuffle" => "--shuffle",
+        "families" => "--families",
+        "sample" => "--sample",
+        "classification" => "--classification",
+        other => other,
+    }
+}
+
+fn seconds(name: &str, v: f64) -> Result<Duration, BadInput> {
+    if v.is_finite() && v > 0.0 {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        Err(BadInput(anyhow!("{name} must be a positive number of seconds, got {v}")))
+    }
+}
+
+/// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
+fn absolute_policy_dir(spec: String) -> String {
+    match spec.strip_prefix("fomovla:") {
+        Some(dir) => format!("fomovla:{}", std::path::absolute(dir).map(|p| p.display().to_string()).unwrap_or_else(|_| dir.to_string())),
+        None => spec,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    fn args(argv: &[&str]) -> RunArgs {
+        match Cli::try_parse_from(["fomo-eval", "run"].iter().chain(argv)) {
+            Ok(Cli { command: Command::Run(a), .. }) => a,
+            Ok(_) => unreachable!(),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn catalog() -> SuiteCatalog {
+        SuiteCatalog::load(&Path::new(paths::BUILD_ROOT).join("suites")).unwrap()
+    }
+
+    #[test]
+    fn the_first_command_again_keeps_the_stored_protocol_and_unset_arguments_inherit_it() {
+        let first = ["libero-goal", "--tasks", "0,3", "--trials", "2", "--policy", "random:4", "--shuffle", "1"];
+        let stored = protocol(&args(&first), &catalog(), None).unwrap();
+        assert_eq!((stored.trials, stored.seed, stored.shuffle), (2, stored.suite.defaults.seed, Some(1)));
+        let again =
+            protocol(&args(&[&first[..], &["--resume", "/r", "--device", "cpu", "--workers", "3"]].concat()), &catalog(), Some(&stored));
+        assert!(stored.differences(&again.unwrap()).is_empty());
+        let bare = protocol(&args(&["--resume", "/r"]), &catalog(), Some(&stored)).unwrap();
+        assert_eq!(bare, stored);
+    }
+
+    #[test]
+    fn a_changed_argument_is_named_with_both_values() {
+        let stored = protocol(&args(&["libero-goal", "--trials", "2"]), &catalog(), None).unwrap();
+        let given = protocol(&args(&["--resume", "/r", "--trials", "3", "--seed", "9"]), &catalog(), Some(&stored)).unwrap();
+        let d: Vec<String> = stored.differences(&given).iter().map(|(k, a, b)| format!("{}: {a} -> {b}", flag_of(k))).collect();
+        assert_eq!(d, vec![format!("--seed: {} -> 9", stored.seed), "--trials: 2 -> 3".to_string()]);
+    }
+}

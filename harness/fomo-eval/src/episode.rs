@@ -1,0 +1,317 @@
+//! One episode on one worker, following the official LIBERO loop: seed and reset to the fixed init
+//! state, `warmup_steps` no-op steps (their `done` ignored), then policy chunks until the BDDL
+//! success check fires or the step budget is spent.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use sha2::{Digest, Sha256};
+
+use crate::image::{Image, ResizeMethod};
+use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
+use crate::plan::EpisodePlan;
+use crate::policy::runtime::PolicyClient;
+use crate::policy::Observation;
+use crate::run::DispatcherLink;
+use crate::worker::protocol::{self, LoadTask, RawObservation};
+use crate::worker::{WorkerError, WorkerHandle};
+
+/// Settings shared by every episode of a run.
+#[derive(Debug, Clone)]
+pub struct EpisodeSettings {
+    pub warmup_steps: u32,
+    pub warmup_action: Vec<f64>,
+    pub render_size: [u32; 2],
+    pub rotate_180: bool,
+    pub resize: ResizeMethod,
+    pub replan_every: usize,
+    pub init_states: Option<Vec<Vec<f64>>>,
+    pub timeouts: Timeouts,
+    /// `--record`: where and which episodes to record.
+    pub recording: Option<crate::record::Recording>,
+    /// The policy spec, for recordings' metadata.
+    pub policy_name: String,
+    /// `fomo-eval demos`: where successful expert episodes are written as part files.
+    pub demos: Option<std::path::PathBuf>,
+    pub reset_schedule: crate::plan::ResetSchedule,
+}
+
+#[derive(Debug, Clone)]
+pub struct Timeouts {
+    pub load: Duration,
+    pub reset: Duration,
+    /// Per executed action, on top of `step_base`.
+    pub per_action: Duration,
+    pub step_base: Duration,
+}
+
+/// A worker plus what it currently has loaded, so consecutive episodes of a task skip `load_task`.
+pub struct WorkerSlot {
+    pub handle: WorkerHandle,
+    loaded: Option<(crate::suite::Benchmark, String, usize)>,
+    /// Where this episode's warnings go (the run's reporter, through the dispatcher).
+    notes: DispatcherLink,
+}
+
+impl WorkerSlot {
+    pub fn new(handle: WorkerHandle, notes: DispatcherLink) -> Self {
+        Self { handle, loaded: None, notes }
+    }
+}
+
+/// Runs the episode. `Err` means the worker itself failed (crash, hang, broken socket) and the
+/// episode should be retried on a fresh worker; every other problem is an `Error` record.
+pub async fn run(
+    slot: &mut WorkerSlot,
+    plan: &EpisodePlan,
+    settings: &EpisodeSettings,
+    policy: &PolicyClient,
+    attempts: u32,
+) -> Result<EpisodeRecord, WorkerError> {
+    let started = Instant::now();
+    let mut frames = Sha256::new();
+    let mut steps = 0usize;
+    // A recording that cannot be written never costs the episode: it is reported and dropped.
+    let mut recorder = match settings.recording.as_ref().map(|r| r.start(plan)).transpose() {
+        Ok(r) => r.flatten(),
+        Err(e) => {
+            slot.notes.note(format!("warning: not recording {}: {e:#}", plan.id()));
+            None
+        }
+    };
+    let mut applied = None;
+    let mut phase = None;
+    let mut env_built = None;
+    let outcome =
+        drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase, &mut env_built).await;
+    let (outcome, error, final_state) = match outcome {
+        Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
+        Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
+        Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. }))
+            if ErrorClass::of_instance_exception(&error_type).is_some() =>
+        {
+            let class = ErrorClass::of_instance_exception(&error_type).expect("checked");
+            (Outcome::Error, Some(class.message(&message)), String::new())
+        }
+        Err(EpisodeError::Worker(e)) => {
+            let text = match &e {
+                WorkerError::Remote { traceback, .. } if !traceback.is_empty() => {
+                    format!("{e}\n{}", traceback.lines().rev().take(4).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n"))
+                }
+                _ => e.to_string(),
+            };
+            (Outcome::Error, Some(ErrorClass::SimulatorError.message(&text)), String::new())
+        }
+        Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(ErrorClass::PolicyError.message(&e)), String::new()),
+    };
+    let mut base = plan.record(outcome, attempts, slot.handle.id.clone());
+    if let (Some(p), Some(a)) = (base.perturbation.as_mut(), applied) {
+        p["applied"] = a;
+    }
+    let record = EpisodeRecord {
+        steps,
+        wall_s: started.elapsed().as_secs_f64(),
+        error,
+        frames_sha256: hex::encode(frames.finalize()),
+        final_state_sha256: final_state,
+        expert_phase: phase,
+        env_built,
+        ..base
+    };
+    if let Some(r) = recorder {
+        if let Err(e) = r.finish(&record, &settings.policy_name) {
+            slot.notes.note(format!("warning: the recording of {} is incomplete: {e:#}", plan.id()));
+        }
+    }
+    Ok(record)
+}
+
+/// Feeds the recorder, if any; a failing recorder is dropped (its partial file removed).
+fn record(
+    recorder: &mut Option<crate::record::EpisodeRecorder>,
+    notes: &DispatcherLink,
+    plan: &EpisodePlan,
+    f: impl FnOnce(&mut crate::record::EpisodeRecorder) -> anyhow::Result<()>,
+) {
+    if let Some(r) = recorder.as_mut() {
+        if let Err(e) = f(r) {
+            notes.note(format!("warning: stopped recording {}: {e:#}", plan.id()));
+            *recorder = None;
+        }
+    }
+}
+
+enum EpisodeError {
+    Worker(WorkerError),
+    Policy(String),
+}
+
+impl From<WorkerError> for EpisodeError {
+    fn from(e: WorkerError) -> Self {
+        EpisodeError::Worker(e)
+    }
+}
+
+async fn drive(
+    slot: &mut WorkerSlot,
+    plan: &EpisodePlan,
+    s: &EpisodeSettings,
+    policy: &PolicyClient,
+    frames: &mut Sha256,
+    steps: &mut usize,
+    recorder: &mut Option<crate::record::EpisodeRecorder>,
+    applied: &mut Option<serde_json::Value>,
+    phase: &mut Option<String>,
+    env_built: &mut Option<bool>,
+) -> Result<(bool, String), EpisodeError> {
+    let want = (plan.member.benchmark, plan.key.suite.clone(), plan.key.task_index);
+    if slot.loaded.as_ref() != Some(&want) {
+        slot.loaded = None;
+        let (sim_index, sim_name) = plan.task.simulator_task();
+        let req = LoadTask {
+            benchmark: plan.member.benchmark,
+            suite: &plan.member.suite,
+            task_index: sim_index,
+            cameras: &policy.spec.cameras,
+            image_size: s.render_size,
+            // robosuite raises past its horizon; leave room for warm-up and the whole budget.
+            horizon: s.warmup_steps + plan.max_steps + 1,
+        };
+        let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
+        // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.
+        if loaded.task_name != sim_name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
+            return Err(EpisodeError::Worker(WorkerError::Remote {
+                worker: slot.handle.id.clone(),
+                request: "load_task".into(),
+                error_type: "CatalogMismatch".into(),
+                message: format!(
+                    "worker loaded {:?} ({} init states), the plan expected {:?} ({} init states)",
+                    loaded.task_name, loaded.n_init_states, sim_name, plan.task.n_init_states
+                ),
+                traceback: String::new(),
+            }));
+        }
+        slot.loaded = Some(want);
+    }
+    // A model policy needs every observation's images; the expert only when they are recorded.
+    let renders = !policy.spec.runs_in_worker || recorder.is_some();
+    let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
+    // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
+    let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
+    let mut obs = protocol::reset(
+        &mut slot.handle,
+        &protocol::Reset {
+            init_state_index: plan.key.init_state_index,
+            init_state,
+            perturbation,
+            seed: plan.key.seed,
+            render: s.warmup_steps == 0 && renders,
+            demo: s.demos.is_some() && policy.spec.runs_in_worker,
+            trial: plan.key.trial,
+            reset_schedule: s.reset_schedule,
+        },
+        s.timeouts.reset,
+    )
+    .await?;
+    *applied = obs.perturbation_applied.take();
+    *env_built = obs.env_rebuilt;
+    if s.warmup_steps > 0 {
+        let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
+        obs = protocol::step(&mut slot.handle, &noop, renders, step_timeout(s, noop.len())).await?;
+        // Official loop: success during warm-up is not counted; the budget starts after it.
+    }
+    hash_frames(frames, &obs);
+    let budget = plan.max_steps as usize;
+    let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
+    let in_worker = policy.spec.runs_in_worker;
+    while *steps < budget {
+        // The expert needs no observation from here; one is built only when it is recorded.
+        let policy_obs =
+            (!in_worker || recorder.is_some()).then(|| to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise));
+        if let Some(o) = &policy_obs {
+            record(recorder, &slot.notes, plan, |r| r.observation(*steps, o));
+        }
+        let (k, executed) = if in_worker {
+            // The expert acts inside the worker; it renders only when something records the frames.
+            let k = s.replan_every.min(budget - *steps);
+            let (next, actions) = protocol::expert_step(&mut slot.handle, k, recorder.is_some(), step_timeout(s, k)).await?;
+            *phase = next.expert_phase.clone();
+            obs = next;
+            (k, actions)
+        } else {
+            let o = policy_obs.expect("built for model policies");
+            let chunk = if recorder.is_some() {
+                let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
+                if let Some(v) = visuals {
+                    record(recorder, &slot.notes, plan, |r| r.visuals(*steps, &v));
+                }
+                chunk
+            } else {
+                policy.act(o).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?
+            };
+            let k = s.replan_every.min(chunk.len()).min(budget - *steps);
+            obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
+            (k, chunk[..obs.executed.min(k)].to_vec())
+        };
+        record(recorder, &slot.notes, plan, |r| r.actions(*steps, &executed));
+        *steps += obs.executed;
+        hash_frames(frames, &obs);
+        if obs.done {
+            if let (Some(dir), true) = (&s.demos, in_worker) {
+                // A demonstration is a by-product: failing to write one never changes the outcome.
+                let path = crate::demos::part_path(dir, &plan.key.suite, &plan.task.name, plan.key.trial);
+                if let Err(e) =
+                    protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await
+                {
+                    slot.notes.note(format!("warning: demonstration of {} not saved: {e}", plan.id()));
+                }
+            }
+            return Ok((true, obs.state_sha256));
+        }
+        if obs.executed < k {
+            return Err(EpisodeError::Worker(WorkerError::Socket {
+                worker: slot.handle.id.clone(),
+                detail: format!("worker executed {} of {k} actions without finishing the episode", obs.executed),
+            }));
+        }
+    }
+    Ok((false, obs.state_sha256))
+}
+
+fn step_timeout(s: &EpisodeSettings, actions: usize) -> Duration {
+    s.timeouts.step_base + s.timeouts.per_action * actions as u32
+}
+
+fn hash_frames(frames: &mut Sha256, obs: &RawObservation) {
+    for (cam, digest) in &obs.image_sha256 {
+        frames.update(cam.as_bytes());
+        frames.update(digest.as_bytes());
+    }
+}
+
+/// `noise`: the episode's sensor-noise settings (native Noise family), if any.
+fn to_policy_observation(
+    plan: &EpisodePlan,
+    s: &EpisodeSettings,
+    step: usize,
+    obs: &RawObservation,
+    size: &[u32; 2],
+    noise: Option<(crate::perturb::noise::NoiseKind, u8, u64)>,
+) -> Observation {
+    let images: BTreeMap<String, Image> = obs
+        .images
+        .iter()
+        .map(|(cam, img)| {
+            let img = if s.rotate_180 { img.rotate_180() } else { img.clone() };
+            // Sensor noise hits the camera's image as rendered, before the policy's resize.
+            let img = match noise {
+                Some((kind, severity, seed)) => {
+                    crate::perturb::noise::apply(&img, kind, severity, &mut crate::perturb::Rng::for_stream(seed, &format!("{cam}/{step}")))
+                }
+                None => img,
+            };
+            (cam.clone(), img.resize(size[0] as usize, size[1] as usize, s.resize))
+        })
+        .collect();
+    Observation { episode: plan.key.clone(), step, instruction: plan.prompt.clone(), images, proprio: obs.proprio.clone() }
+}

@@ -1,0 +1,102 @@
+//! The dispatcher owns a run's state while it runs: the pending episodes (`Dispatch`), the
+//! journal, the records, the reporter. Executors only send it messages; it answers their requests
+//! for work, journals each finished episode before anyone else sees it, and stops on Ctrl-C /
+//! SIGTERM or on the first executor that fails.
+
+use std::collections::BTreeMap;
+
+use anyhow::{anyhow, Result};
+use serde_json::Value;
+use tokio::sync::mpsc;
+use tokio::task::JoinSet;
+
+use super::executor::ToDispatcher;
+use crate::dispatch::Dispatch;
+use crate::journal::{EpisodeRecord, Journal};
+use crate::reporter::{Reporter, RunEvent};
+
+pub struct Dispatcher {
+    pub queue: Dispatch,
+    pub journal: Journal,
+    pub reporter: Reporter,
+    /// Every journaled record by episode id, those of earlier sessions included; the first record
+    /// of an episode wins, as when the journal is read back.
+    pub records: BTreeMap<String, EpisodeRecord>,
+    /// What the first worker said about its simulator.
+    pub simulator: Option<Value>,
+}
+
+/// How the executors' work ended.
+pub enum Stop {
+    /// Every executor finished: nothing is left to run.
+    Drained,
+    Interrupted,
+}
+
+impl Dispatcher {
+    /// Serves the executors until they have all finished, one fails, or the run is interrupted.
+    pub async fn serve(&mut self, events: &mut mpsc::UnboundedReceiver<ToDispatcher>, executors: &mut JoinSet<Result<()>>) -> Result<Stop> {
+        let interrupt = interrupted();
+        tokio::pin!(interrupt);
+        let mut open = true;
+        loop {
+            tokio::select! {
+                // Messages first: an executor's last record is in the channel before it returns.
+                biased;
+                msg = events.recv(), if open => match msg {
+                    Some(msg) => self.handle(msg)?,
+                    // Every executor has dropped its link; their results are still to be read.
+                    None => open = false,
+                },
+                done = executors.join_next() => match done {
+                    None => break,
+                    Some(Ok(Ok(()))) => {}
+                    Some(Ok(Err(e))) => return Err(e),
+                    Some(Err(e)) => return Err(anyhow!("worker task failed: {e}")),
+                },
+                _ = &mut interrupt => return Ok(Stop::Interrupted),
+            }
+        }
+        while let Ok(msg) = events.try_recv() {
+            self.handle(msg)?;
+        }
+        Ok(Stop::Drained)
+    }
+
+    fn handle(&mut self, msg: ToDispatcher) -> Result<()> {
+        match msg {
+            ToDispatcher::Next { held, reply } => {
+                // An executor that was aborted meanwhile no longer listens: its episode stays pending
+                // for nobody, which is fine, since the run is stopping.
+                let _ = reply.send(self.queue.next(held.as_ref()));
+            }
+            ToDispatcher::Hello { simulator } => {
+                self.simulator.get_or_insert(simulator);
+            }
+            ToDispatcher::Event(ev) => self.event(ev)?,
+        }
+        Ok(())
+    }
+
+    /// Journals a finished episode (a failed write stops the run: the journal is the truth), then
+    /// shows the event.
+    pub fn event(&mut self, ev: RunEvent) -> Result<()> {
+        if let RunEvent::EpisodeFinished { record } = &ev {
+            self.journal.append(record)?;
+        }
+        self.reporter.event(&ev);
+        if let RunEvent::EpisodeFinished { record } = ev {
+            self.records.entry(record.key()).or_insert(record);
+        }
+        Ok(())
+    }
+}
+
+async fn interrupted() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}

@@ -1,0 +1,409 @@
+//! A run in three steps: `prepare` (policy, catalogues, plan, run directory, manifest), `dispatch`
+//! (the dispatcher owns the journal and the reporter and serves one executor per worker; executors
+//! send it typed messages and own nothing of the run), `finalize` (results.json, status, table).
+//! `episode` runs one episode, `worker` owns the processes, `policy::runtime` batches inference
+//! across workers.
+
+mod dispatcher;
+mod executor;
+
+use std::collections::{BTreeMap, VecDeque};
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde_json::Value;
+use tokio::task::JoinSet;
+
+use crate::catalog::{self, TaskEntry};
+use crate::dispatch::Dispatch;
+use crate::episode::{EpisodeSettings, Timeouts};
+use crate::journal::{EpisodeRecord, Journal, Outcome};
+use crate::manifest::{self, Machine, Manifest, Session};
+use crate::paths::Paths;
+use crate::perturb::liberoplus;
+use crate::plan::{EpisodePlan, RunConfig};
+use crate::policies;
+use crate::reporter::{MessageFormat, Reporter, RunEvent};
+use crate::results;
+use crate::suite::{Benchmark, Member};
+use crate::worker::WorkerLaunch;
+use crate::BadInput;
+use dispatcher::{Dispatcher, Stop};
+pub use executor::DispatcherLink;
+use executor::ExecutorSettings;
+
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub connect_timeout: Duration,
+    pub request_timeout: Duration,
+    pub resume: bool,
+    pub workers: usize,
+    /// `--device` of an in-process model (cpu, cuda, cuda:N, auto); None = cpu.
+    pub device: Option<String>,
+    pub max_retries: u32,
+    pub render_backend: String,
+    pub tcp: Option<String>,
+    pub paths: Paths,
+    pub timeouts: Timeouts,
+    /// `--message-format`: human output only, or a JSON event stream on stdout as well.
+    pub message_format: MessageFormat,
+}
+
+#[derive(Debug, PartialEq, Eq)]
+pub enum RunExit {
+    Completed,
+    CompletedWithErrors(usize),
+    Interrupted,
+}
+
+pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
+    let mut prepared = prepare(&config, &opts).await?;
+    let stop = dispatch(&mut prepared, &opts).await;
+    finalize(prepared, stop, &config, &opts)
+}
+
+/// A run ready to dispatch: its manifest written with a new session, its journal open.
+struct Prepared {
+    dispatcher: Dispatcher,
+    manifest: Manifest,
+    plan_len: usize,
+    unavailable: Vec<crate::plan::Unavailable>,
+    policy: std::sync::Arc<dyn crate::policy::Policy>,
+    settings: Arc<EpisodeSettings>,
+    workers: usize,
+}
+
+/// Builds the policy, reads the catalogues, checks the protocol against them, plans, opens the run
+/// directory and its journal and writes run.json with a new session.
+async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
+    let policy = {
+        let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
+        let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
+        let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
+        tokio::task::spawn_blocking(move || {
+            let popts = policies::PolicyOptions {
+                workers,
+                config: config_file.as_deref(),
+                connect_timeout,
+                request_timeout,
+                device: device.as_deref(),
+                dtype: dtype.as_deref(),
+                log_stages: false,
+            };
+            policies::from_spec(&spec, &popts)
+        })
+        .await
+        .map_err(|e| anyhow!("policy set-up panicked: {e}"))?
+        .map_err(BadInput::from)?
+    };
+    let spec = policy.spec().clone();
+    let policy_details = policy.describe();
+    let resize = config.effective_resize(spec.resize);
+    let init_states = match &config.init_states_file {
+        None => None,
+        Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
+    };
+    let (catalogs, classification) = read_catalogs(config, &opts.paths).await?;
+    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberoplus);
+    if config.zero_shot {
+        if !perturbed {
+            bail!(BadInput(anyhow!("--zero-shot applies to perturbation suites (libero-plus, fomo-plus), not {}", config.suite.name)));
+        }
+        liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+    }
+    if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
+        bail!(BadInput(anyhow!(
+            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, fomo-plus), not {}",
+            config.suite.name
+        )));
+    }
+    let plan = config.plan(&catalogs).map_err(BadInput::from)?;
+    let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
+
+    prepare_out_dir(&opts.out, opts.resume)?;
+    let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
+    let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
+    if let Some(stray) = done.keys().find(|k| !planned_ids.contains_key(*k)) {
+        bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
+    }
+    let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
+
+    let mut manifest = if opts.resume {
+        let mut m = Manifest::load(&opts.out)?;
+        let changed = m.config.differences(config);
+        if !changed.is_empty() {
+            let keys: Vec<&str> = changed.iter().map(|(k, _, _)| k.as_str()).collect();
+            bail!(BadInput(anyhow!(
+                "the configuration differs from the one stored in {}/run.json: {}",
+                opts.out.display(),
+                keys.join(", ")
+            )));
+        }
+        m.status = "running".into();
+        m.ended_at = None;
+        m
+    } else {
+        Manifest {
+            fomo_eval_version: crate::VERSION.into(),
+            git_revision: crate::GIT_REVISION.into(),
+            deviations: config.deviations(spec.chunk_len),
+            policy: spec.clone(),
+            policy_details,
+            resize,
+            config: config.clone(),
+            render_backend: opts.render_backend.clone(),
+            simulator: Value::Null,
+            machine: Machine::detect(),
+            started_at: manifest::now(),
+            ended_at: None,
+            status: "running".into(),
+            sessions: Vec::new(),
+            protocol_notes: protocol_notes(config, perturbed, classification.as_deref()),
+            unavailable: unavailable.clone(),
+        }
+    };
+    let workers = opts.workers.min(remaining.len()).max(1);
+    manifest.sessions.push(Session {
+        started_at: manifest::now(),
+        workers,
+        workers_asked: Some(opts.workers),
+        device: opts.device.clone(),
+        render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
+        ended_at: None,
+        status: "running".into(),
+    });
+    manifest.save(&opts.out)?;
+
+    let mut reporter = Reporter::new(opts.message_format, plan.len(), done.len(), workers);
+    reporter.seed_counts(done.values());
+    reporter.event(&RunEvent::RunStarted {
+        run_dir: opts.out.display().to_string(),
+        planned: plan.len(),
+        already_finished: done.len(),
+        workers,
+    });
+    if !done.is_empty() {
+        reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
+    }
+    let settings = Arc::new(EpisodeSettings {
+        warmup_steps: config.suite.defaults.warmup_steps,
+        warmup_action: config.suite.defaults.warmup_action.clone(),
+        render_size: config.demos.as_ref().map_or(config.suite.defaults.render_size, |d| d.image_size),
+        rotate_180: config.suite.defaults.rotate_180,
+        resize,
+        replan_every: config.replan_every.unwrap_or(spec.chunk_len),
+        init_states,
+        timeouts: opts.timeouts.clone(),
+        recording: config
+            .record
+            .clone()
+            .map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
+        policy_name: spec.name.clone(),
+        demos: config.demos.as_ref().map(|d| d.parts_dir()),
+        reset_schedule: config.reset_schedule,
+    });
+    if let Some(r) = &settings.recording {
+        let stale = r.clean_partials()?;
+        if stale > 0 {
+            reporter.note(format!("removed {stale} partial recording(s) of episodes that did not finish"));
+        }
+    }
+    let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None };
+    Ok(Prepared { dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
+}
+
+/// Starts one executor per worker and serves them until the plan is done, one fails, or the run is
+/// interrupted. Aborting an executor drops its WorkerHandle, which kills its process
+/// (kill_on_drop); in-flight episodes are simply not journaled and run again on --resume.
+async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
+    if p.dispatcher.queue.is_empty() {
+        return Ok(Stop::Drained);
+    }
+    let sock_dir = private_socket_dir()?;
+    let launch = WorkerLaunch {
+        paths: opts.paths.clone(),
+        sock_dir: sock_dir.clone(),
+        log_dir: opts.out.join("workers"),
+        render_backend: opts.render_backend.clone(),
+        tcp: opts.tcp.clone(),
+        startup_timeout: Duration::from_secs(180),
+        render_threads: render_threads(p.workers),
+    };
+    let settings = ExecutorSettings { launch, episodes: p.settings.clone(), max_retries: opts.max_retries };
+    let client = crate::policy::runtime::start(p.policy.clone());
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut executors = JoinSet::new();
+    for index in 0..p.workers {
+        executors.spawn(executor::executor(index, DispatcherLink::new(tx.clone()), client.clone(), settings.clone()));
+    }
+    drop((tx, client));
+    let stop = p.dispatcher.serve(&mut rx, &mut executors).await;
+    executors.abort_all();
+    while executors.join_next().await.is_some() {}
+    let _ = std::fs::remove_dir_all(&sock_dir);
+    stop
+}
+
+/// Writes results.json from the journal's records and the manifest's status, prints the table.
+fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptions) -> Result<RunExit> {
+    let Prepared { mut dispatcher, mut manifest, plan_len, unavailable, .. } = p;
+    dispatcher.reporter.finish();
+    let ordered: Vec<&EpisodeRecord> = {
+        let mut v: Vec<&EpisodeRecord> = dispatcher.records.values().collect();
+        v.sort_by_key(|r| (member_rank(config, &r.suite), r.task_index, r.trial));
+        v
+    };
+    let suite_order: Vec<String> = config.suite.members.iter().map(|m| m.suite.clone()).collect();
+    let table = results::aggregate(ordered.iter().copied(), &suite_order, plan_len, &unavailable);
+    manifest::write_json_atomic(&opts.out.join("results.json"), &table)?;
+
+    if manifest.simulator.is_null() {
+        if let Some(v) = dispatcher.simulator.take() {
+            manifest.simulator = v;
+        }
+    }
+    let status = match &stop {
+        Ok(Stop::Drained) => "completed",
+        Ok(Stop::Interrupted) => "interrupted",
+        Err(_) => "failed",
+    };
+    manifest.status = status.into();
+    manifest.ended_at = Some(manifest::now());
+    if let Some(s) = manifest.sessions.last_mut() {
+        s.ended_at = manifest.ended_at.clone();
+        s.status = status.into();
+    }
+    manifest.save(&opts.out)?;
+    let errors = dispatcher.records.values().filter(|r| r.outcome == Outcome::Error).count();
+    dispatcher.reporter.event(&RunEvent::RunFinished {
+        status: status.into(),
+        finished: dispatcher.records.len(),
+        planned: plan_len,
+        errors,
+    });
+
+    dispatcher.reporter.print(&results::render_table(&table));
+    dispatcher.reporter.print(&format!("run directory: {}\n", opts.out.display()));
+    match stop {
+        Err(e) => Err(e),
+        Ok(Stop::Interrupted) => {
+            eprintln!("interrupted: finished episodes are in the journal; continue with `fomo-eval run --resume {}`", opts.out.display());
+            Ok(RunExit::Interrupted)
+        }
+        Ok(Stop::Drained) => Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed }),
+    }
+}
+
+/// Every member's task list, read concurrently (a LIBERO-Plus list takes a few seconds: it checks
+/// every instance's assets), with LIBERO-Plus families and difficulty levels filled in; and the
+/// classification file the levels came from.
+async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<(Vec<(Member, Vec<TaskEntry>)>, Option<PathBuf>)> {
+    let mut jobs = JoinSet::new();
+    for (i, member) in config.suite.members.iter().enumerate() {
+        let (paths, member) = (paths.clone(), member.clone());
+        jobs.spawn(async move { (i, crate::worker::catalog::suite_tasks(&paths, member.benchmark, &member.suite).await, member) });
+    }
+    let mut out: Vec<(usize, Member, catalog::Catalog)> = Vec::new();
+    while let Some(done) = jobs.join_next().await {
+        let (i, result, member) = done.map_err(|e| anyhow!("reading a task list panicked: {e}"))?;
+        out.push((i, member, result?));
+    }
+    out.sort_by_key(|(i, _, _)| *i);
+    let found = out.iter().find_map(|(_, _, c)| c.classification.clone());
+    let used = config.classification.clone().or(found).filter(|_| out.iter().any(|(_, m, _)| m.benchmark == Benchmark::Liberoplus));
+    let classification = match &used {
+        Some(path) => Some(liberoplus::Classification::load(path).map_err(BadInput::from)?),
+        None => None,
+    };
+    let mut catalogs = Vec::new();
+    for (_, member, mut cat) in out {
+        if let (Some(c), Benchmark::Liberoplus) = (&classification, member.benchmark) {
+            c.annotate(&member.suite, &mut cat.tasks).map_err(BadInput::from)?;
+        }
+        if let Some(spec) = &config.suite.perturbations {
+            cat.tasks = crate::perturb::native::expand(&member.suite, &cat.tasks, spec, config.seed);
+        }
+        catalogs.push((member, cat.tasks));
+    }
+    Ok((catalogs, used))
+}
+
+/// What a reader of the manifest must know about how the protocol was applied.
+fn protocol_notes(config: &RunConfig, perturbed: bool, classification: Option<&Path>) -> Vec<String> {
+    let mut notes = Vec::new();
+    if config.zero_shot {
+        notes.push("zero-shot: the policy is evaluated without any adaptation on perturbed (LIBERO-Plus) data".into());
+    }
+    if config.suite.perturbations.is_some() {
+        notes.push("fomo-plus: parameters drawn from (seed, suite, task, family, severity); noise and language applied by the harness, the rest by the worker; realised values in each episode's perturbation.applied".into());
+    } else if perturbed {
+        notes.push(if config.upstream_prompts {
+            "prompts: upstream file-name instructions, suffixes included (--upstream-prompts; reproduces the leaderboard scripts)".into()
+        } else {
+            "prompts: clean instructions (the base task's LIBERO instruction; the rewritten one for Language instances)".into()
+        });
+        notes.push("sensor noise: upstream's corruption functions on the agentview image, RNG seeded per (seed, init state, frame)".into());
+        notes.push("robot init: a Robot instance's arm starts at its variant's joints, set again after the base init state".into());
+        notes.push(match classification {
+            Some(p) => format!("difficulty levels from {}", p.display()),
+            None => "difficulty levels: none unless a classification file is given (--classification)".into(),
+        });
+    }
+    notes
+}
+
+/// llvmpipe renders with one thread per core by default; with several workers that oversubscribes
+/// the machine, so the cores are shared out instead (the images do not depend on the thread count:
+/// the schedule-independence test runs 1 and 2 workers and compares frame hashes).
+fn render_threads(workers: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (cores / workers.max(1)).max(1)
+}
+
+fn member_rank(config: &RunConfig, suite: &str) -> usize {
+    config.suite.members.iter().position(|m| m.suite == suite).unwrap_or(usize::MAX)
+}
+
+fn prepare_out_dir(out: &Path, resume: bool) -> Result<()> {
+    if resume {
+        if !out.join("run.json").exists() {
+            bail!(BadInput(anyhow!("{} is not a fomo-eval run directory (no run.json)", out.display())));
+        }
+        return Ok(());
+    }
+    if out.exists() && std::fs::read_dir(out)?.next().is_some() {
+        bail!(BadInput(anyhow!(
+            "{} already exists and is not empty; continue it with `--resume {}` or choose another --out",
+            out.display(),
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    Ok(())
+}
+
+/// ipc socket paths are limited to ~107 bytes, so they live under /tmp rather than the run
+/// directory, in a directory only this user can enter.
+fn private_socket_dir() -> Result<PathBuf> {
+    let base = std::env::temp_dir().join(format!("fomo-eval-{}", unsafe { libc::getuid() }));
+    std::fs::create_dir_all(&base)?;
+    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o700))?;
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let dir = base.join(format!("{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))?;
+    Ok(dir)
+}
+
+fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read init states {}", path.display()))?;
+    let rows: Vec<Vec<f64>> =
+        serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON array of state vectors", path.display()))?;
+    if rows.is_empty() || rows.iter().any(|r| r.is_empty() || r.iter().any(|v| !v.is_finite())) {
+        bail!("{}: init states must be non-empty rows of finite numbers", path.display());
+    }
+    Ok(rows)
+}

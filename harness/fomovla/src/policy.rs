@@ -1,0 +1,220 @@
+//! `--policy fomovla:DIR`: the native model behind the harness's [`Policy`] boundary.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Result};
+use tch::{Device, Kind, Tensor};
+
+use super::model::FomoVla;
+use crate::image::Image;
+use fomo_policy::builtin::observation_rng;
+use fomo_policy::{ActionChunk, Observation, Policy, PolicySpec, PolicyVisuals};
+
+type WithVisuals = (ActionChunk, Option<PolicyVisuals>);
+
+/// Where and how the model runs.
+#[derive(Debug, Clone)]
+pub struct RuntimeOptions {
+    pub device: Device,
+    pub kind: Kind,
+    /// Seeds the flow-matching noise; each observation's noise depends only on (seed, episode, step).
+    pub noise_seed: u64,
+    pub max_batch: usize,
+    /// Keep every forward pass's stage times (`policy bench --stages`).
+    pub log_stages: bool,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        RuntimeOptions { device: Device::Cpu, kind: Kind::Float, noise_seed: 0, max_batch: 8, log_stages: false }
+    }
+}
+
+pub fn parse_device(s: &str) -> Result<Device> {
+    Ok(match s {
+        "cpu" => Device::Cpu,
+        "cuda" => Device::Cuda(0),
+        "auto" => Device::cuda_if_available(),
+        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(n) => Device::Cuda(n),
+            None => bail!("unknown device {other:?} (cpu, cuda, cuda:N, auto)"),
+        },
+    })
+    .and_then(|d| match d {
+        Device::Cuda(n) if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize => {
+            bail!(
+                "device {s} requested but this libtorch sees {} CUDA device(s)",
+                if tch::Cuda::is_available() { tch::Cuda::device_count() } else { 0 }
+            )
+        }
+        d => Ok(d),
+    })
+}
+
+pub fn parse_dtype(s: &str) -> Result<Kind> {
+    Ok(match s {
+        "f32" | "fp32" | "float32" => Kind::Float,
+        "bf16" | "bfloat16" => Kind::BFloat16,
+        "f16" | "fp16" | "float16" => Kind::Half,
+        other => bail!("unknown dtype {other:?} (f32, bf16, f16)"),
+    })
+}
+
+pub struct FomoVlaPolicy {
+    /// libtorch tensors may move between threads but not be shared; the runtime calls one batch
+    /// at a time anyway.
+    model: std::sync::Mutex<FomoVla>,
+    spec: PolicySpec,
+    dir: PathBuf,
+    opts: RuntimeOptions,
+}
+
+impl FomoVlaPolicy {
+    pub fn load(dir: &Path, opts: RuntimeOptions) -> Result<Self> {
+        if !dir.is_dir() {
+            bail!("FoMoVLA checkpoint directory {} does not exist (make one with `fomo-eval policy init-demo DIR`)", dir.display());
+        }
+        let model = FomoVla::load(dir, opts.device, opts.kind)?;
+        Ok(Self::from_model(model, format!("fomovla:{}", dir.display()), dir, opts))
+    }
+
+    /// A config with random weights (`policy bench CONFIG.json`): for timing sizes no checkpoint exists for.
+    pub fn random(config_file: &Path, opts: RuntimeOptions) -> Result<Self> {
+        let text = std::fs::read_to_string(config_file).map_err(|e| anyhow!("cannot read {}: {e}", config_file.display()))?;
+        let config = super::config::FomoVlaConfig::from_json(&text)?;
+        let mut model = super::demo::random_model(config, opts.device, opts.noise_seed)?;
+        model.set_kind(opts.kind)?;
+        Ok(Self::from_model(model, format!("fomovla-random:{}", config_file.display()), config_file, opts))
+    }
+
+    fn from_model(mut model: FomoVla, name: String, dir: &Path, opts: RuntimeOptions) -> Self {
+        if opts.log_stages {
+            model.stage_log = Some(Default::default());
+        }
+        let c = model.config.clone();
+        let spec = PolicySpec {
+            name,
+            cameras: c.cameras.clone(),
+            image_size: c.processor.input_size,
+            chunk_len: c.action_model.action_horizon,
+            action_dim: c.action_model.action_dim,
+            max_batch: opts.max_batch.max(1),
+            resize: Some(c.processor.client_resize),
+            training_data: c.training_data.clone(),
+            runs_in_worker: false,
+        };
+        FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts }
+    }
+
+    fn noise(&self, batch: &[Observation]) -> Tensor {
+        let (t, d) = (self.spec.chunk_len, self.spec.action_dim);
+        let mut values = Vec::with_capacity(batch.len() * t * d);
+        for o in batch {
+            let mut rng = observation_rng(self.opts.noise_seed, &o.episode, o.step);
+            values.extend((0..t * d).map(|_| rng.next_normal() as f32));
+        }
+        Tensor::from_slice(&values).view([batch.len() as i64, t as i64, d as i64])
+    }
+
+    fn run(&self, batch: &[Observation], visuals: bool) -> Result<Vec<Result<WithVisuals>>> {
+        let images: Vec<Vec<&Image>> = batch
+            .iter()
+            .map(|o| {
+                self.spec
+                    .cameras
+                    .iter()
+                    .map(|c| o.images.get(c).ok_or_else(|| anyhow!("observation lacks camera {c:?}")))
+                    .collect::<Result<Vec<_>>>()
+            })
+            .collect::<Result<_>>()?;
+        let instructions: Vec<&str> = batch.iter().map(|o| o.instruction.as_str()).collect();
+        let model = self.model.lock().map_err(|_| anyhow!("a previous call panicked inside the model"))?;
+        model.act_with_visuals(&images, &instructions, &self.noise(batch), visuals)
+    }
+
+    /// A batch that fails as a whole (one bad instruction, say) is retried one observation at a
+    /// time, so only the bad observation's episode fails.
+    fn run_each(&self, batch: &[Observation], visuals: bool) -> Vec<Result<WithVisuals>> {
+        match self.run(batch, visuals) {
+            Ok(chunks) => chunks,
+            Err(_) if batch.len() > 1 => {
+                batch.iter().map(|o| self.run(std::slice::from_ref(o), visuals).and_then(|mut r| r.remove(0))).collect()
+            }
+            Err(e) => vec![Err(e)],
+        }
+    }
+}
+
+impl Policy for FomoVlaPolicy {
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        self.run_each(batch, false).into_iter().map(|r| r.map(|(c, _)| c)).collect()
+    }
+
+    /// The heads see the same forward pass as the actions, so the actions are those of `act`.
+    fn act_with_visuals(&self, batch: &[Observation]) -> Vec<Result<WithVisuals>> {
+        self.run_each(batch, true)
+    }
+
+    fn take_stage_times(&self) -> Vec<Vec<(&'static str, f64)>> {
+        let Ok(model) = self.model.lock() else { return Vec::new() };
+        let Some(log) = &model.stage_log else { return Vec::new() };
+        let taken = std::mem::take(&mut *log.lock().expect("stage log"));
+        taken.iter().map(|s| super::model::StageTimes::NAMES.into_iter().zip(s.values()).collect()).collect()
+    }
+
+    fn describe(&self) -> serde_json::Value {
+        let Ok(model) = self.model.lock() else { return serde_json::Value::Null };
+        let c = &model.config;
+        serde_json::json!({
+            "checkpoint": self.dir,
+            "architecture": c.architecture,
+            "layout": c.layout,
+            "device": format!("{:?}", self.opts.device),
+            "dtype": format!("{:?}", model.kind),
+            "noise_seed": self.opts.noise_seed,
+            "flow_steps": c.action_model.num_inference_timesteps,
+            "statistics": c.actions.dataset,
+            "parameters": model.vs.variables().values().map(|t| t.numel() as u64).sum::<u64>(),
+            "visual_heads": model.has_heads(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn observation(trial: u32) -> Observation {
+        let img = Image::from_bytes(224, 224, (0..224 * 224 * 3).map(|k| (k % 251) as u8).collect());
+        Observation {
+            episode: fomo_policy::EpisodeKey { suite: "t".into(), task_index: 0, trial, init_state_index: 0, seed: 0 },
+            step: 0,
+            instruction: "put the bowl on the stove".into(),
+            images: [("agentview".to_string(), img)].into(),
+            proprio: Default::default(),
+        }
+    }
+
+    /// `policy bench --stages`: one entry of four stage times per call, only when asked for.
+    #[test]
+    fn stage_times_are_logged_per_call_only_when_asked() {
+        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/fomovla"));
+        let timed = FomoVlaPolicy::load(dir, RuntimeOptions { log_stages: true, ..Default::default() }).unwrap();
+        let batch = [observation(0), observation(1)];
+        assert!(timed.act(&batch).iter().all(|r| r.is_ok()));
+        assert!(timed.act(&batch[..1]).iter().all(|r| r.is_ok()));
+        let calls = timed.take_stage_times();
+        assert_eq!(calls.len(), 2);
+        let names: Vec<&str> = calls[0].iter().map(|(n, _)| *n).collect();
+        assert_eq!(names, ["inputs", "vision", "decoder", "action head"]);
+        assert!(calls.iter().flatten().all(|(_, ms)| *ms > 0.0), "{calls:?}");
+        assert!(timed.take_stage_times().is_empty(), "taken once");
+        let plain = FomoVlaPolicy::load(dir, RuntimeOptions::default()).unwrap();
+        plain.act(&batch[..1]);
+        assert!(plain.take_stage_times().is_empty());
+    }
+}

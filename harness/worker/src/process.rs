@@ -1,0 +1,232 @@
+//! One worker process: spawn, handshake, request/reply with timeouts, crash detection, kill.
+
+use std::path::PathBuf;
+use std::process::{ExitStatus, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+use tokio::process::{Child, Command};
+use zeromq::{DealerSocket, Socket, SocketRecv, SocketSend};
+
+use super::wire::{Message, WireError};
+use crate::paths::Paths;
+
+pub const PROTOCOL_VERSION: u64 = 4;
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error("worker {worker} did not answer {request} within {timeout:?} (log: {log})")]
+    Timeout { worker: String, request: String, timeout: Duration, log: String },
+    #[error("worker {worker} exited during {request} ({status}); last log lines:\n{tail}")]
+    Crashed { worker: String, request: String, status: String, tail: String },
+    #[error("worker {worker} raised {error_type} during {request}: {message}")]
+    Remote { worker: String, request: String, error_type: String, message: String, traceback: String },
+    #[error("worker {worker}: protocol version mismatch: {detail}")]
+    VersionMismatch { worker: String, detail: String },
+    #[error("worker {worker}: {source}")]
+    Wire { worker: String, source: WireError },
+    #[error("worker {worker}: socket error: {detail}")]
+    Socket { worker: String, detail: String },
+    /// A reply that lacks a required field or has one of the wrong type: the worker is broken,
+    /// not the episode (treated like a crash, never as the episode's outcome).
+    #[error("worker {worker} sent a malformed `{reply}` reply: {detail}")]
+    Malformed { worker: String, reply: String, detail: String },
+    #[error("cannot start worker {worker}: {detail}")]
+    Spawn { worker: String, detail: String },
+}
+
+impl WorkerError {
+    /// Crashes, hangs and broken sockets are retried on a fresh worker; a Python exception is the
+    /// episode's own outcome (it would happen again), and a version mismatch is fatal.
+    pub fn is_worker_fault(&self) -> bool {
+        matches!(self, Self::Timeout { .. } | Self::Crashed { .. } | Self::Socket { .. } | Self::Wire { .. } | Self::Malformed { .. })
+    }
+}
+
+/// How to start workers; shared by every worker of a run.
+#[derive(Debug, Clone)]
+pub struct WorkerLaunch {
+    pub paths: Paths,
+    pub sock_dir: PathBuf,
+    pub log_dir: PathBuf,
+    pub render_backend: String,
+    pub tcp: Option<String>,
+    pub startup_timeout: Duration,
+    /// Mesa llvmpipe rasterizer threads per worker (LP_NUM_THREADS), unless the user set it.
+    pub render_threads: usize,
+}
+
+pub struct WorkerHandle {
+    pub id: String,
+    child: Child,
+    socket: DealerSocket,
+    next_id: u64,
+    log_path: PathBuf,
+    pub hello: Message,
+    exited: Option<ExitStatus>,
+}
+
+impl WorkerHandle {
+    /// Starts a worker and completes the version handshake. `generation` distinguishes restarts so a
+    /// restarted worker never shares an endpoint (or stale replies) with its predecessor.
+    pub async fn spawn(launch: &WorkerLaunch, index: usize, generation: u32) -> Result<Self, WorkerError> {
+        let id = format!("w{index}");
+        let spawn_err = |detail: String| WorkerError::Spawn { worker: id.clone(), detail };
+        let endpoint = match &launch.tcp {
+            Some(host) => format!("tcp://{host}:0"),
+            None => format!("ipc://{}/w{index}-g{generation}.sock", launch.sock_dir.display()),
+        };
+        let mut socket = DealerSocket::new();
+        let bound = socket.bind(&endpoint).await.map_err(|e| spawn_err(format!("bind {endpoint}: {e}")))?;
+        let bound = bound.to_string();
+
+        std::fs::create_dir_all(&launch.log_dir).map_err(|e| spawn_err(e.to_string()))?;
+        let log_path = launch.log_dir.join(format!("{id}.log"));
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|e| spawn_err(format!("{}: {e}", log_path.display())))?;
+        let log_err = log.try_clone().map_err(|e| spawn_err(e.to_string()))?;
+        let mut cmd = Command::from(launch.paths.bridge_command(&[
+            "worker",
+            "--endpoint",
+            &bound,
+            "--worker-id",
+            &id,
+            "--parent-pid",
+            &std::process::id().to_string(),
+        ]));
+        cmd.env("MUJOCO_GL", &launch.render_backend)
+            .env("PYOPENGL_PLATFORM", &launch.render_backend)
+            .env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(log))
+            .stderr(Stdio::from(log_err))
+            .kill_on_drop(true);
+        let child = cmd.spawn().map_err(|e| spawn_err(format!("{}: {e}", launch.paths.python.display())))?;
+
+        let mut handle = WorkerHandle { id: id.clone(), child, socket, next_id: 1, log_path, hello: Message::default(), exited: None };
+        let ready = handle.receive("startup", launch.startup_timeout).await?;
+        if ready.kind() != "ready" {
+            return Err(WorkerError::Socket { worker: id, detail: format!("expected `ready`, got `{}`", ready.kind()) });
+        }
+        let hello = handle
+            .request(
+                Message::new("hello").with("protocol", PROTOCOL_VERSION).with("harness_version", crate::VERSION),
+                Duration::from_secs(30),
+            )
+            .await
+            .map_err(|e| match e {
+                WorkerError::Remote { worker, error_type, message, .. } if error_type == "ProtocolMismatch" => {
+                    WorkerError::VersionMismatch { worker, detail: message }
+                }
+                other => other,
+            })?;
+        let theirs = hello.header.get("protocol").and_then(Value::as_u64);
+        if theirs != Some(PROTOCOL_VERSION) {
+            return Err(WorkerError::VersionMismatch {
+                worker: handle.id.clone(),
+                detail: format!("orchestrator speaks protocol {PROTOCOL_VERSION}, worker answered {theirs:?}"),
+            });
+        }
+        handle.hello = hello;
+        Ok(handle)
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.child.id()
+    }
+
+    /// Sends one request and waits for its reply; only one request is ever in flight.
+    pub async fn request(&mut self, mut msg: Message, timeout: Duration) -> Result<Message, WorkerError> {
+        let request = msg.kind().to_string();
+        let id = self.next_id;
+        self.next_id += 1;
+        msg.header.insert("id".into(), Value::from(id));
+        if let Some(status) = self.exited {
+            return Err(self.crashed(&request, status));
+        }
+        self.socket.send(msg.encode()).await.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
+        loop {
+            let reply = self.receive(&request, timeout).await?;
+            // A reply to an older request can only follow a timeout we already gave up on: drop it.
+            if reply.header.get("id").and_then(Value::as_u64) != Some(id) && reply.kind() != "error" {
+                continue;
+            }
+            if reply.kind() == "error" {
+                let text = |k: &str| reply.header.get(k).and_then(Value::as_str).unwrap_or("").to_string();
+                return Err(WorkerError::Remote {
+                    worker: self.id.clone(),
+                    request,
+                    error_type: text("error_type"),
+                    message: text("message"),
+                    traceback: text("traceback"),
+                });
+            }
+            return Ok(reply);
+        }
+    }
+
+    async fn receive(&mut self, request: &str, timeout: Duration) -> Result<Message, WorkerError> {
+        let outcome = tokio::select! {
+            r = tokio::time::timeout(timeout, self.socket.recv()) => Ok(r),
+            status = self.child.wait() => Err(status),
+        };
+        match outcome {
+            Ok(Ok(Ok(frames))) => Message::decode(frames).map_err(|source| WorkerError::Wire { worker: self.id.clone(), source }),
+            Ok(Ok(Err(e))) => Err(WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() }),
+            Ok(Err(_)) => Err(WorkerError::Timeout {
+                worker: self.id.clone(),
+                request: request.to_string(),
+                timeout,
+                log: self.log_path.display().to_string(),
+            }),
+            Err(status) => {
+                let status = status.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
+                self.exited = Some(status);
+                Err(self.crashed(request, status))
+            }
+        }
+    }
+
+    fn crashed(&self, request: &str, status: ExitStatus) -> WorkerError {
+        WorkerError::Crashed {
+            worker: self.id.clone(),
+            request: request.to_string(),
+            status: describe_exit(status),
+            tail: log_tail(&self.log_path, 15),
+        }
+    }
+
+    /// Asks the worker to close its simulator and exit; kills it if it does not within the grace period.
+    pub async fn shutdown(mut self, grace: Duration) {
+        if self.exited.is_none() {
+            let _ = self.request(Message::new("close"), grace).await;
+            if tokio::time::timeout(grace, self.child.wait()).await.is_err() {
+                let _ = self.child.kill().await;
+            }
+        }
+        let _ = self.socket.close().await;
+    }
+
+    pub async fn kill(mut self) {
+        let _ = self.child.kill().await;
+        let _ = self.socket.close().await;
+    }
+}
+
+fn describe_exit(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit code {code}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => status.to_string(),
+    }
+}
+
+pub fn log_tail(path: &std::path::Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
