@@ -12,7 +12,7 @@ use serde_json::Value;
 pub const BIN: &str = env!("CARGO_BIN_EXE_fomo-eval");
 
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
 pub fn python() -> PathBuf {
