@@ -95,7 +95,7 @@ fn outcomes_and_frames_do_not_depend_on_worker_count_or_order() {
     // The hashes are not trivially equal: other init states and other tasks render other frames.
     let hashes: std::collections::BTreeSet<&str> = ka.values().map(|v| v["frames_sha256"].as_str().unwrap()).collect();
     assert_eq!(hashes.len(), 4, "{ka:#?}");
-    assert_eq!(json(&format!("{a}/results.json").as_ref()), json(&format!("{b}/results.json").as_ref()));
+    assert_eq!(json(format!("{a}/results.json").as_ref()), json(format!("{b}/results.json").as_ref()));
 }
 
 #[test]
@@ -107,7 +107,7 @@ fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
     let child = fomo(&[&common[..], &["--out", &killed]].concat()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let orchestrator = child.id();
     let mut child = child;
-    wait_until(5 * MIN, "the first journaled episode", || episodes(killed.as_ref()).len() >= 1);
+    wait_until(5 * MIN, "the first journaled episode", || !episodes(killed.as_ref()).is_empty());
     let workers = worker_pids(orchestrator);
     assert!(!workers.is_empty(), "no worker process found for orchestrator {orchestrator}");
     signal(orchestrator, "KILL");
@@ -121,13 +121,13 @@ fn resume_after_sigkill_gives_the_same_results_and_no_orphans() {
     assert!(String::from_utf8_lossy(&o.stderr).contains(&format!("resuming: {finished_before} of 4")), "{}", text(&o));
     let resumed = episodes(killed.as_ref());
     assert_eq!(resumed.len(), 4, "every episode exactly once: {resumed:#?}");
-    let manifest = json(&format!("{killed}/run.json").as_ref());
+    let manifest = json(format!("{killed}/run.json").as_ref());
     assert_eq!(manifest["status"], "completed");
     assert_eq!(manifest["sessions"].as_array().unwrap().len(), 2);
 
     let o = run(&[&common[..], &["--out", &reference]].concat(), 5 * MIN);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(json(&format!("{killed}/results.json").as_ref()), json(&format!("{reference}/results.json").as_ref()));
+    assert_eq!(json(format!("{killed}/results.json").as_ref()), json(format!("{reference}/results.json").as_ref()));
     assert_eq!(by_key(&resumed), by_key(&episodes(reference.as_ref())));
 
     // A finished run resumed again runs nothing and changes nothing; a changed protocol argument
@@ -187,7 +187,7 @@ fn a_hung_worker_times_out_and_is_replaced() {
         &out,
     ]);
     let orchestrator = child.id();
-    wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
+    wait_until(5 * MIN, "the first journaled episode", || !episodes(out.as_ref()).is_empty());
     let pids = worker_pids(orchestrator);
     assert_eq!(pids.len(), 1);
     signal(pids[0], "STOP"); // a worker that no longer answers, but whose process is alive
@@ -207,12 +207,12 @@ fn ctrl_c_flushes_stops_workers_and_exits_130() {
     let child =
         spawn_piped(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
-    wait_until(5 * MIN, "the first journaled episode", || episodes(out.as_ref()).len() >= 1);
+    wait_until(5 * MIN, "the first journaled episode", || !episodes(out.as_ref()).is_empty());
     signal(orchestrator, "INT");
     let o = wait_output(child, MIN);
     assert_eq!(o.status.code(), Some(130), "{}", text(&o));
     assert!(worker_pids(orchestrator).is_empty());
-    let manifest = json(&format!("{out}/run.json").as_ref());
+    let manifest = json(format!("{out}/run.json").as_ref());
     assert_eq!(manifest["status"], "interrupted");
     let n = episodes(out.as_ref()).len();
     assert!((1..3).contains(&n));
@@ -258,9 +258,9 @@ fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
     let kept: Vec<_> = std::fs::read_dir(format!("{out}/recordings/libero_goal")).unwrap().collect();
     assert!(kept.is_empty(), "--record-episodes failures keeps nothing of a success (not even a partial file): {kept:?}");
     assert_eq!(eps[0]["steps"], 1, "the BDDL check runs after every action; the first one already succeeds: {eps:#?}");
-    let manifest = json(&format!("{out}/run.json").as_ref());
+    let manifest = json(format!("{out}/run.json").as_ref());
     assert!(manifest["deviations"].to_string().contains("init states replaced"), "{}", manifest["deviations"]);
-    assert_eq!(json(&format!("{out}/results.json").as_ref())["overall"]["successes"], 1);
+    assert_eq!(json(format!("{out}/results.json").as_ref())["overall"]["successes"], 1);
 }
 
 #[test]

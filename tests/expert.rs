@@ -97,8 +97,7 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
         .output()
         .unwrap();
     assert!(check.status.success(), "{}", text(&check));
-    let s: serde_json::Value =
-        serde_json::from_slice(check.stdout.split(|b| *b == b'\n').filter(|l| l.starts_with(b"{")).last().unwrap()).unwrap();
+    let s: serde_json::Value = serde_json::from_slice(check.stdout.split(|b| *b == b'\n').rfind(|l| l.starts_with(b"{")).unwrap()).unwrap();
     assert_eq!(s["errors"], serde_json::json!([]), "{s}");
     assert!(s["total_matches"].as_bool().unwrap(), "{s}");
     let demo = &s["demos"][0];

@@ -45,7 +45,7 @@ fn openpi_server_evaluates_a_libero_run_with_one_connection_per_worker() {
     let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "1", "--max-steps", "10", "--replan-every", "2"], &again);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(server.requests().len(), 4 + 5);
-    let m = json(&format!("{again}/run.json").as_ref());
+    let m = json(format!("{again}/run.json").as_ref());
     assert!(m["deviations"].to_string().contains("replan every 2 steps (policy chunk length 5)"), "{}", m["deviations"]);
     for r in &reqs {
         assert_eq!(r["observation/image"], serde_json::json!({"dtype": "uint8", "shape": [224, 224, 3]}));
@@ -53,7 +53,7 @@ fn openpi_server_evaluates_a_libero_run_with_one_connection_per_worker() {
         assert_eq!(r["observation/state"], serde_json::json!({"dtype": "float64", "shape": [8]}));
         assert_eq!(r["prompt"], "open the middle drawer of the cabinet");
     }
-    let m = json(&format!("{out}/run.json").as_ref());
+    let m = json(format!("{out}/run.json").as_ref());
     assert_eq!(m["policy_details"]["connections"], 2);
     assert_eq!(m["policy_details"]["preset"]["replan_every"], 5);
     assert!(m["policy_details"]["server_metadata"].as_str().unwrap().contains("openpi test server"));
@@ -73,7 +73,7 @@ fn openpi_server_errors_fail_only_their_episode() {
     let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
     assert!(error(0).contains("injected policy failure") && error(0).contains("policy_error"), "{}", error(0));
     assert!(error(1).contains("non-finite"), "{}", error(1));
-    let results = json(&format!("{out}/results.json").as_ref());
+    let results = json(format!("{out}/results.json").as_ref());
     assert_eq!(results["overall"]["n"], 1, "errors are not failures");
     assert_eq!(results["overall"]["errors"], 2);
 }
@@ -135,7 +135,7 @@ fn starvla_server_sets_the_chunk_and_unnorm_key_like_its_client() {
     assert_eq!(reqs[0]["keys"], serde_json::json!(["do_sample", "examples", "num_ddim_steps", "unnorm_key", "use_ddim"]));
     assert_eq!(reqs[0]["unnorm_key"], serde_json::Value::Null, "no key configured: left to the server's default, as StarVLA's client does");
     assert_eq!(reqs[0]["lang"], "open the middle drawer of the cabinet");
-    let m = json(&format!("{out}/run.json").as_ref());
+    let m = json(format!("{out}/run.json").as_ref());
     assert_eq!(m["resize"], "bilinear", "StarVLA's current client resizes with PIL bilinear");
     assert_eq!(m["policy_details"]["starvla"]["action_chunk_size"], 4);
     assert_eq!(m["policy_details"]["starvla"]["unnorm_key"], "libero_goal_no_noops");
@@ -210,7 +210,7 @@ fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     assert_eq!(reqs[0]["state.gripper"], serde_json::json!({"dtype": "float32", "shape": [1, 1, 2]}));
     assert_eq!(reqs[0]["state.x"], serde_json::json!({"dtype": "float32", "shape": [1, 1, 1]}));
     assert_eq!(reqs[0]["annotation.human.action.task_description"], serde_json::json!(["open the middle drawer of the cabinet"]));
-    let m = json(&format!("{out}/run.json").as_ref());
+    let m = json(format!("{out}/run.json").as_ref());
     assert_eq!(m["policy_details"]["gr00t"]["wire"], "msgpack_numpy");
     assert!(m["policy_details"]["gr00t"]["wire_source"].as_str().unwrap().contains("__ModalityConfig__"));
     assert_eq!(m["policy_details"]["preset"]["gripper"], "open01_sign_to_env");
@@ -222,7 +222,7 @@ fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     let o = eval(&format!("gr00t+zmq://127.0.0.1:{}", server.port), &["--trials", "1", "--max-steps", "8"], &out);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(outcomes(&out), ["failure"]);
-    assert_eq!(json(&format!("{out}/run.json").as_ref())["policy_details"]["gr00t"]["wire"], "npy");
+    assert_eq!(json(format!("{out}/run.json").as_ref())["policy_details"]["gr00t"]["wire"], "npy");
     drop(server);
 
     // A checkpoint whose cameras the preset does not send: refused before any episode.

@@ -120,7 +120,7 @@ impl Image {
     /// pixels its footprint covers. Rows are resampled horizontally, then accumulated with their
     /// vertical weights, in f32 and in OpenCV's order, and rounded half to even like `cvRound`.
     fn resize_area(&self, height: usize, width: usize) -> Image {
-        if self.height % height == 0 && self.width % width == 0 {
+        if self.height.is_multiple_of(height) && self.width.is_multiple_of(width) {
             return self.resize_area_integer(height, width);
         }
         let xs = area_taps(self.width, width);

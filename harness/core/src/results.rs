@@ -116,7 +116,7 @@ impl<K: Ord + Clone> Tally<K> {
     }
 }
 
-fn family_table<'a>(records: &[&'a EpisodeRecord], unavailable: &[Unavailable], suite_order: &[String]) -> Option<FamilyTable> {
+fn family_table(records: &[&EpisodeRecord], unavailable: &[Unavailable], suite_order: &[String]) -> Option<FamilyTable> {
     if unavailable.is_empty() && records.iter().all(|r| r.family.is_none()) {
         return None;
     }

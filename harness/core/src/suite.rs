@@ -88,7 +88,7 @@ impl SuiteDef {
         if self.defaults.warmup_action.is_empty() {
             bail!("suite {}: warmup_action is empty", self.name);
         }
-        if self.defaults.render_size.iter().any(|&d| d == 0) {
+        if self.defaults.render_size.contains(&0) {
             bail!("suite {}: render_size must be positive", self.name);
         }
         Ok(())

@@ -69,21 +69,17 @@ pub async fn run(
     attempts: u32,
 ) -> Result<EpisodeRecord, WorkerError> {
     let started = Instant::now();
-    let mut frames = Sha256::new();
-    let mut steps = 0usize;
     // A recording that cannot be written never costs the episode: it is reported and dropped.
-    let mut recorder = match settings.recording.as_ref().map(|r| r.start(plan)).transpose() {
+    let recorder = match settings.recording.as_ref().map(|r| r.start(plan)).transpose() {
         Ok(r) => r.flatten(),
         Err(e) => {
             slot.notes.note(format!("warning: not recording {}: {e:#}", plan.id()));
             None
         }
     };
-    let mut applied = None;
-    let mut phase = None;
-    let mut env_built = None;
-    let outcome =
-        drive(slot, plan, settings, policy, &mut frames, &mut steps, &mut recorder, &mut applied, &mut phase, &mut env_built).await;
+    let mut so_far = SoFar { frames: Sha256::new(), steps: 0, recorder, applied: None, phase: None, env_built: None };
+    let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
+    let SoFar { frames, steps, recorder, applied, phase, env_built } = so_far;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
@@ -141,6 +137,20 @@ fn record(
     }
 }
 
+/// What an episode has produced so far; kept when it ends early (error records keep their steps).
+struct SoFar {
+    /// Over every rendered frame's digest, in order.
+    frames: Sha256,
+    /// Policy steps executed (warm-up excluded).
+    steps: usize,
+    recorder: Option<crate::record::EpisodeRecorder>,
+    /// What the worker did to apply a native perturbation.
+    applied: Option<serde_json::Value>,
+    /// The expert's last phase.
+    phase: Option<String>,
+    env_built: Option<bool>,
+}
+
 enum EpisodeError {
     Worker(WorkerError),
     Policy(String),
@@ -157,12 +167,7 @@ async fn drive(
     plan: &EpisodePlan,
     s: &EpisodeSettings,
     policy: &PolicyClient,
-    frames: &mut Sha256,
-    steps: &mut usize,
-    recorder: &mut Option<crate::record::EpisodeRecorder>,
-    applied: &mut Option<serde_json::Value>,
-    phase: &mut Option<String>,
-    env_built: &mut Option<bool>,
+    e: &mut SoFar,
 ) -> Result<(bool, String), EpisodeError> {
     let want = (plan.member.benchmark, plan.key.suite.clone(), plan.key.task_index);
     if slot.loaded.as_ref() != Some(&want) {
@@ -194,7 +199,7 @@ async fn drive(
         slot.loaded = Some(want);
     }
     // A model policy needs every observation's images; the expert only when they are recorded.
-    let renders = !policy.spec.runs_in_worker || recorder.is_some();
+    let renders = !policy.spec.runs_in_worker || e.recorder.is_some();
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
     // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
     let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
@@ -213,49 +218,49 @@ async fn drive(
         s.timeouts.reset,
     )
     .await?;
-    *applied = obs.perturbation_applied.take();
-    *env_built = obs.env_rebuilt;
+    e.applied = obs.perturbation_applied.take();
+    e.env_built = obs.env_rebuilt;
     if s.warmup_steps > 0 {
         let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
         obs = protocol::step(&mut slot.handle, &noop, renders, step_timeout(s, noop.len())).await?;
         // Official loop: success during warm-up is not counted; the budget starts after it.
     }
-    hash_frames(frames, &obs);
+    hash_frames(&mut e.frames, &obs);
     let budget = plan.max_steps as usize;
     let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
     let in_worker = policy.spec.runs_in_worker;
-    while *steps < budget {
+    while e.steps < budget {
         // The expert needs no observation from here; one is built only when it is recorded.
         let policy_obs =
-            (!in_worker || recorder.is_some()).then(|| to_policy_observation(plan, s, *steps, &obs, &policy.spec.image_size, noise));
+            (!in_worker || e.recorder.is_some()).then(|| to_policy_observation(plan, s, e.steps, &obs, &policy.spec.image_size, noise));
         if let Some(o) = &policy_obs {
-            record(recorder, &slot.notes, plan, |r| r.observation(*steps, o));
+            record(&mut e.recorder, &slot.notes, plan, |r| r.observation(e.steps, o));
         }
         let (k, executed) = if in_worker {
             // The expert acts inside the worker; it renders only when something records the frames.
-            let k = s.replan_every.min(budget - *steps);
-            let (next, actions) = protocol::expert_step(&mut slot.handle, k, recorder.is_some(), step_timeout(s, k)).await?;
-            *phase = next.expert_phase.clone();
+            let k = s.replan_every.min(budget - e.steps);
+            let (next, actions) = protocol::expert_step(&mut slot.handle, k, e.recorder.is_some(), step_timeout(s, k)).await?;
+            e.phase = next.expert_phase.clone();
             obs = next;
             (k, actions)
         } else {
             let o = policy_obs.expect("built for model policies");
-            let chunk = if recorder.is_some() {
-                let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?;
+            let chunk = if e.recorder.is_some() {
+                let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
                 if let Some(v) = visuals {
-                    record(recorder, &slot.notes, plan, |r| r.visuals(*steps, &v));
+                    record(&mut e.recorder, &slot.notes, plan, |r| r.visuals(e.steps, &v));
                 }
                 chunk
             } else {
-                policy.act(o).await.map_err(|e| EpisodeError::Policy(format!("{e:#}")))?
+                policy.act(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?
             };
-            let k = s.replan_every.min(chunk.len()).min(budget - *steps);
+            let k = s.replan_every.min(chunk.len()).min(budget - e.steps);
             obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
             (k, chunk[..obs.executed.min(k)].to_vec())
         };
-        record(recorder, &slot.notes, plan, |r| r.actions(*steps, &executed));
-        *steps += obs.executed;
-        hash_frames(frames, &obs);
+        record(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
+        e.steps += obs.executed;
+        hash_frames(&mut e.frames, &obs);
         if obs.done {
             if let (Some(dir), true) = (&s.demos, in_worker) {
                 // A demonstration is a by-product: failing to write one never changes the outcome.

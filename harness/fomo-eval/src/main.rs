@@ -50,7 +50,8 @@ fn main() -> ExitCode {
                 Ok(ExitCode::SUCCESS)
             }
             Command::Compare { baseline, candidate, alpha, min_effect, json } => {
-                if !(alpha > 0.0 && alpha < 1.0) || !(0.0..=1.0).contains(&min_effect) {
+                let alpha_ok = alpha > 0.0 && alpha < 1.0;
+                if !alpha_ok || !(0.0..=1.0).contains(&min_effect) {
                     return Err(BadInput(anyhow::anyhow!("--alpha must be in (0, 1) and --min-effect in [0, 1]")).into());
                 }
                 let o = compare::Options { alpha, min_effect };

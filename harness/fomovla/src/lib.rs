@@ -18,6 +18,9 @@ pub mod text;
 pub mod vision;
 pub mod weights;
 
+// Core modules under the names the modules here use.
+use fomo_core::image;
+
 #[cfg(test)]
 mod tests {
     use std::path::{Path, PathBuf};
@@ -361,6 +364,3 @@ mod tests {
         close("first pixel rows", &p.pixel_values.narrow(0, 0, 4), &one_frame(&f.io["pixel_values_row0"]));
     }
 }
-
-// Core modules under the names the modules here use.
-use fomo_core::image;

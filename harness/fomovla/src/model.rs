@@ -251,7 +251,7 @@ impl FomoVla {
         instructions: &[&str],
         noise: &Tensor,
         visuals: bool,
-    ) -> Result<Vec<Result<(ActionChunk, Option<PolicyVisuals>)>>> {
+    ) -> Result<Vec<Result<fomo_policy::ChunkWithVisuals>>> {
         let out = self.forward(images, instructions, noise, visuals)?;
         let mut shown = match &out.heads {
             Some(h) => self.visuals(h, out.grid)?.into_iter().map(Some).collect(),

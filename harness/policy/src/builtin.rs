@@ -20,6 +20,12 @@ pub struct ZeroPolicy {
     spec: PolicySpec,
 }
 
+impl Default for ZeroPolicy {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl ZeroPolicy {
     pub fn new() -> Self {
         Self {
@@ -52,6 +58,12 @@ impl Policy for ZeroPolicy {
 /// sees the simulator's state; `act` is never called for it and says so if it is.
 pub struct ExpertPolicy {
     spec: PolicySpec,
+}
+
+impl Default for ExpertPolicy {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl ExpertPolicy {

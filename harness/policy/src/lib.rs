@@ -35,6 +35,9 @@ pub struct Observation {
 /// T × D actions in the environment's convention (LIBERO: OSC_POSE deltas, gripper -1 open / +1 closed).
 pub type ActionChunk = Vec<Vec<f64>>;
 
+/// A chunk and what the model can show about it (`Policy::act_with_visuals`).
+pub type ChunkWithVisuals = (ActionChunk, Option<PolicyVisuals>);
+
 /// What a model predicts beside its actions, for recorders to draw (FoMoVLA's optional heads):
 /// one entry per camera the model read, in its camera order.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -74,7 +77,7 @@ pub trait Policy: Send + Sync {
     /// `act` plus what the model can show about its prediction; called instead of `act` only for
     /// batches with a recorded episode, so a model's extra outputs cost nothing otherwise. The
     /// actions must be exactly those `act` returns.
-    fn act_with_visuals(&self, batch: &[Observation]) -> Vec<Result<(ActionChunk, Option<PolicyVisuals>)>> {
+    fn act_with_visuals(&self, batch: &[Observation]) -> Vec<Result<ChunkWithVisuals>> {
         self.act(batch).into_iter().map(|r| r.map(|c| (c, None))).collect()
     }
     /// Per call since the last ask, each stage's wall time in ms (`policy bench --stages`); empty

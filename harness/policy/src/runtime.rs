@@ -29,11 +29,11 @@ impl PolicyClient {
     }
 
     /// The chunk and, if the policy has any, its visual outputs (for a recorded episode).
-    pub async fn act_with_visuals(&self, obs: Observation) -> Result<(ActionChunk, Option<PolicyVisuals>)> {
+    pub async fn act_with_visuals(&self, obs: Observation) -> Result<crate::ChunkWithVisuals> {
         self.request(obs, true).await
     }
 
-    async fn request(&self, obs: Observation, visuals: bool) -> Result<(ActionChunk, Option<PolicyVisuals>)> {
+    async fn request(&self, obs: Observation, visuals: bool) -> Result<crate::ChunkWithVisuals> {
         let (reply, rx) = oneshot::channel();
         self.tx.send(Request { obs, visuals, reply }).await.map_err(|_| anyhow!("policy runtime has stopped"))?;
         rx.await.map_err(|_| anyhow!("policy runtime dropped the request"))?.map_err(|e| anyhow!(e))

@@ -65,7 +65,8 @@ impl Plan {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let plan: Plan = toml::from_str(&text).with_context(|| format!("{} is not a nightly plan", path.display()))?;
-        if !(plan.alpha > 0.0 && plan.alpha < 1.0) || !(0.0..=1.0).contains(&plan.min_effect) {
+        let alpha_ok = plan.alpha > 0.0 && plan.alpha < 1.0;
+        if !alpha_ok || !(0.0..=1.0).contains(&plan.min_effect) {
             anyhow::bail!("{}: alpha must be in (0, 1) and min_effect in [0, 1]", path.display());
         }
         Ok(plan)
@@ -103,7 +104,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
         history.accept(run_dir)?;
         report::write(
             &[run_dir.to_path_buf()],
-            &[plan.name.clone()],
+            std::slice::from_ref(&plan.name),
             &[Format::Markdown, Format::Html, Format::Csv],
             &run_dir.join("report"),
             None,

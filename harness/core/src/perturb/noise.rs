@@ -117,6 +117,8 @@ const JPEG_CHROMA: [f64; 64] = [
 
 /// JPEG's lossy step: YCbCr, 8x8 DCT per channel, quantization with the standard tables scaled to
 /// `quality` (libjpeg's rule), inverse. No chroma subsampling and no entropy coding (lossless).
+// `c` picks both the channel and its quantisation table: an index loop reads clearest here.
+#[allow(clippy::needless_range_loop)]
 fn jpeg(img: &Image, quality: f64) -> Image {
     let (h, w) = (img.height, img.width);
     let scale = if quality < 50.0 { 5000.0 / quality } else { 200.0 - 2.0 * quality };

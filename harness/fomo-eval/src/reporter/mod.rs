@@ -43,7 +43,7 @@ pub enum RunEvent {
     },
     /// An episode was journaled (the record is the journal's line).
     EpisodeFinished {
-        record: EpisodeRecord,
+        record: Box<EpisodeRecord>,
     },
     /// The run ended: `completed`, `interrupted` or `failed`.
     RunFinished {

@@ -86,7 +86,7 @@ impl Dispatcher {
         }
         self.reporter.event(&ev);
         if let RunEvent::EpisodeFinished { record } = ev {
-            self.records.entry(record.key()).or_insert(record);
+            self.records.entry(record.key()).or_insert(*record);
         }
         Ok(())
     }

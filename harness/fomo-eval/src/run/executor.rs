@@ -61,7 +61,7 @@ impl DispatcherLink {
     }
 
     fn finished(&self, record: EpisodeRecord) {
-        self.send(ToDispatcher::Event(RunEvent::EpisodeFinished { record }));
+        self.send(ToDispatcher::Event(RunEvent::EpisodeFinished { record: Box::new(record) }));
     }
 }
 

@@ -126,7 +126,7 @@ impl Preset {
         match self.protocol {
             Protocol::Gr00t => {
                 let g = self.gr00t.as_ref().context("a GR00T preset needs a [gr00t] section")?;
-                let state_len: usize = self.state.iter().map(|p| p.len()).sum();
+                let state_len: usize = self.state.iter().map(|p| p.dims()).sum();
                 let split: usize = g.state_keys.iter().map(|(_, n)| n).sum();
                 if state_len != split {
                     bail!("[gr00t] state_keys split {split} values but the state has {state_len}");
@@ -142,7 +142,8 @@ impl Preset {
 }
 
 impl StatePart {
-    pub fn len(self) -> usize {
+    /// How many numbers this part contributes to the state vector.
+    pub fn dims(self) -> usize {
         match self {
             StatePart::EefPos | StatePart::EefAxisAngle => 3,
             StatePart::EefQuat => 4,
@@ -174,7 +175,7 @@ mod tests {
         }
         let openpi = Preset::load(Protocol::Openpi, None).unwrap();
         assert_eq!(openpi.replan_every, 5);
-        assert_eq!(openpi.state.iter().map(|p| p.len()).sum::<usize>(), 8);
+        assert_eq!(openpi.state.iter().map(|p| p.dims()).sum::<usize>(), 8);
     }
 
     #[test]
