@@ -32,6 +32,8 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
             "2",
             "--policy",
             "random:1",
+            "--message-format",
+            "json",
             "--out",
             &out,
         ],
@@ -73,7 +75,20 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
     let hi = results["overall"]["ci95"][1].as_f64().unwrap();
     assert!((hi - 0.6576).abs() < 1e-3, "Wilson upper bound for 0/2: {hi}");
     assert!(dir.join("workers/w0.log").exists() && dir.join("workers/w1.log").exists());
-    assert!(String::from_utf8_lossy(&o.stdout).contains("overall"), "{}", text(&o));
+    // --message-format json: stdout is one event per line, the journal's records among them; the
+    // table for people goes to stderr.
+    let events: Vec<serde_json::Value> =
+        String::from_utf8_lossy(&o.stdout).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    assert_eq!(events[0]["event"], "run_started", "{events:?}");
+    assert_eq!(events[0]["planned"], 2);
+    let last = events.last().unwrap();
+    assert_eq!((&last["event"], &last["status"], &last["finished"]), (&"run_finished".into(), &"completed".into(), &2.into()), "{last}");
+    let mut streamed: Vec<&serde_json::Value> = events.iter().filter(|e| e["event"] == "episode_finished").map(|e| &e["record"]).collect();
+    let mut journaled: Vec<&serde_json::Value> = eps.iter().collect();
+    streamed.sort_by_key(|r| r["task_index"].as_u64());
+    journaled.sort_by_key(|r| r["task_index"].as_u64());
+    assert_eq!(streamed, journaled);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("overall"), "{}", text(&o));
 }
 
 #[test]
