@@ -223,6 +223,16 @@ fn ctrl_c_flushes_stops_workers_and_exits_130() {
         spawn_piped(&["run", "libero-goal", "--tasks", "6", "--trials", "3", "--max-steps", "8", "--policy", "zero", "--out", &out]);
     let orchestrator = child.id();
     wait_until(5 * MIN, "the first journaled episode", || !episodes(out.as_ref()).is_empty());
+    // One writer per run: a resume while it runs is refused, naming the writer, and changes nothing.
+    let journal_before = std::fs::read(format!("{out}/episodes.jsonl")).unwrap();
+    let second = run(&["run", "--resume", &out], MIN);
+    assert_eq!(second.status.code(), Some(2), "{}", text(&second));
+    assert!(
+        String::from_utf8_lossy(&second.stderr).contains(&format!("being written by another fomo-eval (pid {orchestrator})")),
+        "{}",
+        text(&second)
+    );
+    assert!(std::fs::read(format!("{out}/episodes.jsonl")).unwrap().starts_with(&journal_before));
     signal(orchestrator, "INT");
     let o = wait_output(child, MIN);
     assert_eq!(o.status.code(), Some(130), "{}", text(&o));
@@ -300,6 +310,22 @@ fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
 
     let o = run(&["run", "libero-goal", "--workers", "0"], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+
+    // Each refused in one line, before anything is written.
+    for (args, needle) in [
+        (&["--tasks", "-1"][..], "invalid value '-1' for '--tasks"),
+        (&["--tasks", "0,0"][..], "--tasks lists task 0 twice"),
+        (&["--seed", "4294967296"][..], "4294967296 is not in 0..=4294967295"),
+    ] {
+        let o = run(&[&["run", "libero-goal"][..], args, &["--out", &out_dir(&tmp, "never")]].concat(), MIN);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(stderr.contains(needle) && stderr.trim().lines().count() == 1, "{args:?}: {stderr}");
+    }
+    assert!(!tmp.path().join("never").exists());
+    let o = run(&["run", "libero-goal", "--tasks", "0", "--out", tmp.path().join("stray.txt").to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("stray.txt is a file, not a directory"), "{}", text(&o));
 
     let o = run(&["run", "--resume", tmp.path().to_str().unwrap(), "--trials", "3"], MIN);
     assert_eq!(o.status.code(), Some(2));

@@ -68,6 +68,13 @@ pub struct Machine {
 }
 
 impl Machine {
+    /// MemAvailable of /proc/meminfo, in GiB (None where there is no such file).
+    pub fn memory_available_gib() -> Option<f64> {
+        let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+        let kb: f64 = text.lines().find(|l| l.starts_with("MemAvailable:"))?.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kb / 1024.0 / 1024.0)
+    }
+
     pub fn detect() -> Self {
         let hostname = std::fs::read_to_string("/etc/hostname").unwrap_or_default().trim().to_string();
         let memory_gib = std::fs::read_to_string("/proc/meminfo")

@@ -37,3 +37,61 @@ impl RunData {
         self.suite(suite)?.tasks.iter().find(|t| t.task_index == task)
     }
 }
+
+/// The one writer of a run directory: an advisory lock on `DIR/.lock`, held for the whole run and
+/// released when dropped (or when the process dies, however it dies). Readers (report, compare,
+/// history) never take it.
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Why a run directory could not be locked.
+#[derive(Debug)]
+pub enum LockError {
+    /// Another process holds it; its pid, as it wrote it.
+    Held {
+        pid: String,
+    },
+    Io(std::io::Error),
+}
+
+impl RunLock {
+    pub const FILE: &'static str = ".lock";
+
+    pub fn acquire(dir: &Path) -> std::result::Result<Self, LockError> {
+        use std::io::{Read, Seek, Write};
+        let path = dir.join(Self::FILE);
+        let mut file =
+            std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(LockError::Io)?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                return Err(LockError::Held { pid: pid.trim().to_string() });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(LockError::Io(e)),
+        }
+        // The pid is for the message a second writer gets; the lock itself is what excludes it.
+        file.set_len(0).and_then(|_| file.rewind()).and_then(|_| write!(file, "{}", std::process::id())).map_err(LockError::Io)?;
+        Ok(RunLock { _file: file })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_writer_is_refused_with_the_holders_pid_until_the_first_lets_go() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = RunLock::acquire(dir.path()).unwrap();
+        match RunLock::acquire(dir.path()) {
+            Err(LockError::Held { pid }) => assert_eq!(pid, std::process::id().to_string()),
+            Err(LockError::Io(e)) => panic!("{e}"),
+            Ok(_) => panic!("two writers hold one run directory"),
+        }
+        drop(first);
+        assert!(RunLock::acquire(dir.path()).is_ok());
+    }
+}

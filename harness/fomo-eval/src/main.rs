@@ -10,7 +10,7 @@ mod reporter;
 mod run;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
-use fomo_core::{catalog, dispatch, image, journal, manifest, paths, perturb, plan, results, solvability, suite};
+use fomo_core::{catalog, dispatch, image, journal, manifest, paths, perturb, plan, results, rundir, solvability, suite};
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_record as record;
@@ -29,7 +29,14 @@ pub const GIT_REVISION: &str = env!("FOMO_GIT_REVISION");
 pub use fomo_core::{BadInput, VERSION};
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(), // --help, --version
+        Err(e) => {
+            eprintln!("{}", cli::one_line(&e));
+            return ExitCode::from(2);
+        }
+    };
     let paths = paths::Paths::resolve(cli.python.clone(), cli.suites.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("tokio runtime");
     let result = rt.block_on(async move {

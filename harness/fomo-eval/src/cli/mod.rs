@@ -231,8 +231,8 @@ pub enum PolicyCommand {
 pub struct RunArgs {
     /// Suite to evaluate (see `fomo-eval list suites`)
     pub suite: Option<String>,
-    /// Comma-separated task indices within each member suite [default: all]
-    #[arg(long, value_delimiter = ',')]
+    /// Comma-separated task indices within each member suite, each once [default: all]
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     pub tasks: Option<Vec<usize>>,
     /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's, 50]
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
@@ -263,8 +263,9 @@ pub struct RunArgs {
     /// Seconds a policy server may take to answer one request
     #[arg(long, default_value_t = 60.0)]
     pub request_timeout: f64,
-    /// Environment seed, set before env construction and before every reset [default: the suite's]
-    #[arg(long)]
+    /// Environment seed, set before env construction and before every reset; 0..=4294967295, the
+    /// range NumPy's and MuJoCo's seeding accept [default: the suite's]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=u32::MAX as u64))]
     pub seed: Option<u64>,
     /// Run directory [default: runs/SUITE-TIMESTAMP]
     #[arg(long)]
@@ -343,6 +344,13 @@ pub struct RunArgs {
     /// Set by `fomo-eval demos`, never on the command line.
     #[arg(skip)]
     pub demos: Option<demos::DemosConfig>,
+}
+
+/// A clap error as one line (`error: ...; see --help`): its message without the usage block.
+pub fn one_line(e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let message: Vec<&str> = text.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
+    format!("{}; see --help", message.join(" "))
 }
 
 pub fn parse_size(s: &str) -> Result<[u32; 2], String> {

@@ -83,6 +83,12 @@ fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) 
         (None, Some(s)) => s.suite.clone(),
         (None, None) => return Err(BadInput(anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`"))),
     };
+    if let Some(tasks) = &args.tasks {
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(t) = tasks.iter().find(|t| !seen.insert(**t)) {
+            return Err(BadInput(anyhow!("--tasks lists task {t} twice; each task runs --trials times")));
+        }
+    }
     let absolute = |p: &PathBuf| std::path::absolute(p).unwrap_or_else(|_| p.clone());
     let record = match record::parse_config(&args.record, args.record_episodes)? {
         Some(r) => Some(r),

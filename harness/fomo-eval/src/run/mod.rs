@@ -28,12 +28,16 @@ use crate::plan::{EpisodePlan, RunConfig};
 use crate::policies;
 use crate::reporter::{MessageFormat, Reporter, RunEvent};
 use crate::results;
+use crate::rundir::{LockError, RunLock};
 use crate::suite::{Benchmark, Member};
 use crate::worker::WorkerLaunch;
 use crate::BadInput;
 use dispatcher::{Dispatcher, Stop};
 pub use executor::DispatcherLink;
 use executor::ExecutorSettings;
+
+/// What one simulator worker holds at most (LIBERO env, renderer, MuJoCo model), measured.
+const WORKER_MEMORY_GIB: f64 = 2.6;
 
 pub struct RunOptions {
     pub out: PathBuf,
@@ -67,6 +71,8 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
 
 /// A run ready to dispatch: its manifest written with a new session, its journal open.
 struct Prepared {
+    /// Held until the run's last write (finalize).
+    _lock: RunLock,
     dispatcher: Dispatcher,
     manifest: Manifest,
     plan_len: usize,
@@ -123,7 +129,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
 
-    prepare_out_dir(&opts.out, opts.resume)?;
+    let lock = prepare_out_dir(&opts.out, opts.resume)?;
     let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
     let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
     if let Some(stray) = done.keys().find(|k| !planned_ids.contains_key(*k)) {
@@ -188,6 +194,16 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     if !done.is_empty() {
         reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
     }
+    if let Some(available) = Machine::memory_available_gib() {
+        let need = workers as f64 * WORKER_MEMORY_GIB;
+        if need > available {
+            reporter.note(format!(
+                "warning: {workers} workers need about {need:.0} GiB ({WORKER_MEMORY_GIB} GiB each) and {available:.1} GiB is available; \
+                 expect swapping or the OOM killer (--workers {} fits)",
+                ((available / WORKER_MEMORY_GIB).floor() as usize).max(1)
+            ));
+        }
+    }
     let settings = Arc::new(EpisodeSettings {
         warmup_steps: config.suite.defaults.warmup_steps,
         warmup_action: config.suite.defaults.warmup_action.clone(),
@@ -212,7 +228,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
     }
     let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None };
-    Ok(Prepared { dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
+    Ok(Prepared { _lock: lock, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
 }
 
 /// Starts one executor per worker and serves them until the plan is done, one fails, or the run is
@@ -249,7 +265,8 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
 
 /// Writes results.json from the journal's records and the manifest's status, prints the table.
 fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptions) -> Result<RunExit> {
-    let Prepared { mut dispatcher, mut manifest, plan_len, unavailable, .. } = p;
+    // The lock is released when this returns, after the last write.
+    let Prepared { _lock, mut dispatcher, mut manifest, plan_len, unavailable, .. } = p;
     dispatcher.reporter.finish();
     let ordered: Vec<&EpisodeRecord> = {
         let mut v: Vec<&EpisodeRecord> = dispatcher.records.values().collect();
@@ -367,22 +384,50 @@ fn member_rank(config: &RunConfig, suite: &str) -> usize {
     config.suite.members.iter().position(|m| m.suite == suite).unwrap_or(usize::MAX)
 }
 
-fn prepare_out_dir(out: &Path, resume: bool) -> Result<()> {
+/// Creates (or checks) the run directory and takes its writer lock, so that two processes never
+/// write one run: the emptiness check of a new run happens under the lock, not before it.
+fn prepare_out_dir(out: &Path, resume: bool) -> Result<RunLock> {
+    if out.exists() && !out.is_dir() {
+        bail!(BadInput(anyhow!("--out {} is a file, not a directory", out.display())));
+    }
     if resume {
         if !out.join("run.json").exists() {
             bail!(BadInput(anyhow!("{} is not a fomo-eval run directory (no run.json)", out.display())));
         }
-        return Ok(());
+    } else {
+        // Checked before and again under the lock: a refused --out gets no lock file.
+        if holds_other_files(out)? {
+            bail!(not_empty(out));
+        }
+        std::fs::create_dir_all(out).map_err(|e| BadInput(anyhow!("cannot create the run directory {}: {e}", out.display())))?;
     }
-    if out.exists() && std::fs::read_dir(out)?.next().is_some() {
-        bail!(BadInput(anyhow!(
-            "{} already exists and is not empty; continue it with `--resume {}` or choose another --out",
-            out.display(),
+    let lock = match RunLock::acquire(out) {
+        Ok(lock) => lock,
+        Err(LockError::Held { pid }) => bail!(BadInput(anyhow!(
+            "{} is being written by another fomo-eval (pid {pid}); wait for it to finish or stop it, then --resume",
             out.display()
-        )));
+        ))),
+        Err(LockError::Io(e)) => bail!("cannot lock {}: {e}", out.join(RunLock::FILE).display()),
+    };
+    if !resume && holds_other_files(out)? {
+        bail!(not_empty(out));
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    Ok(())
+    Ok(lock)
+}
+
+fn holds_other_files(dir: &Path) -> Result<bool> {
+    if !dir.exists() {
+        return Ok(false);
+    }
+    Ok(std::fs::read_dir(dir)?.filter_map(|e| e.ok()).any(|e| e.file_name() != RunLock::FILE))
+}
+
+fn not_empty(out: &Path) -> BadInput {
+    BadInput(anyhow!(
+        "{} already exists and is not empty; continue it with `--resume {}` or choose another --out",
+        out.display(),
+        out.display()
+    ))
 }
 
 /// ipc socket paths are limited to ~107 bytes, so they live under /tmp rather than the run

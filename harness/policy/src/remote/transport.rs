@@ -52,10 +52,13 @@ fn with_backoff<T>(addr: &str, limit: Duration, mut attempt: impl FnMut() -> Res
         match attempt() {
             Ok(v) => return Ok(v),
             Err(last) => {
-                if start.elapsed() + delay > limit {
+                // Waits out the whole limit (`--connect-timeout`): the last sleep is cut to what is
+                // left, and one more attempt follows it.
+                let left = limit.saturating_sub(start.elapsed());
+                if left.is_zero() {
                     return Err(CallError::Unreachable { addr: addr.to_string(), waited: start.elapsed(), last });
                 }
-                std::thread::sleep(delay);
+                std::thread::sleep(delay.min(left));
                 delay = (delay * 2).min(Duration::from_secs(2));
             }
         }
@@ -175,5 +178,24 @@ impl ZmqReq {
             }
             Ok(frames[0].to_vec())
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_waits_the_whole_limit_and_no_longer() {
+        let mut tries = 0;
+        let start = Instant::now();
+        let r: Result<(), CallError> = with_backoff("x", Duration::from_millis(1700), || {
+            tries += 1;
+            Err("refused".into())
+        });
+        let waited = start.elapsed();
+        assert!(matches!(r, Err(CallError::Unreachable { .. })));
+        assert!(waited >= Duration::from_millis(1700) && waited < Duration::from_millis(2000), "{waited:?}");
+        assert!(tries >= 6, "{tries}");
     }
 }
