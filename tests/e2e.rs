@@ -378,3 +378,43 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     );
     assert!(episodes(out.as_ref()).is_empty(), "nothing is journaled by a worker that was refused");
 }
+
+/// The per-user socket directory under TMPDIR cannot be planted by someone else (a symlink, a
+/// directory open to others); SIGKILLed runs' directories are removed by the next run, and a run
+/// leaves none behind.
+#[test]
+fn the_socket_directory_is_private_and_stale_ones_are_cleaned() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let uid = String::from_utf8(std::process::Command::new("id").arg("-u").output().unwrap().stdout).unwrap().trim().to_string();
+    let base = tmp.path().join(format!("fomo-eval-{uid}"));
+    let planted = tmp.path().join("planted");
+    std::fs::create_dir(&planted).unwrap();
+    let go = |out: &str| {
+        let mut cmd = fomo(&["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "2", "--out", out]);
+        wait_output(cmd.env("TMPDIR", tmp.path()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap(), 3 * MIN)
+    };
+
+    std::os::unix::fs::symlink(&planted, &base).unwrap();
+    let o = go(&out_dir(&tmp, "a"));
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is not a directory (a symlink or a file)"), "{}", text(&o));
+    assert!(!tmp.path().join("a").exists(), "refused before anything was written");
+    std::fs::remove_file(&base).unwrap();
+
+    std::fs::create_dir(&base).unwrap();
+    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let o = go(&out_dir(&tmp, "b"));
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("with mode 755, it must be yours"), "{}", text(&o));
+
+    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o700)).unwrap();
+    let (stale, alive) = (base.join("999999999-1"), base.join("1-1"));
+    std::fs::create_dir(&stale).unwrap();
+    std::fs::create_dir(&alive).unwrap();
+    let o = go(&out_dir(&tmp, "c"));
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!stale.exists(), "the directory of a dead pid is removed");
+    assert!(alive.exists(), "pid 1 is alive: its directory stays");
+    assert_eq!(std::fs::read_dir(&base).unwrap().count(), 1, "the run removed its own socket directory");
+}

@@ -8,7 +8,6 @@ mod dispatcher;
 mod executor;
 
 use std::collections::{BTreeMap, VecDeque};
-use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -73,6 +72,8 @@ pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
 struct Prepared {
     /// Held until the run's last write (finalize).
     _lock: RunLock,
+    /// Where this run's worker sockets go (checked before anything was written).
+    socket_base: PathBuf,
     dispatcher: Dispatcher,
     manifest: Manifest,
     plan_len: usize,
@@ -129,6 +130,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
 
+    let socket_base = socket_base()?;
     let lock = prepare_out_dir(&opts.out, opts.resume)?;
     let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
     let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
@@ -228,7 +230,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
     }
     let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None };
-    Ok(Prepared { _lock: lock, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
+    Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
 }
 
 /// Starts one executor per worker and serves them until the plan is done, one fails, or the run is
@@ -238,7 +240,7 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
     if p.dispatcher.queue.is_empty() {
         return Ok(Stop::Drained);
     }
-    let sock_dir = private_socket_dir()?;
+    let sock_dir = private_socket_dir(&p.socket_base)?;
     let launch = WorkerLaunch {
         paths: opts.paths.clone(),
         sock_dir: sock_dir.clone(),
@@ -430,17 +432,57 @@ fn not_empty(out: &Path) -> BadInput {
     ))
 }
 
-/// ipc socket paths are limited to ~107 bytes, so they live under /tmp rather than the run
-/// directory, in a directory only this user can enter.
-fn private_socket_dir() -> Result<PathBuf> {
-    let base = std::env::temp_dir().join(format!("fomo-eval-{}", unsafe { libc::getuid() }));
-    std::fs::create_dir_all(&base)?;
-    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o700))?;
+/// ipc socket paths are limited to ~107 bytes, so they live under the temp directory rather than
+/// the run directory: `TMPDIR/fomo-eval-UID/PID-NANOS`. The per-user base must be a real directory
+/// of this user with no group/other access (never a symlink another user planted); the per-run one
+/// is created with mkdir 0700 and must not exist yet. Per-run directories of dead processes (a
+/// SIGKILLed run) are removed here.
+fn socket_base() -> Result<PathBuf> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let uid = unsafe { libc::getuid() };
+    let base = std::env::temp_dir().join(format!("fomo-eval-{uid}"));
+    match std::fs::DirBuilder::new().mode(0o700).create(&base) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => bail!("cannot create the socket directory {}: {e}", base.display()),
+    }
+    let meta = std::fs::symlink_metadata(&base)?;
+    if meta.file_type().is_symlink() || !meta.is_dir() {
+        bail!("refusing the socket directory {}: it is not a directory (a symlink or a file); remove it", base.display());
+    }
+    if meta.uid() != uid || meta.mode() & 0o077 != 0 {
+        bail!(
+            "refusing the socket directory {}: owned by uid {} with mode {:o}, it must be yours (uid {uid}) with mode 700; remove it",
+            base.display(),
+            meta.uid(),
+            meta.mode() & 0o777
+        );
+    }
+    remove_stale_socket_dirs(&base);
+    Ok(base)
+}
+
+/// This run's socket directory under the checked base.
+fn private_socket_dir(base: &Path) -> Result<PathBuf> {
+    use std::os::unix::fs::DirBuilderExt;
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
     let dir = base.join(format!("{}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))?;
+    std::fs::DirBuilder::new().mode(0o700).create(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     Ok(dir)
+}
+
+/// `PID-NANOS` directories whose process is gone.
+fn remove_stale_socket_dirs(base: &Path) {
+    let Ok(entries) = std::fs::read_dir(base) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name.split_once('-').and_then(|(p, _)| p.parse::<i32>().ok()) else { continue };
+        // kill(pid, 0) fails with ESRCH only when no such process exists.
+        let dead = unsafe { libc::kill(pid, 0) } != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        if dead && pid != std::process::id() as i32 {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {
