@@ -286,6 +286,17 @@ fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
     let manifest = json(format!("{out}/run.json").as_ref());
     assert!(manifest["deviations"].to_string().contains("init states replaced"), "{}", manifest["deviations"]);
     assert_eq!(json(format!("{out}/results.json").as_ref())["overall"]["successes"], 1);
+
+    // Inputs are pinned by content: the same path with other content is refused on resume.
+    let pinned = &manifest["inputs"]["init_states"];
+    assert_eq!(pinned["bytes"], std::fs::metadata(&states).unwrap().len(), "{manifest}");
+    let mut other = std::fs::read(&states).unwrap();
+    other.push(b'\n');
+    std::fs::write(&states, other).unwrap();
+    let o = run(&["run", "--resume", &out], 2 * MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("goal_state.json changed: sha256") && stderr.contains(pinned["sha256"].as_str().unwrap()), "{stderr}");
 }
 
 #[test]

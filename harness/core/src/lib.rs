@@ -6,6 +6,7 @@
 pub mod catalog;
 pub mod dispatch;
 pub mod image;
+pub mod inputs;
 pub mod journal;
 pub mod manifest;
 pub mod outputs;

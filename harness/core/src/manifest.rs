@@ -39,6 +39,9 @@ pub struct Manifest {
     /// Selected instances that could not run here (missing assets): never run, never failures.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub unavailable: Vec<crate::plan::Unavailable>,
+    /// The input files by content (`crate::inputs`); a resume refuses changed ones.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub inputs: std::collections::BTreeMap<String, crate::inputs::InputFile>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

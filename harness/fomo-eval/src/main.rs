@@ -10,7 +10,7 @@ mod reporter;
 mod run;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
-use fomo_core::{catalog, dispatch, image, journal, manifest, paths, perturb, plan, results, rundir, solvability, suite};
+use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, solvability, suite};
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_record as record;

@@ -19,6 +19,7 @@ use tokio::task::JoinSet;
 use crate::catalog::{self, TaskEntry};
 use crate::dispatch::Dispatch;
 use crate::episode::{EpisodeSettings, Timeouts};
+use crate::inputs;
 use crate::journal::{EpisodeRecord, Journal, Outcome};
 use crate::manifest::{self, Machine, Manifest, Session};
 use crate::paths::Paths;
@@ -139,6 +140,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     }
     let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
 
+    let inputs = inputs::digests(config).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
         let mut m = Manifest::load(&opts.out)?;
         let changed = m.config.differences(config);
@@ -150,6 +152,16 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
                 keys.join(", ")
             )));
         }
+        let changed = inputs::changed(&m.inputs, &inputs);
+        // A run.json written before inputs were pinned has none to compare: they are pinned now.
+        if !m.inputs.is_empty() && !changed.is_empty() {
+            bail!(BadInput(anyhow!(
+                "the input files of {} changed since the run started; restore them or start a new run:\n  {}",
+                opts.out.display(),
+                changed.join("\n  ")
+            )));
+        }
+        m.inputs = inputs;
         m.status = "running".into();
         m.ended_at = None;
         m
@@ -171,6 +183,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             sessions: Vec::new(),
             protocol_notes: protocol_notes(config, perturbed, classification.as_deref()),
             unavailable: unavailable.clone(),
+            inputs,
         }
     };
     let workers = opts.workers.min(remaining.len()).max(1);
