@@ -429,3 +429,29 @@ fn the_socket_directory_is_private_and_stale_ones_are_cleaned() {
     assert!(alive.exists(), "pid 1 is alive: its directory stays");
     assert_eq!(std::fs::read_dir(&base).unwrap().count(), 1, "the run removed its own socket directory");
 }
+
+/// With no retries left, a worker fault is an `error` record that says how far the episode got and
+/// why, with the worker's own last lines, not the simulator's import banners.
+#[test]
+fn a_fault_without_retries_left_is_recorded_with_its_progress_and_cause() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let args = ["run", "libero-goal", "--tasks", "4", "--trials", "1", "--max-steps", "8", "--policy", "zero", "--max-retries", "0"];
+    let child = spawn_piped(&[&args[..], &["--out", &out]].concat());
+    let orchestrator = child.id();
+    let mut pids = Vec::new();
+    wait_until(2 * MIN, "a worker process", || {
+        pids = worker_pids(orchestrator);
+        !pids.is_empty()
+    });
+    std::thread::sleep(Duration::from_secs(4));
+    signal(pids[0], "KILL");
+    let o = wait_output(child, 3 * MIN);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    let eps = episodes(out.as_ref());
+    assert_eq!((eps.len(), &eps[0]["outcome"]), (1, &serde_json::json!("error")), "{eps:#?}");
+    let error = eps[0]["error"].as_str().unwrap();
+    assert!(error.starts_with("worker_fault after 1 attempts: ") && error.contains("killed by signal 9"), "{error}");
+    assert!(!error.contains("robosuite WARNING") && !error.contains("Gym has been unmaintained"), "banners in the record: {error}");
+    assert!(eps[0]["wall_s"].as_f64().unwrap() > 1.0, "the time spent is kept: {}", eps[0]);
+}

@@ -67,7 +67,7 @@ pub async fn run(
     settings: &EpisodeSettings,
     policy: &PolicyClient,
     attempts: u32,
-) -> Result<EpisodeRecord, WorkerError> {
+) -> Result<EpisodeRecord, WorkerFault> {
     let started = Instant::now();
     // A recording that cannot be written never costs the episode: it is reported and dropped.
     let recorder = match settings.recording.as_ref().map(|r| r.start(plan)).transpose() {
@@ -82,7 +82,9 @@ pub async fn run(
     let SoFar { frames, steps, recorder, applied, phase, env_built } = so_far;
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
-        Err(EpisodeError::Worker(e)) if e.is_worker_fault() => return Err(e),
+        Err(EpisodeError::Worker(error)) if error.is_worker_fault() => {
+            return Err(WorkerFault { error, steps, wall_s: started.elapsed().as_secs_f64() });
+        }
         Err(EpisodeError::Worker(WorkerError::Remote { error_type, message, .. }))
             if ErrorClass::of_instance_exception(&error_type).is_some() =>
         {
@@ -134,6 +136,22 @@ fn record(
             notes.note(format!("warning: stopped recording {}: {e:#}", plan.id()));
             *recorder = None;
         }
+    }
+}
+
+/// The worker itself failed (crash, hang, broken socket, malformed reply) during an episode: it is
+/// retried on a fresh worker; how far it got is kept for the record if it never succeeds.
+#[derive(Debug)]
+pub struct WorkerFault {
+    pub error: WorkerError,
+    /// Policy steps executed before the fault.
+    pub steps: usize,
+    pub wall_s: f64,
+}
+
+impl std::fmt::Display for WorkerFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} (after {} steps, {:.1} s)", self.error, self.steps, self.wall_s)
     }
 }
 

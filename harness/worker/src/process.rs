@@ -195,7 +195,7 @@ impl WorkerHandle {
             worker: self.id.clone(),
             request: request.to_string(),
             status: describe_exit(status),
-            tail: log_tail(&self.log_path, 15),
+            tail: log_tail(&self.log_path, 8),
         }
     }
 
@@ -225,8 +225,44 @@ fn describe_exit(status: ExitStatus) -> String {
     }
 }
 
+/// The last `lines` meaningful lines of a worker log, each cut to 300 characters: the banners every
+/// simulator import prints (robosuite's macro warnings, gym's deprecation notice) are left out, so
+/// an error record holds the error.
 pub fn log_tail(path: &std::path::Path, lines: usize) -> String {
+    const BANNERS: [&str; 6] = [
+        "[robosuite WARNING]",
+        "Gym has been unmaintained",
+        "Please upgrade to Gymnasium",
+        "Users of this version of Gym",
+        "See the migration guide",
+        "[robosuite INFO]",
+    ];
     let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
+    let meaningful: Vec<String> = text
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !BANNERS.iter().any(|b| l.trim_start().starts_with(b)))
+        .map(|l| if l.chars().count() > 300 { format!("{}...", l.chars().take(300).collect::<String>()) } else { l.to_string() })
+        .collect();
+    meaningful[meaningful.len().saturating_sub(lines)..].join("\n")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn log_tail_leaves_out_banners_and_cuts_long_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("w0.log");
+        let long = "x".repeat(400);
+        std::fs::write(
+            &log,
+            format!(
+                "[robosuite WARNING] No private macro file found! (macros.py:53)\nGym has been unmaintained since 2022\n\
+                 Traceback (most recent call last):\n  File \"env.py\", line 3\nMemoryError\n{long}\n\n"
+            ),
+        )
+        .unwrap();
+        let tail = super::log_tail(&log, 3);
+        assert_eq!(tail, format!("  File \"env.py\", line 3\nMemoryError\n{}...", "x".repeat(300)));
+        assert!(!super::log_tail(&log, 10).contains("robosuite"));
+    }
 }

@@ -81,6 +81,7 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
     while let Some(plan) = link.next(held.clone()).await {
         held = Some(dispatch::task_of(&plan));
         let mut attempt = 0u32;
+        let mut spent = 0.0;
         let record = loop {
             attempt += 1;
             if slot.is_none() {
@@ -106,9 +107,13 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
                     if let Some(dead) = slot.take() {
                         dead.handle.kill().await;
                     }
+                    spent += fault.wall_s;
                     if attempt > s.max_retries {
+                        // The last attempt's steps, the wall time of all of them.
                         break EpisodeRecord {
-                            error: Some(format!("{} after {attempt} attempts: {fault}", ErrorClass::WorkerFault.as_str())),
+                            error: Some(format!("{} after {attempt} attempts: {}", ErrorClass::WorkerFault.as_str(), fault.error)),
+                            steps: fault.steps,
+                            wall_s: spent,
                             ..plan.record(Outcome::Error, attempt, format!("w{index}"))
                         };
                     }
