@@ -455,3 +455,49 @@ fn a_fault_without_retries_left_is_recorded_with_its_progress_and_cause() {
     assert!(!error.contains("robosuite WARNING") && !error.contains("Gym has been unmaintained"), "banners in the record: {error}");
     assert!(eps[0]["wall_s"].as_f64().unwrap() > 1.0, "the time spent is kept: {}", eps[0]);
 }
+
+/// A full disk (a 2 MB tmpfs as the run's filesystem, filled after the first episode): the run
+/// stops with exit 1 naming the failed write, the journal holds only whole records, and once there
+/// is room again `--resume` finishes with every episode exactly once. (A journal line is ~480
+/// bytes, so the journal's first 4 KiB page takes 8 of them: the 9th append is the one that fails.)
+#[test]
+fn a_full_disk_stops_the_run_and_loses_nothing() {
+    use std::io::Write;
+    let tmp = tempfile::tempdir().unwrap();
+    let mnt = tmp.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    let mounted = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"]).arg(&mnt).status().unwrap();
+    assert!(mounted.success(), "this test mounts a tmpfs: it needs root, as `make test` has");
+    struct Unmount(std::path::PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+        }
+    }
+    let _unmount = Unmount(mnt.clone());
+    let out = mnt.join("run");
+    let out_s = out.to_str().unwrap();
+    let args =
+        ["run", "libero-goal", "--tasks", "6", "--trials", "10", "--max-steps", "2", "--workers", "2", "--policy", "zero", "--out", out_s];
+    let child = spawn_piped(&args);
+    wait_until(5 * MIN, "the first journaled episode", || !episodes(&out).is_empty());
+    let filler = mnt.join("filler");
+    let mut f = std::fs::File::create(&filler).unwrap();
+    for block in [65536, 4096, 1] {
+        while f.write_all(&vec![0u8; block]).and_then(|_| f.flush()).is_ok() {}
+    }
+    let o = wait_output(child, 5 * MIN);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("No space left on device"), "{}", text(&o));
+    let before = episodes(&out); // every line parses, or this panics
+    assert!(before.len() < 10, "the disk filled too late to test anything: {}", text(&o));
+
+    drop(f);
+    std::fs::remove_file(&filler).unwrap();
+    let o = run(&["run", "--resume", out_s], 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let after = episodes(&out);
+    assert_eq!(after.len(), 10, "every episode exactly once: {after:#?}");
+    assert_eq!(by_key(&after).len(), 10);
+    assert_eq!(json(&out.join("run.json"))["status"], "completed");
+}

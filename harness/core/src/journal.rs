@@ -195,11 +195,17 @@ impl Journal {
         Ok((Self { path: path.to_path_buf(), file }, done))
     }
 
+    /// Appends one line, durably. A failed append (a full disk) is undone: the file is cut back to
+    /// its length before it, so the journal never holds a partial line.
     pub fn append(&mut self, rec: &EpisodeRecord) -> Result<()> {
         let mut line = serde_json::to_vec(rec)?;
         line.push(b'\n');
-        self.file.write_all(&line).with_context(|| format!("cannot append to {}", self.path.display()))?;
-        self.file.sync_data()?;
+        let before = self.file.metadata().with_context(|| format!("cannot read {}", self.path.display()))?.len();
+        if let Err(e) = self.file.write_all(&line).and_then(|_| self.file.sync_data()) {
+            // Truncating needs no free space; if even that fails, the next open cuts the torn tail.
+            let _ = self.file.set_len(before).and_then(|_| self.file.sync_data());
+            return Err(anyhow::Error::new(e).context(format!("cannot append to {}", self.path.display())));
+        }
         Ok(())
     }
 }

@@ -290,17 +290,24 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
     };
     let suite_order: Vec<String> = config.suite.members.iter().map(|m| m.suite.clone()).collect();
     let table = results::aggregate(ordered.iter().copied(), &suite_order, plan_len, &unavailable);
-    manifest::write_json_atomic(&opts.out.join("results.json"), &table)?;
-
+    // Every write is tried even when one fails (a full disk may still take a small file), and the
+    // first failure is the one reported: that of the journal, if it was the journal.
+    let (stop, mut failure) = match stop {
+        Ok(s) => (s, None),
+        Err(e) => (Stop::Drained, Some(e)),
+    };
+    if let Err(e) = manifest::write_json_atomic(&opts.out.join("results.json"), &table) {
+        failure.get_or_insert(e);
+    }
     if manifest.simulator.is_null() {
         if let Some(v) = dispatcher.simulator.take() {
             manifest.simulator = v;
         }
     }
-    let status = match &stop {
-        Ok(Stop::Drained) => "completed",
-        Ok(Stop::Interrupted) => "interrupted",
-        Err(_) => "failed",
+    let status = match (&failure, &stop) {
+        (Some(_), _) => "failed",
+        (None, Stop::Drained) => "completed",
+        (None, Stop::Interrupted) => "interrupted",
     };
     manifest.status = status.into();
     manifest.ended_at = Some(manifest::now());
@@ -308,7 +315,9 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
         s.ended_at = manifest.ended_at.clone();
         s.status = status.into();
     }
-    manifest.save(&opts.out)?;
+    if let Err(e) = manifest.save(&opts.out) {
+        failure.get_or_insert(e);
+    }
     let errors = dispatcher.records.values().filter(|r| r.outcome == Outcome::Error).count();
     dispatcher.reporter.event(&RunEvent::RunFinished {
         status: status.into(),
@@ -319,13 +328,19 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
 
     dispatcher.reporter.print(&results::render_table(&table));
     dispatcher.reporter.print(&format!("run directory: {}\n", opts.out.display()));
+    if let Some(e) = failure {
+        eprintln!(
+            "the run stopped: finished episodes are in the journal; fix the cause below, then `fomo-eval run --resume {}`",
+            opts.out.display()
+        );
+        return Err(e);
+    }
     match stop {
-        Err(e) => Err(e),
-        Ok(Stop::Interrupted) => {
+        Stop::Interrupted => {
             eprintln!("interrupted: finished episodes are in the journal; continue with `fomo-eval run --resume {}`", opts.out.display());
             Ok(RunExit::Interrupted)
         }
-        Ok(Stop::Drained) => Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed }),
+        Stop::Drained => Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed }),
     }
 }
 
