@@ -454,6 +454,16 @@ fn a_fault_without_retries_left_is_recorded_with_its_progress_and_cause() {
     assert!(error.starts_with("worker_fault after 1 attempts: ") && error.contains("killed by signal 9"), "{error}");
     assert!(!error.contains("robosuite WARNING") && !error.contains("Gym has been unmaintained"), "banners in the record: {error}");
     assert!(eps[0]["wall_s"].as_f64().unwrap() > 1.0, "the time spent is kept: {}", eps[0]);
+
+    // --retry-errors runs it again; its evaluated record is the one that counts.
+    let o = run(&["run", "--resume", &out, "--retry-errors"], 3 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 episode(s) that had ended in an error were run again"), "{}", text(&o));
+    let lines = std::fs::read_to_string(format!("{out}/episodes.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 2, "the error line stays in the journal: {lines}");
+    let results = json(format!("{out}/results.json").as_ref());
+    assert_eq!((&results["overall"]["n"], &results["overall"]["errors"]), (&1.into(), &0.into()), "{results}");
+    assert_eq!(json(format!("{out}/run.json").as_ref())["sessions"][1]["retried_errors"], 1);
 }
 
 /// A full disk (a 2 MB tmpfs as the run's filesystem, filled after the first episode): the run

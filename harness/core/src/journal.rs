@@ -156,8 +156,18 @@ fn parse(path: &Path) -> Result<(BTreeMap<String, EpisodeRecord>, usize, usize)>
         }
         match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
             Ok(rec) => {
-                // First record wins: an episode is never counted twice.
-                done.entry(rec.key()).or_insert(rec);
+                // An episode is never counted twice: its first evaluated record wins, else its
+                // first record (an `error` is superseded only by a `--retry-errors` rerun).
+                match done.entry(rec.key()) {
+                    std::collections::btree_map::Entry::Vacant(v) => {
+                        v.insert(rec);
+                    }
+                    std::collections::btree_map::Entry::Occupied(mut o) => {
+                        if o.get().outcome == Outcome::Error && rec.outcome != Outcome::Error {
+                            o.insert(rec);
+                        }
+                    }
+                }
                 valid_len += line.len();
             }
             Err(e) if valid_len + line.len() == text.len() => {
@@ -280,5 +290,19 @@ pub(crate) mod tests {
         let (_, done) = Journal::open(&path).unwrap();
         assert_eq!(done.len(), 1);
         assert_eq!(done["libero_goal/1/0"].outcome, Outcome::Success);
+    }
+
+    #[test]
+    fn an_error_is_superseded_by_a_later_evaluated_record_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        let (mut j, _) = Journal::open(&path).unwrap();
+        j.append(&record(1, 0, Outcome::Error)).unwrap();
+        j.append(&record(1, 0, Outcome::Error)).unwrap();
+        j.append(&record(1, 0, Outcome::Failure)).unwrap();
+        j.append(&record(1, 0, Outcome::Success)).unwrap();
+        j.append(&record(2, 0, Outcome::Error)).unwrap();
+        let done = read(&path).unwrap();
+        assert_eq!((done["libero_goal/1/0"].outcome, done["libero_goal/2/0"].outcome), (Outcome::Failure, Outcome::Error));
     }
 }

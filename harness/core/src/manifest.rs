@@ -55,6 +55,9 @@ pub struct Session {
     /// `--device` of an in-process model this session ran on; a resume without `--device` keeps it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub device: Option<String>,
+    /// `--retry-errors`: how many `error` episodes of the journal this session ran again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub retried_errors: Option<usize>,
     /// LP_NUM_THREADS each worker rendered with.
     pub render_threads: String,
     pub ended_at: Option<String>,

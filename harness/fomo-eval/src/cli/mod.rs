@@ -280,6 +280,11 @@ pub struct RunArgs {
     /// [default: the policy client's convention, else the suite's]
     #[arg(long)]
     pub resize: Option<image::ResizeMethod>,
+    /// With --resume: run again the episodes the journal holds as `error` (a crashed worker, a
+    /// simulator exception, a policy server that was down); the first evaluated record of an
+    /// episode counts, the error lines stay in the journal
+    #[arg(long, requires = "resume")]
+    pub retry_errors: bool,
     /// Retries of an episode whose worker crashed or hung, each on a fresh worker
     #[arg(long, default_value_t = 2)]
     pub max_retries: u32,

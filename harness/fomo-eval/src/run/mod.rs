@@ -54,6 +54,8 @@ pub struct RunOptions {
     pub timeouts: Timeouts,
     /// `--message-format`: human output only, or a JSON event stream on stdout as well.
     pub message_format: MessageFormat,
+    /// `--retry-errors`: `error` episodes of the journal run again.
+    pub retry_errors: bool,
 }
 
 #[derive(Debug, PartialEq, Eq)]
@@ -82,6 +84,8 @@ struct Prepared {
     policy: std::sync::Arc<dyn crate::policy::Policy>,
     settings: Arc<EpisodeSettings>,
     workers: usize,
+    /// `--retry-errors`: error episodes this session runs again.
+    retried: usize,
 }
 
 /// Builds the policy, reads the catalogues, checks the protocol against them, plans, opens the run
@@ -133,7 +137,14 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
 
     let socket_base = socket_base()?;
     let lock = prepare_out_dir(&opts.out, opts.resume)?;
-    let (journal, done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
+    let (journal, mut done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
+    let retried = if opts.retry_errors {
+        let errors: Vec<String> = done.iter().filter(|(_, r)| r.outcome == Outcome::Error).map(|(k, _)| k.clone()).collect();
+        errors.iter().for_each(|k| drop(done.remove(k)));
+        errors.len()
+    } else {
+        0
+    };
     let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
     if let Some(stray) = done.keys().find(|k| !planned_ids.contains_key(*k)) {
         bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
@@ -191,6 +202,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         started_at: manifest::now(),
         workers,
         workers_asked: Some(opts.workers),
+        retried_errors: (retried > 0).then_some(retried),
         device: opts.device.clone(),
         render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
         ended_at: None,
@@ -208,6 +220,9 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     });
     if !done.is_empty() {
         reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
+    }
+    if retried > 0 {
+        reporter.note(format!("--retry-errors: running again {retried} episode(s) that ended in an error"));
     }
     if let Some(available) = Machine::memory_available_gib() {
         let need = workers as f64 * WORKER_MEMORY_GIB;
@@ -243,7 +258,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
     }
     let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None };
-    Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers })
+    Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
 }
 
 /// Starts one executor per worker and serves them until the plan is done, one fails, or the run is
@@ -281,7 +296,7 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
 /// Writes results.json from the journal's records and the manifest's status, prints the table.
 fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptions) -> Result<RunExit> {
     // The lock is released when this returns, after the last write.
-    let Prepared { _lock, mut dispatcher, mut manifest, plan_len, unavailable, .. } = p;
+    let Prepared { _lock, mut dispatcher, mut manifest, plan_len, unavailable, retried, .. } = p;
     dispatcher.reporter.finish();
     let ordered: Vec<&EpisodeRecord> = {
         let mut v: Vec<&EpisodeRecord> = dispatcher.records.values().collect();
@@ -327,6 +342,9 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
     });
 
     dispatcher.reporter.print(&results::render_table(&table));
+    if retried > 0 {
+        dispatcher.reporter.print(&format!("{retried} episode(s) that had ended in an error were run again (--retry-errors)\n"));
+    }
     dispatcher.reporter.print(&format!("run directory: {}\n", opts.out.display()));
     if let Some(e) = failure {
         eprintln!(
