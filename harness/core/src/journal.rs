@@ -141,24 +141,40 @@ pub fn episode_id(suite: &str, task_index: usize, trial: u32) -> String {
 
 /// The finished episodes of a journal, read-only (reports, comparisons): the first record of an
 /// episode wins and a torn last line is ignored, exactly as a resumed run would see them.
+/// The records of a journal, for readers (report, compare, history): a damaged last line is
+/// skipped with a warning saying what it was, never changed (only a run, under its lock, cuts it).
 pub fn read(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
-    Ok(parse(path)?.0)
+    let parsed = parse(path)?;
+    if let Some(d) = &parsed.damage {
+        eprintln!("warning: {}: ignoring {d}", path.display());
+    }
+    Ok(parsed.records)
 }
 
-/// Records by episode id, the length of the valid prefix, the file length.
-fn parse(path: &Path) -> Result<(BTreeMap<String, EpisodeRecord>, usize, usize)> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut done = BTreeMap::new();
+struct Parsed {
+    records: BTreeMap<String, EpisodeRecord>,
+    /// Bytes up to the end of the last whole, readable line.
+    valid_len: usize,
+    /// What follows them, described (bytes, line, why), if anything.
+    damage: Option<String>,
+}
+
+fn parse(path: &Path) -> Result<Parsed> {
+    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut records = BTreeMap::new();
     let mut valid_len = 0usize;
-    for line in text.split_inclusive('\n') {
-        if !line.ends_with('\n') {
-            break; // torn write
+    let mut damage = None;
+    for (i, line) in text.split_inclusive(|b| *b == b'\n').enumerate() {
+        let n = i + 1;
+        if !line.ends_with(b"\n") {
+            damage = Some(format!("a torn last line (line {n}, {} bytes from byte {valid_len}: an interrupted write)", line.len()));
+            break;
         }
-        match serde_json::from_str::<EpisodeRecord>(line.trim_end()) {
+        match serde_json::from_slice::<EpisodeRecord>(line) {
             Ok(rec) => {
                 // An episode is never counted twice: its first evaluated record wins, else its
                 // first record (an `error` is superseded only by a `--retry-errors` rerun).
-                match done.entry(rec.key()) {
+                match records.entry(rec.key()) {
                     std::collections::btree_map::Entry::Vacant(v) => {
                         v.insert(rec);
                     }
@@ -171,18 +187,72 @@ fn parse(path: &Path) -> Result<(BTreeMap<String, EpisodeRecord>, usize, usize)>
                 valid_len += line.len();
             }
             Err(e) if valid_len + line.len() == text.len() => {
-                eprintln!("warning: dropping a corrupt last journal line in {}: {e}", path.display());
+                damage = Some(format!("an unreadable last line (line {n}, {} bytes from byte {valid_len}): {e}", line.len()));
                 break;
             }
-            Err(e) => anyhow::bail!("{} is corrupt at byte {valid_len}: {e}", path.display()),
+            Err(e) => anyhow::bail!(
+                "{} is damaged at line {n} (byte {valid_len}): {e}\n  fix: `fomo-eval repair {}` moves unreadable lines to a side file \
+                 and keeps the rest (--dry-run shows what it would do)",
+                path.display(),
+                path.parent().unwrap_or(Path::new(".")).display()
+            ),
         }
     }
-    Ok((done, valid_len, text.len()))
+    Ok(Parsed { records, valid_len, damage })
+}
+
+/// What `repair` found (and, unless a dry run, did).
+#[derive(Debug)]
+pub struct Repair {
+    pub kept: usize,
+    /// (line number, bytes) of every line moved aside.
+    pub moved: Vec<(usize, usize)>,
+    pub side_file: PathBuf,
+}
+
+/// `fomo-eval repair`: every line of the journal that is not a whole, readable record is appended
+/// to `episodes.rejected.jsonl` beside it and the journal keeps the rest, in order (rewritten
+/// atomically). The caller holds the run's lock.
+pub fn repair(path: &Path, dry_run: bool) -> Result<Repair> {
+    use std::io::Write;
+    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let (mut kept, mut rejected, mut moved) = (Vec::new(), Vec::new(), Vec::new());
+    let mut n_kept = 0;
+    for (i, line) in text.split_inclusive(|b| *b == b'\n').enumerate() {
+        if line.ends_with(b"\n") && serde_json::from_slice::<EpisodeRecord>(line).is_ok() {
+            kept.extend_from_slice(line);
+            n_kept += 1;
+        } else {
+            moved.push((i + 1, line.len()));
+            rejected.extend_from_slice(line);
+            if !line.ends_with(b"\n") {
+                rejected.push(b'\n');
+            }
+        }
+    }
+    let side_file = path.with_file_name("episodes.rejected.jsonl");
+    if !dry_run && !moved.is_empty() {
+        let mut side = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&side_file)
+            .with_context(|| format!("cannot write {}", side_file.display()))?;
+        side.write_all(&rejected).and_then(|_| side.sync_all()).with_context(|| format!("cannot write {}", side_file.display()))?;
+        let tmp = path.with_file_name(format!(".episodes.jsonl.{}.repair", std::process::id()));
+        let mut f = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.write_all(&kept).and_then(|_| f.sync_all()).with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot replace {}", path.display()))?;
+        if let Some(dir) = path.parent() {
+            File::open(dir).and_then(|d| d.sync_all())?;
+        }
+    }
+    Ok(Repair { kept: n_kept, moved, side_file })
 }
 
 pub struct Journal {
     path: PathBuf,
     file: File,
+    cut: Option<String>,
 }
 
 impl Journal {
@@ -190,11 +260,13 @@ impl Journal {
     /// line from a killed process is cut off so the next append starts on a clean line.
     pub fn open(path: &Path) -> Result<(Self, BTreeMap<String, EpisodeRecord>)> {
         let mut done = BTreeMap::new();
+        let mut cut = None;
         if path.exists() {
-            let (records, valid_len, len) = parse(path)?;
-            done = records;
-            if valid_len < len {
-                OpenOptions::new().write(true).open(path)?.set_len(valid_len as u64)?;
+            let parsed = parse(path)?;
+            done = parsed.records;
+            if let Some(d) = parsed.damage {
+                OpenOptions::new().write(true).open(path)?.set_len(parsed.valid_len as u64)?;
+                cut = Some(format!("cut {d} from {}", path.display()));
             }
         }
         let file = OpenOptions::new()
@@ -202,7 +274,12 @@ impl Journal {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open the journal {}", path.display()))?;
-        Ok((Self { path: path.to_path_buf(), file }, done))
+        Ok((Self { path: path.to_path_buf(), file, cut }, done))
+    }
+
+    /// What opening the journal cut from its end, if anything (for the run's log).
+    pub fn cut(&self) -> Option<&str> {
+        self.cut.as_deref()
     }
 
     /// Appends one line, durably. A failed append (a full disk) is undone: the file is cut back to
@@ -290,6 +367,43 @@ pub(crate) mod tests {
         let (_, done) = Journal::open(&path).unwrap();
         assert_eq!(done.len(), 1);
         assert_eq!(done["libero_goal/1/0"].outcome, Outcome::Success);
+    }
+
+    #[test]
+    fn repair_moves_unreadable_lines_aside_and_keeps_the_rest_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        let (mut j, _) = Journal::open(&path).unwrap();
+        j.append(&record(1, 0, Outcome::Success)).unwrap();
+        drop(j);
+        let good = std::fs::read(&path).unwrap();
+        let third = serde_json::to_vec(&record(3, 0, Outcome::Failure)).unwrap();
+        std::fs::write(&path, [&good[..], b"{\"suite\": broken\n", &third[..], b"\n", b"{\"torn"].concat()).unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(e.contains("damaged at line 2") && e.contains("fomo-eval repair"), "{e}");
+
+        let dry = repair(&path, true).unwrap();
+        assert_eq!((dry.kept, dry.moved.clone()), (2, vec![(2, 17), (4, 6)]));
+        assert!(!dry.side_file.exists(), "a dry run changes nothing");
+        repair(&path, false).unwrap();
+        let done = read(&path).unwrap();
+        assert_eq!(done.keys().cloned().collect::<Vec<_>>(), vec!["libero_goal/1/0", "libero_goal/3/0"]);
+        assert_eq!(std::fs::read_to_string(&dry.side_file).unwrap(), "{\"suite\": broken\n{\"torn\n");
+        assert!(repair(&path, false).unwrap().moved.is_empty());
+    }
+
+    #[test]
+    fn opening_cuts_a_torn_tail_and_says_what_it_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.jsonl");
+        let (mut j, _) = Journal::open(&path).unwrap();
+        j.append(&record(1, 0, Outcome::Success)).unwrap();
+        drop(j);
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"sui").unwrap();
+        let (j, done) = Journal::open(&path).unwrap();
+        assert_eq!(done.len(), 1);
+        assert!(j.cut().unwrap().contains("a torn last line (line 2, 5 bytes"), "{:?}", j.cut());
     }
 
     #[test]

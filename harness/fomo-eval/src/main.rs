@@ -98,6 +98,7 @@ fn main() -> ExitCode {
                 }
                 nightly::gate(&plan, &out)
             }
+            Command::Repair { dir, dry_run } => repair_command(&dir, dry_run),
             Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
         }
     });
@@ -271,6 +272,28 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             probe::bench(&probe_args(spec, calls, 1, device, dtype), &batch, warmup as usize, visuals, stages)
         }
     }
+}
+
+fn repair_command(dir: &std::path::Path, dry_run: bool) -> anyhow::Result<ExitCode> {
+    let journal = dir.join("episodes.jsonl");
+    if !journal.is_file() {
+        return Err(BadInput(anyhow::anyhow!("{} has no journal (episodes.jsonl)", dir.display())).into());
+    }
+    // A writer like a run: never while one runs.
+    let _lock = match (!dry_run).then(|| rundir::RunLock::acquire(dir)).transpose() {
+        Ok(lock) => lock,
+        Err(rundir::LockError::Held { pid }) => {
+            return Err(BadInput(anyhow::anyhow!("{} is being written by another fomo-eval (pid {pid})", dir.display())).into())
+        }
+        Err(rundir::LockError::Io(e)) => return Err(anyhow::anyhow!("cannot lock {}: {e}", dir.display())),
+    };
+    let r = journal::repair(&journal, dry_run)?;
+    let verb = if dry_run { "would move" } else { "moved" };
+    for (line, bytes) in &r.moved {
+        println!("{verb} line {line} ({bytes} bytes) to {}", r.side_file.display());
+    }
+    println!("{}: {} readable record(s) kept, {} line(s) {verb} aside", journal.display(), r.kept, r.moved.len());
+    Ok(ExitCode::SUCCESS)
 }
 
 async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> anyhow::Result<()> {

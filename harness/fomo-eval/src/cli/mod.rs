@@ -32,6 +32,18 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
+    /// Move the unreadable lines of a run's journal aside (to episodes.rejected.jsonl) and keep the
+    /// rest, so a damaged journal can be resumed and reported again
+    #[command(after_help = "A run cuts a torn or unreadable *last* line itself (and says so); a damaged line\n\
+        in the middle of episodes.jsonl stops resume and report until it is repaired. The episodes whose\n\
+        lines are moved aside run again on --resume.")]
+    Repair {
+        /// The run directory
+        dir: PathBuf,
+        /// Say what would be moved, change nothing
+        #[arg(long)]
+        dry_run: bool,
+    },
     /// Evaluate a policy on a suite and write a run directory
     #[command(after_help = "Examples:\n  fomo-eval run libero-goal --policy random:0 --trials 2 --workers 2\n  \
         fomo-eval run libero --tasks 0,3 --max-steps 50 --out runs/smoke\n  \

@@ -224,6 +224,9 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     if retried > 0 {
         reporter.note(format!("--retry-errors: running again {retried} episode(s) that ended in an error"));
     }
+    if let Some(cut) = journal.cut() {
+        reporter.note(format!("warning: {cut}"));
+    }
     if let Some(available) = Machine::memory_available_gib() {
         let need = workers as f64 * WORKER_MEMORY_GIB;
         if need > available {
