@@ -316,9 +316,14 @@ pub struct RunArgs {
     /// MuJoCo offscreen backend
     #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
     pub render_backend: String,
-    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1)
+    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1). The worker sockets have no
+    /// authentication: a loopback address is required unless --tcp-allow-remote is given
     #[arg(long, value_name = "HOST")]
     pub tcp: Option<String>,
+    /// Allow --tcp on an address other machines can reach (anyone who connects receives the
+    /// simulator requests; use only on a trusted network)
+    #[arg(long, requires = "tcp")]
+    pub tcp_allow_remote: bool,
     /// Seconds a worker may take per simulator step (plus 30 s per request) before it counts as hung
     #[arg(long, default_value_t = 5.0)]
     pub step_timeout: f64,

@@ -44,6 +44,19 @@ impl RunRequest {
                 )));
             }
         }
+        if let Some(host) = &args.tcp {
+            let loopback =
+                host == "localhost" || host.trim_matches(['[', ']']).parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+            if !loopback && !args.tcp_allow_remote {
+                return Err(BadInput(anyhow!(
+                    "--tcp {host} is not a loopback address: the worker sockets have no authentication, so anyone who \
+                     reaches it could take simulator requests; use 127.0.0.1, or add --tcp-allow-remote on a trusted network"
+                )));
+            }
+            if !loopback {
+                eprintln!("warning: --tcp {host} with --tcp-allow-remote: the worker sockets are reachable from other machines, without authentication");
+            }
+        }
         let last = stored.as_ref().and_then(|m| m.sessions.last());
         let out = match (&args.resume, &args.out) {
             (Some(dir), _) => dir.clone(),
@@ -194,6 +207,17 @@ mod tests {
         assert!(stored.differences(&again.unwrap()).is_empty());
         let bare = protocol(&args(&["--resume", "/r"]), &catalog(), Some(&stored)).unwrap();
         assert_eq!(bare, stored);
+    }
+
+    #[test]
+    fn tcp_needs_a_loopback_address_unless_remote_is_allowed() {
+        let p = || paths::Paths::resolve(None, None);
+        for host in ["127.0.0.1", "localhost", "::1", "127.0.0.2"] {
+            assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", host]), &catalog(), p()).is_ok(), "{host}");
+        }
+        let e = RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0"]), &catalog(), p()).err().unwrap();
+        assert!(e.to_string().contains("not a loopback address"), "{e}");
+        assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0", "--tcp-allow-remote"]), &catalog(), p()).is_ok());
     }
 
     #[test]
