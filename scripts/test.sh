@@ -29,4 +29,6 @@ for t in tests/*.rs; do
   stage "cargo test $name" cargo test --release --locked --test "$name" || status=1
 done
 stage pytest .venv/bin/python -m pytest -q bridge_py/tests || status=1
+# The reliability drill, small (docs/reliability.md has the full one and its last numbers).
+stage "drill (small)" .venv/bin/python scripts/drill.py --kills 2 || status=1
 exit $status

@@ -1,0 +1,162 @@
+#!/usr/bin/env python3
+"""Reliability drill: what a hostile user does to a run, repeated with random timing.
+
+Each drill runs the real binary on a small fixed plan (libero-goal, 2 tasks x 2 trials, 8 steps,
+random:5 policy) and checks the one thing that matters: the finished run directory holds every
+episode exactly once, and its results.json is byte-identical to an undisturbed run of the plan.
+
+  orchestrator-kill  SIGKILL the orchestrator at a random moment, then --resume (repeated)
+  worker-kill        SIGKILL a random worker process mid-run (it is replaced, the episode retried)
+  two-writers        a second --resume while the first runs: refused (exit 2), nothing written twice
+  tampered-input     --init-states replaced after the run started: the resume is refused (exit 2)
+
+One line per drill (tries, outcome); exit 1 on a lost, duplicated or silently changed episode.
+  python3 scripts/drill.py --kills 2          # the small drill `make test` runs
+  python3 scripts/drill.py --kills 20         # the full one (docs/reliability.md)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = ROOT / "target" / "release" / "fomo-eval"
+PLAN = ["libero-goal", "--tasks", "2,3", "--trials", "2", "--max-steps", "8", "--policy", "random:5", "--workers", "2"]
+
+
+def run(args: list[str], timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(BIN), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def journal(d: Path) -> list[dict]:
+    p = d / "episodes.jsonl"
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
+
+
+def children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def start(d: Path) -> subprocess.Popen[bytes]:
+    """The fixed plan into `d`, in the background."""
+    return subprocess.Popen([str(BIN), "run", *PLAN, "--out", str(d)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def check(d: Path, reference: bytes) -> str | None:
+    """None if the run is whole: 4 episodes, each once, results identical to the reference."""
+    keys = [(r["suite"], r["task_index"], r["trial"]) for r in journal(d)]
+    if len(keys) != len(set(keys)):
+        return f"duplicated episodes: {sorted(keys)}"
+    if len(set(keys)) != 4:
+        return f"{4 - len(set(keys))} episode(s) lost: {sorted(keys)}"
+    if (d / "results.json").read_bytes() != reference:
+        return "results.json differs from the undisturbed run"
+    return None
+
+
+def orchestrator_kill(tmp: Path, reference: bytes, tries: int, rng: random.Random) -> str | None:
+    for i in range(tries):
+        d = tmp / f"kill{i}"
+        p = start(d)
+        time.sleep(rng.uniform(0.5, 14.0))
+        workers = children(p.pid)
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        deadline = time.time() + 20
+        while any(Path(f"/proc/{w}").exists() for w in workers) and time.time() < deadline:
+            time.sleep(0.1)
+        if any(Path(f"/proc/{w}").exists() for w in workers):
+            return f"try {i}: a worker outlived its orchestrator"
+        if not (d / "run.json").exists():
+            continue  # killed before it wrote anything: nothing to resume
+        r = run(["run", "--resume", str(d)])
+        if r.returncode != 0:
+            return f"try {i}: resume failed ({r.returncode}): {r.stderr[-400:]}"
+        if why := check(d, reference):
+            return f"try {i}: {why}"
+    return None
+
+
+def worker_kill(tmp: Path, reference: bytes, tries: int, rng: random.Random) -> str | None:
+    for i in range(tries):
+        d = tmp / f"wkill{i}"
+        p = start(d)
+        time.sleep(rng.uniform(3.0, 10.0))
+        if workers := children(p.pid):
+            os.kill(rng.choice(workers), signal.SIGKILL)
+        if p.wait(timeout=600) != 0:
+            return f"try {i}: the run did not complete after a worker kill (exit {p.returncode})"
+        if why := check(d, reference):
+            return f"try {i}: {why}"
+    return None
+
+
+def two_writers(tmp: Path, reference: bytes) -> str | None:
+    d = tmp / "two"
+    p = start(d)
+    while not (d / "run.json").exists() and p.poll() is None:
+        time.sleep(0.1)
+    second = run(["run", "--resume", str(d)])
+    p.wait(timeout=600)
+    if second.returncode != 2 or "being written by another fomo-eval" not in second.stderr:
+        return f"the second writer was not refused ({second.returncode}): {second.stderr[-300:]}"
+    return check(d, reference)
+
+
+def tampered_input(tmp: Path) -> str | None:
+    states = tmp / "states.json"
+    states.write_text(json.dumps([[0.0] * 79]))
+    d = tmp / "tampered"
+    first = run(["run", "libero-goal", "--tasks", "2", "--trials", "1", "--max-steps", "2", "--init-states", str(states), "--out", str(d)])
+    if first.returncode not in (0, 3):
+        return f"the first run failed ({first.returncode}): {first.stderr[-300:]}"
+    states.write_text(json.dumps([[0.0] * 79]) + "\n")
+    r = run(["run", "--resume", str(d)])
+    if r.returncode != 2 or "changed: sha256" not in r.stderr:
+        return f"a changed input was not refused ({r.returncode}): {r.stderr[-300:]}"
+    return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--kills", type=int, default=2, help="orchestrator kills (and half as many worker kills)")
+    ap.add_argument("--seed", type=int, default=int(time.time()), help="for the kill times [default: now]")
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    tmp = Path(tempfile.mkdtemp(prefix="fomo-drill-"))
+    t0 = time.time()
+    ref = run(["run", *PLAN, "--out", str(tmp / "reference")])
+    if ref.returncode != 0:
+        print(f"the undisturbed run failed ({ref.returncode}): {ref.stderr[-400:]}")
+        return 1
+    reference = (tmp / "reference" / "results.json").read_bytes()
+    failed = False
+    drills = [
+        ("orchestrator-kill", args.kills, lambda: orchestrator_kill(tmp, reference, args.kills, rng)),
+        ("worker-kill", max(1, args.kills // 2), lambda: worker_kill(tmp, reference, max(1, args.kills // 2), rng)),
+        ("two-writers", 1, lambda: two_writers(tmp, reference)),
+        ("tampered-input", 1, lambda: tampered_input(tmp)),
+    ]
+    for name, tries, drill in drills:
+        start = time.time()
+        why = drill()
+        failed |= why is not None
+        print(f"{name:<18} tries {tries:<3} {'ok' if why is None else 'FAILED: ' + why}  ({time.time() - start:.0f} s)", flush=True)
+    print(f"seed {args.seed}, {time.time() - t0:.0f} s in all")
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
