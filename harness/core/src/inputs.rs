@@ -4,7 +4,7 @@
 //! nothing about what is in it).
 
 use std::collections::BTreeMap;
-use std::io::Read;
+use std::io::{Read, Seek};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -18,7 +18,8 @@ pub struct InputFile {
     pub path: PathBuf,
     pub bytes: u64,
     /// SHA-256 of the content; of a `.safetensors` file, of its header (names, dtypes, shapes and
-    /// offsets of every tensor), which with the size pins it without reading gigabytes.
+    /// offsets of every tensor), which with the size pins it without reading gigabytes; of another
+    /// file over 64 MiB, of its first and last MiB.
     pub sha256: String,
 }
 
@@ -73,6 +74,10 @@ pub fn changed(stored: &BTreeMap<String, InputFile>, now: &BTreeMap<String, Inpu
     lines
 }
 
+const MIB: u64 = 1 << 20;
+/// Above this, a file that is not a safetensors file is pinned by its size and its ends.
+const LARGE: u64 = 64 * MIB;
+
 fn digest(path: &Path) -> Result<InputFile> {
     let mut file = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let bytes = file.metadata()?.len();
@@ -83,6 +88,12 @@ fn digest(path: &Path) -> Result<InputFile> {
         let header_len = u64::from_le_bytes(len).min(bytes.saturating_sub(8));
         hasher.update(len);
         std::io::copy(&mut file.take(header_len), &mut hasher)?;
+    } else if bytes > LARGE {
+        // A large non-safetensors file (pickled weights): its size, first and last MiB, so a
+        // resume does not read gigabytes.
+        std::io::copy(&mut (&mut file).take(MIB), &mut hasher)?;
+        file.seek(std::io::SeekFrom::End(-(MIB as i64)))?;
+        std::io::copy(&mut file, &mut hasher)?;
     } else {
         std::io::copy(&mut file, &mut hasher)?;
     }
@@ -110,6 +121,18 @@ mod tests {
                 && lines[0].contains(&b["init_states"].sha256)
         );
         assert!(changed(&a, &BTreeMap::new())[0].contains("is gone"));
+    }
+
+    #[test]
+    fn a_large_file_is_pinned_by_its_size_and_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("pytorch_model.bin");
+        let mut data = vec![0u8; (LARGE + 1) as usize];
+        std::fs::write(&f, &data).unwrap();
+        let a = digest(&f).unwrap();
+        *data.last_mut().unwrap() = 1;
+        std::fs::write(&f, &data).unwrap();
+        assert_ne!(digest(&f).unwrap().sha256, a.sha256);
     }
 
     #[test]
