@@ -177,8 +177,8 @@ def convert_config(args: argparse.Namespace, starvla: dict[str, Any], base: dict
 def parse_heads(spec: str) -> dict[str, int]:
     try:
         horizon, hidden, heads = (int(x) for x in spec.split(","))
-    except ValueError:
-        raise SystemExit(f"--heads takes TRACK_HORIZON,HIDDEN,DECODER_HEADS (three integers), not {spec!r}")
+    except ValueError as e:
+        raise SystemExit(f"--heads takes TRACK_HORIZON,HIDDEN,DECODER_HEADS (three integers), not {spec!r}") from e
     return {"track_horizon": horizon, "hidden_size": hidden, "decoder_num_heads": heads}
 
 

@@ -26,19 +26,10 @@ from dataclasses import dataclass, field
 
 import h5py
 import numpy as np
+from .simtypes import SimEnv
 
 # Simulator camera -> LIBERO dataset key.
 CAMERA_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
-
-
-def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
-    """robosuite's quat2axisangle: (x, y, z, w) quaternion -> axis * angle."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
-    w = float(np.clip(q[3], -1.0, 1.0))
-    den = np.sqrt(1.0 - w * w)
-    if den < 1e-9:
-        return np.zeros(3)
-    return q[:3] * 2.0 * np.arccos(w) / den
 
 
 @dataclass
@@ -65,6 +56,11 @@ class DemoBuffer:
 def write_part(path: str, key: str, buf: DemoBuffer, init_state: np.ndarray, model_xml: str, task_attrs: dict[str, str]) -> int:
     """One episode as group `data/<key>` of a part file (one file per episode: workers never share
     a file). Returns the number of samples."""
+    # LIBERO's dataset scripts derive ee_ori with robosuite's own function, and so does this writer
+    # (the harness's Rust copy, for policy-server states, is checked against it through
+    # tests/support/policy_wire_fixture.py). Imported here: `merge` runs without the simulator.
+    from robosuite.utils.transform_utils import quat2axisangle
+
     n = len(buf)
     if n == 0:
         raise ValueError("no steps were buffered for this demonstration")
@@ -80,7 +76,7 @@ def write_part(path: str, key: str, buf: DemoBuffer, init_state: np.ndarray, mod
         grip = np.stack(buf.proprio["robot0_gripper_qpos"][:n])
         pos = np.stack(buf.proprio["robot0_eef_pos"][:n])
         quat = np.stack(buf.proprio["robot0_eef_quat"][:n])
-        ori = np.stack([quat_to_axis_angle(q) for q in quat])
+        ori = np.stack([quat2axisangle(q.copy()) for q in quat])  # it clips w in place
         obs.create_dataset("gripper_states", data=grip)
         obs.create_dataset("joint_states", data=np.stack(buf.proprio["robot0_joint_pos"][:n]))
         obs.create_dataset("ee_pos", data=pos)
@@ -122,7 +118,7 @@ def merge(out: str, parts: list[tuple[str, str]]) -> dict:
     return {"num_demos": len(parts), "total": total}
 
 
-def task_attrs(env, bddl_file: str, language: str, cameras: list[str], size: tuple[int, int]) -> dict[str, str]:  # type: ignore[no-untyped-def]
+def task_attrs(env: SimEnv, bddl_file: str, language: str, cameras: list[str], size: tuple[int, int]) -> dict[str, str]:
     """The dataset-level attributes LIBERO writes, from the live env."""
     problem_name = type(env).__name__.lower()
     env_kwargs = {
@@ -139,7 +135,9 @@ def task_attrs(env, bddl_file: str, language: str, cameras: list[str], size: tup
         bddl = f.read()
     return {
         "env_name": problem_name,
-        "env_args": json.dumps({"type": 1, "env_name": problem_name, "problem_name": problem_name, "bddl_file": bddl_file, "env_kwargs": env_kwargs}),
+        "env_args": json.dumps(
+            {"type": 1, "env_name": problem_name, "problem_name": problem_name, "bddl_file": bddl_file, "env_kwargs": env_kwargs}
+        ),
         "problem_info": json.dumps({"problem_name": problem_name, "domain_name": "robosuite", "language_instruction": language}),
         "bddl_file_name": bddl_file,
         "bddl_file_content": bddl,

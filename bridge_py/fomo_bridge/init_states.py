@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import pickle
 import zipfile
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -25,12 +26,12 @@ _ALLOWED = {
 
 
 class _NumpyOnlyUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):  # noqa: D401 - pickle API
+    def find_class(self, module: str, name: str) -> Any:  # pickle's API
         if (module, name) in _ALLOWED:
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"init-state file references {module}.{name}; only numpy arrays are allowed")
 
-    def persistent_load(self, pid):  # torch tensors would arrive here
+    def persistent_load(self, pid: Any) -> NoReturn:  # torch tensors would arrive here
         raise pickle.UnpicklingError("init-state file holds torch tensor storages, not a numpy array")
 
 

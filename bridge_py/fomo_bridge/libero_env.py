@@ -62,7 +62,7 @@ class StepResult:
 class LiberoTask:
     def __init__(
         self, suite: str, task_index: int, cameras: list[str], height: int, width: int, horizon: int, benchmark: str = "libero"
-    ):
+    ) -> None:
         if benchmark not in BENCHMARKS:
             raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
         self.benchmark = benchmark
@@ -97,7 +97,7 @@ class LiberoTask:
         self.demo: DemoBuffer | None = None
         self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
 
-    def _env_class(self):  # type: ignore[no-untyped-def]
+    def _env_class(self) -> type:
         # Heavy imports, only once a task is loaded. Both packages read LIBERO_CONFIG_PATH when
         # first imported; each gets its own directory (they would overwrite each other's config).
         if self.benchmark == "liberoplus":

@@ -25,6 +25,7 @@ import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 from .libero_tasks import language_from_task_name, load_task_map
 
@@ -161,7 +162,7 @@ def _bddl_problem_and_categories(path: str) -> tuple[str, list[str], list[str]]:
 
 
 @lru_cache(maxsize=1)
-def _registries():  # type: ignore[no-untyped-def]
+def _registries() -> tuple[dict[str, Any], dict[str, Any]]:
     import liberoplus.liberoplus.envs as envs  # heavy (robosuite); only for the asset check
 
     return envs.TASK_MAPPING, envs.OBJECTS_DICT

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from .simtypes import SimEnv, SimObject
 
 
 class PerturbationInfeasible(Exception):
@@ -46,7 +48,7 @@ def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
     )
 
 
-def _movable_objects(env) -> dict[str, int]:  # type: ignore[no-untyped-def]
+def _movable_objects(env: SimEnv) -> dict[str, int]:
     """Object name -> qpos address of its free joint."""
     import mujoco
 
@@ -60,7 +62,7 @@ def _movable_objects(env) -> dict[str, int]:  # type: ignore[no-untyped-def]
     return out
 
 
-def camera(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def camera(env: SimEnv, spec: dict[str, Any]) -> dict[str, Any]:
     import mujoco
 
     model, data = env.sim.model._model, env.sim.data._data
@@ -92,7 +94,7 @@ def camera(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-unty
     return {"camera": name, "pivot": pivot.round(4).tolist(), "position": new_pos.round(4).tolist(), "fovy": float(model.cam_fovy[cid])}
 
 
-def light(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def light(env: SimEnv, spec: dict[str, Any]) -> dict[str, Any]:
     model = env.sim.model._model
     color = np.array(spec["color"])
     model.light_diffuse[:] = np.clip(model.light_diffuse * spec["diffuse_scale"] * color, 0.0, 1.0)
@@ -101,7 +103,11 @@ def light(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyp
     model.light_dir[:] = model.light_dir @ tilt.T
     model.vis.headlight.ambient[:] = np.clip(np.array(model.vis.headlight.ambient) + spec["ambient_delta"], 0.0, 1.0)
     model.light_castshadow[:] = 1 if spec["shadows"] else model.light_castshadow
-    return {"lights": int(model.nlight), "diffuse": model.light_diffuse.round(4).tolist(), "headlight_ambient": [round(float(x), 4) for x in model.vis.headlight.ambient]}
+    return {
+        "lights": int(model.nlight),
+        "diffuse": model.light_diffuse.round(4).tolist(),
+        "headlight_ambient": [round(float(x), 4) for x in model.vis.headlight.ambient],
+    }
 
 
 _SURFACES = {"floor": ("floorplane", "texplane"), "wall": ("walls_mat", "tex-wall"), "table": ("table_mat", "tex-table")}
@@ -122,7 +128,7 @@ def _pattern(kind: str, h: int, w: int, rng: np.random.Generator, contrast: floa
     return 0.5 + contrast * (img - 0.5)
 
 
-def background(env, spec: dict[str, Any]) -> Applied:  # type: ignore[no-untyped-def]
+def background(env: SimEnv, spec: dict[str, Any]) -> Applied:
     import mujoco
 
     model = env.sim.model._model
@@ -150,7 +156,7 @@ def background(env, spec: dict[str, Any]) -> Applied:  # type: ignore[no-untyped
     return applied
 
 
-def robot(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def robot(env: SimEnv, spec: dict[str, Any]) -> dict[str, Any]:
     sim = env.sim
     r = env.env.robots[0]
     idx = r._ref_joint_pos_indexes
@@ -170,7 +176,7 @@ def robot(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyp
     return {"joints_before": before.round(5).tolist(), "joints_after": after.round(5).tolist()}
 
 
-def _contacts_of(env, body_names: set[str]) -> list[str]:  # type: ignore[no-untyped-def]
+def _contacts_of(env: SimEnv, body_names: set[str]) -> list[str]:
     """Contacts between the given objects and anything but the surfaces they rest on."""
     import mujoco
 
@@ -207,11 +213,11 @@ def with_distractors(bddl_text: str, spec: dict[str, Any]) -> tuple[str, list[st
     if len(fresh) < count:
         raise PerturbationInfeasible(f"no {count} distractor categories absent from the scene")
     names = [f"{DISTRACTOR_PREFIX}{i + 1}" for i in range(count)]
-    lines = "".join(f"\n    {n} - {c}" for n, c in zip(names, fresh))
+    lines = "".join(f"\n    {n} - {c}" for n, c in zip(names, fresh, strict=False))
     return bddl_text[: m.end(1)] + lines + bddl_text[m.end(1) :], names
 
 
-def extend_state(env, state: np.ndarray, names: list[str]) -> np.ndarray:  # type: ignore[no-untyped-def]
+def extend_state(env: SimEnv, state: np.ndarray, names: list[str]) -> np.ndarray:
     """A base task's flattened state [time, qpos, qvel] with the distractors' free joints inserted
     where the new model has them (their pose as reset() left it, velocity zero)."""
     import mujoco
@@ -240,7 +246,7 @@ def _axis_quat(axis: str, angle: float) -> np.ndarray:
     return q
 
 
-def _upright_quat(obj) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _upright_quat(obj: SimObject) -> np.ndarray:
     """The orientation LIBERO's placement samplers give an object (its `rotation` about
     `rotation_axis`, lower bound of the range), as a (w, x, y, z) quaternion."""
     import mujoco
@@ -258,7 +264,7 @@ def _upright_quat(obj) -> np.ndarray:  # type: ignore[no-untyped-def]
     return quat
 
 
-def _place_distractors(env, spec: dict[str, Any], objects: dict[str, int], lo: np.ndarray, hi: np.ndarray) -> list[dict[str, Any]]:  # type: ignore[no-untyped-def]
+def _place_distractors(env: SimEnv, spec: dict[str, Any], objects: dict[str, int], lo: np.ndarray, hi: np.ndarray) -> list[dict[str, Any]]:
     """Puts each distractor on the table at the first candidate point (normalized to the area the
     task's objects occupy) that touches nothing and keeps 8 cm from every object of interest."""
     data = env.sim.data
@@ -288,7 +294,7 @@ def _place_distractors(env, spec: dict[str, Any], objects: dict[str, int], lo: n
     return placed
 
 
-def layout(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def layout(env: SimEnv, spec: dict[str, Any]) -> dict[str, Any]:
     data = env.sim.data
     everything = _movable_objects(env)
     objects = {n: a for n, a in everything.items() if not n.startswith(DISTRACTOR_PREFIX)}
@@ -334,14 +340,32 @@ def layout(env, spec: dict[str, Any]) -> dict[str, Any]:  # type: ignore[no-unty
     raise PerturbationInfeasible(f"no displacement of {dist:.3f} m for {targets} is feasible: " + "; ".join(tried))
 
 
-def apply(env, spec: dict[str, Any]) -> Applied:  # type: ignore[no-untyped-def]
+# The families whose function changes the scene in place and returns what it did, by the name the
+# Rust engine (harness/core/src/perturb/native.rs) gives them in a `reset`'s perturbation. A new
+# family is one function above and one line here. `background` returns textures too (below).
+FAMILIES: dict[str, Callable[[SimEnv, dict[str, Any]], dict[str, Any]]] = {
+    "camera": camera,
+    "light": light,
+    "robot": robot,
+    "layout": layout,
+}
+
+# The other keys of a perturbation: its identity, `background` (below), and the families applied
+# outside the scene (language: the prompt, in Rust; noise: to the images, in Rust).
+NOT_SCENE_CHANGES = {"source", "family", "severity", "background", "language", "noise"}
+
+
+def apply(env: SimEnv, spec: dict[str, Any]) -> Applied:
     """Applies every family present in `spec`; returns what was done."""
     import mujoco
 
+    unknown = sorted(set(spec) - set(FAMILIES) - NOT_SCENE_CHANGES)
+    if unknown:
+        raise ValueError(f"unknown perturbation famil{'y' if len(unknown) == 1 else 'ies'} {', '.join(unknown)}")
     out = Applied()
-    for family in ("camera", "light", "robot", "layout"):
+    for family, fn in FAMILIES.items():
         if family in spec:
-            out.details[family] = globals()[family](env, spec[family])
+            out.details[family] = fn(env, spec[family])
     if "background" in spec:
         bg = background(env, spec["background"])
         out.details["background"] = bg.details

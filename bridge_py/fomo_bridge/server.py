@@ -42,7 +42,7 @@ def versions() -> dict[str, str]:
 
 
 class Worker:
-    def __init__(self, worker_id: str, parent_pid: int):
+    def __init__(self, worker_id: str, parent_pid: int) -> None:
         self.worker_id = worker_id
         self.parent_pid = parent_pid
         self.task: LiberoTask | None = None
@@ -210,7 +210,11 @@ def serve(endpoint: str, worker_id: str, parent_pid: int) -> int:
     poller = zmq.Poller()
     poller.register(sock, zmq.POLLIN)
     # The orchestrator binds and waits; announcing ourselves first means it never sends into the void.
-    sock.send_multipart(encode(Message({"type": "ready", "protocol": PROTOCOL_VERSION, "pid": os.getpid()})))
+    # The secret (from our environment, which only this user can read) tells it we are the worker it
+    # started: it talks to no other peer of the endpoint. Children (the simulator) do not inherit it.
+    secret = os.environ.pop("FOMO_EVAL_WORKER_SECRET", "")
+    ready = {"type": "ready", "protocol": PROTOCOL_VERSION, "pid": os.getpid(), "secret": secret}
+    sock.send_multipart(encode(Message(ready)))
     try:
         while not worker.closing:
             if not poller.poll(POLL_MS):

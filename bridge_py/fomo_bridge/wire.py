@@ -46,7 +46,7 @@ def decode(frames: list[bytes]) -> Message:
     if len(descriptors) != len(frames) - 1:
         raise ValueError(f"header describes {len(descriptors)} blobs but {len(frames) - 1} frames follow")
     blobs: dict[str, np.ndarray] = {}
-    for desc, raw in zip(descriptors, frames[1:]):
+    for desc, raw in zip(descriptors, frames[1:], strict=True):
         dtype = desc["dtype"]
         if dtype not in _ALLOWED_DTYPES:
             raise ValueError(f"blob {desc['name']!r} has unsupported dtype {dtype}")

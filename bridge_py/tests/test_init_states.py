@@ -1,6 +1,5 @@
 """LIBERO's init-state files are read without torch, and nothing but numpy arrays is unpickled."""
 
-import io
 import os
 import pickle
 import zipfile

@@ -145,3 +145,11 @@ def test_distractors_come_from_libero_and_leave_the_scene_as_it_was(base):
     for d in placed:
         xy = np.array(d["xy"])
         assert np.linalg.norm(xy - p["objects"]["plate_1"][:2]) >= 0.08, "never on or next to the goal"
+
+
+def test_a_family_the_worker_does_not_know_is_refused_by_name():
+    from fomo_bridge import perturb
+
+    spec = {"source": "fomo-plus", "family": "warp", "severity": 2, "warp": {"strength": 1}}
+    with pytest.raises(ValueError, match="unknown perturbation family warp"):
+        perturb.apply(None, spec)

@@ -42,7 +42,9 @@ def actions(n: int) -> np.ndarray:
     return a.astype(np.float64)
 
 
-def reference_loop(env_class, bddl_file: str, init_states: np.ndarray, trials: int, requests: list[int], plan: np.ndarray) -> list[list[dict]]:
+def reference_loop(
+    env_class, bddl_file: str, init_states: np.ndarray, trials: int, requests: list[int], plan: np.ndarray
+) -> list[list[dict]]:
     """The reference's env calls for trials 0..trials-1 of one task; returns, per trial, the
     observation at each step index in `requests` (counted after warm-up, 0 = the first policy
     observation)."""
@@ -119,9 +121,9 @@ def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_i
         task.close()
     (want,) = reference_loop(env_class, task.info.bddl_file, task.init_states, 1, requests, plan)
     late_differs = 0
-    for t, g, w, l in zip(requests, got, want, late):
+    for t, g, w, late_image in zip(requests, got, want, late, strict=True):
         assert_same(f"{suite} task {task_index} step {t}", g, w)
-        late_differs += sum(int(not np.array_equal(l[cam], w[f"{cam}_image"])) for cam in CAMERAS)
+        late_differs += sum(int(not np.array_equal(late_image[cam], w[f"{cam}_image"])) for cam in CAMERAS)
     # Rendering after env.step returned (one physics substep later) does not give these images.
     assert late_differs > 0
 
@@ -170,10 +172,10 @@ def test_trials_sit_in_the_reference_loops_scenes_in_any_order() -> None:
         rebuilding.close()
     want = reference_loop(env_class, bddl, init_states, 3, requests, plan)
     for k in (0, 1, 2):
-        for t, g, w in zip(requests, got[k], want[k]):
+        for t, g, w in zip(requests, got[k], want[k], strict=True):
             assert_same(f"in order: trial {k} step {t}", g, w)
     for k in (2, 0):
-        for t, g, w in zip(requests, jumped[k], want[k]):
+        for t, g, w in zip(requests, jumped[k], want[k], strict=True):
             assert_same(f"out of order: trial {k} step {t}", g, w)
     # The scenes really differ: trial 1 rebuilt into trial 0's placement is not the reference's trial 1.
     assert not np.array_equal(old[0]["agentview"], want[1][0]["agentview_image"])

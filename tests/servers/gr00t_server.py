@@ -90,7 +90,8 @@ def check_observation(obs: dict, config: dict) -> int:
             assert flat in obs, f"{modality.capitalize()} key '{flat}' must be in observation"
             v = obs[flat]
             assert isinstance(v, np.ndarray), f"{modality.capitalize()} key '{key}' must be a numpy array. Got {type(v)}"
-            assert v.dtype == dtype, f"{modality.capitalize()} key '{key}' must be a numpy array of type np.{np.dtype(dtype).name}. Got {v.dtype}"
+            type_name = np.dtype(dtype).name
+            assert v.dtype == dtype, f"{modality.capitalize()} key '{key}' must be a numpy array of type np.{type_name}. Got {v.dtype}"
             assert v.ndim == ndim, f"{modality.capitalize()} key '{key}' must be a numpy array with {ndim} dimensions, got {v.shape}"
             assert v.shape[1] == horizon, f"{modality.capitalize()} key '{key}'s horizon must be {horizon}. Got {v.shape[1]}"
             if modality == "video":

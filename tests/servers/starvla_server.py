@@ -81,10 +81,14 @@ async def main(args) -> None:
         if mtype == "ping":
             return {"status": "ok", "ok": True, "type": "ping", "request_id": req_id}
         if mtype not in ("infer", "predict_action"):
-            return {"status": "error", "ok": False, "type": "unknown", "request_id": req_id, "error": {"message": f"Unsupported message type '{mtype}'"}}
+            error = {"message": f"Unsupported message type '{mtype}'"}
+            return {"status": "error", "ok": False, "type": "unknown", "request_id": req_id, "error": error}
         mode = faults.next()
-        log_request(args.log, {"batch": len(payload.get("examples", [])), "keys": sorted(payload), "unnorm_key": payload.get("unnorm_key", "<absent>"),
-                               "image": describe_array(payload["examples"][0]["image"][0]), "lang": payload["examples"][0]["lang"]})
+        first = payload["examples"][0]
+        log_request(args.log, {
+            "batch": len(payload.get("examples", [])), "keys": sorted(payload), "unnorm_key": payload.get("unnorm_key", "<absent>"),
+            "image": describe_array(first["image"][0]), "lang": first["lang"],
+        })
         try:
             data = predict_action(payload, mode, args, meta)
         except Exception as e:

@@ -41,7 +41,8 @@ def main(path: str, suite: str, task_index: int) -> None:
                     out["errors"].append(f"{key}/{k} has {g[k].shape[0]} rows, num_samples {n}")
             if not np.array_equal(g["states"][0], g.attrs["init_state"]):
                 out["errors"].append(f"{key}: states[0] differs from the init_state attribute")
-            out["demos"].append({"key": key, "num_samples": n, "obs": shapes, "actions": list(g["actions"].shape), "dones_sum": int(g["dones"][()].sum())})
+            actions, dones = list(g["actions"].shape), int(g["dones"][()].sum())
+            out["demos"].append({"key": key, "num_samples": n, "obs": shapes, "actions": actions, "dones_sum": dones})
         out["total_matches"] = bool(total == int(data.attrs["total"])) and len(demos) == int(data.attrs["num_demos"])
         first = data[demos[0]]
         actions = np.array(first["actions"][()])

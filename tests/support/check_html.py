@@ -37,7 +37,9 @@ FLAGS = [
 
 
 def start(profile: str) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     port_file = os.path.join(profile, "DevToolsActivePort")
     deadline = time.time() + 30
     while time.time() < deadline:
@@ -70,7 +72,8 @@ async def check(page: str, shot: str) -> dict:
                         continue
                     method, params = msg.get("method"), msg.get("params", {})
                     if method == "Runtime.consoleAPICalled" and params.get("type") in ("error", "assert"):
-                        report["console_errors"].append(" ".join(str(a.get("value", a.get("description", ""))) for a in params.get("args", [])))
+                        words = (str(a.get("value", a.get("description", ""))) for a in params.get("args", []))
+                        report["console_errors"].append(" ".join(words))
                     elif method == "Runtime.exceptionThrown":
                         report["exceptions"].append(params["exceptionDetails"].get("text", ""))
                     elif method == "Log.entryAdded" and params["entry"]["level"] == "error":
@@ -100,7 +103,8 @@ async def check(page: str, shot: str) -> dict:
             await asyncio.sleep(0.3)  # late console messages
             counts = await call(
                 "Runtime.evaluate",
-                expression="JSON.stringify({svg: document.querySelectorAll('svg').length, table: document.querySelectorAll('table').length, title: document.title})",
+                expression="JSON.stringify({svg: document.querySelectorAll('svg').length, "
+                "table: document.querySelectorAll('table').length, title: document.title})",
                 returnByValue=True,
             )
             report.update(json.loads(counts["result"]["result"]["value"]))

@@ -16,12 +16,18 @@ class JsonDecoderFactory(McapDecoderFactory):
         return json.loads if message_encoding == "json" else None
 
 
+def image_row(image, message) -> list:
+    """A foxglove.RawImage as [frame_id, width, height, encoding, bytes, log_time]."""
+    return [image.frame_id, image.width, image.height, image.encoding, len(image.data), message.log_time]
+
+
 def main(path: str) -> None:
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
         summary = reader.get_summary()
         out = {
             "schemas": sorted(f"{s.name}:{s.encoding}" for s in summary.schemas.values()),
+            "chunk_compressions": sorted({c.compression for c in summary.chunk_indexes}),
             "topics": {},
             "metadata": {m.name: dict(m.metadata) for m in reader.iter_metadata()},
             "images": [],
@@ -30,10 +36,10 @@ def main(path: str) -> None:
             "annotations": [],
             "foresight": [],
         }
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
             out["topics"][channel.topic] = out["topics"].get(channel.topic, 0) + 1
             if channel.topic.startswith("/camera/"):
-                out["images"].append([decoded.frame_id, decoded.width, decoded.height, decoded.encoding, len(decoded.data), message.log_time])
+                out["images"].append(image_row(decoded, message))
             elif channel.topic == "/episode":
                 out["events"].append(decoded)
             elif channel.topic == "/action":
@@ -47,7 +53,7 @@ def main(path: str) -> None:
                     "first": [strips[0].points[0].x, strips[0].points[0].y], "log_time": message.log_time,
                 })
             elif channel.topic.endswith("/change"):
-                out["images"].append([decoded.frame_id, decoded.width, decoded.height, decoded.encoding, len(decoded.data), message.log_time, channel.topic])
+                out["images"].append([*image_row(decoded, message), channel.topic])
             elif channel.topic == "/foresight":
                 out["foresight"].append(decoded)
     print(json.dumps(out))

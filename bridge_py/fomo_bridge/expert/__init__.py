@@ -22,6 +22,7 @@ from . import skills
 from .control import OPEN, Arm
 from .goals import ExpertUnsupported, Goal, articulation, order, parse
 from .skills import ExpertGaveUp, ExpertNoGrasp
+from ..simtypes import SimEnv
 
 __all__ = ["Expert", "ExpertUnsupported", "ExpertNoGrasp"]
 
@@ -29,7 +30,7 @@ ATTEMPTS_PER_GOAL = 2
 
 
 class Expert:
-    def __init__(self, env):  # type: ignore[no-untyped-def]
+    def __init__(self, env: SimEnv) -> None:
         """`env`: the robosuite/LIBERO env after reset and init state."""
         self.env = env
         self.goals = order(env, parse(env.parsed_problem["goal_state"]))

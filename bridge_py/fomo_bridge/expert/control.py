@@ -13,6 +13,7 @@ from typing import Iterator
 
 import mujoco
 import numpy as np
+from ..simtypes import SimEnv
 
 POS_SCALE = 0.05
 ROT_SCALE = 0.5
@@ -97,7 +98,7 @@ class Move:
 class Arm:
     """Reads the end effector from the simulator and produces actions towards a target."""
 
-    def __init__(self, env):  # type: ignore[no-untyped-def]
+    def __init__(self, env: SimEnv) -> None:
         self.env = env
         self.data = env.sim.data._data
         self.site = env.robots[0].eef_site_id

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from ..simtypes import SimEnv
 
 PICK_PLACE = ("on", "in")
 ARTICULATED = ("open", "close", "turnon", "turnoff")
@@ -29,7 +30,7 @@ class Goal:
     def __str__(self) -> str:
         return f"({self.predicate} {' '.join(self.args)})"
 
-    def holds(self, env) -> bool:  # type: ignore[no-untyped-def]
+    def holds(self, env: SimEnv) -> bool:
         return bool(env._eval_predicate([self.predicate, *self.args]))
 
 
@@ -56,7 +57,7 @@ class Articulation:
         return float(data.qpos[self.qpos_addr])
 
 
-def articulation(env, goal: Goal) -> Articulation:  # type: ignore[no-untyped-def]
+def articulation(env: SimEnv, goal: Goal) -> Articulation:
     """The joint the predicate is about, and the end of its range where the predicate holds."""
     name = goal.args[0]
     model = env.sim.model._model
@@ -81,7 +82,7 @@ def articulation(env, goal: Goal) -> Articulation:  # type: ignore[no-untyped-de
     raise ExpertUnsupported(f"{goal}: no position of joint {joints[0]!r} in [{lo}, {hi}] satisfies it")
 
 
-def container_of(env, region: str) -> str | None:  # type: ignore[no-untyped-def]
+def container_of(env: SimEnv, region: str) -> str | None:
     """The articulated object a region lies in (a drawer, the microwave), if any."""
     if region not in env.object_sites_dict:
         return None
@@ -95,7 +96,7 @@ def container_of(env, region: str) -> str | None:  # type: ignore[no-untyped-def
     return None
 
 
-def order(env, goals: list[Goal]) -> list[Goal]:  # type: ignore[no-untyped-def]
+def order(env: SimEnv, goals: list[Goal]) -> list[Goal]:
     """Opens first (adding the implicit "open the drawer" of "put the bowl in the drawer"), then
     pick-and-place, then closes, then knobs: closing a drawer before filling it would undo the task."""
     opens = [g for g in goals if g.predicate == "open"]

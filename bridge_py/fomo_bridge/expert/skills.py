@@ -16,6 +16,7 @@ import numpy as np
 from . import geometry as geo
 from .control import CLOSED, OPEN, Arm, Move, down_orientation, exp_rotation, facing, leaning, waypoints
 from .goals import Articulation, Goal
+from ..simtypes import SimEnv
 
 FINGER_REACH = 0.045  # half the opening of the open gripper, pad to grip-site axis
 MAX_GRASP_WIDTH = 0.065
@@ -33,7 +34,7 @@ class ExpertGaveUp(Exception):
 class Scene:
     """Bodies of the task's objects and fixtures, and their collision shapes, read on demand."""
 
-    def __init__(self, env):  # type: ignore[no-untyped-def]
+    def __init__(self, env: SimEnv) -> None:
         self.env = env
         self.model, self.data = env.sim.model._model, env.sim.data._data
         self.bodies: dict[str, list[int]] = {}
