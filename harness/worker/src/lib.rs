@@ -1,10 +1,11 @@
 //! Simulator workers: Python processes that each own one simulator, spoken to over ZeroMQ.
 //!
-//! `wire` is the framing, `process` starts and supervises one worker, `protocol` holds the
-//! typed requests and replies of docs/protocol.md; `catalog` asks the simulator package for a
-//! suite's tasks.
+//! `wire` is the framing, `messages` every header of docs/protocol.md as a type (and the JSON
+//! Schema made from them), `protocol` the request/reply exchanges on a worker, `process` starts and
+//! supervises one worker; `catalog` asks the simulator package for a suite's tasks.
 
 pub mod catalog;
+pub mod messages;
 pub mod process;
 pub mod protocol;
 pub mod wire;
@@ -12,4 +13,4 @@ pub mod wire;
 pub use process::{WorkerError, WorkerHandle, WorkerLaunch};
 
 // Core modules under the names the modules here use.
-use fomo_core::{image, paths, plan, VERSION};
+use fomo_core::{image, paths, VERSION};

@@ -6,19 +6,26 @@ use std::time::Duration;
 
 use serde_json::Value;
 use tokio::process::{Child, Command};
-use zeromq::{DealerSocket, Socket, SocketRecv, SocketSend};
+use zeromq::{RouterSocket, Socket, SocketRecv, SocketSend, ZmqMessage};
 
 use super::wire::{Message, WireError};
 use crate::paths::Paths;
 
-pub const PROTOCOL_VERSION: u64 = 4;
+pub const PROTOCOL_VERSION: u64 = 5;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
     #[error("worker {worker} did not answer {request} within {timeout:?} (log: {log})")]
     Timeout { worker: String, request: String, timeout: Duration, log: String },
     #[error("worker {worker} exited during {request} ({status}); last log lines:\n{tail}")]
-    Crashed { worker: String, request: String, status: String, tail: String },
+    Crashed {
+        worker: String,
+        request: String,
+        status: String,
+        tail: String,
+        /// The process's own exit code; None when a signal killed it (OOM killer, a kill).
+        exit_code: Option<i32>,
+    },
     #[error("worker {worker} raised {error_type} during {request}: {message}")]
     Remote { worker: String, request: String, error_type: String, message: String, traceback: String },
     #[error("worker {worker}: protocol version mismatch: {detail}")]
@@ -41,6 +48,12 @@ impl WorkerError {
     pub fn is_worker_fault(&self) -> bool {
         matches!(self, Self::Timeout { .. } | Self::Crashed { .. } | Self::Socket { .. } | Self::Wire { .. } | Self::Malformed { .. })
     }
+
+    /// The process ended by itself with an exit code (an import error, a broken install): it would
+    /// do so again. A worker killed by a signal or hung is a flaky start, not a broken environment.
+    pub fn exited_by_itself(&self) -> bool {
+        matches!(self, Self::Crashed { exit_code: Some(_), .. })
+    }
 }
 
 /// How to start workers; shared by every worker of a run.
@@ -59,7 +72,15 @@ pub struct WorkerLaunch {
 pub struct WorkerHandle {
     pub id: String,
     child: Child,
-    socket: DealerSocket,
+    /// A ROUTER: every message names its peer, so requests go to the authenticated worker only,
+    /// never to another process that connected to the endpoint (a DEALER would deal them out).
+    socket: RouterSocket,
+    /// The peer that presented this worker's secret in its `ready`; None until then.
+    peer: Option<bytes::Bytes>,
+    /// Given to the worker alone (its environment); its `ready` must carry it.
+    secret: String,
+    /// Messages from peers without the secret, ignored.
+    rejected: usize,
     next_id: u64,
     log_path: PathBuf,
     pub hello: Message,
@@ -76,7 +97,7 @@ impl WorkerHandle {
             Some(host) => format!("tcp://{host}:0"),
             None => format!("ipc://{}/w{index}-g{generation}.sock", launch.sock_dir.display()),
         };
-        let mut socket = DealerSocket::new();
+        let mut socket = RouterSocket::new();
         let bound = socket.bind(&endpoint).await.map_err(|e| spawn_err(format!("bind {endpoint}: {e}")))?;
         let bound = bound.to_string();
 
@@ -97,7 +118,9 @@ impl WorkerHandle {
             "--parent-pid",
             &std::process::id().to_string(),
         ]));
-        cmd.env("MUJOCO_GL", &launch.render_backend)
+        let secret = worker_secret().map_err(|e| spawn_err(format!("cannot read /dev/urandom: {e}")))?;
+        cmd.env("FOMO_EVAL_WORKER_SECRET", &secret)
+            .env("MUJOCO_GL", &launch.render_backend)
             .env("PYOPENGL_PLATFORM", &launch.render_backend)
             .env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
             .stdin(Stdio::null())
@@ -106,16 +129,24 @@ impl WorkerHandle {
             .kill_on_drop(true);
         let child = cmd.spawn().map_err(|e| spawn_err(format!("{}: {e}", launch.paths.python.display())))?;
 
-        let mut handle = WorkerHandle { id: id.clone(), child, socket, next_id: 1, log_path, hello: Message::default(), exited: None };
+        let mut handle = WorkerHandle {
+            id: id.clone(),
+            child,
+            socket,
+            peer: None,
+            secret,
+            rejected: 0,
+            next_id: 1,
+            log_path,
+            hello: Message::default(),
+            exited: None,
+        };
         let ready = handle.receive("startup", launch.startup_timeout).await?;
         if ready.kind() != "ready" {
             return Err(WorkerError::Socket { worker: id, detail: format!("expected `ready`, got `{}`", ready.kind()) });
         }
         let hello = handle
-            .request(
-                Message::new("hello").with("protocol", PROTOCOL_VERSION).with("harness_version", crate::VERSION),
-                Duration::from_secs(30),
-            )
+            .request(crate::messages::Request::message(&crate::messages::Hello::ours()), Duration::from_secs(30))
             .await
             .map_err(|e| match e {
                 WorkerError::Remote { worker, error_type, message, .. } if error_type == "ProtocolMismatch" => {
@@ -147,7 +178,12 @@ impl WorkerHandle {
         if let Some(status) = self.exited {
             return Err(self.crashed(&request, status));
         }
-        self.socket.send(msg.encode()).await.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
+        let Some(peer) = self.peer.clone() else {
+            return Err(WorkerError::Socket { worker: self.id.clone(), detail: "no authenticated worker to send to".into() });
+        };
+        let mut frames = msg.encode();
+        frames.push_front(peer);
+        self.socket.send(frames).await.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
         loop {
             let reply = self.receive(&request, timeout).await?;
             // A reply to an older request can only follow a timeout we already gave up on: drop it.
@@ -168,24 +204,49 @@ impl WorkerHandle {
         }
     }
 
+    /// The next message of this worker's authenticated peer within `timeout`. Before the peer is
+    /// known, only a `ready` that carries the secret is taken (and names the peer); messages of any
+    /// other peer are counted and dropped, never answered.
     async fn receive(&mut self, request: &str, timeout: Duration) -> Result<Message, WorkerError> {
-        let outcome = tokio::select! {
-            r = tokio::time::timeout(timeout, self.socket.recv()) => Ok(r),
-            status = self.child.wait() => Err(status),
-        };
-        match outcome {
-            Ok(Ok(Ok(frames))) => Message::decode(frames).map_err(|source| WorkerError::Wire { worker: self.id.clone(), source }),
-            Ok(Ok(Err(e))) => Err(WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() }),
-            Ok(Err(_)) => Err(WorkerError::Timeout {
-                worker: self.id.clone(),
-                request: request.to_string(),
-                timeout,
-                log: self.log_path.display().to_string(),
-            }),
-            Err(status) => {
-                let status = status.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
-                self.exited = Some(status);
-                Err(self.crashed(request, status))
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let outcome = tokio::select! {
+                r = tokio::time::timeout_at(deadline, self.socket.recv()) => Ok(r),
+                status = self.child.wait() => Err(status),
+            };
+            let frames = match outcome {
+                Ok(Ok(Ok(frames))) => frames,
+                Ok(Ok(Err(e))) => return Err(WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() }),
+                Ok(Err(_)) => {
+                    let log = match self.rejected {
+                        0 => self.log_path.display().to_string(),
+                        n => format!(
+                            "{}; {n} message(s) came from peers without this worker's secret: another process on the endpoint, \
+                             or a fomo_bridge older than protocol 5",
+                            self.log_path.display()
+                        ),
+                    };
+                    return Err(WorkerError::Timeout { worker: self.id.clone(), request: request.to_string(), timeout, log });
+                }
+                Err(status) => {
+                    let status = status.map_err(|e| WorkerError::Socket { worker: self.id.clone(), detail: e.to_string() })?;
+                    self.exited = Some(status);
+                    return Err(self.crashed(request, status));
+                }
+            };
+            let (from, payload) = split_peer(frames);
+            match &self.peer {
+                Some(peer) if from.as_ref() == Some(peer) => {
+                    return Message::decode(payload).map_err(|source| WorkerError::Wire { worker: self.id.clone(), source });
+                }
+                Some(_) => self.rejected += 1,
+                None => match Message::decode(payload) {
+                    Ok(m) if m.kind() == "ready" && secret_matches(&m, &self.secret) => {
+                        self.peer = from;
+                        return Ok(m);
+                    }
+                    _ => self.rejected += 1,
+                },
             }
         }
     }
@@ -195,6 +256,7 @@ impl WorkerHandle {
             worker: self.id.clone(),
             request: request.to_string(),
             status: describe_exit(status),
+            exit_code: status.code(),
             tail: log_tail(&self.log_path, 8),
         }
     }
@@ -202,7 +264,7 @@ impl WorkerHandle {
     /// Asks the worker to close its simulator and exit; kills it if it does not within the grace period.
     pub async fn shutdown(mut self, grace: Duration) {
         if self.exited.is_none() {
-            let _ = self.request(Message::new("close"), grace).await;
+            let _ = self.request(crate::messages::Request::message(&crate::messages::Close {}), grace).await;
             if tokio::time::timeout(grace, self.child.wait()).await.is_err() {
                 let _ = self.child.kill().await;
             }
@@ -214,6 +276,28 @@ impl WorkerHandle {
         let _ = self.child.kill().await;
         let _ = self.socket.close().await;
     }
+}
+
+/// A ROUTER message: the peer's identity frame, then the message's own frames.
+fn split_peer(message: ZmqMessage) -> (Option<bytes::Bytes>, ZmqMessage) {
+    let mut frames = message.into_vecdeque();
+    let peer = frames.pop_front();
+    let payload = ZmqMessage::try_from(frames).unwrap_or_else(|_| ZmqMessage::from(bytes::Bytes::new()));
+    (peer, payload)
+}
+
+/// 128 random bits, hex: what a worker's `ready` must echo.
+fn worker_secret() -> std::io::Result<String> {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Compared in constant time: how long a wrong guess takes says nothing about the secret.
+fn secret_matches(ready: &Message, secret: &str) -> bool {
+    let given = ready.header.get("secret").and_then(Value::as_str).unwrap_or("").as_bytes();
+    given.len() == secret.len() && given.iter().zip(secret.as_bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
 }
 
 fn describe_exit(status: ExitStatus) -> String {

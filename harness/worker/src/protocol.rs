@@ -4,20 +4,13 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use serde::de::DeserializeOwned;
-use serde::Deserialize;
-use serde_json::{json, Value};
+use serde_json::Value;
 
+use super::messages::{DemoSaved, ExpertStep, ObservationHeader, Request, SaveDemo, Step};
+pub use super::messages::{LoadTask, Reset, TaskLoaded};
 use super::process::{WorkerError, WorkerHandle};
 use super::wire::{Blob, DType, Message};
 use crate::image::Image;
-
-/// What the worker reports about a loaded task.
-#[derive(Debug, Clone, Deserialize)]
-pub struct TaskLoaded {
-    pub task_name: String,
-    pub instruction: String,
-    pub n_init_states: usize,
-}
 
 /// One observation as the worker sends it: raw renders (OpenGL origin) and proprioception.
 #[derive(Debug, Clone)]
@@ -36,57 +29,20 @@ pub struct RawObservation {
     pub env_rebuilt: Option<bool>,
 }
 
-pub struct LoadTask<'a> {
-    /// Which package's task list `task_index` indexes.
-    pub benchmark: fomo_core::suite::Benchmark,
-    pub suite: &'a str,
-    pub task_index: usize,
-    pub cameras: &'a [String],
-    pub image_size: [u32; 2],
-    pub horizon: u32,
-}
-
-pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask<'_>, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
-    let msg = Message::new("load_task")
-        .with("benchmark", req.benchmark.as_str())
-        .with("suite", req.suite)
-        .with("task_index", req.task_index)
-        .with("cameras", json!(req.cameras))
-        .with("image_size", json!(req.image_size))
-        .with("horizon", req.horizon);
-    let reply = w.request(msg, timeout).await?;
+pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
+    let reply = w.request(req.message(), timeout).await?;
     header(&w.id, &reply, "task_loaded")
 }
 
-pub struct Reset<'a> {
-    pub init_state_index: usize,
-    /// Replaces the fixed init state (`--init-states`).
-    pub init_state: Option<&'a [f64]>,
-    /// The native engine's parameters for the worker to apply after the init state.
-    pub perturbation: Option<&'a Value>,
-    pub seed: u64,
-    pub render: bool,
-    /// Buffer the episode in the worker for `save_demo` (`fomo-eval demos`).
-    pub demo: bool,
-    /// The trial and the reset schedule decide which scene the episode starts in.
-    pub trial: u32,
-    pub reset_schedule: crate::plan::ResetSchedule,
-}
-
-pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> Result<RawObservation, WorkerError> {
-    let mut msg = Message::new("reset")
-        .with("init_state_index", req.init_state_index)
-        .with("seed", req.seed)
-        .with("render", req.render)
-        .with("trial", req.trial)
-        .with("reset_schedule", req.reset_schedule.as_str());
-    if let Some(p) = req.perturbation {
-        msg = msg.with("perturbation", p.clone());
-    }
-    if req.demo {
-        msg = msg.with("demo", true);
-    }
-    if let Some(state) = req.init_state {
+/// `init_state` replaces the fixed init state (`--init-states`): sent as a blob.
+pub async fn reset(
+    w: &mut WorkerHandle,
+    req: &Reset,
+    init_state: Option<&[f64]>,
+    timeout: Duration,
+) -> Result<RawObservation, WorkerError> {
+    let mut msg = req.message();
+    if let Some(state) = init_state {
         msg.blobs.push(Blob::f64s("init_state", vec![state.len()], state));
     }
     let reply = w.request(msg, timeout).await?;
@@ -96,7 +52,7 @@ pub async fn reset(w: &mut WorkerHandle, req: &Reset<'_>, timeout: Duration) -> 
 pub async fn step(w: &mut WorkerHandle, actions: &[Vec<f64>], render: bool, timeout: Duration) -> Result<RawObservation, WorkerError> {
     let dim = actions.first().map_or(0, Vec::len);
     let flat: Vec<f64> = actions.iter().flatten().copied().collect();
-    let mut msg = Message::new("step").with("render", render);
+    let mut msg = Step { render }.message();
     msg.blobs.push(Blob::f64s("actions", vec![actions.len(), dim], &flat));
     let reply = w.request(msg, timeout).await?;
     parse_observation(w, reply)
@@ -110,7 +66,7 @@ pub async fn expert_step(
     render: bool,
     timeout: Duration,
 ) -> Result<(RawObservation, Vec<Vec<f64>>), WorkerError> {
-    let msg = Message::new("expert_step").with("max_actions", max_actions).with("render", render);
+    let msg = ExpertStep { max_actions, render }.message();
     let reply = w.request(msg, timeout).await?;
     let mut obs = parse_observation(w, reply)?;
     let flat = obs.proprio.remove("expert_actions").unwrap_or_default();
@@ -126,13 +82,9 @@ pub async fn expert_step(
 
 /// Writes the episode buffered since a `reset` with `demo` to a part file; returns its samples.
 pub async fn save_demo(w: &mut WorkerHandle, path: &std::path::Path, key: &str, timeout: Duration) -> Result<u64, WorkerError> {
-    let msg = Message::new("save_demo").with("path", path.to_string_lossy().as_ref()).with("key", key);
-    #[derive(Deserialize)]
-    struct Saved {
-        samples: u64,
-    }
+    let msg = SaveDemo { path: path.to_string_lossy().into_owned(), key: key.into() }.message();
     let reply = w.request(msg, timeout).await?;
-    Ok(header::<Saved>(&w.id, &reply, "demo_saved")?.samples)
+    Ok(header::<DemoSaved>(&w.id, &reply, "demo_saved")?.samples)
 }
 
 /// A reply's header as its typed form: every field the protocol requires must be there with its
@@ -143,23 +95,6 @@ fn header<T: DeserializeOwned>(worker: &str, reply: &Message, expected: &str) ->
         return Err(malformed(format!("expected `{expected}`, got `{}`", reply.kind())));
     }
     serde_json::from_value(Value::Object(reply.header.clone())).map_err(|e| malformed(e.to_string()))
-}
-
-/// The header of an `observation` reply (docs/protocol.md).
-#[derive(Deserialize)]
-struct ObservationHeader {
-    executed: usize,
-    done: bool,
-    state_sha256: String,
-    /// Present when the request asked for images.
-    #[serde(default)]
-    image_sha256: BTreeMap<String, String>,
-    #[serde(default)]
-    perturbation_applied: Option<Value>,
-    #[serde(default)]
-    expert_phase: Option<String>,
-    #[serde(default)]
-    env_rebuilt: Option<bool>,
 }
 
 fn parse_observation(w: &WorkerHandle, reply: Message) -> Result<RawObservation, WorkerError> {
@@ -198,6 +133,8 @@ fn observation(worker: &str, reply: Message) -> Result<RawObservation, WorkerErr
 
 #[cfg(test)]
 mod tests {
+    use serde_json::json;
+
     use super::*;
 
     fn reply(fields: Value) -> Message {
