@@ -9,9 +9,12 @@ episode exactly once, and its results.json is byte-identical to an undisturbed r
   worker-kill        SIGKILL a random worker process mid-run (it is replaced, the episode retried)
   two-writers        a second --resume while the first runs: refused (exit 2), nothing written twice
   tampered-input     --init-states replaced after the run started: the resume is refused (exit 2)
+  full-disk          the run's file system (a 2 MB tmpfs; root) filled after a random number of
+                     episodes: exit 1, the journal holds whole records only; with room again, --resume
+                     finishes the plan
 
 One line per drill (tries, outcome); exit 1 on a lost, duplicated or silently changed episode.
-  python3 scripts/drill.py --kills 2          # the small drill `make test` runs
+  python3 scripts/drill.py --kills 2 --no-full-disk   # the small drill `make test` runs
   python3 scripts/drill.py --kills 20         # the full one (docs/reliability.md)
 """
 
@@ -128,10 +131,47 @@ def tampered_input(tmp: Path) -> str | None:
     return None
 
 
+def full_disk(tmp: Path, reference: bytes, rng: random.Random) -> str | None:
+    mnt = tmp / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
+        return "SKIP"
+    try:
+        d = mnt / "run"
+        p = start(d)
+        after = rng.randint(1, 3)
+        while len(journal(d)) < after and p.poll() is None:
+            time.sleep(0.1)
+        # Unbuffered, so every write meets the full disk itself and closing has nothing to flush.
+        with open(mnt / "filler", "wb", buffering=0) as f:
+            for block in (65536, 4096, 1):
+                try:
+                    while f.write(b"\0" * block):
+                        pass
+                except OSError:
+                    pass
+            code = p.wait(timeout=600)
+        try:
+            journal(d)  # every line must parse
+        except json.JSONDecodeError as e:
+            return f"a damaged journal after the disk filled: {e}"
+        if code not in (0, 1):
+            return f"exit {code} with a full disk (expected 1, or 0 if it had finished)"
+        (mnt / "filler").unlink()
+        r = run(["run", "--resume", str(d)])
+        if r.returncode != 0:
+            return f"the resume with room again failed ({r.returncode}): {r.stderr[-300:]}"
+        return check(d, reference)
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--kills", type=int, default=2, help="orchestrator kills (and half as many worker kills)")
     ap.add_argument("--seed", type=int, default=int(time.time()), help="for the kill times [default: now]")
+    ap.add_argument("--no-full-disk", action="store_true",
+                    help="leave out the full-disk drill (make test does: tests/e2e.rs has the same fault)")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     tmp = Path(tempfile.mkdtemp(prefix="fomo-drill-"))
@@ -148,9 +188,14 @@ def main() -> int:
         ("two-writers", 1, lambda: two_writers(tmp, reference)),
         ("tampered-input", 1, lambda: tampered_input(tmp)),
     ]
+    if not args.no_full_disk:
+        drills.append(("full-disk", 1, lambda: full_disk(tmp, reference, rng)))
     for name, tries, drill in drills:
         start = time.time()
         why = drill()
+        if why == "SKIP":
+            print(f"{name:<18} skipped: mounting a tmpfs needs root", flush=True)
+            continue
         failed |= why is not None
         print(f"{name:<18} tries {tries:<3} {'ok' if why is None else 'FAILED: ' + why}  ({time.time() - start:.0f} s)", flush=True)
     print(f"seed {args.seed}, {time.time() - t0:.0f} s in all")

@@ -1,31 +1,83 @@
 #!/usr/bin/env bash
-# Sets up everything fomo-eval needs on a fresh Debian machine; safe to run again (skips what is done).
-#   1. Debian packages for headless MuJoCo rendering (EGL and OSMesa through Mesa), LIBERO-Plus' Wand,
-#      ffmpeg (MP4 recordings) and Chromium (the HTML report's test).
-#   2. The simulator worker virtualenv (.venv) with pinned packages, and LIBERO's assets linked in.
+# Sets up everything fomo-eval needs on a fresh Debian 12 machine; safe to run again (skips what is
+# done). `make run` runs it as it is; `make test` adds --with-test-packages.
+#   0. What a fresh Debian lacks (Python 3.11 with venv and headers, a C/C++ toolchain, git), from
+#      Debian's packages; the Rust toolchain is checked, never installed (the check says how).
+#   1. Debian packages for headless MuJoCo rendering (EGL and OSMesa through Mesa), LIBERO-Plus' Wand
+#      and ffmpeg (MP4 recordings); with --with-test-packages also Chromium (the HTML report's test).
+#   2. The simulator worker virtualenv (.venv) with pinned packages, and LIBERO's assets linked in;
+#      with --with-test-packages also .venv-rerun (the reader the recording tests use) and
+#      .venv-lint (ruff, the Python linter; ruff.toml).
 #   3. The CPU libtorch directory (.deps/libtorch) taken from the PyPI torch wheel, for tch.
 #   4. The release build of the `fomo-eval` binary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
-PY=${PYTHON:-python3}
 log() { printf '\033[1m[setup]\033[0m %s\n' "$*"; }
+TESTS=0
+for arg in "$@"; do
+  case $arg in
+    --with-test-packages) TESTS=1 ;;
+    -h | --help) awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; exit 0 ;;
+    *) echo "setup.sh: unknown argument $arg (known: --with-test-packages)" >&2; exit 2 ;;
+  esac
+done
+
+# Debian packages, installed when missing (one apt-get update per set-up, only when needed).
+APT_UPDATED=0
+apt_install() {
+  local missing=() p
+  for p in "$@"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  [ ${#missing[@]} -eq 0 ] && return 0
+  log "installing Debian packages: ${missing[*]}"
+  local sudo=""
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { log "not root and no sudo: install them as root: apt-get install ${missing[*]}"; exit 1; }
+    sudo=sudo
+  fi
+  if [ $APT_UPDATED -eq 0 ]; then $sudo apt-get update -q; APT_UPDATED=1; fi
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends "${missing[@]}"
+}
+
+# 0. Prerequisites ---------------------------------------------------------------------------------
+# python3 + python3-venv: the worker virtualenv (Debian's python3 has no venv module without it);
+# python3-dev: Python.h, for the one locked package that comes as source only (evdev, via robosuite);
+# build-essential + pkg-config: the C/C++ code several crates compile (SQLite, zstd, lz4, aws-lc);
+# git: the revision every run.json records; curl + ca-certificates: pip's and cargo's downloads.
+command -v dpkg-query >/dev/null || { log "this script sets up Debian (12); on another system see docs/setup.md"; exit 1; }
+apt_install python3 python3-venv python3-dev build-essential pkg-config git ca-certificates curl
+# The worker lock holds CPython 3.11 wheels (Debian 12's python3). PYTHON names another interpreter.
+PY=${PYTHON:-python3}
+pyver=$("$PY" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null || echo none)
+if [ "$pyver" != "3.11" ]; then
+  log "the worker lock (bridge_py/requirements.lock) is for CPython 3.11; $PY is $pyver."
+  log "point PYTHON at a 3.11 interpreter (PYTHON=/usr/bin/python3.11 bash scripts/setup.sh)"
+  exit 1
+fi
+# Rust: the workspace's rust-version (Cargo.toml), which the locked dependencies need. Checked here,
+# before any long download, because Debian's rustc is far older and fails deep inside the build.
+[ -d "$HOME/.cargo/bin" ] && case ":$PATH:" in *":$HOME/.cargo/bin:"*) ;; *) PATH="$HOME/.cargo/bin:$PATH" ;; esac
+need_rust=$(sed -n 's/^rust-version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+have_rust=$(rustc --version 2>/dev/null | awk '{print $2}' | sed 's/-.*//' || true)
+if [ -z "$have_rust" ] || ! command -v cargo >/dev/null \
+  || [ "$(printf '%s\n%s\n' "$need_rust" "$have_rust" | sort -V | head -1)" != "$need_rust" ]; then
+  log "fomo-eval needs Rust $need_rust or newer (rustc and cargo); found: ${have_rust:-none}."
+  log "install it with rustup (https://rustup.rs), then run this script again:"
+  echo "    curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh -s -- -y --profile minimal --default-toolchain $need_rust"
+  echo '    . "$HOME/.cargo/env"'
+  echo "    bash scripts/setup.sh"
+  exit 1
+fi
+log "prerequisites present: Python $pyver, Rust $have_rust (needs $need_rust)"
 
 # 1. Debian packages ---------------------------------------------------------------------------
-# chromium: the tests open the HTML report in it headless (tests/reports.rs).
-APT_PACKAGES=(libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libmagickwand-6.q16-6 ffmpeg chromium)
-missing=()
-for p in "${APT_PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  log "installing Debian packages: ${missing[*]}"
-  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO=sudo
-  $SUDO apt-get update -q
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
-else
-  log "Debian packages present"
-fi
+APT_PACKAGES=(libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libmagickwand-6.q16-6 ffmpeg)
+# chromium: the tests open the HTML report in it headless (tests/reports.rs); no run needs it.
+[ $TESTS -eq 1 ] && APT_PACKAGES+=(chromium)
+apt_install "${APT_PACKAGES[@]}"
+log "Debian packages present"
 
 # 2. Worker virtualenv -------------------------------------------------------------------------
 # Installed from the lock (every package pinned with its archive's sha256; regenerate it with
@@ -58,10 +110,16 @@ fi
 
 # The Rerun reader the recording tests validate .rrd files with (`rerun rrd verify`). rerun-sdk
 # 0.36.3 needs numpy >= 2 and LIBERO numpy < 2, so it lives in a venv of its own.
-if [ ! -x .venv-rerun/bin/rerun ]; then
+if [ $TESTS -eq 1 ] && [ ! -x .venv-rerun/bin/rerun ]; then
   log "creating .venv-rerun (rerun-sdk 0.36.3, matching the harness's rerun crate)"
   "$PY" -m venv .venv-rerun
   .venv-rerun/bin/python -m pip install -q rerun-sdk==0.36.3
+fi
+# The Python linter the tests run (ruff.toml), pinned; a venv of its own, as it belongs to no runtime.
+if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff 0.17.5" ]; then
+  log "creating .venv-lint (ruff 0.17.5)"
+  "$PY" -m venv .venv-lint
+  .venv-lint/bin/python -m pip install -q ruff==0.17.5
 fi
 
 # 3. CPU libtorch for tch (see docs/setup.md) --------------------------------------------------
@@ -97,5 +155,10 @@ fi
 
 # 4. Build ----------------------------------------------------------------------------------------
 log "building fomo-eval (release)"
-cargo build --release --locked -q 2>/dev/null || cargo build --release
+# Always with the committed Cargo.lock, and with its errors shown. One retry, still --locked, for a
+# download that failed on the way (crates.io); a second failure stops the set-up with cargo's error.
+if ! cargo build --release --locked; then
+  log "the build failed; retrying once (a crate download may have failed)"
+  cargo build --release --locked || { log "build failed: see cargo's error above"; exit 1; }
+fi
 log "done: $ROOT/target/release/fomo-eval"

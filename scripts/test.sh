@@ -20,7 +20,9 @@ report() {
   printf '  %-24s %6ss\n' total "$SECONDS"
 }
 trap report EXIT
-stage setup bash scripts/setup.sh || exit 1
+stage setup bash scripts/setup.sh --with-test-packages || exit 1
+# Test-only system packages: a real single-node Slurm for tests/slurm.rs (Debian's slurm-wlm, munge).
+stage "slurm packages" bash scripts/slurm_local.sh install || status=1
 stage "rustfmt --check" cargo fmt --all -- --check || status=1
 stage "clippy -D warnings" cargo clippy --release --locked --workspace --all-targets -q -- -D warnings || status=1
 stage "cargo test (unit)" cargo test --release --locked --workspace --lib --bins || status=1
@@ -28,7 +30,8 @@ for t in tests/*.rs; do
   name=$(basename "$t" .rs)
   stage "cargo test $name" cargo test --release --locked --test "$name" || status=1
 done
+stage ruff .venv-lint/bin/ruff check --quiet . || status=1
 stage pytest .venv/bin/python -m pytest -q bridge_py/tests || status=1
 # The reliability drill, small (docs/reliability.md has the full one and its last numbers).
-stage "drill (small)" .venv/bin/python scripts/drill.py --kills 2 || status=1
+stage "drill (small)" .venv/bin/python scripts/drill.py --kills 2 --no-full-disk || status=1
 exit $status

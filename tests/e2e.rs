@@ -182,6 +182,96 @@ fn a_killed_worker_is_replaced_and_its_episode_retried() {
 }
 
 #[test]
+fn a_worker_that_cannot_be_started_again_retires_and_the_run_goes_on_with_the_others() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let args = ["run", "libero-goal", "--tasks", "0,1,2", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--workers", "2"];
+    let mut child = spawn_piped(&[&args[..], &["--out", &out]].concat());
+    let orchestrator = child.id();
+    // Every start of worker w1 is killed as soon as its process appears (a flaky machine: the OOM
+    // killer, a node's watchdog); w0 is left alone.
+    let is_w1 =
+        |pid: &u32| std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| String::from_utf8_lossy(&c).contains("--worker-id\0w1\0"));
+    let mut killed = 0;
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() && start.elapsed() < 5 * MIN {
+        for pid in worker_pids(orchestrator).iter().filter(|p| is_w1(p)) {
+            // Not `signal`: the process may be gone by now, which is fine.
+            let _ = std::process::Command::new("kill").args(["-KILL", &pid.to_string()]).status();
+            killed += 1;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = wait_output(child, MIN);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "the run must go on without w1: {}", text(&o));
+    assert!(killed >= 2, "w1 was started {killed} time(s)");
+    assert!(err.contains("worker w1 could not be started again; the run goes on with the other workers"), "{err}");
+    assert!(err.contains("trying again in 2 s"), "a flaky start is retried after a back-off: {err}");
+    let eps = episodes(out.as_ref());
+    assert_eq!(eps.len(), 6, "{}", text(&o));
+    assert!(eps.iter().all(|e| e["worker"] == "w0" && e["outcome"] != "error"), "{eps:#?}");
+}
+
+#[test]
+fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaffected() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let mut child =
+        spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "8", "--tcp", "127.0.0.1", "--out", &out]);
+    let orchestrator = child.id();
+    // The worker's endpoint, from its command line, as any local user could read it.
+    let mut endpoint = String::new();
+    wait_until(2 * MIN, "a worker's tcp endpoint", || {
+        for pid in worker_pids(orchestrator) {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let args: Vec<String> = cmdline.split(|b| *b == 0).map(|a| String::from_utf8_lossy(a).into_owned()).collect();
+            if let Some(i) = args.iter().position(|a| a == "--endpoint") {
+                endpoint = args[i + 1].clone();
+            }
+        }
+        endpoint.starts_with("tcp://")
+    });
+    // A rogue peer: connects, claims to be the worker (without its secret), and counts what it is sent.
+    let stop = tmp.path().join("stop");
+    let rogue = std::process::Command::new(python())
+        .args(["-c", ROGUE, &endpoint, stop.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() && start.elapsed() < 5 * MIN {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let o = wait_output(child, MIN);
+    std::fs::write(&stop, "").unwrap();
+    let r = rogue.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(said.contains("connected"), "the rogue peer did not run: {said} {}", String::from_utf8_lossy(&r.stderr));
+    assert!(said.trim_end().ends_with("received 0"), "requests reached another process: {said}");
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(episodes(out.as_ref()).len(), 2, "{}", text(&o));
+}
+
+/// A peer that is not the worker: it sends a `ready` with a guessed secret and counts the messages
+/// it receives until the stop file appears.
+const ROGUE: &str = r#"
+import json, os, sys, time, zmq
+s = zmq.Context().socket(zmq.DEALER)
+s.connect(sys.argv[1])
+print("connected", flush=True)
+s.send_multipart([json.dumps({"type": "ready", "protocol": 5, "pid": 1, "secret": "00" * 16, "blobs": []}).encode()])
+got = 0
+while not os.path.exists(sys.argv[2]):
+    if s.poll(100):
+        s.recv_multipart()
+        got += 1
+        s.send_multipart([json.dumps({"type": "error", "id": 0, "error_type": "X", "message": "rogue", "blobs": []}).encode()])
+print(f"received {got}", flush=True)
+"#;
+
+#[test]
 fn a_hung_worker_times_out_and_is_replaced() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
@@ -383,7 +473,7 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
-        stderr.contains("protocol version mismatch") && stderr.contains("protocol 4") && stderr.contains("protocol 99"),
+        stderr.contains("protocol version mismatch") && stderr.contains("protocol 5") && stderr.contains("protocol 99"),
         "{}",
         text(&o)
     );

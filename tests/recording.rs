@@ -109,6 +109,7 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
             "foxglove.RawImage:protobuf"
         ])
     );
+    assert_eq!(summary["chunk_compressions"], serde_json::json!(["zstd"]), "{summary}");
     // random:2 runs 8-action chunks: 12 steps = 2 policy calls, 12 executed actions; both cameras.
     assert_eq!(summary["topics"]["/camera/agentview"], 2, "{summary}");
     assert_eq!(summary["topics"]["/camera/robot0_eye_in_hand"], 2, "{summary}");

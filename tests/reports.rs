@@ -148,6 +148,16 @@ fn nightly_plan_runs_registers_and_gates() {
     assert!(hist.status.success(), "{}", text(&hist));
     let shown = String::from_utf8_lossy(&hist.stdout);
     assert_eq!(shown.matches("yes").count(), 2, "{shown}");
+    // The same trend for scripts: stdout is JSON alone, one point per run and member suite.
+    let json = run(&["history", "--db", runs.join("history.sqlite").to_str().unwrap(), "--json"], MIN);
+    assert!(json.status.success(), "{}", text(&json));
+    let points: serde_json::Value = serde_json::from_slice(&json.stdout).expect("history --json prints JSON");
+    let points = points.as_array().unwrap();
+    assert_eq!(points.len(), 2, "{points:?}");
+    assert!(points.iter().all(|p| p["suite"] == "libero_spatial" && p["accepted"] == true && p["evaluated"] == 1), "{points:?}");
+    let suites: serde_json::Value =
+        serde_json::from_slice(&run(&["list", "suites", "--json"], MIN).stdout).expect("list --json prints JSON");
+    assert!(suites.as_array().unwrap().iter().any(|s| s["name"] == "libero-spatial" && s["members"][0]["max_steps"] == 220), "{suites}");
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "suite = \"libero-spatial\"\npolicy = \"zero\"\ntrails = 1\n").unwrap();
     let o = run(&["nightly", bad.to_str().unwrap()], MIN);

@@ -17,6 +17,19 @@ pub fn task_of(plan: &EpisodePlan) -> TaskKey {
     (plan.key.suite.clone(), plan.key.task_index)
 }
 
+/// What a worker holds after an episode: the task's env, reset as far as that trial.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Held {
+    pub task: TaskKey,
+    pub trial: u32,
+}
+
+impl Held {
+    pub fn after(plan: &EpisodePlan) -> Self {
+        Held { task: task_of(plan), trial: plan.key.trial }
+    }
+}
+
 pub struct Dispatch {
     pending: VecDeque<EpisodePlan>,
     /// How many workers hold each task's env.
@@ -32,10 +45,20 @@ impl Dispatch {
         self.pending.is_empty()
     }
 
-    /// The next episode for a worker that last ran an episode of `held` (None: a fresh worker).
-    pub fn next(&mut self, held: Option<&TaskKey>) -> Option<EpisodePlan> {
-        if let Some(task) = held {
-            if let Some(i) = self.pending.iter().position(|p| &task_of(p) == task) {
+    pub fn len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// The next episode for a worker that last ran `held` (None: a fresh worker). On its task it
+    /// takes the first pending trial after the one it ran (its env is reset that far; a worker that
+    /// joined the task in the middle keeps to its half), else the task's first pending one.
+    pub fn next(&mut self, held: Option<&Held>) -> Option<EpisodePlan> {
+        if let Some(Held { task, trial }) = held {
+            let of_task = |p: &EpisodePlan| &task_of(p) == task;
+            let ahead =
+                self.pending.iter().enumerate().filter(|(_, p)| of_task(p) && p.key.trial > *trial).min_by_key(|(_, p)| p.key.trial);
+            let at = ahead.map(|(i, _)| i).or_else(|| self.pending.iter().position(of_task));
+            if let Some(i) = at {
                 return self.pending.remove(i);
             }
             if let Some(n) = self.holders.get_mut(task) {
@@ -77,11 +100,11 @@ mod tests {
         let (mut ha, mut hb) = (None, None);
         while !d.is_empty() {
             if let Some(p) = d.next(ha.as_ref()) {
-                ha = Some(task_of(&p));
+                ha = Some(Held::after(&p));
                 a.push(p);
             }
             if let Some(p) = d.next(hb.as_ref()) {
-                hb = Some(task_of(&p));
+                hb = Some(Held::after(&p));
                 b.push(p);
             }
         }
@@ -93,21 +116,37 @@ mod tests {
         let first = d.next(None).unwrap();
         let second = d.next(None).unwrap();
         assert_eq!((first.key.trial, second.key.trial), (0, 4));
-        let held = task_of(&second);
-        assert_eq!(d.next(Some(&held)).unwrap().key.trial, 1, "a holder takes the next pending trial of its task");
+        // Each keeps to its half: the next pending trial after its own (one reset each), never a
+        // trial behind it (a rebuild and a replay of resets).
+        let (mut owner, mut joiner) = (Held::after(&first), Held::after(&second));
+        let mut got = Vec::new();
+        while !d.is_empty() {
+            let p = d.next(Some(&owner)).unwrap();
+            owner = Held::after(&p);
+            got.push(format!("o{}", p.key.trial));
+            if let Some(p) = d.next(Some(&joiner)) {
+                joiner = Held::after(&p);
+                got.push(format!("j{}", p.key.trial));
+            }
+        }
+        assert_eq!(got, ["o1", "j5", "o2", "j6", "o3", "j7"]);
+        // With nothing ahead, a holder goes back to its task's first pending trial.
+        let mut d = Dispatch::new(plan_of(&[0], 3).into());
+        let last = d.pending.remove(2).unwrap();
+        assert_eq!(d.next(Some(&Held::after(&last))).unwrap().key.trial, 0);
     }
 
     #[test]
     fn every_episode_is_handed_out_once() {
         let plans = plan_of(&[0, 1, 2], 5);
         let mut d = Dispatch::new(plans.clone().into());
-        let mut held: Vec<Option<TaskKey>> = vec![None; 4];
+        let mut held: Vec<Option<Held>> = vec![None; 4];
         let mut out = Vec::new();
         for turn in 0.. {
             let w = turn % held.len();
             match d.next(held[w].as_ref()) {
                 Some(p) => {
-                    held[w] = Some(task_of(&p));
+                    held[w] = Some(Held::after(&p));
                     out.push(p);
                 }
                 None if d.is_empty() => break,

@@ -151,6 +151,12 @@ pub fn read(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
     Ok(parsed.records)
 }
 
+/// The records of a journal another process may be appending to (`status`): a torn last line is
+/// what a write in progress looks like, so it is left out without a word.
+pub fn read_live(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
+    Ok(parse(path)?.records)
+}
+
 struct Parsed {
     records: BTreeMap<String, EpisodeRecord>,
     /// Bytes up to the end of the last whole, readable line.

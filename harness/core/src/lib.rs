@@ -9,6 +9,7 @@ pub mod image;
 pub mod inputs;
 pub mod journal;
 pub mod manifest;
+pub mod merge;
 pub mod outputs;
 pub mod paths;
 pub mod perturb;
@@ -17,8 +18,10 @@ pub mod policy_spec;
 pub mod results;
 pub mod rng;
 pub mod rundir;
+pub mod shard;
 pub mod solvability;
 pub mod stats;
+pub mod status;
 pub mod suite;
 
 /// fomo-eval's version (all crates of the workspace share it).

@@ -42,6 +42,13 @@ pub struct Manifest {
     /// The input files by content (`crate::inputs`); a resume refuses changed ones.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub inputs: std::collections::BTreeMap<String, crate::inputs::InputFile>,
+    /// The full plan's digest, the protocol's digest and this run's shard (crate::shard); absent
+    /// from run.json files written before shards existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<crate::shard::PlanDigest>,
+    /// `fomo-eval merge`: the shards this run directory was put together from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged: Option<crate::shard::Merged>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -58,6 +65,9 @@ pub struct Session {
     /// `--retry-errors`: how many `error` episodes of the journal this session ran again.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub retried_errors: Option<usize>,
+    /// The shard this session ran (a merged run lists every shard's sessions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<usize>,
     /// LP_NUM_THREADS each worker rendered with.
     pub render_threads: String,
     pub ended_at: Option<String>,
@@ -119,15 +129,20 @@ impl Manifest {
 /// file of its own name (pid and a counter, so two writers never share one), fsynced, renamed over
 /// `path`, and the directory fsynced so the rename survives a power cut.
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value)?;
+    text.push('\n');
+    write_atomic(path, text.as_bytes())
+}
+
+/// Replaces `path` with `bytes`, atomically and durably (as [`write_json_atomic`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     use std::sync::atomic::{AtomicU64, Ordering};
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let mut text = serde_json::to_string_pretty(value)?;
-    text.push('\n');
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.{}.{}.tmp", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
     let written = std::fs::File::create(&tmp).and_then(|mut f| {
-        f.write_all(text.as_bytes())?;
+        f.write_all(bytes)?;
         f.sync_all()
     });
     if let Err(e) = written.and_then(|_| std::fs::rename(&tmp, path)) {

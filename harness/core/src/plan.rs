@@ -74,10 +74,13 @@ pub struct RunConfig {
     /// the option existed holds none: those runs were made with `rebuild` and resume with it.
     #[serde(default = "ResetSchedule::before_it_was_recorded")]
     pub reset_schedule: ResetSchedule,
+    /// `--shard I/N`: this run holds shard I of the plan's N (crate::shard); None = the whole plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<crate::shard::Shard>,
 }
 
 /// Which scene trial k of a task starts in (docs/evaluation.md, "Reset schedule").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ResetSchedule {
     /// The reference loop's: the scene of the (k+1)-th reset after seeding the task's env (LIBERO
@@ -275,8 +278,26 @@ impl RunConfig {
             .collect())
     }
 
-    /// Episodes in canonical order (member, task, trial), optionally permuted by `shuffle`.
+    /// This run's episodes: the full plan, cut to `shard`, then permuted by `shuffle`.
     pub fn plan(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<EpisodePlan>> {
+        let full = self.full_plan(catalogs)?;
+        // The shard's episodes are chosen on the canonical order and kept in the full plan's
+        // (shuffled) order, so a shard runs them as the unsharded run would.
+        let owners: Vec<usize> = match self.shard {
+            Some(shard) => crate::shard::assign(&full, shard.count),
+            None => vec![0; full.len()],
+        };
+        let mut out: Vec<(EpisodePlan, usize)> = full.into_iter().zip(owners).collect();
+        if let Some(seed) = self.shuffle {
+            shuffle(&mut out, seed);
+        }
+        let mine = self.shard.map_or(0, |s| s.index);
+        Ok(out.into_iter().filter(|(_, owner)| *owner == mine).map(|(p, _)| p).collect())
+    }
+
+    /// Every episode of the protocol in canonical order (member, task, trial), whatever the shard
+    /// and the shuffle.
+    pub fn full_plan(&self, catalogs: &[(Member, Vec<TaskEntry>)]) -> Result<Vec<EpisodePlan>> {
         let mut out = Vec::new();
         for (member, task) in self.select(catalogs)? {
             if !task.missing_assets.is_empty() {
@@ -306,9 +327,6 @@ impl RunConfig {
                     prompt: prompt.clone(),
                 });
             }
-        }
-        if let Some(seed) = self.shuffle {
-            shuffle(&mut out, seed);
         }
         Ok(out)
     }
@@ -353,6 +371,7 @@ pub(crate) mod tests {
             policy: "zero".into(),
             replan_every: None,
             reset_schedule: ResetSchedule::Reference,
+            shard: None,
             resize: None,
             policy_config: None,
             policy_dtype: None,
@@ -408,6 +427,25 @@ pub(crate) mod tests {
         x.sort();
         y.sort();
         assert_eq!(x, y);
+    }
+
+    #[test]
+    fn shards_hold_the_plan_between_them_in_its_shuffled_order() {
+        let full = config(None, 4, Some(3)).plan(&catalog()).unwrap();
+        let mut seen = Vec::new();
+        for index in 0..5 {
+            let mut c = config(None, 4, Some(3));
+            c.shard = Some(crate::shard::Shard { index, count: 5 });
+            let part: Vec<String> = c.plan(&catalog()).unwrap().iter().map(EpisodePlan::id).collect();
+            // A shard keeps the full plan's (shuffled) order.
+            let order: Vec<String> = full.iter().map(EpisodePlan::id).filter(|id| part.contains(id)).collect();
+            assert_eq!(part, order);
+            seen.extend(part);
+        }
+        seen.sort();
+        let mut all: Vec<String> = full.iter().map(EpisodePlan::id).collect();
+        all.sort();
+        assert_eq!(seen, all);
     }
 
     #[test]

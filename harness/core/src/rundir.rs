@@ -25,7 +25,9 @@ impl RunData {
         let journal = dir.join("episodes.jsonl");
         let records: Vec<EpisodeRecord> = if journal.exists() { journal::read(&journal)?.into_values().collect() } else { Vec::new() };
         let order: Vec<String> = manifest.config.suite.members.iter().map(|m| m.suite.clone()).collect();
-        let results = results::aggregate(&records, &order, records.len(), &manifest.unavailable);
+        // A merge made with --allow-missing knows its plan: its tables say how much is missing.
+        let planned = manifest.merged.as_ref().map_or(records.len(), |m| m.planned_episodes);
+        let results = results::aggregate(&records, &order, planned, &manifest.unavailable);
         Ok(RunData { dir: dir.to_path_buf(), label: manifest.policy.name.clone(), manifest, records, results })
     }
 
@@ -36,6 +38,13 @@ impl RunData {
     pub fn task(&self, suite: &str, task: usize) -> Option<&results::TaskRow> {
         self.suite(suite)?.tasks.iter().find(|t| t.task_index == task)
     }
+}
+
+/// The subfolders of `dir` that hold a run (a run.json), sorted: the shards of a sharded run.
+pub fn runs_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)?.flatten().map(|e| e.path()).filter(|p| p.join("run.json").is_file()).collect();
+    found.sort();
+    Ok(found)
 }
 
 /// The one writer of a run directory: an advisory lock on `DIR/.lock`, held for the whole run and

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::image::ResizeMethod;
 
 /// Which simulator package a member's tasks come from (the worker wraps both).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Benchmark {
     Libero,

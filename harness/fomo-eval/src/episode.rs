@@ -193,9 +193,9 @@ async fn drive(
         let (sim_index, sim_name) = plan.task.simulator_task();
         let req = LoadTask {
             benchmark: plan.member.benchmark,
-            suite: &plan.member.suite,
+            suite: plan.member.suite.clone(),
             task_index: sim_index,
-            cameras: &policy.spec.cameras,
+            cameras: policy.spec.cameras.clone(),
             image_size: s.render_size,
             // robosuite raises past its horizon; leave room for warm-up and the whole budget.
             horizon: s.warmup_steps + plan.max_steps + 1,
@@ -225,14 +225,14 @@ async fn drive(
         &mut slot.handle,
         &protocol::Reset {
             init_state_index: plan.key.init_state_index,
-            init_state,
-            perturbation,
+            perturbation: perturbation.cloned(),
             seed: plan.key.seed,
             render: s.warmup_steps == 0 && renders,
             demo: s.demos.is_some() && policy.spec.runs_in_worker,
             trial: plan.key.trial,
             reset_schedule: s.reset_schedule,
         },
+        init_state,
         s.timeouts.reset,
     )
     .await?;

@@ -8,9 +8,10 @@ mod policies;
 mod probe;
 mod reporter;
 mod run;
+mod slurm;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
-use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, solvability, suite};
+use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, shard, solvability, suite};
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_record as record;
@@ -37,6 +38,14 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Command::Completions { shell } = cli.command {
+        // Needs no simulator, policy or runtime: written straight from the argument definitions.
+        let mut script = Vec::new();
+        clap_complete::generate(shell, &mut <Cli as clap::CommandFactory>::command(), "fomo-eval", &mut script);
+        // Written in one go: a reader that stops early (`| head`) closes the pipe, which is no error.
+        let _ = std::io::Write::write_all(&mut std::io::stdout(), &script);
+        return ExitCode::SUCCESS;
+    }
     let paths = paths::Paths::resolve(cli.python.clone(), cli.suites.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("tokio runtime");
     let result = rt.block_on(async move {
@@ -46,7 +55,7 @@ fn main() -> ExitCode {
             Command::Demos { suite, episodes, out, tasks, workers, image_size } => {
                 demos_command(&suite, episodes, &out, tasks, workers, image_size, paths).await
             }
-            Command::List { what, suite } => list_command(&what, suite.as_deref(), &paths).await.map(|_| ExitCode::SUCCESS),
+            Command::List { what, suite, json } => list_command(&what, suite.as_deref(), json, &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
             Command::Report { runs, format, labels, out, oracle } => {
                 let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("report") } else { PathBuf::from("report") });
@@ -69,17 +78,23 @@ fn main() -> ExitCode {
                 }
                 Ok(if rows.iter().any(|r| r.verdict == compare::Verdict::Regressed) { ExitCode::from(1) } else { ExitCode::SUCCESS })
             }
-            Command::History { db, suite, register, html } => {
+            Command::History { db, suite, register, html, json } => {
                 let mut h = history::History::open(&db)?;
+                // With --json, stdout holds the JSON alone.
+                let say = |line: String| if json { eprintln!("{line}") } else { println!("{line}") };
                 for dir in &register {
                     let run = report::RunData::load(dir).map_err(BadInput::from)?;
                     h.register(&run)?;
-                    println!("registered {}", dir.display());
+                    say(format!("registered {}", dir.display()));
                 }
-                print!("{}", h.trend(suite.as_deref())?);
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&h.trend_points(suite.as_deref())?)?);
+                } else {
+                    print!("{}", h.trend(suite.as_deref())?);
+                }
                 if let Some(path) = html {
                     std::fs::write(&path, report::html::trend_page(&h.trend_points(suite.as_deref())?))?;
-                    println!("wrote {}", path.display());
+                    say(format!("wrote {}", path.display()));
                 }
                 Ok(ExitCode::SUCCESS)
             }
@@ -87,18 +102,32 @@ fn main() -> ExitCode {
                 let plan = nightly::Plan::load(&plan).map_err(BadInput::from)?;
                 let stamp = manifest::now().replace(':', "-");
                 let out = plan.runs_dir.join(format!("{}-{stamp}", plan.name));
-                let args = match Cli::try_parse_from(plan.run_args(&out)) {
-                    Ok(Cli { command: Command::Run(a), .. }) => a,
-                    Ok(_) => unreachable!("the plan builds a run command"),
-                    Err(e) => return Err(BadInput(anyhow::anyhow!("the plan does not make a valid run: {e}")).into()),
-                };
-                let code = run_command(args, paths).await?;
+                let code = run_command(RunArgs::for_nightly(&plan, &out), paths).await?;
                 if code != ExitCode::SUCCESS {
                     return Ok(code);
                 }
                 nightly::gate(&plan, &out)
             }
             Command::Repair { dir, dry_run } => repair_command(&dir, dry_run),
+            Command::Merge { dirs, out, allow_missing, expect_shards, history } => {
+                merge_command(&dirs, &out, allow_missing, expect_shards, history)
+            }
+            Command::Status { dir } => {
+                let expected = slurm::Submission::load(&dir).map(|s| s.shards);
+                let status = fomo_core::status::read(&dir, expected)?;
+                if let Some(s) = slurm::Submission::load(&dir) {
+                    let jobs: Vec<String> = [s.array_job, s.merge_job].into_iter().flatten().collect();
+                    println!("submitted {} as Slurm job(s) {} (squeue -j {})", s.submitted_at, jobs.join(", "), jobs.join(","));
+                }
+                print!("{}", fomo_core::status::render(&status, std::time::SystemTime::now()));
+                Ok(if status.done() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            }
+            Command::Slurm(args) => {
+                let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
+                let argv: Vec<String> = std::env::args().collect();
+                slurm::submit(*args, &argv, &catalog, paths)
+            }
+            Command::Completions { .. } => unreachable!("answered before the runtime starts"),
             Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
         }
     });
@@ -120,8 +149,11 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
     let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
     let cli::request::RunRequest { protocol, runtime, history: history_db } = cli::request::RunRequest::from_args(args, &catalog, paths)?;
     let run_dir = runtime.out.clone();
+    // A shard is a part of a run: `merge` registers the whole (and SQLite on a cluster's shared
+    // file system, written by many shards at once, is unsafe).
+    let register = protocol.shard.is_none();
     let exit = run::execute(protocol, runtime).await?;
-    if matches!(exit, run::RunExit::Completed | run::RunExit::CompletedWithErrors(_)) {
+    if register && matches!(exit, run::RunExit::Completed | run::RunExit::CompletedWithErrors(_)) {
         // The history is a convenience: failing to write it never fails the run.
         let registered = report::RunData::load(&run_dir).and_then(|r| history::History::open(&history_db)?.register(&r));
         if let Err(e) = registered {
@@ -136,6 +168,73 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
         }
         run::RunExit::Interrupted => ExitCode::from(130),
     })
+}
+
+fn merge_command(
+    inputs: &[PathBuf],
+    out: &std::path::Path,
+    allow_missing: bool,
+    expect: Option<usize>,
+    history_db: Option<PathBuf>,
+) -> anyhow::Result<ExitCode> {
+    let dirs = match fomo_core::merge::find_runs(inputs) {
+        Ok(d) => d,
+        Err(e) if expect.is_some() && inputs.iter().all(|d| d.is_dir()) => {
+            // Nothing wrote a shard yet (every array task cancelled or failed before starting).
+            eprintln!("{e}");
+            eprintln!("missing: every shard (0..{}): none has written a run directory", expect.unwrap_or(1) - 1);
+            if let Some(script) = inputs.first().and_then(|d| slurm::array_script_near(d)) {
+                eprintln!("run them: sbatch --array=0-{} {}", expect.unwrap_or(1) - 1, script.display());
+            }
+            return Ok(ExitCode::from(1));
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let report = fomo_core::merge::merge(&dirs, out, allow_missing)?;
+    if let Some(n) = expect {
+        if n != report.merged.shard_count {
+            return Err(BadInput(anyhow::anyhow!("--expect-shards {n}, but the shards were made for {}", report.merged.shard_count)).into());
+        }
+    }
+    let m = &report.merged;
+    let finished = m.planned_episodes - m.missing_episodes.len();
+    if !m.missing_shards.is_empty() || !m.missing_episodes.is_empty() {
+        let list = |v: &[usize]| v.iter().map(usize::to_string).collect::<Vec<_>>().join(",");
+        if !m.missing_shards.is_empty() {
+            eprintln!("missing shards (no run directory): {}", list(&m.missing_shards));
+        }
+        let shown: Vec<&str> = m.missing_episodes.iter().take(8).map(String::as_str).collect();
+        let more = if m.missing_episodes.len() > shown.len() { ", ..." } else { "" };
+        eprintln!("missing episodes: {} of {} planned ({}{more})", m.missing_episodes.len(), m.planned_episodes, shown.join(", "));
+        match inputs.first().and_then(|d| slurm::array_script_near(d)) {
+            Some(script) => eprintln!("run them: sbatch --array={} {}", list(&report.to_rerun), script.display()),
+            None => eprintln!(
+                "run them: the shards' `fomo-eval run ... --shard I/{}` again (with --resume DIR where one started), shards {}",
+                m.shard_count,
+                list(&report.to_rerun)
+            ),
+        }
+        if !report.written {
+            eprintln!("nothing written; merge what there is with --allow-missing (marked incomplete)");
+            return Ok(ExitCode::from(1));
+        }
+    }
+    let run = report::RunData::load(out)?;
+    print!("{}", results::render_table(&run.results));
+    println!(
+        "merged {} shard(s): {finished} of {} planned episodes{} -> {}",
+        m.shards.len(),
+        m.planned_episodes,
+        if m.complete { "" } else { " (INCOMPLETE)" },
+        out.display()
+    );
+    if m.complete && run.manifest.status == "completed" {
+        let db = history_db.unwrap_or_else(|| out.parent().unwrap_or(std::path::Path::new(".")).join("history.sqlite"));
+        if let Err(e) = history::History::open(&db).and_then(|mut h| h.register(&run)) {
+            eprintln!("warning: could not register the run in {}: {e:#}", db.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
@@ -184,30 +283,24 @@ async fn demos_command(
     paths: paths::Paths,
 ) -> anyhow::Result<ExitCode> {
     let run_dir = out.join("run");
-    let (ep, w) = (episodes.to_string(), workers.to_string());
-    let run_str = run_dir.to_string_lossy().into_owned();
-    let task_list = tasks.map(|t| t.iter().map(usize::to_string).collect::<Vec<_>>().join(","));
-    let mut argv = vec!["fomo-eval", "run"];
     let done = manifest::Manifest::load(&run_dir).is_ok_and(|m| m.status == "completed") && out.join("demos.json").exists();
     if done {
         // Merged files are complete and their parts are gone: nothing to record again.
         println!("{} already holds a completed recording (see {}); nothing to do", out.display(), out.join("demos.json").display());
         return Ok(ExitCode::SUCCESS);
     }
+    let mut args = RunArgs::defaults();
+    args.workers = Some(workers);
     if run_dir.join("run.json").exists() {
         // Same --out again: continue the recording (its stored configuration wins).
-        argv.extend(["--resume", run_str.as_str(), "--workers", &w]);
+        args.resume = Some(run_dir.clone());
     } else {
-        argv.extend([suite, "--policy", "expert", "--trials", &ep, "--workers", &w, "--out", run_str.as_str()]);
-        if let Some(t) = &task_list {
-            argv.extend(["--tasks", t.as_str()]);
-        }
+        args.suite = Some(suite.to_string());
+        args.policy = Some("expert".into());
+        args.trials = Some(episodes);
+        args.tasks = tasks;
+        args.out = Some(run_dir.clone());
     }
-    let mut args = match Cli::try_parse_from(argv) {
-        Ok(Cli { command: Command::Run(a), .. }) => a,
-        Ok(_) => unreachable!("a run command"),
-        Err(e) => return Err(BadInput(anyhow::anyhow!("{e}")).into()),
-    };
     let dir = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let cfg = demos::DemosConfig { dir, image_size };
     args.demos = Some(cfg.clone());
@@ -296,9 +389,13 @@ fn repair_command(dir: &std::path::Path, dry_run: bool) -> anyhow::Result<ExitCo
     Ok(ExitCode::SUCCESS)
 }
 
-async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> anyhow::Result<()> {
+async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths::Paths) -> anyhow::Result<()> {
     let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
     match (what, suite) {
+        ("suites", _) if json => {
+            let defs: Vec<&suite::SuiteDef> = catalog.suites.values().collect();
+            println!("{}", serde_json::to_string_pretty(&defs)?);
+        }
         ("suites", _) => {
             for def in catalog.suites.values() {
                 let budgets: Vec<String> = def.members.iter().map(|m| format!("{} ({} steps)", m.suite, m.max_steps)).collect();
@@ -307,17 +404,33 @@ async fn list_command(what: &str, suite: Option<&str>, paths: &paths::Paths) -> 
         }
         ("tasks", Some(name)) => {
             let def = catalog.get(name).map_err(BadInput::from)?;
+            let mut members = Vec::new();
             for m in &def.members {
-                println!("{}:", m.suite);
                 let mut tasks = crate::worker::catalog::suite_tasks(paths, m.benchmark, &m.suite).await?.tasks;
                 if let Some(spec) = &def.perturbations {
                     tasks = perturb::native::expand(&m.suite, &tasks, spec, def.defaults.seed);
                 }
+                if json {
+                    let tasks: Vec<serde_json::Value> = tasks
+                        .iter()
+                        .map(|t| {
+                            let mut v = serde_json::to_value(t).expect("a task entry is plain data");
+                            v["available"] = t.missing_assets.is_empty().into();
+                            v
+                        })
+                        .collect();
+                    members.push(serde_json::json!({"suite": m.suite, "benchmark": m.benchmark, "max_steps": m.max_steps, "tasks": tasks}));
+                    continue;
+                }
+                println!("{}:", m.suite);
                 for t in tasks {
                     let family = t.family.map(|f| format!("[{}] ", f.label())).unwrap_or_default();
                     let missing = if t.missing_assets.is_empty() { String::new() } else { "  UNAVAILABLE: assets missing".into() };
                     println!("  {:>2}  {family}{}  ({} init states){missing}", t.index, t.instruction, t.n_init_states);
                 }
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({"suite": def.name, "members": members}))?);
             }
         }
         _ => return Err(BadInput(anyhow::anyhow!("`list tasks` needs a SUITE")).into()),

@@ -48,7 +48,9 @@ impl McapEpisode {
     pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>) -> Result<Self> {
         let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let mut w = mcap::WriteOptions::new()
-            .compression(None)
+            // zstd chunks, as Foxglove and the mcap CLI write them: raw RGB frames shrink ~3-6x, and
+            // every reader (Foxglove, `mcap`, the Python and Rust libraries) decodes them.
+            .compression(Some(mcap::Compression::Zstd))
             .profile("")
             .library(format!("fomo-eval {}", crate::VERSION))
             .create(BufWriter::new(file))?;

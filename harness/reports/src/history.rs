@@ -51,8 +51,8 @@ pub struct History {
     conn: Connection,
 }
 
-/// One run's rate on one member suite.
-#[derive(Debug, Clone)]
+/// One run's rate on one member suite (`history --json` prints a list of these).
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct TrendPoint {
     pub suite: String,
     pub started_at: String,

@@ -69,28 +69,17 @@ impl Plan {
         if !alpha_ok || !(0.0..=1.0).contains(&plan.min_effect) {
             anyhow::bail!("{}: alpha must be in (0, 1) and min_effect in [0, 1]", path.display());
         }
+        // The ranges `fomo-eval run` checks on its flags (the run is built from these fields).
+        let bad = [
+            ("trials", plan.trials == Some(0), "at least 1"),
+            ("max_steps", plan.max_steps == Some(0), "at least 1"),
+            ("workers", !(1..=256).contains(&plan.workers), "1 to 256"),
+            ("seed", plan.seed.is_some_and(|s| s > u64::from(u32::MAX)), "at most 4294967295"),
+        ];
+        if let Some((key, _, range)) = bad.iter().find(|(_, is_bad, _)| *is_bad) {
+            anyhow::bail!("{}: {key} must be {range}", path.display());
+        }
         Ok(plan)
-    }
-
-    /// The `fomo-eval run` command line this plan stands for.
-    pub fn run_args(&self, out: &Path) -> Vec<String> {
-        let mut a: Vec<String> =
-            ["fomo-eval", "run", &self.suite, "--policy", &self.policy, "--workers", &self.workers.to_string()].map(String::from).to_vec();
-        let mut opt = |flag: &str, v: Option<String>| {
-            if let Some(v) = v {
-                a.push(flag.into());
-                a.push(v);
-            }
-        };
-        opt("--tasks", self.tasks.as_ref().map(|t| t.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")));
-        opt("--trials", self.trials.map(|t| t.to_string()));
-        opt("--seed", self.seed.map(|s| s.to_string()));
-        opt("--max-steps", self.max_steps.map(|s| s.to_string()));
-        opt("--device", self.device.clone());
-        opt("--dtype", self.dtype.clone());
-        opt("--policy-config", self.policy_config.as_ref().map(|p| p.display().to_string()));
-        opt("--out", Some(out.display().to_string()));
-        a
     }
 }
 
@@ -185,10 +174,17 @@ mod tests {
     }
 
     #[test]
-    fn plans_reject_unknown_keys_and_build_the_run_command() {
+    fn plans_reject_unknown_keys_and_values_out_of_range() {
         assert!(toml::from_str::<Plan>("suite = \"x\"\npolicy = \"zero\"\ntrails = 3\n").is_err());
-        let p: Plan = toml::from_str("suite = \"libero-goal\"\npolicy = \"random:1\"\ntasks = [0, 2]\ntrials = 3\n").unwrap();
-        let args = p.run_args(Path::new("runs/n/x"));
-        assert_eq!(args.join(" "), "fomo-eval run libero-goal --policy random:1 --workers 1 --tasks 0,2 --trials 3 --out runs/n/x");
+        let tmp = tempfile::tempdir().unwrap();
+        let load = |extra: &str| {
+            let path = tmp.path().join("plan.toml");
+            std::fs::write(&path, format!("suite = \"libero-goal\"\npolicy = \"zero\"\n{extra}")).unwrap();
+            Plan::load(&path).map_err(|e| e.to_string())
+        };
+        assert!(load("trials = 3\n").is_ok());
+        assert!(load("trials = 0\n").unwrap_err().ends_with("trials must be at least 1"));
+        assert!(load("workers = 300\n").unwrap_err().ends_with("workers must be 1 to 256"));
+        assert!(load("seed = 5000000000\n").unwrap_err().ends_with("seed must be at most 4294967295"));
     }
 }

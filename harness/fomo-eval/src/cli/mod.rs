@@ -52,6 +52,49 @@ pub enum Command {
         finished episode, appended as it finishes), results.json (rates with Wilson 95% intervals)\n\
         and workers/*.log (each worker's stdout and stderr).")]
     Run(RunArgs),
+    /// Put the shards of one run (`run --shard I/N`) back together into one run directory
+    #[command(after_help = "Shards are merged only when they are parts of one run: the same configuration, plan, shard count,\n\
+        fomo-eval version, simulator versions and unavailable instances (each difference is named, exit 2).\n\
+        An episode is counted once (its first evaluated record wins, as on --resume). The result is an\n\
+        ordinary run directory: report, compare, history and validate's oracle read it unchanged.\n\n\
+        Examples:\n  fomo-eval merge runs/big/shards --out runs/big/merged\n  \
+        fomo-eval merge runs/s0 runs/s1 runs/s2 --out runs/merged --allow-missing\n\n\
+        Exit codes:\n  0  merged (complete, or incomplete with --allow-missing: marked so in run.json and every table)\n  \
+        1  shards or episodes are missing: they are listed with the command that runs them, nothing is written\n  \
+        2  bad input: a folder without runs, a directory that is not a shard, shards of different runs")]
+    Merge {
+        /// Shard run directories, or folders holding them (e.g. OUT/shards)
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// The merged run directory (new, empty, or an earlier merge, which is replaced)
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the merge even when shards or episodes are missing (marked incomplete)
+        #[arg(long)]
+        allow_missing: bool,
+        /// How many shards the run has, so that a shard that never wrote a directory is still
+        /// listed as missing [default: the count the shards record]
+        #[arg(long, value_name = "N")]
+        expect_shards: Option<usize>,
+        /// Run history to register a complete merge in [default: history.sqlite beside --out]
+        #[arg(long, env = "FOMO_EVAL_HISTORY")]
+        history: Option<PathBuf>,
+    },
+    /// How far a run or a sharded run is: episodes finished / planned per shard, shards not started,
+    /// failed or interrupted (reads files only; safe while shards are writing)
+    #[command(after_help = "DIR is a run directory, a `fomo-eval slurm --out` folder, or a folder of shard directories.\n\n\
+        Exit codes:\n  0  every shard (or the run) completed its whole plan\n  1  not yet (some shard is running, \
+        stopped or not started)\n  2  DIR holds no run")]
+    Status { dir: PathBuf },
+    /// Submit a run to Slurm as a job array of shards, plus a merge job that runs when they end
+    #[command(after_help = "Takes every option of `run`, plus the Slurm options above. Writes OUT/slurm/array.sbatch and\n\
+        OUT/slurm/merge.sbatch, submits the array (sbatch --array=0-(N-1)%K) and the merge job\n\
+        (--dependency=afterany), and prints the job ids and the commands to watch, merge and resubmit.\n\
+        Shard I runs `fomo-eval run ... --shard I/N` into OUT/shards/I (resuming it when it exists), so a\n\
+        requeued or resubmitted shard continues. See docs/scale-out.md.\n\n\
+        Example:\n  fomo-eval slurm libero --trials 50 --policy openpi+ws://gpu-node:8000 --shards 20 \\\n    \
+        --partition cpu --time 04:00:00 --cpus-per-task 4 --mem 12G --out /shared/runs/libero-pi0")]
+    Slurm(Box<SlurmArgs>),
     /// Run the privileged scripted expert on a suite: the solvability table (ceiling per task and
     /// family, failures by phase, unsolved instances) in RUN/solvability.{json,md}
     #[command(after_help = "Takes the options of `run` (the policy is always the expert; cameras are off unless --record asks\n\
@@ -87,11 +130,18 @@ pub enum Command {
         image_size: [u32; 2],
     },
     /// List suites, or the tasks of a suite
+    #[command(
+        after_help = "Examples:\n  fomo-eval list suites\n  fomo-eval list tasks libero-plus --json | jq '.members[].tasks | length'"
+    )]
     List {
         #[arg(value_parser = ["suites", "tasks"])]
         what: String,
         /// The suite whose tasks to list
         suite: Option<String>,
+        /// Print JSON instead of text: the suite definitions, or per member suite its tasks with
+        /// their instruction, init-state count, perturbation and availability
+        #[arg(long)]
+        json: bool,
     },
     /// Write tables and pages from run directories: Markdown, self-contained HTML, LaTeX (booktabs,
     /// one row per run), CSV. Several runs make a comparison.
@@ -147,6 +197,10 @@ pub enum Command {
         /// Also plot the trend into a self-contained HTML page
         #[arg(long, value_name = "FILE")]
         html: Option<PathBuf>,
+        /// Print the trend as JSON (one object per run and member suite) instead of the table;
+        /// other messages go to stderr
+        #[arg(long)]
+        json: bool,
     },
     /// Run a fixed plan, compare with the last accepted run, write the report, exit with the gate's code
     #[command(after_help = "See docs/nightly.md for the plan format, a cron line and a CI job.\n\n\
@@ -154,6 +208,10 @@ pub enum Command {
         1    a cell regressed (the run is kept but not accepted)\n  2    bad plan, or tonight's run is not comparable with the baseline\n  \
         3    some episodes ended in an error\n  130  interrupted")]
     Nightly { plan: PathBuf },
+    /// Print a shell completion script
+    #[command(after_help = "Examples:\n  fomo-eval completions bash > ~/.local/share/bash-completion/completions/fomo-eval\n  \
+        fomo-eval completions zsh > \"${fpath[1]}/_fomo-eval\"\n  fomo-eval completions fish > ~/.config/fish/completions/fomo-eval.fish")]
+    Completions { shell: clap_complete::Shell },
     /// Work with policies directly (no simulator)
     #[command(subcommand)]
     Policy(PolicyCommand),
@@ -310,18 +368,25 @@ pub struct RunArgs {
     /// [default: reference]
     #[arg(long, value_enum)]
     pub reset_schedule: Option<plan::ResetSchedule>,
+    /// Run only shard I of N of the plan (0 <= I < N): the plan is built as without it, then split
+    /// into N balanced, disjoint parts whose union is the plan (blocks of consecutive trials of a
+    /// task, long tasks spread first). Put the shards back together with `fomo-eval merge`; see
+    /// docs/scale-out.md
+    #[arg(long, value_name = "I/N", value_parser = parse_shard)]
+    pub shard: Option<fomo_core::shard::Shard>,
     /// Replace the official init states with rows of this JSON file (a deviation; for tests and studies)
     #[arg(long, value_name = "JSON")]
     pub init_states: Option<PathBuf>,
     /// MuJoCo offscreen backend
     #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
     pub render_backend: String,
-    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1). The worker sockets have no
-    /// authentication: a loopback address is required unless --tcp-allow-remote is given
+    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1). Each worker is authenticated
+    /// (a per-worker secret) but the traffic is not encrypted: a loopback address is required unless
+    /// --tcp-allow-remote is given
     #[arg(long, value_name = "HOST")]
     pub tcp: Option<String>,
-    /// Allow --tcp on an address other machines can reach (anyone who connects receives the
-    /// simulator requests; use only on a trusted network)
+    /// Allow --tcp on an address other machines can reach (the observations and actions travel
+    /// unencrypted; use only on a trusted network)
     #[arg(long, requires = "tcp")]
     pub tcp_allow_remote: bool,
     /// Seconds a worker may take per simulator step (plus 30 s per request) before it counts as hung
@@ -368,11 +433,82 @@ pub struct RunArgs {
     pub demos: Option<demos::DemosConfig>,
 }
 
+impl RunArgs {
+    /// A bare `fomo-eval run`: every flag at its clap default (and FOMO_EVAL_HISTORY read as for a
+    /// typed command). `nightly` and `demos` start from it and set their fields with typed values,
+    /// instead of writing an argv to parse again.
+    pub fn defaults() -> Self {
+        use clap::{Args, FromArgMatches};
+        let matches = RunArgs::augment_args(clap::Command::new("run")).try_get_matches_from(["run"]).expect("a bare run parses");
+        RunArgs::from_arg_matches(&matches).expect("a bare run has every default")
+    }
+
+    /// The run of a nightly plan (its keys were range-checked when it was loaded).
+    pub fn for_nightly(plan: &crate::nightly::Plan, out: &std::path::Path) -> Self {
+        let mut a = Self::defaults();
+        a.suite = Some(plan.suite.clone());
+        a.policy = Some(plan.policy.clone());
+        a.workers = Some(plan.workers);
+        a.tasks = plan.tasks.clone();
+        a.trials = plan.trials;
+        a.seed = plan.seed;
+        a.max_steps = plan.max_steps;
+        a.device = plan.device.clone();
+        a.dtype = plan.dtype.clone();
+        a.policy_config = plan.policy_config.clone();
+        a.out = Some(out.to_path_buf());
+        a
+    }
+}
+
+#[derive(clap::Args)]
+pub struct SlurmArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Number of shards, one array task each
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub shards: u64,
+    /// sbatch --partition
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// sbatch --time of each shard (e.g. 04:00:00); Slurm signals a shard 120 s before it
+    #[arg(long)]
+    pub time: Option<String>,
+    /// CPUs per shard; `--workers` defaults to it
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=1024))]
+    pub cpus_per_task: u64,
+    /// sbatch --mem of each shard (about 2.6 GB per worker)
+    #[arg(long)]
+    pub mem: Option<String>,
+    /// sbatch --gres of each shard (e.g. gpu:1 for an in-process model on CUDA)
+    #[arg(long)]
+    pub gres: Option<String>,
+    /// sbatch --account
+    #[arg(long)]
+    pub account: Option<String>,
+    /// sbatch --qos
+    #[arg(long)]
+    pub qos: Option<String>,
+    /// At most K shards running at once (the array's %K)
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_parallel: Option<u64>,
+    /// Any other sbatch option for the shards, written as an #SBATCH line (repeatable), e.g. --sbatch-arg=--exclusive
+    #[arg(long = "sbatch-arg", value_name = "ARG", allow_hyphen_values = true)]
+    pub sbatch_args: Vec<String>,
+    /// Print the two scripts and the sbatch commands; write and submit nothing
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
 /// A clap error as one line (`error: ...; see --help`): its message without the usage block.
 pub fn one_line(e: &clap::Error) -> String {
     let text = e.render().to_string();
     let message: Vec<&str> = text.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
     format!("{}; see --help", message.join(" "))
+}
+
+fn parse_shard(s: &str) -> Result<fomo_core::shard::Shard, String> {
+    s.parse()
 }
 
 pub fn parse_size(s: &str) -> Result<[u32; 2], String> {
@@ -381,5 +517,23 @@ pub fn parse_size(s: &str) -> Result<[u32; 2], String> {
     match (parse(h), parse(w)) {
         (Some(h), Some(w)) => Ok([h, w]),
         _ => Err(format!("image sides must be 16..1024 pixels, got {s:?}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn completion_scripts_know_every_command_and_the_flags_of_run() {
+        for shell in [clap_complete::Shell::Bash, clap_complete::Shell::Zsh, clap_complete::Shell::Fish] {
+            let mut script = Vec::new();
+            clap_complete::generate(shell, &mut <Cli as clap::CommandFactory>::command(), "fomo-eval", &mut script);
+            let script = String::from_utf8(script).unwrap();
+            // Flags without their dashes: fish writes `-l resume`.
+            for word in ["run", "merge", "slurm", "completions", "resume", "shard", "record-episodes"] {
+                assert!(script.contains(word), "{shell}: no {word}");
+            }
+        }
     }
 }

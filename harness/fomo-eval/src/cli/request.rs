@@ -49,12 +49,14 @@ impl RunRequest {
                 host == "localhost" || host.trim_matches(['[', ']']).parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
             if !loopback && !args.tcp_allow_remote {
                 return Err(BadInput(anyhow!(
-                    "--tcp {host} is not a loopback address: the worker sockets have no authentication, so anyone who \
-                     reaches it could take simulator requests; use 127.0.0.1, or add --tcp-allow-remote on a trusted network"
+                    "--tcp {host} is not a loopback address: the worker traffic is not encrypted, so anyone on the path \
+                     could read it; use 127.0.0.1, or add --tcp-allow-remote on a trusted network"
                 )));
             }
             if !loopback {
-                eprintln!("warning: --tcp {host} with --tcp-allow-remote: the worker sockets are reachable from other machines, without authentication");
+                eprintln!(
+                    "warning: --tcp {host} with --tcp-allow-remote: the worker traffic is reachable from other machines, unencrypted"
+                );
             }
         }
         let last = stored.as_ref().and_then(|m| m.sessions.last());
@@ -132,6 +134,7 @@ fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) 
             .or_else(|| stored.and_then(|s| s.classification.clone())),
         demos: args.demos.clone().or_else(|| stored.and_then(|s| s.demos.clone())),
         reset_schedule: args.reset_schedule.or(stored.map(|s| s.reset_schedule)).unwrap_or(ResetSchedule::Reference),
+        shard: args.shard.or(stored.and_then(|s| s.shard)),
         suite,
     })
 }
@@ -149,6 +152,7 @@ fn flag_of(key: &str) -> &str {
         "zero_shot" => "--zero-shot",
         "upstream_prompts" => "--upstream-prompts",
         "reset_schedule" => "--reset-schedule",
+        "shard" => "--shard",
         "tasks" => "--tasks",
         "trials" => "--trials",
         "seed" => "--seed",
@@ -207,6 +211,26 @@ mod tests {
         assert!(stored.differences(&again.unwrap()).is_empty());
         let bare = protocol(&args(&["--resume", "/r"]), &catalog(), Some(&stored)).unwrap();
         assert_eq!(bare, stored);
+    }
+
+    #[test]
+    fn a_nightly_plan_makes_the_same_protocol_as_the_run_command_it_stands_for() {
+        let plan: crate::nightly::Plan = toml::from_str(
+            "suite = \"libero-goal\"\npolicy = \"random:1\"\ntasks = [0, 2]\ntrials = 3\nseed = 9\nmax_steps = 20\nworkers = 2\n",
+        )
+        .unwrap();
+        let typed = RunArgs::for_nightly(&plan, Path::new("runs/n/x"));
+        let argv = ["libero-goal", "--policy", "random:1", "--tasks", "0,2", "--trials", "3", "--seed", "9", "--max-steps", "20"];
+        let parsed = args(&[&argv[..], &["--workers", "2", "--out", "runs/n/x"]].concat());
+        assert_eq!(protocol(&typed, &catalog(), None).unwrap(), protocol(&parsed, &catalog(), None).unwrap());
+        assert_eq!((typed.workers, typed.out.as_deref()), (Some(2), Some(Path::new("runs/n/x"))));
+        // Every flag the plan does not set keeps the default a typed `fomo-eval run` gets.
+        let (d, bare) = (RunArgs::defaults(), args(&["libero-goal"]));
+        assert_eq!((d.connect_timeout, d.step_timeout, d.max_retries, &d.render_backend), (60.0, 5.0, 2, &"egl".to_string()));
+        assert_eq!(
+            (d.connect_timeout, d.step_timeout, d.max_retries, &d.render_backend),
+            (bare.connect_timeout, bare.step_timeout, bare.max_retries, &bare.render_backend)
+        );
     }
 
     #[test]

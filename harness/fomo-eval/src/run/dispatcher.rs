@@ -24,6 +24,8 @@ pub struct Dispatcher {
     pub records: BTreeMap<String, EpisodeRecord>,
     /// What the first worker said about its simulator.
     pub simulator: Option<Value>,
+    /// Executors whose worker could not be started again.
+    pub retired: usize,
 }
 
 /// How the executors' work ended.
@@ -60,6 +62,15 @@ impl Dispatcher {
         while let Ok(msg) = events.try_recv() {
             self.handle(msg)?;
         }
+        if !self.queue.is_empty() {
+            // Every executor retired with work left: no worker can be started any more.
+            return Err(anyhow!(
+                "every worker failed to start repeatedly ({} retired); {} episode(s) did not run: see the warnings above \
+                 and workers/*.log, then --resume",
+                self.retired,
+                self.queue.len()
+            ));
+        }
         Ok(Stop::Drained)
     }
 
@@ -72,6 +83,10 @@ impl Dispatcher {
             }
             ToDispatcher::Hello { simulator } => {
                 self.simulator.get_or_insert(simulator);
+            }
+            ToDispatcher::Retire { why } => {
+                self.retired += 1;
+                self.reporter.note(format!("warning: {why} ({} retired so far)", self.retired));
             }
             ToDispatcher::Event(ev) => self.event(ev)?,
         }

@@ -8,7 +8,7 @@ use anyhow::{anyhow, Result};
 use serde_json::Value;
 use tokio::sync::{mpsc, oneshot};
 
-use crate::dispatch::{self, TaskKey};
+use crate::dispatch::Held;
 use crate::episode::{self, EpisodeSettings, WorkerSlot};
 use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
 use crate::plan::EpisodePlan;
@@ -21,12 +21,16 @@ pub enum ToDispatcher {
     /// The executor is free: its next episode (None when nothing is left), preferring the task
     /// whose env it holds.
     Next {
-        held: Option<TaskKey>,
+        held: Option<Held>,
         reply: oneshot::Sender<Option<EpisodePlan>>,
     },
     /// A worker started; what it said about its simulator (versions, render backend).
     Hello {
         simulator: Value,
+    },
+    /// The executor retires: its worker cannot be started again (it holds no episode).
+    Retire {
+        why: String,
     },
     Event(RunEvent),
 }
@@ -46,7 +50,7 @@ impl DispatcherLink {
         let _ = self.0.send(msg);
     }
 
-    async fn next(&self, held: Option<TaskKey>) -> Option<EpisodePlan> {
+    async fn next(&self, held: Option<Held>) -> Option<EpisodePlan> {
         let (reply, answer) = oneshot::channel();
         self.send(ToDispatcher::Next { held, reply });
         answer.await.ok().flatten()
@@ -71,28 +75,55 @@ pub struct ExecutorSettings {
     pub launch: WorkerLaunch,
     pub episodes: std::sync::Arc<EpisodeSettings>,
     pub max_retries: u32,
+    /// Set once any worker of this run has completed its handshake: from then on the environment
+    /// is known to work, and a failed start is a flaky one.
+    pub started: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
+
+/// A flaky start is tried again after 2, 4, 8, 16, 30 s (then the worker retires): long enough for
+/// a briefly overloaded machine to recover, short against a run.
+const FLAKY_START_WAITS: [u64; 5] = [2, 4, 8, 16, 30];
 
 pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, s: ExecutorSettings) -> Result<()> {
     let mut generation = 0u32;
     let mut slot: Option<WorkerSlot> = None;
     // The task whose env this worker holds (docs/evaluation.md: the next trial of it is cheapest).
-    let mut held: Option<TaskKey> = None;
-    while let Some(plan) = link.next(held.clone()).await {
-        held = Some(dispatch::task_of(&plan));
+    let mut held: Option<Held> = None;
+    loop {
+        // A worker first, then work: a worker that cannot be started retires holding no episode,
+        // so no episode waits on it while the others finish.
+        if slot.is_none() {
+            match start(&s, index, &mut generation, &link).await? {
+                Some(started) => slot = Some(started),
+                None => {
+                    retire(&link, index);
+                    return Ok(());
+                }
+            }
+        }
+        let Some(plan) = link.next(held.clone()).await else { break };
+        held = Some(Held::after(&plan));
         let mut attempt = 0u32;
         let mut spent = 0.0;
+        let mut cannot_restart = false;
         let record = loop {
             attempt += 1;
             if slot.is_none() {
-                link.status(index, "starting worker");
-                let handle = spawn_with_retries(&s, index, &mut generation, &link).await?;
-                let mut simulator = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
-                if let Some(b) = handle.hello.header.get("render_backend") {
-                    simulator["render_backend"] = b.clone();
+                match start(&s, index, &mut generation, &link).await? {
+                    Some(started) => slot = Some(started),
+                    None => {
+                        cannot_restart = true;
+                        break EpisodeRecord {
+                            error: Some(format!(
+                                "{} after {} attempt(s): the worker could not be started again",
+                                ErrorClass::WorkerFault.as_str(),
+                                attempt - 1
+                            )),
+                            wall_s: spent,
+                            ..plan.record(Outcome::Error, attempt - 1, format!("w{index}"))
+                        };
+                    }
                 }
-                link.send(ToDispatcher::Hello { simulator });
-                slot = Some(WorkerSlot::new(handle, link.clone()));
             }
             let current = slot.as_mut().expect("worker slot is filled above");
             let pid = current.handle.pid().unwrap_or(0);
@@ -121,6 +152,10 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
             }
         };
         link.finished(record);
+        if cannot_restart {
+            retire(&link, index);
+            return Ok(());
+        }
     }
     link.status(index, "done");
     if let Some(s) = slot {
@@ -129,21 +164,64 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
     Ok(())
 }
 
-/// A worker that dies or hangs while starting is started again (it may have been killed, or the
-/// machine briefly overloaded); one that cannot start at all, or speaks another protocol, stops the run.
-async fn spawn_with_retries(s: &ExecutorSettings, index: usize, generation: &mut u32, link: &DispatcherLink) -> Result<WorkerHandle> {
-    let mut tries = 0;
+/// A started worker in its slot, its simulator announced to the dispatcher; None: it retires.
+async fn start(s: &ExecutorSettings, index: usize, generation: &mut u32, link: &DispatcherLink) -> Result<Option<WorkerSlot>> {
+    link.status(index, "starting worker");
+    let Some(handle) = spawn_with_retries(s, index, generation, link).await? else { return Ok(None) };
+    let mut simulator = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
+    if let Some(b) = handle.hello.header.get("render_backend") {
+        simulator["render_backend"] = b.clone();
+    }
+    link.send(ToDispatcher::Hello { simulator });
+    Ok(Some(WorkerSlot::new(handle, link.clone())))
+}
+
+fn retire(link: &DispatcherLink, index: usize) {
+    link.status(index, "retired");
+    link.send(ToDispatcher::Retire { why: format!("worker w{index} could not be started again; the run goes on with the other workers") });
+}
+
+/// Starting a worker. An environment that cannot start at all (the process exits with an error
+/// before any worker of the run has started, or cannot be spawned, or speaks another protocol)
+/// stops the run with the worker's own log tail. A flaky start (killed, hung, or any failure once
+/// another worker has started) is tried again after a back-off; a worker that still cannot start
+/// retires (None) and the run goes on with the others.
+async fn spawn_with_retries(
+    s: &ExecutorSettings,
+    index: usize,
+    generation: &mut u32,
+    link: &DispatcherLink,
+) -> Result<Option<WorkerHandle>> {
+    use std::sync::atomic::Ordering;
+    let mut tries = 0usize;
     loop {
         tries += 1;
         let result = WorkerHandle::spawn(&s.launch, index, *generation).await;
         *generation += 1;
-        match result {
-            Ok(handle) => return Ok(handle),
-            Err(e) if e.is_worker_fault() && tries <= s.max_retries => {
-                link.note(format!("worker w{index} failed to start (try {tries}): {e}"));
+        let e = match result {
+            Ok(handle) => {
+                s.started.store(true, Ordering::SeqCst);
+                return Ok(Some(handle));
             }
             Err(e @ WorkerError::VersionMismatch { .. }) => return Err(anyhow!("{e}")),
-            Err(e) => return Err(anyhow!("{e}\n  fix: run `fomo-eval doctor`")),
+            Err(e) if !e.is_worker_fault() => return Err(anyhow!("{e}\n  fix: run `fomo-eval doctor`")),
+            Err(e) => e,
+        };
+        let proven = s.started.load(Ordering::SeqCst);
+        if e.exited_by_itself() && !proven {
+            // Nothing has started in this run and the process ended by itself: a broken
+            // environment would fail the same way, so only a few quick tries.
+            if tries as u32 > s.max_retries {
+                return Err(anyhow!("{e}\n  no worker of this run could start; fix: run `fomo-eval doctor`"));
+            }
+            link.note(format!("worker w{index} failed to start (try {tries}): {e}"));
+            continue;
         }
+        let Some(&wait) = FLAKY_START_WAITS.get(tries - 1) else {
+            link.note(format!("worker w{index} failed to start {tries} times, the last: {e}"));
+            return Ok(None);
+        };
+        link.note(format!("worker w{index} failed to start (try {tries}; trying again in {wait} s): {e}"));
+        tokio::time::sleep(Duration::from_secs(wait)).await;
     }
 }

@@ -133,6 +133,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         )));
     }
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
+    let full_plan = crate::shard::plan_text(&config.full_plan(&catalogs).map_err(BadInput::from)?, config.shard.map_or(1, |s| s.count));
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
 
     let socket_base = socket_base()?;
@@ -173,6 +174,18 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             )));
         }
         m.inputs = inputs;
+        let now = plan_digest(config, &full_plan, plan.len());
+        // A run.json written before plans were pinned has no digest: it is pinned now.
+        if let Some(was) = m.plan.as_ref().filter(|was| was.full_sha256 != now.full_sha256) {
+            bail!(BadInput(anyhow!(
+                "the plan of {} changed since the run started (the suite's task catalogue differs on this machine: \
+                 plan digest {}, now {}); resume it where it was started, or start a new run",
+                opts.out.display(),
+                &was.full_sha256[..12],
+                &now.full_sha256[..12]
+            )));
+        }
+        m.plan = Some(now);
         m.status = "running".into();
         m.ended_at = None;
         m
@@ -195,14 +208,18 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             protocol_notes: protocol_notes(config, perturbed, classification.as_deref()),
             unavailable: unavailable.clone(),
             inputs,
+            plan: Some(plan_digest(config, &full_plan, plan.len())),
+            merged: None,
         }
     };
+    manifest::write_atomic(&opts.out.join(crate::shard::PLAN_FILE), full_plan.as_bytes())?;
     let workers = opts.workers.min(remaining.len()).max(1);
     manifest.sessions.push(Session {
         started_at: manifest::now(),
         workers,
         workers_asked: Some(opts.workers),
         retried_errors: (retried > 0).then_some(retried),
+        shard: config.shard.map(|s| s.index),
         device: opts.device.clone(),
         render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
         ended_at: None,
@@ -260,7 +277,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             reporter.note(format!("removed {stale} partial recording(s) of episodes that did not finish"));
         }
     }
-    let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None };
+    let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None, retired: 0 };
     Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
 }
 
@@ -281,7 +298,7 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
         startup_timeout: Duration::from_secs(180),
         render_threads: render_threads(p.workers),
     };
-    let settings = ExecutorSettings { launch, episodes: p.settings.clone(), max_retries: opts.max_retries };
+    let settings = ExecutorSettings { launch, episodes: p.settings.clone(), max_retries: opts.max_retries, started: Default::default() };
     let client = crate::policy::runtime::start(p.policy.clone());
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
     let mut executors = JoinSet::new();
@@ -397,6 +414,16 @@ async fn read_catalogs(config: &RunConfig, paths: &Paths) -> Result<(Vec<(Member
         catalogs.push((member, cat.tasks));
     }
     Ok((catalogs, used))
+}
+
+fn plan_digest(config: &RunConfig, full_plan: &str, episodes: usize) -> crate::shard::PlanDigest {
+    crate::shard::PlanDigest {
+        full_episodes: full_plan.lines().filter(|l| !l.starts_with('#')).count(),
+        full_sha256: crate::shard::sha256_hex(full_plan.as_bytes()),
+        config_sha256: crate::shard::config_digest(config),
+        shard: config.shard,
+        episodes,
+    }
 }
 
 /// What a reader of the manifest must know about how the protocol was applied.

@@ -248,6 +248,12 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
         if let Some(l) = labels.get(i) {
             run.label = l.clone();
         }
+        // A partial run (a merge made with --allow-missing) says so wherever its name appears:
+        // in every table of every format, LaTeX and CSV included.
+        let r = &run.results;
+        if r.finished_episodes < r.planned_episodes {
+            run.label = format!("{} (incomplete: {}/{} episodes)", run.label, r.finished_episodes, r.planned_episodes);
+        }
         runs.push(run);
     }
     let mut flagged = None;
