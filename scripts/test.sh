@@ -24,7 +24,10 @@ stage setup bash scripts/setup.sh --with-test-packages || exit 1
 # Test-only system packages: a real single-node Slurm for tests/slurm.rs (Debian's slurm-wlm, munge).
 stage "slurm packages" bash scripts/slurm_local.sh install || status=1
 stage "rustfmt --check" cargo fmt --all -- --check || status=1
+stage "feature unification" bash scripts/check_feature_unification.sh || status=1
 stage "clippy -D warnings" cargo clippy --release --locked --workspace --all-targets -q -- -D warnings || status=1
+# Every test binary in one cargo call (the crates compile in parallel); the stages below only run them.
+stage "build tests" cargo test --release --locked --workspace --no-run -q || status=1
 stage "cargo test (unit)" cargo test --release --locked --workspace --lib --bins || status=1
 for t in tests/*.rs; do
   name=$(basename "$t" .rs)
