@@ -6,7 +6,8 @@
 #   1. Debian packages for headless MuJoCo rendering (EGL and OSMesa through Mesa), LIBERO-Plus' Wand
 #      and ffmpeg (MP4 recordings); with --with-test-packages also Chromium (the HTML report's test).
 #   2. The simulator worker virtualenv (.venv) with pinned packages, and LIBERO's assets linked in;
-#      with --with-test-packages also .venv-rerun (the reader the recording tests use) and
+#      with --with-test-packages also .venv-rerun (the reader the recording tests use),
+#      .venv-vlaeval (vla-eval's own model server, for the vla-eval client's tests) and
 #      .venv-lint (ruff, the Python linter; ruff.toml).
 #   3. The CPU libtorch directory (.deps/libtorch) taken from the PyPI torch wheel, for tch.
 #   4. The release build of the `fomo-eval` binary.
@@ -114,6 +115,16 @@ if [ $TESTS -eq 1 ] && [ ! -x .venv-rerun/bin/rerun ]; then
   log "creating .venv-rerun (rerun-sdk 0.36.3, matching the harness's rerun crate)"
   "$PY" -m venv .venv-rerun
   .venv-rerun/bin/python -m pip install -q rerun-sdk==0.36.3
+fi
+# vla-eval (allenai's PyPI package), whose own model-server classes the vla-eval client is tested
+# against (tests/servers/vlaeval_server.py); it needs numpy >= 1.24 and its own pins, so a venv of its own.
+VLA_REQ=tests/servers/vlaeval-requirements.txt
+VLA_STAMP=.venv-vlaeval/.fomo-requirements.sha256
+if [ $TESTS -eq 1 ] && [ "$(cat "$VLA_STAMP" 2>/dev/null)" != "$(sha256sum "$VLA_REQ" | cut -d' ' -f1)" ]; then
+  log "creating .venv-vlaeval (vla-eval 0.8.0, for the vla-eval client's tests)"
+  [ -x .venv-vlaeval/bin/python ] || "$PY" -m venv .venv-vlaeval
+  .venv-vlaeval/bin/python -m pip install -q -r "$VLA_REQ"
+  sha256sum "$VLA_REQ" | cut -d' ' -f1 > "$VLA_STAMP"
 fi
 # The Python linter the tests run (ruff.toml), pinned; a venv of its own, as it belongs to no runtime.
 if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff 0.17.5" ]; then

@@ -238,3 +238,110 @@ fn gr00t_server_evaluates_a_libero_run_over_zeromq() {
     );
     assert!(episodes(out.as_ref()).is_empty() && server.requests().is_empty());
 }
+
+// -- vla-eval ---------------------------------------------------------------------------------
+
+fn vlaeval_server(args: &[&str], dir: &std::path::Path) -> Server {
+    Server::start_with(&repo().join(".venv-vlaeval/bin/python"), "vlaeval_server.py", args, dir)
+}
+
+fn of_type<'a>(log: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
+    log.iter().filter(|m| m["type"] == kind).collect()
+}
+
+#[test]
+fn vlaeval_server_evaluates_a_libero_run_one_observation_per_step_and_one_session_per_worker() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = vlaeval_server(&[], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("vlaeval+ws://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "6", "--workers", "2"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    assert!(episodes(out.as_ref()).iter().all(|e| e["steps"] == 6));
+    let log = server.requests();
+    let (starts, observations, ends) = (of_type(&log, "episode_start"), of_type(&log, "observation"), of_type(&log, "episode_end"));
+    // The server keeps the chunk: one observation per env step, in one session per episode.
+    assert_eq!((starts.len(), observations.len(), ends.len()), (2, 12, 2), "{log:#?}");
+    let mut sessions: Vec<&str> = starts.iter().map(|s| s["session"].as_str().unwrap()).collect();
+    sessions.sort();
+    sessions.dedup();
+    assert_eq!(sessions.len(), 2, "two workers, two sessions");
+    let mut trials: Vec<u64> = starts.iter().map(|s| s["payload"]["task"]["episode_idx"].as_u64().unwrap()).collect();
+    trials.sort();
+    assert_eq!(trials, [0, 1]);
+    for s in &starts {
+        let task = &s["payload"]["task"];
+        assert_eq!(
+            (task["name"].as_str(), task["suite"].as_str(), task["task_id"].as_u64()),
+            (Some("open the middle drawer of the cabinet"), Some("libero_goal"), Some(0))
+        );
+    }
+    for obs in &observations {
+        let image = serde_json::json!({"dtype": "uint8", "shape": [256, 256, 3]});
+        assert_eq!(obs["images"], serde_json::json!({"agentview": image, "wrist": image}), "{obs}");
+        assert_eq!(obs["states"], serde_json::json!({"dtype": "float64", "shape": [8]}));
+        assert_eq!(obs["task_description"], "open the middle drawer of the cabinet");
+    }
+    for e in &ends {
+        assert_eq!((e["payload"]["steps"].as_u64(), e["payload"]["metrics"]["success"].as_bool()), (Some(6), Some(false)), "{e}");
+    }
+    let m = json(format!("{out}/run.json").as_ref());
+    let details = &m["policy_details"];
+    assert_eq!(details["protocol"], "vla-eval");
+    assert_eq!(details["sessions"], 2);
+    assert_eq!(details["conventions"]["cameras"], serde_json::json!([["agentview", "agentview"], ["robot0_eye_in_hand", "wrist"]]));
+    assert_eq!(details["conventions"]["gripper"], "sign_to_env");
+    assert!(details["server_hello"].as_str().unwrap().contains("TestServer"), "{details}");
+}
+
+#[test]
+fn vlaeval_server_errors_hangs_and_a_restart_fail_only_their_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    // predict call 1 hangs past the request timeout, call 2 raises (an ERROR reply), call 3 answers.
+    let server = vlaeval_server(&["--hang-on", "1", "--hang-seconds", "7", "--fail-on", "2"], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let url = format!("vlaeval+ws://127.0.0.1:{}", server.port);
+    let o = eval(&url, &["--trials", "3", "--max-steps", "6", "--request-timeout", "4"], &out);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["error", "error", "failure"]);
+    let eps = episodes(out.as_ref());
+    let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
+    assert!(error(0).contains("did not answer within 4s"), "{}", error(0));
+    assert!(error(1).contains("observation_failed: RuntimeError: injected policy failure"), "{}", error(1));
+    drop(server);
+
+    // The server process dies inside predict call 2 (step 4 of trial 0, chunk 4) and comes back on
+    // the same port: trial 0 errors (its server-side episode is gone), trial 1 reconnects.
+    let port = free_port().to_string();
+    let dir = fresh_dir(tmp.path(), "restart");
+    let mut first = vlaeval_server(&["--port", &port, "--close-on", "2"], &dir);
+    let restarted = std::thread::spawn({
+        let (port, dir) = (port.clone(), dir.clone());
+        move || {
+            let _ = first.child_wait();
+            vlaeval_server(&["--port", &port], &fresh_dir(&dir, "second"))
+        }
+    });
+    let out = tmp.path().join("restart-run").to_string_lossy().into_owned();
+    let o = eval(&format!("vlaeval+ws://127.0.0.1:{port}"), &["--trials", "2", "--max-steps", "6", "--connect-timeout", "30"], &out);
+    let second = restarted.join().unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["error", "failure"]);
+    let eps = episodes(out.as_ref());
+    let e0 = eps.iter().find(|e| e["trial"] == 0).unwrap()["error"].as_str().unwrap().to_string();
+    assert!(e0.contains("connection to the policy server lost"), "{e0}");
+    assert_eq!(of_type(&second.requests(), "observation").len(), 6, "trial 1 ran whole on the restarted server");
+}
+
+#[test]
+fn a_vlaeval_server_with_conventions_fomo_eval_cannot_satisfy_is_refused_before_any_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = vlaeval_server(&["--rotation", "euler"], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("vlaeval+ws://127.0.0.1:{}", server.port), &["--max-steps", "6"], &out);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("rotation is \"euler_xyz\"") && stderr.contains("axis_angle"), "{stderr}");
+    assert!(episodes(out.as_ref()).is_empty());
+    assert!(of_type(&server.requests(), "observation").is_empty());
+}

@@ -136,9 +136,14 @@ pub struct Server {
 
 impl Server {
     pub fn start(script: &str, args: &[&str], dir: &Path) -> Server {
+        Server::start_with(&python(), script, args, dir)
+    }
+
+    /// A server in another interpreter (a peer's package in a virtualenv of its own).
+    pub fn start_with(python: &Path, script: &str, args: &[&str], dir: &Path) -> Server {
         use std::io::BufRead;
         let log = dir.join(format!("{script}.requests.jsonl"));
-        let mut child = Command::new(python())
+        let mut child = Command::new(python)
             .arg(repo().join("tests/servers").join(script))
             .args(["--log", log.to_str().unwrap()])
             .args(args)
@@ -159,6 +164,11 @@ impl Server {
         });
         let port = rx.recv_timeout(Duration::from_secs(60)).unwrap_or_else(|_| panic!("{script} did not announce its port"));
         Server { child, port, log }
+    }
+
+    /// Waits for the server process to exit by itself.
+    pub fn child_wait(&mut self) -> std::io::Result<std::process::ExitStatus> {
+        self.child.wait()
     }
 
     pub fn requests(&self) -> Vec<Value> {

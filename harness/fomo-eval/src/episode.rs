@@ -11,7 +11,7 @@ use crate::image::{Image, ResizeMethod};
 use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
 use crate::plan::EpisodePlan;
 use crate::policy::runtime::PolicyClient;
-use crate::policy::Observation;
+use crate::policy::{EpisodeEnd, Observation};
 use crate::run::DispatcherLink;
 use crate::worker::protocol::{self, LoadTask, RawObservation};
 use crate::worker::{WorkerError, WorkerHandle};
@@ -80,6 +80,11 @@ pub async fn run(
     let mut so_far = SoFar { frames: Sha256::new(), steps: 0, recorder, applied: None, phase: None, env_built: None };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
     let SoFar { frames, steps, recorder, applied, phase, env_built } = so_far;
+    // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
+    if !policy.spec.runs_in_worker {
+        let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
+        policy.episode_end(plan.key.clone(), end).await;
+    }
     let (outcome, error, final_state) = match outcome {
         Ok((success, state)) => (if success { Outcome::Success } else { Outcome::Failure }, None, state),
         Err(EpisodeError::Worker(error)) if error.is_worker_fault() => {

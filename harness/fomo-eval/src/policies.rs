@@ -25,6 +25,13 @@ pub struct PolicyOptions<'a> {
 /// Builds a policy from its `--policy` spec. Remote clients connect here (blocking), so call it
 /// off the async threads.
 pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
+    if let Some(url) = remote::vlaeval::parse_spec(spec) {
+        if opts.config.is_some() {
+            bail!("a vla-eval server announces its own conventions (its HELLO): --policy-config does not apply to {spec:?}");
+        }
+        let timeouts = remote::transport::Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
+        return Ok(Arc::new(remote::vlaeval::VlaEvalPolicy::connect(spec, url?, opts.workers, timeouts)?));
+    }
     if let Some(remote) = remote::parse_spec(spec) {
         let (protocol, url) = remote?;
         let ropts = remote::RemoteOptions {

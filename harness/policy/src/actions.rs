@@ -41,6 +41,10 @@ pub enum Gripper {
     Open01ToEnv,
     /// Close in [0, 1] (1 = close): env = 2 * (v > 0.5) - 1.
     Close01ToEnv,
+    /// vla-eval's LIBERO rule (`benchmarks/libero/benchmark.py::step`): env = -1 if v < 0 else +1.
+    SignToEnv,
+    /// A close-negative gripper under the same rule, flipped first: env = -1 if v > 0 else +1.
+    NegatedSignToEnv,
     /// Open in [0, 1] (1 = open), as GR00T's LIBERO env wrapper converts it: env = -sign(2v - 1),
     /// so exactly 0.5 gives -0.0 (no command) where `open01_to_env` would close.
     Open01SignToEnv,
@@ -52,6 +56,20 @@ impl Gripper {
             Gripper::AsIs => v,
             Gripper::Open01ToEnv => 1.0 - 2.0 * f64::from(u8::from(v > 0.5)),
             Gripper::Close01ToEnv => 2.0 * f64::from(u8::from(v > 0.5)) - 1.0,
+            Gripper::SignToEnv => {
+                if v < 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                }
+            }
+            Gripper::NegatedSignToEnv => {
+                if v > 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                }
+            }
             // numpy's sign keeps a zero as it is (2 * 0.5 - 1 = +0.0), then the flip makes it -0.0.
             Gripper::Open01SignToEnv => {
                 let s = 2.0 * v - 1.0;

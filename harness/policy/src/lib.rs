@@ -32,6 +32,15 @@ pub struct Observation {
     pub proprio: BTreeMap<String, Vec<f64>>,
 }
 
+/// How an episode ended, told to policies that keep per-episode state ([`Policy::episode_end`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeEnd {
+    pub success: bool,
+    /// Policy steps executed (warm-up excluded).
+    pub steps: usize,
+    pub wall_s: f64,
+}
+
 /// T × D actions in the environment's convention (LIBERO: OSC_POSE deltas, gripper -1 open / +1 closed).
 pub type ActionChunk = Vec<Vec<f64>>;
 
@@ -85,6 +94,10 @@ pub trait Policy: Send + Sync {
     fn take_stage_times(&self) -> Vec<Vec<(&'static str, f64)>> {
         Vec::new()
     }
+    /// Called once when an episode this policy acted in has ended, whatever its outcome (also a
+    /// worker fault that will run it again), before that worker's next episode. For policies with
+    /// per-episode state, such as a vla-eval session; stateless ones ignore it.
+    fn episode_end(&self, _episode: &EpisodeKey, _end: &EpisodeEnd) {}
     /// What the run manifest should record about this policy beyond its spec (presets, servers).
     fn describe(&self) -> serde_json::Value {
         serde_json::Value::Null

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use anyhow::{anyhow, bail, Result};
 use tokio::sync::{mpsc, oneshot};
 
-use super::{ActionChunk, Observation, Policy, PolicySpec, PolicyVisuals};
+use super::{ActionChunk, EpisodeEnd, EpisodeKey, Observation, Policy, PolicySpec, PolicyVisuals};
 
 type Reply = Result<(ActionChunk, Option<PolicyVisuals>), String>;
 
@@ -21,6 +21,7 @@ struct Request {
 pub struct PolicyClient {
     tx: mpsc::Sender<Request>,
     pub spec: PolicySpec,
+    policy: Arc<dyn Policy>,
 }
 
 impl PolicyClient {
@@ -31,6 +32,12 @@ impl PolicyClient {
     /// The chunk and, if the policy has any, its visual outputs (for a recorded episode).
     pub async fn act_with_visuals(&self, obs: Observation) -> Result<crate::ChunkWithVisuals> {
         self.request(obs, true).await
+    }
+
+    /// Tells the policy an episode has ended (on a blocking thread: a remote policy may send a message).
+    pub async fn episode_end(&self, episode: EpisodeKey, end: EpisodeEnd) {
+        let policy = self.policy.clone();
+        let _ = tokio::task::spawn_blocking(move || policy.episode_end(&episode, &end)).await;
     }
 
     async fn request(&self, obs: Observation, visuals: bool) -> Result<crate::ChunkWithVisuals> {
@@ -46,6 +53,7 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
     let (tx, mut rx) = mpsc::channel::<Request>(1024);
     let max_batch = spec.max_batch.max(1);
     let action_dim = spec.action_dim;
+    let hooks = policy.clone();
     tokio::spawn(async move {
         while let Some(first) = rx.recv().await {
             let mut batch = vec![first];
@@ -86,7 +94,7 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
             }
         }
     });
-    PolicyClient { tx, spec }
+    PolicyClient { tx, spec, policy: hooks }
 }
 
 /// A chunk that is empty, has the wrong width or holds NaN/inf never reaches a simulator.

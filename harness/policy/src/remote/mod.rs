@@ -1,5 +1,6 @@
 //! Clients for the policy servers the field already runs, each a [`Policy`]:
-//! `openpi+ws://HOST:PORT`, `starvla+ws://HOST:PORT`, `gr00t+zmq://HOST:PORT`.
+//! `openpi+ws://HOST:PORT`, `starvla+ws://HOST:PORT`, `gr00t+zmq://HOST:PORT`, and
+//! `vlaeval+ws://HOST:PORT` (its own module, [`vlaeval`]: the server announces its conventions).
 //!
 //! What each sends and how its actions map to the env comes from a [`preset::Preset`] that mirrors
 //! that project's own LIBERO client (docs/policy-servers.md). Connections: one per worker for
@@ -13,6 +14,7 @@ mod peer_fixtures;
 pub mod preset;
 pub mod starvla;
 pub mod transport;
+pub mod vlaeval;
 
 use std::sync::Mutex;
 use std::time::Duration;

@@ -71,27 +71,38 @@ pub struct Ws {
     pub metadata: rmpv::Value,
 }
 
+/// A websocket handshake with `url`, retried with backoff up to the connect timeout; nothing is read
+/// after it (vla-eval's protocol: the client speaks first).
+pub fn open_websocket(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, CallError> {
+    with_backoff(url, t.connect, || handshake(url, api_key, t))
+}
+
+fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, String> {
+    let hostport = url.trim_start_matches("ws://").split('/').next().unwrap_or_default().to_string();
+    let addr = hostport
+        .to_socket_addrs()
+        .map_err(|e| format!("cannot resolve {hostport}: {e}"))?
+        .next()
+        .ok_or_else(|| format!("{hostport} resolves to no address"))?;
+    let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
+    stream.set_read_timeout(Some(t.request)).map_err(|e| e.to_string())?;
+    stream.set_write_timeout(Some(t.request)).map_err(|e| e.to_string())?;
+    stream.set_nodelay(true).map_err(|e| e.to_string())?;
+    let mut request = url.into_client_request().map_err(|e| e.to_string())?;
+    if let Some(key) = api_key {
+        let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
+        request.headers_mut().insert("Authorization", value);
+    }
+    let config = WebSocketConfig::default().max_message_size(Some(256 << 20)).max_frame_size(Some(256 << 20));
+    let (socket, _) =
+        tungstenite::client::client_with_config(request, stream, Some(config)).map_err(|e| format!("websocket handshake: {e}"))?;
+    Ok(socket)
+}
+
 impl Ws {
     pub fn connect(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Ws, CallError> {
-        let hostport = url.trim_start_matches("ws://").split('/').next().unwrap_or_default().to_string();
         with_backoff(url, t.connect, || {
-            let addr = hostport
-                .to_socket_addrs()
-                .map_err(|e| format!("cannot resolve {hostport}: {e}"))?
-                .next()
-                .ok_or_else(|| format!("{hostport} resolves to no address"))?;
-            let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
-            stream.set_read_timeout(Some(t.request)).map_err(|e| e.to_string())?;
-            stream.set_write_timeout(Some(t.request)).map_err(|e| e.to_string())?;
-            stream.set_nodelay(true).map_err(|e| e.to_string())?;
-            let mut request = url.into_client_request().map_err(|e| e.to_string())?;
-            if let Some(key) = api_key {
-                let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
-                request.headers_mut().insert("Authorization", value);
-            }
-            let config = WebSocketConfig::default().max_message_size(Some(256 << 20)).max_frame_size(Some(256 << 20));
-            let (mut socket, _) =
-                tungstenite::client::client_with_config(request, stream, Some(config)).map_err(|e| format!("websocket handshake: {e}"))?;
+            let mut socket = handshake(url, api_key, t)?;
             let first = socket.read().map_err(|e| format!("waiting for the metadata frame: {e}"))?;
             let metadata = match first {
                 Message::Binary(b) => super::codec::decode(&b).map_err(|e| format!("metadata frame: {e:#}"))?,
@@ -126,7 +137,7 @@ fn kind(m: &Message) -> &'static str {
     }
 }
 
-fn io_error(e: tungstenite::Error, timeout: Duration) -> CallError {
+pub(super) fn io_error(e: tungstenite::Error, timeout: Duration) -> CallError {
     match &e {
         tungstenite::Error::Io(io) if matches!(io.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
             CallError::Timeout(timeout)
