@@ -262,10 +262,17 @@ fn vlaeval_server_evaluates_a_libero_run_one_observation_per_step_and_one_sessio
     let (starts, observations, ends) = (of_type(&log, "episode_start"), of_type(&log, "observation"), of_type(&log, "episode_end"));
     // The server keeps the chunk: one observation per env step, in one session per episode.
     assert_eq!((starts.len(), observations.len(), ends.len()), (2, 12, 2), "{log:#?}");
-    let mut sessions: Vec<&str> = starts.iter().map(|s| s["session"].as_str().unwrap()).collect();
-    sessions.sort();
-    sessions.dedup();
-    assert_eq!(sessions.len(), 2, "two workers, two sessions");
+    // A session serves one episode at a time: in each session's own order, every episode is
+    // EPISODE_START, its 6 observations, EPISODE_END (a session freed by one episode may serve the
+    // next; whether the two trials overlap depends on the dispatch).
+    let mut by_session: std::collections::BTreeMap<&str, Vec<&str>> = Default::default();
+    for m in &log {
+        by_session.entry(m["session"].as_str().unwrap()).or_default().push(m["type"].as_str().unwrap());
+    }
+    let episode = [&["episode_start"][..], &["observation"; 6][..], &["episode_end"][..]].concat();
+    for (session, kinds) in &by_session {
+        assert!(!kinds.is_empty() && kinds.chunks(8).all(|c| c == episode.as_slice()), "session {session}: {kinds:?}");
+    }
     let mut trials: Vec<u64> = starts.iter().map(|s| s["payload"]["task"]["episode_idx"].as_u64().unwrap()).collect();
     trials.sort();
     assert_eq!(trials, [0, 1]);
