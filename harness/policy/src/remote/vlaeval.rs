@@ -200,10 +200,10 @@ fn envelope(kind: &str, payload: Value, seq: u64, timestamp: f64) -> Value {
     str_map(vec![("type", Value::from(kind)), ("payload", payload), ("seq", Value::from(seq)), ("timestamp", Value::F64(timestamp))])
 }
 
-fn ndarray(a: &NdArray) -> Value {
+fn ndarray(a: NdArray) -> Value {
     str_map(vec![
         ("__ndarray__", Value::Boolean(true)),
-        ("data", Value::Binary(a.data.clone())),
+        ("data", Value::Binary(a.data)),
         ("dtype", Value::from(a.dtype.as_str())),
         ("shape", Value::Array(a.shape.iter().map(|&d| Value::from(d as u64)).collect())),
     ])
@@ -216,12 +216,12 @@ pub fn observation_payload(c: &Conventions, obs: &Observation) -> Result<Value> 
     for (cam, key) in &c.cameras {
         let img = obs.images.get(cam).ok_or_else(|| anyhow!("no {cam} image in the observation"))?;
         // vla-eval's "raw" image format is its plain array encoding (`numpy_codec.encode_ndarray`).
-        images.push((key.as_str(), ndarray(&NdArray::u8(vec![img.height, img.width, 3], img.data.clone()))));
+        images.push((key.as_str(), ndarray(NdArray::u8(vec![img.height, img.width, 3], img.data.clone()))));
     }
     let mut entries = vec![("images", str_map(images)), ("task_description", Value::from(obs.instruction.as_str()))];
     if c.send_state {
         let s = state(obs, c.quat_no_antipodal)?;
-        entries.push(("states", ndarray(&NdArray::f64(vec![s.len()], &s))));
+        entries.push(("states", ndarray(NdArray::f64(vec![s.len()], &s))));
     }
     Ok(str_map(entries))
 }
@@ -407,7 +407,8 @@ impl VlaEvalPolicy {
 
     fn act_one(&self, obs: &Observation) -> Result<ActionChunk> {
         let slot = self.slot_for(&obs.episode)?;
-        let payload = observation_payload(&self.conventions, obs)?;
+        // Built once per step (two 256² images); rebuilt only for a retry on a fresh session.
+        let mut payload = Some(observation_payload(&self.conventions, obs)?);
         let mut guard = self.sessions[slot].lock().unwrap();
         for attempt in 0..2 {
             if guard.is_none() {
@@ -430,7 +431,11 @@ impl VlaEvalPolicy {
                     session.send("episode_start", episode_start_payload(obs))?;
                     session.episode = Some(obs.episode.clone());
                 }
-                session.act(payload.clone(), self.timeouts.request)
+                let p = match payload.take() {
+                    Some(p) => p,
+                    None => observation_payload(&self.conventions, obs).map_err(|e| CallError::Server(format!("{e:#}")))?,
+                };
+                session.act(p, self.timeouts.request)
             })();
             match result {
                 Ok(mut chunk) => {
