@@ -7,7 +7,8 @@
 #      and ffmpeg (MP4 recordings); with --with-test-packages also Chromium (the HTML report's test).
 #   2. The simulator worker virtualenv (.venv) with pinned packages, and LIBERO's assets linked in;
 #      with --with-test-packages also .venv-rerun (the reader the recording tests use),
-#      .venv-vlaeval (vla-eval's own model server, for the vla-eval client's tests) and
+#      .venv-vlaeval (vla-eval's own model server, for the vla-eval client's tests),
+#      .venv-openvla (FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests) and
 #      .venv-lint (ruff, the Python linter; ruff.toml).
 #   3. The CPU libtorch directory (.deps/libtorch) taken from the PyPI torch wheel, for tch.
 #   4. The release build of the `fomo-eval` binary.
@@ -125,6 +126,16 @@ if [ $TESTS -eq 1 ] && [ "$(cat "$VLA_STAMP" 2>/dev/null)" != "$(sha256sum "$VLA
   [ -x .venv-vlaeval/bin/python ] || "$PY" -m venv .venv-vlaeval
   .venv-vlaeval/bin/python -m pip install -q -r "$VLA_REQ"
   sha256sum "$VLA_REQ" | cut -d' ' -f1 > "$VLA_STAMP"
+fi
+# FastAPI, uvicorn and json-numpy, what OpenVLA's deploy.py serves with, for the OpenVLA client's
+# test server (tests/servers/openvla_server.py).
+OVLA_REQ=tests/servers/openvla-requirements.txt
+OVLA_STAMP=.venv-openvla/.fomo-requirements.sha256
+if [ $TESTS -eq 1 ] && [ "$(cat "$OVLA_STAMP" 2>/dev/null)" != "$(sha256sum "$OVLA_REQ" | cut -d' ' -f1)" ]; then
+  log "creating .venv-openvla (FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests)"
+  [ -x .venv-openvla/bin/python ] || "$PY" -m venv .venv-openvla
+  .venv-openvla/bin/python -m pip install -q -r "$OVLA_REQ"
+  sha256sum "$OVLA_REQ" | cut -d' ' -f1 > "$OVLA_STAMP"
 fi
 # The Python linter the tests run (ruff.toml), pinned; a venv of its own, as it belongs to no runtime.
 if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff 0.17.5" ]; then

@@ -352,3 +352,79 @@ fn a_vlaeval_server_with_conventions_fomo_eval_cannot_satisfy_is_refused_before_
     assert!(episodes(out.as_ref()).is_empty());
     assert!(of_type(&server.requests(), "observation").is_empty());
 }
+
+// -- OpenVLA REST ------------------------------------------------------------------------------
+
+fn openvla_server(args: &[&str], dir: &std::path::Path) -> Server {
+    Server::start_with(&repo().join(".venv-openvla/bin/python"), "openvla_server.py", args, dir)
+}
+
+#[test]
+fn openvla_and_oft_servers_evaluate_a_libero_run_like_their_clients() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = openvla_server(&[], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let o = eval(&format!("openvla+http://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "4", "--workers", "2"], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["failure", "failure"]);
+    assert!(episodes(out.as_ref()).iter().all(|e| e["steps"] == 4));
+    // One action per request: 4 steps x 2 trials, each body shaped like run_libero_eval.py's.
+    let reqs = server.requests();
+    assert_eq!(reqs.len(), 8, "{reqs:#?}");
+    for r in &reqs {
+        assert_eq!(
+            r,
+            &serde_json::json!({
+                "image": {"dtype": "uint8", "shape": [224, 224, 3]},
+                "instruction": "open the middle drawer of the cabinet",
+                "unnorm_key": "libero_goal",
+            })
+        );
+    }
+    let m = json(format!("{out}/run.json").as_ref());
+    let preset = &m["policy_details"]["preset"];
+    assert_eq!((preset["protocol"].as_str(), preset["gripper"].as_str()), (Some("openvla"), Some("open01_sign_to_env")));
+    assert_eq!(m["policy_details"]["connections"], 2);
+    assert_eq!(m["resize"], "lanczos");
+    drop(server);
+
+    // OpenVLA-OFT's server (its --policy-config from docs/policy-servers.md): two images and the
+    // 8-d state, a chunk of 8 actions per request.
+    let dir = fresh_dir(tmp.path(), "oft");
+    let server = openvla_server(&["--oft"], &dir);
+    let config = dir.join("oft.toml");
+    std::fs::write(
+        &config,
+        "cameras = [[\"agentview\", \"full_image\"], [\"robot0_eye_in_hand\", \"wrist_image\"]]\n\
+         state_key = \"state\"\nstate = [\"eef_pos\", \"eef_axis_angle\", \"gripper_qpos\"]\nreplan_every = 8\n\
+         [openvla]\nunnorm_key = \"\"\ncenter_crop = false\n",
+    )
+    .unwrap();
+    let out = dir.join("run").to_string_lossy().into_owned();
+    let url = format!("openvla+http://127.0.0.1:{}", server.port);
+    let o = eval(&url, &["--trials", "1", "--max-steps", "8", "--policy-config", config.to_str().unwrap()], &out);
+    assert!(o.status.success(), "{}", text(&o));
+    let reqs = server.requests();
+    assert_eq!(reqs.len(), 1, "{reqs:#?}");
+    let keys: Vec<&String> = reqs[0].as_object().unwrap().keys().collect();
+    assert_eq!(keys, ["full_image", "instruction", "state", "wrist_image"]);
+    assert_eq!(reqs[0]["state"], serde_json::json!({"dtype": "float64", "shape": [8]}));
+}
+
+#[test]
+fn openvla_server_errors_and_hangs_fail_only_their_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Request 1 raises in the model (deploy.py answers "error" with status 200), request 2 hangs
+    // past the request timeout, trial 2 (requests 3-4) runs on, request 5 answers NaN.
+    let server = openvla_server(&["--fail-on", "1", "--hang-on", "2", "--hang-seconds", "6", "--nan-on", "5"], tmp.path());
+    let out = tmp.path().join("run").to_string_lossy().into_owned();
+    let url = format!("openvla+http://127.0.0.1:{}", server.port);
+    let o = eval(&url, &["--trials", "4", "--max-steps", "2", "--request-timeout", "3"], &out);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    assert_eq!(outcomes(&out), ["error", "error", "failure", "error"]);
+    let eps = episodes(out.as_ref());
+    let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
+    assert!(error(0).contains("answered \"error\""), "{}", error(0));
+    assert!(error(1).contains("did not answer within 3s"), "{}", error(1));
+    assert!(error(3).contains("non-finite"), "{}", error(3));
+}

@@ -1,14 +1,16 @@
 //! Clients for the policy servers the field already runs, each a [`Policy`]:
-//! `openpi+ws://HOST:PORT`, `starvla+ws://HOST:PORT`, `gr00t+zmq://HOST:PORT`, and
+//! `openpi+ws://HOST:PORT`, `starvla+ws://HOST:PORT`, `gr00t+zmq://HOST:PORT`,
+//! `openvla+http://HOST:PORT` (OpenVLA's and OpenVLA-OFT's REST server, [`openvla`]), and
 //! `vlaeval+ws://HOST:PORT` (its own module, [`vlaeval`]: the server announces its conventions).
 //!
 //! What each sends and how its actions map to the env comes from a [`preset::Preset`] that mirrors
 //! that project's own LIBERO client (docs/policy-servers.md). Connections: one per worker for
-//! servers that take one observation per request (openpi), one batched request otherwise.
+//! servers that take one observation per request (openpi, OpenVLA), one batched request otherwise.
 
 pub mod codec;
 pub mod gr00t;
 pub mod messages;
+pub mod openvla;
 #[cfg(test)]
 mod peer_fixtures;
 pub mod preset;
@@ -23,13 +25,14 @@ use anyhow::{anyhow, bail, Context, Result};
 use rmpv::Value;
 
 use self::preset::{Preset, Protocol};
-use self::transport::{CallError, Timeouts, Ws, ZmqReq};
+use self::transport::{CallError, Http, Timeouts, Ws, ZmqReq};
 use super::actions::{self, ActionStats, NormMode, Unnormalizer};
 use super::{ActionChunk, Observation, Policy, PolicySpec};
 
 enum Conn {
     Ws(Ws),
     Zmq(ZmqReq),
+    Http(Http),
 }
 
 pub struct RemotePolicy {
@@ -48,6 +51,9 @@ pub struct RemotePolicy {
 
 /// Recognizes `KIND+SCHEME://HOST:PORT`; None when the spec is not a remote policy.
 pub fn parse_spec(spec: &str) -> Option<Result<(Protocol, String)>> {
+    if let Some(parsed) = openvla::parse_spec(spec) {
+        return Some(parsed.map(|url| (Protocol::Openvla, url)));
+    }
     let (kind, url) = spec.split_once('+')?;
     let parsed = match kind {
         "openpi" | "starvla" => url
@@ -86,12 +92,13 @@ impl RemotePolicy {
             _ => None,
         };
         let timeouts = Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
-        let pool_size = if protocol == Protocol::Openpi { opts.workers.max(1) } else { 1 };
+        let one_per_request = matches!(protocol, Protocol::Openpi | Protocol::Openvla);
+        let pool_size = if one_per_request { opts.workers.max(1) } else { 1 };
         let pool: Vec<Mutex<Option<Conn>>> = (0..pool_size).map(|_| Mutex::new(None)).collect();
         let mut first = open(protocol, &url, preset.api_key.as_deref(), &timeouts).map_err(|e| anyhow!("{e}"))?;
         let server_metadata = match &first {
             Conn::Ws(ws) => ws.metadata.clone(),
-            Conn::Zmq(_) => Value::Nil,
+            Conn::Zmq(_) | Conn::Http(_) => Value::Nil,
         };
         let gr00t = match &mut first {
             Conn::Zmq(z) => {
@@ -100,7 +107,7 @@ impl RemotePolicy {
                 let reply = codec::decode(&asked).context("the GR00T server's answer to get_modality_config")?;
                 Some(gr00t::handshake(&preset, &reply)?)
             }
-            Conn::Ws(_) => None,
+            Conn::Ws(_) | Conn::Http(_) => None,
         };
         let starvla = (protocol == Protocol::Starvla).then(|| starvla::Session::from_metadata(&server_metadata, &preset)).transpose()?;
         *pool[0].lock().unwrap() = Some(first);
@@ -119,8 +126,14 @@ impl RemotePolicy {
         Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata, gr00t, starvla })
     }
 
-    /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
+    /// One msgpack request on pool slot `slot`, its reply decoded.
     fn call(&self, slot: usize, payload: &[u8]) -> Result<Value, CallError> {
+        let bytes = self.call_raw(slot, payload)?;
+        codec::decode(&bytes).map_err(|e| CallError::Server(format!("unreadable reply: {e:#}")))
+    }
+
+    /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
+    fn call_raw(&self, slot: usize, payload: &[u8]) -> Result<Vec<u8>, CallError> {
         let mut guard = self.pool[slot].lock().unwrap();
         for attempt in 0..2 {
             if guard.is_none() {
@@ -129,9 +142,19 @@ impl RemotePolicy {
             let result = match guard.as_mut().expect("connected above") {
                 Conn::Ws(ws) => ws.call(payload.to_vec(), self.timeouts.request),
                 Conn::Zmq(z) => z.call(payload.to_vec(), self.timeouts.request),
+                Conn::Http(h) => {
+                    let reply = h.post_json(openvla::ROUTE, payload, self.timeouts.request);
+                    if h.is_closed() {
+                        *guard = None;
+                    }
+                    reply.and_then(|r| match r.status {
+                        200 => Ok(r.body),
+                        status => Err(CallError::Server(format!("HTTP {status}: {}", openvla::snippet(&r.body)))),
+                    })
+                }
             };
             match result {
-                Ok(bytes) => return codec::decode(&bytes).map_err(|e| CallError::Server(format!("unreadable reply: {e:#}"))),
+                Ok(bytes) => return Ok(bytes),
                 Err(e) => {
                     // Any failure leaves the connection in an unknown state (a REQ socket waiting for
                     // a reply, a websocket the server closed after its error frame): start afresh.
@@ -145,21 +168,25 @@ impl RemotePolicy {
         unreachable!("the loop returns on its second attempt")
     }
 
-    fn act_openpi(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+    /// Servers that take one observation per request: the batch's requests go out side by side,
+    /// one connection each.
+    fn act_each(&self, batch: &[Observation], one: impl Fn(usize, &Observation) -> Result<ActionChunk> + Sync) -> Vec<Result<ActionChunk>> {
         std::thread::scope(|scope| {
-            let handles: Vec<_> = batch
-                .iter()
-                .enumerate()
-                .map(|(i, obs)| {
-                    scope.spawn(move || -> Result<ActionChunk> {
-                        let request = messages::openpi_request(&self.preset, obs)?;
-                        let reply = self.call(i % self.pool.len(), &codec::encode(&request))?;
-                        self.finish(messages::openpi_reply(&self.preset, &reply)?)
-                    })
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("openpi client thread panicked")))).collect()
+            let one = &one;
+            let handles: Vec<_> = batch.iter().enumerate().map(|(i, obs)| scope.spawn(move || one(i % self.pool.len(), obs))).collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("policy client thread panicked")))).collect()
         })
+    }
+
+    fn act_openpi(&self, slot: usize, obs: &Observation) -> Result<ActionChunk> {
+        let request = messages::openpi_request(&self.preset, obs)?;
+        let reply = self.call(slot, &codec::encode(&request))?;
+        self.finish(messages::openpi_reply(&self.preset, &reply)?)
+    }
+
+    fn act_openvla(&self, slot: usize, obs: &Observation) -> Result<ActionChunk> {
+        let body = self.call_raw(slot, &openvla::request(&self.preset, obs)?)?;
+        self.finish(openvla::reply(&self.preset, &body)?)
     }
 
     fn act_starvla(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
@@ -218,7 +245,8 @@ impl Policy for RemotePolicy {
             Err(e) => batch.iter().map(|_| Err(anyhow!("{e:#}"))).collect(),
         };
         match self.preset.protocol {
-            Protocol::Openpi => self.act_openpi(batch),
+            Protocol::Openpi => self.act_each(batch, |slot, obs| self.act_openpi(slot, obs)),
+            Protocol::Openvla => self.act_each(batch, |slot, obs| self.act_openvla(slot, obs)),
             Protocol::Starvla => fan_out(self.act_starvla(batch)),
             Protocol::Gr00t => fan_out(self.act_gr00t(batch)),
         }
@@ -242,6 +270,7 @@ fn open(protocol: Protocol, url: &str, api_key: Option<&str>, t: &Timeouts) -> R
     Ok(match protocol {
         Protocol::Openpi | Protocol::Starvla => Conn::Ws(Ws::connect(url, api_key, t)?),
         Protocol::Gr00t => Conn::Zmq(ZmqReq::connect(url, t)?),
+        Protocol::Openvla => Conn::Http(Http::connect(url, t)?),
     })
 }
 
@@ -263,5 +292,6 @@ mod tests {
         assert!(parse_spec("openpi+http://x:1").unwrap().is_err());
         assert!(parse_spec("starvla+ws://nohost").unwrap().is_err());
         assert!(parse_spec("zero").is_none());
+        assert_eq!(parse_spec("openvla+http://h:8000").unwrap().unwrap(), (Protocol::Openvla, "http://h:8000".into()));
     }
 }

@@ -15,6 +15,7 @@ pub enum Protocol {
     Openpi,
     Starvla,
     Gr00t,
+    Openvla,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,6 +58,19 @@ pub struct Gr00tSettings {
     pub wire: Gr00tWire,
 }
 
+/// OpenVLA's REST client settings (`[openvla]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenvlaSettings {
+    /// Sent as `unnorm_key` (`{suite}` becomes the episode's LIBERO suite, as the reference client
+    /// sets it); empty leaves it out (OpenVLA-OFT's server has its own).
+    #[serde(default)]
+    pub unnorm_key: String,
+    /// The client's center crop (90 % of the area, resized back), OpenVLA's LIBERO default.
+    #[serde(default)]
+    pub center_crop: bool,
+}
+
 /// The two generations of GR00T's `MsgSerializer` (docs/policy-servers.md).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -87,6 +101,8 @@ pub struct Preset {
     pub starvla: Option<StarvlaSettings>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gr00t: Option<Gr00tSettings>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub openvla: Option<OpenvlaSettings>,
     /// Optional API key (openpi's `Authorization: Api-Key` header; GR00T's `api_token`).
     #[serde(default, skip_serializing)]
     pub api_key: Option<String>,
@@ -100,6 +116,7 @@ fn builtin(protocol: Protocol) -> &'static str {
         Protocol::Openpi => include_str!("../../presets/openpi.toml"),
         Protocol::Starvla => include_str!("../../presets/starvla.toml"),
         Protocol::Gr00t => include_str!("../../presets/gr00t.toml"),
+        Protocol::Openvla => include_str!("../../presets/openvla.toml"),
     }
 }
 
@@ -134,6 +151,9 @@ impl Preset {
             }
             Protocol::Starvla => {
                 self.starvla.as_ref().context("a StarVLA preset needs a [starvla] section")?;
+            }
+            Protocol::Openvla => {
+                self.openvla.as_ref().context("an OpenVLA preset needs an [openvla] section")?;
             }
             Protocol::Openpi => {}
         }
@@ -170,7 +190,7 @@ mod tests {
 
     #[test]
     fn builtin_presets_load() {
-        for p in [Protocol::Openpi, Protocol::Starvla, Protocol::Gr00t] {
+        for p in [Protocol::Openpi, Protocol::Starvla, Protocol::Gr00t, Protocol::Openvla] {
             Preset::load(p, None).unwrap();
         }
         let openpi = Preset::load(Protocol::Openpi, None).unwrap();

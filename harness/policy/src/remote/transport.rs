@@ -4,6 +4,7 @@
 //!   metadata; each request is one binary frame answered by one binary frame; a server error is a
 //!   text frame (the traceback) followed by close code 1011.
 //! - [`ZmqReq`]: GR00T's ZeroMQ REQ/REP.
+//! - [`Http`]: OpenVLA's REST server (FastAPI on uvicorn): HTTP/1.1 POSTs on a keep-alive connection.
 //!
 //! Both wait for a server that is not up yet (retrying with backoff until the connect timeout) and
 //! report each failure as a [`CallError`] that says whether a retry on a fresh connection can help.
@@ -189,6 +190,171 @@ impl ZmqReq {
             }
             Ok(frames[0].to_vec())
         })
+    }
+}
+
+/// One HTTP/1.1 keep-alive connection to a REST policy server. uvicorn closes a connection that
+/// has been idle for 5 s (its `timeout_keep_alive`); a request that meets such a closed connection
+/// fails as [`CallError::Connection`], so the caller opens a fresh one and sends it again.
+pub struct Http {
+    stream: TcpStream,
+    /// `HOST:PORT`, the Host header.
+    host: String,
+    /// Set when the server said `Connection: close`: the next call needs a fresh connection.
+    closed: bool,
+}
+
+/// A server's answer: the status code and the body.
+pub struct HttpReply {
+    pub status: u16,
+    pub body: Vec<u8>,
+}
+
+/// The largest reply accepted (an action chunk is a few kB; this only stops a runaway server).
+const MAX_HTTP_REPLY: usize = 64 << 20;
+
+impl Http {
+    pub fn connect(url: &str, t: &Timeouts) -> Result<Http, CallError> {
+        let host = url.trim_start_matches("http://").split('/').next().unwrap_or_default().to_string();
+        with_backoff(url, t.connect, || {
+            let addr = host
+                .to_socket_addrs()
+                .map_err(|e| format!("cannot resolve {host}: {e}"))?
+                .next()
+                .ok_or_else(|| format!("{host} resolves to no address"))?;
+            let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
+            stream.set_nodelay(true).map_err(|e| e.to_string())?;
+            Ok(Http { stream, host: host.clone(), closed: false })
+        })
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// POSTs `body` as JSON to `path` and reads the whole reply within `timeout`.
+    pub fn post_json(&mut self, path: &str, body: &[u8], timeout: Duration) -> Result<HttpReply, CallError> {
+        use std::io::Write;
+        let io = |e: std::io::Error| match e.kind() {
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => CallError::Timeout(timeout),
+            _ => CallError::Connection(e.to_string()),
+        };
+        self.stream.set_write_timeout(Some(timeout)).map_err(io)?;
+        self.stream.set_read_timeout(Some(timeout)).map_err(io)?;
+        let head = format!(
+            "POST {path} HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\nAccept: application/json\r\nContent-Length: {}\r\n\r\n",
+            self.host,
+            body.len()
+        );
+        // One write: a head sent apart from its body meets the server's delayed ACK (+40 ms).
+        let mut request = Vec::with_capacity(head.len() + body.len());
+        request.extend_from_slice(head.as_bytes());
+        request.extend_from_slice(body);
+        self.stream.write_all(&request).map_err(io)?;
+        let deadline = Instant::now() + timeout;
+        let mut buf = Vec::with_capacity(8192);
+        let (status, header_len, length, chunked, close) = loop {
+            self.fill(&mut buf, deadline, timeout)?;
+            let mut headers = [httparse::EMPTY_HEADER; 32];
+            let mut response = httparse::Response::new(&mut headers);
+            match response.parse(&buf) {
+                Ok(httparse::Status::Complete(n)) => {
+                    let header = |name: &str| {
+                        response
+                            .headers
+                            .iter()
+                            .find(|h| h.name.eq_ignore_ascii_case(name))
+                            .map(|h| String::from_utf8_lossy(h.value).trim().to_ascii_lowercase())
+                    };
+                    let length = match header("content-length") {
+                        Some(v) => Some(v.parse::<usize>().map_err(|_| CallError::Connection(format!("bad Content-Length {v:?}")))?),
+                        None => None,
+                    };
+                    let chunked = header("transfer-encoding").is_some_and(|v| v.contains("chunked"));
+                    let close = header("connection").is_some_and(|v| v == "close");
+                    break (response.code.unwrap_or(0), n, length, chunked, close);
+                }
+                Ok(httparse::Status::Partial) => continue,
+                Err(e) => return Err(CallError::Connection(format!("unreadable HTTP reply: {e}"))),
+            }
+        };
+        buf.drain(..header_len);
+        let body = if chunked {
+            self.read_chunked(buf, deadline, timeout)?
+        } else if let Some(n) = length {
+            if n > MAX_HTTP_REPLY {
+                return Err(CallError::Connection(format!("the reply announces {n} bytes")));
+            }
+            while buf.len() < n {
+                self.fill(&mut buf, deadline, timeout)?;
+            }
+            buf.truncate(n);
+            buf
+        } else {
+            // No length: the body ends when the server closes the connection.
+            self.closed = true;
+            loop {
+                match self.fill(&mut buf, deadline, timeout) {
+                    Ok(()) => continue,
+                    Err(CallError::Connection(_)) => break buf,
+                    Err(e) => return Err(e),
+                }
+            }
+        };
+        self.closed |= close;
+        Ok(HttpReply { status, body })
+    }
+
+    /// Reads more bytes into `buf`; the end of the stream is a lost connection.
+    fn fill(&mut self, buf: &mut Vec<u8>, deadline: Instant, timeout: Duration) -> Result<(), CallError> {
+        use std::io::Read;
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(CallError::Timeout(timeout));
+        }
+        self.stream.set_read_timeout(Some(left)).map_err(|e| CallError::Connection(e.to_string()))?;
+        let mut chunk = [0u8; 65536];
+        match self.stream.read(&mut chunk) {
+            Ok(0) => Err(CallError::Connection("the server closed the connection".into())),
+            Ok(n) if buf.len() + n > MAX_HTTP_REPLY => Err(CallError::Connection(format!("the reply exceeds {MAX_HTTP_REPLY} bytes"))),
+            Ok(n) => {
+                buf.extend_from_slice(&chunk[..n]);
+                Ok(())
+            }
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => Err(CallError::Timeout(timeout)),
+            Err(e) => Err(CallError::Connection(e.to_string())),
+        }
+    }
+
+    /// A `Transfer-Encoding: chunked` body: hex size line, data, CRLF, ..., a zero-size chunk.
+    fn read_chunked(&mut self, mut buf: Vec<u8>, deadline: Instant, timeout: Duration) -> Result<Vec<u8>, CallError> {
+        let mut body = Vec::new();
+        loop {
+            let line_end = loop {
+                if let Some(i) = buf.windows(2).position(|w| w == b"\r\n") {
+                    break i;
+                }
+                self.fill(&mut buf, deadline, timeout)?;
+            };
+            let line = String::from_utf8_lossy(&buf[..line_end]).to_string();
+            let size = usize::from_str_radix(line.split(';').next().unwrap_or("").trim(), 16)
+                .map_err(|_| CallError::Connection(format!("bad chunk size line {line:?}")))?;
+            if body.len() + size > MAX_HTTP_REPLY {
+                return Err(CallError::Connection(format!("the reply exceeds {MAX_HTTP_REPLY} bytes")));
+            }
+            while buf.len() < line_end + 2 + size + 2 {
+                self.fill(&mut buf, deadline, timeout)?;
+            }
+            body.extend_from_slice(&buf[line_end + 2..line_end + 2 + size]);
+            buf.drain(..line_end + 2 + size + 2);
+            if size == 0 {
+                // Trailers, if any, are not read: the connection is not reused after them.
+                if !buf.is_empty() {
+                    self.closed = true;
+                }
+                return Ok(body);
+            }
+        }
     }
 }
 

@@ -1,0 +1,247 @@
+//! `openvla+http://HOST:PORT`: the REST server OpenVLA and OpenVLA-OFT ship (`vla-scripts/
+//! deploy.py`: FastAPI on uvicorn, `POST /act`). The body is JSON whose numpy arrays are
+//! json_numpy objects `{"__numpy__": base64 bytes, "dtype": numpy descr, "shape": [...]}`; the
+//! answer is the action as such an object (OpenVLA: one un-normalized 7-d action; OpenVLA-OFT: a
+//! list of them, its chunk), or the JSON string `"error"` with status 200 when the model raised
+//! (the traceback stays in the server's log).
+//!
+//! What is sent comes from the preset, mirroring each project's LIBERO client
+//! (`experiments/robot/libero/run_libero_eval.py`): the image rotated 180° and resized to 224²,
+//! center-cropped to 90 % of its area and resized back (`center_crop`, OpenVLA's default, done by
+//! the client because its server does not), the instruction, and `unnorm_key` (the suite's name,
+//! as the reference sets it). OpenVLA-OFT's server takes `full_image`, `wrist_image` and an 8-d
+//! `state` and crops itself (docs/policy-servers.md has its `--policy-config`). Both binarize the
+//! gripper and flip its sign: env = -sign(2v - 1) ([`Gripper::Open01SignToEnv`]).
+
+use anyhow::{anyhow, bail, Context, Result};
+use base64::Engine as _;
+use serde_json::{json, Map, Value};
+
+use super::codec::NdArray;
+use super::messages::{image_array, state_vector};
+use super::preset::Preset;
+use crate::image::Image;
+use crate::{ActionChunk, Observation};
+
+/// The route both servers serve.
+pub const ROUTE: &str = "/act";
+/// The reference client's crop: `crop_scale = 0.9` of the image area (`get_vla_action`).
+pub const CROP_AREA: f32 = 0.9;
+
+/// Recognizes `openvla+http://HOST:PORT`; None when the spec is not an OpenVLA server.
+pub fn parse_spec(spec: &str) -> Option<Result<String>> {
+    let url = spec.strip_prefix("openvla+")?;
+    let Some(hostport) = url.strip_prefix("http://").map(|h| h.trim_end_matches('/')) else {
+        return Some(Err(anyhow!("OpenVLA servers speak HTTP: use openvla+http://HOST:PORT, not {spec:?}")));
+    };
+    if hostport.contains('/') || hostport.rsplit_once(':').and_then(|(_, port)| port.parse::<u16>().ok()).is_none() {
+        return Some(Err(anyhow!("{spec:?} needs a HOST:PORT (the client posts to {ROUTE})")));
+    }
+    Some(Ok(format!("http://{hostport}")))
+}
+
+/// A json_numpy array object.
+pub fn encode_array(a: &NdArray) -> Value {
+    json!({
+        "__numpy__": base64::engine::general_purpose::STANDARD.encode(&a.data),
+        "dtype": a.dtype,
+        "shape": a.shape,
+    })
+}
+
+/// A json_numpy array object back into an [`NdArray`].
+pub fn decode_array(v: &Value) -> Result<NdArray> {
+    let data = v.get("__numpy__").and_then(Value::as_str).ok_or_else(|| anyhow!("not a json_numpy array: {}", brief(v)))?;
+    let data = base64::engine::general_purpose::STANDARD.decode(data).context("json_numpy array data is not base64")?;
+    let dtype = v.get("dtype").and_then(Value::as_str).ok_or_else(|| anyhow!("json_numpy array without a dtype"))?.to_string();
+    let shape = v
+        .get("shape")
+        .and_then(Value::as_array)
+        .ok_or_else(|| anyhow!("json_numpy array without a shape"))?
+        .iter()
+        .map(|d| d.as_u64().map(|d| d as usize).ok_or_else(|| anyhow!("bad json_numpy shape entry {d}")))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(NdArray { dtype, shape, data })
+}
+
+/// The request body for one observation, laid out by the preset (keys, cameras, state).
+pub fn request(preset: &Preset, obs: &Observation) -> Result<Vec<u8>> {
+    let settings = preset.openvla.as_ref().expect("an OpenVLA preset has its [openvla] section");
+    let mut body = Map::new();
+    for (cam, key) in &preset.cameras {
+        let mut image = image_array(obs, cam)?;
+        if settings.center_crop {
+            let img = Image::from_bytes(image.shape[0], image.shape[1], std::mem::take(&mut image.data));
+            image.data = center_crop(&img, CROP_AREA).data;
+        }
+        body.insert(key.clone(), encode_array(&image));
+    }
+    if !preset.state.is_empty() {
+        let state = state_vector(obs, &preset.state)?;
+        body.insert(preset.state_key.clone(), encode_array(&NdArray::f64(vec![state.len()], &state)));
+    }
+    body.insert(preset.prompt_key.clone(), Value::from(obs.instruction.as_str()));
+    if !settings.unnorm_key.is_empty() {
+        body.insert("unnorm_key".into(), Value::from(settings.unnorm_key.replace("{suite}", &obs.episode.suite)));
+    }
+    Ok(serde_json::to_vec(&Value::Object(body))?)
+}
+
+/// The answer: one action (`[D]`), a chunk (`[T, D]`), or OFT's list of `[D]` actions.
+pub fn reply(preset: &Preset, body: &[u8]) -> Result<ActionChunk> {
+    let v: Value = serde_json::from_slice(body).with_context(|| format!("the reply is not JSON: {}", snippet(body)))?;
+    let dim = preset.action_dim;
+    let rows_of = |a: &NdArray| -> Result<ActionChunk> {
+        let values = a.to_f64()?;
+        match a.shape.as_slice() {
+            [d] if *d == dim => Ok(vec![values]),
+            [_, d] if *d == dim => Ok(values.chunks_exact(dim).map(<[f64]>::to_vec).collect()),
+            other => bail!("expected an action of shape [{dim}] or [T, {dim}], got {other:?}"),
+        }
+    };
+    match &v {
+        Value::String(s) if s == "error" => {
+            bail!("the OpenVLA server answered \"error\" (its model raised; the traceback is in the server's log)")
+        }
+        Value::Object(_) => rows_of(&decode_array(&v)?),
+        Value::Array(items) if items.iter().all(Value::is_number) => {
+            let action: Vec<f64> = items.iter().filter_map(Value::as_f64).collect();
+            if action.len() != dim {
+                bail!("expected a {dim}-d action, got {}", action.len());
+            }
+            Ok(vec![action])
+        }
+        Value::Array(items) if !items.is_empty() => {
+            let mut chunk = Vec::with_capacity(items.len());
+            for item in items {
+                chunk.extend(rows_of(&decode_array(item)?)?);
+            }
+            Ok(chunk)
+        }
+        other => bail!("expected json_numpy actions, got {}", brief(other)),
+    }
+}
+
+/// OpenVLA's center crop (`openvla_utils.crop_and_resize` with TensorFlow): the central
+/// `area` fraction of the image (each side scaled by its square root) resized back to the same
+/// size by `tf.image.crop_and_resize`'s bilinear rule, in float32 on [0, 1] (`convert_image_dtype`
+/// multiplies by 1/255), clipped and converted back as `convert_image_dtype(saturate=True)` does
+/// (times 255.5, truncated).
+pub fn center_crop(img: &Image, area: f32) -> Image {
+    let (h, w) = (img.height, img.width);
+    let side = area.sqrt().clamp(0.0, 1.0);
+    let offset = (1.0 - side) / 2.0;
+    let (y1, x1, y2, x2) = (offset, offset, offset + side, offset + side);
+    let scale = 1.0f32 / 255.0;
+    let px = |y: usize, x: usize, c: usize| f32::from(img.data[(y * w + x) * 3 + c]) * scale;
+    let height_scale = if h > 1 { (y2 - y1) * (h - 1) as f32 / (h - 1) as f32 } else { 0.0 };
+    let width_scale = if w > 1 { (x2 - x1) * (w - 1) as f32 / (w - 1) as f32 } else { 0.0 };
+    let mut out = Vec::with_capacity(img.data.len());
+    for y in 0..h {
+        let in_y = y1 * (h - 1) as f32 + y as f32 * height_scale;
+        let (top, bottom) = (in_y.floor() as usize, (in_y.ceil() as usize).min(h - 1));
+        let y_lerp = in_y - in_y.floor();
+        for x in 0..w {
+            let in_x = x1 * (w - 1) as f32 + x as f32 * width_scale;
+            let (left, right) = (in_x.floor() as usize, (in_x.ceil() as usize).min(w - 1));
+            let x_lerp = in_x - in_x.floor();
+            for c in 0..3 {
+                let upper = px(top, left, c) + (px(top, right, c) - px(top, left, c)) * x_lerp;
+                let lower = px(bottom, left, c) + (px(bottom, right, c) - px(bottom, left, c)) * x_lerp;
+                let v = (upper + (lower - upper) * y_lerp).clamp(0.0, 1.0);
+                out.push((v * 255.5).clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    Image::from_bytes(h, w, out)
+}
+
+fn brief(v: &Value) -> String {
+    let s = v.to_string();
+    if s.len() > 200 {
+        format!("{}...", &s[..s.floor_char_boundary(200)])
+    } else {
+        s
+    }
+}
+
+pub(super) fn snippet(body: &[u8]) -> String {
+    let s = String::from_utf8_lossy(&body[..body.len().min(300)]).to_string();
+    if body.len() > 300 {
+        format!("{s}...")
+    } else {
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::remote::preset::Protocol;
+    use crate::EpisodeKey;
+
+    fn obs() -> Observation {
+        let img = Image::from_bytes(224, 224, (0..224 * 224 * 3).map(|i| (i % 251) as u8).collect());
+        Observation {
+            episode: EpisodeKey { suite: "libero_spatial".into(), task_index: 0, trial: 0, init_state_index: 0, seed: 7 },
+            step: 0,
+            instruction: "pick up the bowl".into(),
+            images: BTreeMap::from([("agentview".to_string(), img)]),
+            proprio: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn specs_parse() {
+        assert_eq!(parse_spec("openvla+http://127.0.0.1:8000").unwrap().unwrap(), "http://127.0.0.1:8000");
+        assert!(parse_spec("openvla+ws://x:1").unwrap().is_err());
+        assert!(parse_spec("openvla+http://x").unwrap().is_err());
+        assert!(parse_spec("openvla+http://x:1/act").unwrap().is_err());
+        assert!(parse_spec("openpi+ws://x:1").is_none());
+    }
+
+    #[test]
+    fn the_request_is_the_reference_clients_body() {
+        let preset = Preset::load(Protocol::Openvla, None).unwrap();
+        let body: Value = serde_json::from_slice(&request(&preset, &obs()).unwrap()).unwrap();
+        let keys: Vec<&str> = body.as_object().unwrap().keys().map(String::as_str).collect();
+        assert_eq!(keys, ["image", "instruction", "unnorm_key"]);
+        assert_eq!((body["instruction"].as_str(), body["unnorm_key"].as_str()), (Some("pick up the bowl"), Some("libero_spatial")));
+        let image = decode_array(&body["image"]).unwrap();
+        assert_eq!((image.dtype.as_str(), image.shape.as_slice(), image.data.len()), ("|u1", &[224, 224, 3][..], 224 * 224 * 3));
+        assert_ne!(image.data, obs().images["agentview"].data, "the preset center-crops");
+    }
+
+    #[test]
+    fn replies_of_both_servers_are_read() {
+        let preset = Preset::load(Protocol::Openvla, None).unwrap();
+        let action: Vec<f64> = (0..7).map(|i| i as f64 / 10.0).collect();
+        let one = encode_array(&NdArray::f64(vec![7], &action));
+        assert_eq!(reply(&preset, one.to_string().as_bytes()).unwrap(), vec![action.clone()]);
+        let oft = Value::Array(vec![one.clone(), one]);
+        assert_eq!(reply(&preset, oft.to_string().as_bytes()).unwrap().len(), 2);
+        let err = reply(&preset, b"\"error\"").unwrap_err().to_string();
+        assert!(err.contains("answered \"error\""), "{err}");
+        let six = encode_array(&NdArray::f32(vec![6], &[0.0; 6]));
+        assert!(reply(&preset, six.to_string().as_bytes()).unwrap_err().to_string().contains("shape [7]"));
+    }
+
+    #[test]
+    fn the_crop_keeps_the_center_and_a_full_crop_is_the_identity() {
+        let img = obs().images["agentview"].clone();
+        assert_eq!(center_crop(&img, 1.0).data, img.data);
+        let flat = Image::from_bytes(224, 224, vec![200; 224 * 224 * 3]);
+        assert_eq!(center_crop(&flat, 0.9).data, flat.data, "a flat image stays flat: 200/255*255.5 truncates to 200");
+        // On a ramp (value = column) the crop is the ramp over the central 94.9 % of the columns.
+        let ramp = Image::from_bytes(224, 224, (0..224 * 224).flat_map(|i| [(i % 224) as u8; 3]).collect());
+        let cropped = center_crop(&ramp, 0.9);
+        let side = 0.9f64.sqrt();
+        for x in [0usize, 50, 111, 112, 223] {
+            let want = ((1.0 - side) / 2.0 * 223.0 + x as f64 * side) * 255.5 / 255.0;
+            let got = f64::from(cropped.data[(100 * 224 + x) * 3]);
+            assert!((got - want.floor()).abs() <= 1.0, "column {x}: {got} vs {want}");
+        }
+    }
+}
