@@ -385,7 +385,7 @@ fn openvla_and_oft_servers_evaluate_a_libero_run_like_their_clients() {
     let preset = &m["policy_details"]["preset"];
     assert_eq!((preset["protocol"].as_str(), preset["gripper"].as_str()), (Some("openvla"), Some("open01_sign_to_env")));
     assert_eq!(m["policy_details"]["connections"], 2);
-    assert_eq!(m["resize"], "lanczos");
+    assert_eq!(m["resize"], "tf_jpeg_lanczos3");
     drop(server);
 
     // OpenVLA-OFT's server (its --policy-config from docs/policy-servers.md): two images and the

@@ -21,6 +21,10 @@ pub enum ResizeMethod {
     Lanczos,
     /// OpenCV's INTER_AREA (pixel-area averaging), what StarVLA's LIBERO client uses to shrink.
     Area,
+    /// The RLDS dataset builder's resize that OpenVLA's LIBERO clients apply: a JPEG round trip
+    /// (quality 95), then TensorFlow's antialiased lanczos3 ([`crate::tf_image::rlds_resize`]).
+    #[serde(rename = "tf_jpeg_lanczos3")]
+    TfJpegLanczos3,
 }
 
 impl std::str::FromStr for ResizeMethod {
@@ -32,7 +36,8 @@ impl std::str::FromStr for ResizeMethod {
             "bicubic" => Ok(Self::Bicubic),
             "lanczos" => Ok(Self::Lanczos),
             "area" => Ok(Self::Area),
-            other => Err(format!("unknown resize method {other:?} (nearest, bilinear, bicubic, lanczos, area)")),
+            "tf_jpeg_lanczos3" => Ok(Self::TfJpegLanczos3),
+            other => Err(format!("unknown resize method {other:?} (nearest, bilinear, bicubic, lanczos, area, tf_jpeg_lanczos3)")),
         }
     }
 }
@@ -57,6 +62,10 @@ impl Image {
     /// of Pillow's `Image.resize`, which the field's LIBERO clients use (checked against Pillow in
     /// the tests, tests/fixtures/pil_resize.json).
     pub fn resize(&self, height: usize, width: usize, method: ResizeMethod) -> Image {
+        // Not separable filtering with Pillow's arithmetic, and it changes even a same-size image.
+        if method == ResizeMethod::TfJpegLanczos3 {
+            return crate::tf_image::rlds_resize(self, height, width);
+        }
         if height == self.height && width == self.width {
             return self.clone();
         }
@@ -249,6 +258,7 @@ fn filter(method: ResizeMethod, x: f64) -> f64 {
                 0.0
             }
         }
+        ResizeMethod::TfJpegLanczos3 => unreachable!("resize() hands tf_jpeg_lanczos3 to tf_image"),
     }
 }
 
@@ -268,6 +278,7 @@ fn support(method: ResizeMethod) -> f64 {
         ResizeMethod::Bilinear | ResizeMethod::Area => 1.0,
         ResizeMethod::Bicubic => 2.0,
         ResizeMethod::Lanczos => 3.0,
+        ResizeMethod::TfJpegLanczos3 => unreachable!("resize() hands tf_jpeg_lanczos3 to tf_image"),
     }
 }
 

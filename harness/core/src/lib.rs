@@ -8,6 +8,7 @@ pub mod dispatch;
 pub mod image;
 pub mod inputs;
 pub mod journal;
+pub mod jpeg;
 pub mod manifest;
 pub mod merge;
 pub mod outputs;
@@ -23,6 +24,7 @@ pub mod solvability;
 pub mod stats;
 pub mod status;
 pub mod suite;
+pub mod tf_image;
 
 /// fomo-eval's version (all crates of the workspace share it).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

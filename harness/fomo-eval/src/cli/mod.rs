@@ -346,7 +346,7 @@ pub struct RunArgs {
     /// Execute K actions of each chunk open-loop before asking the policy again [default: chunk length]
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub replan_every: Option<u64>,
-    /// Resize filter for policy images: nearest | bilinear | bicubic | lanczos | area
+    /// Resize filter for policy images: nearest | bilinear | bicubic | lanczos | area | tf_jpeg_lanczos3
     /// [default: the policy client's convention, else the suite's]
     #[arg(long)]
     pub resize: Option<image::ResizeMethod>,

@@ -22,6 +22,7 @@ use super::messages::{image_array, state_vector};
 use super::preset::Preset;
 use crate::image::Image;
 use crate::{ActionChunk, Observation};
+use fomo_core::tf_image::center_crop;
 
 /// The route both servers serve.
 pub const ROUTE: &str = "/act";
@@ -120,40 +121,6 @@ pub fn reply(preset: &Preset, body: &[u8]) -> Result<ActionChunk> {
         }
         other => bail!("expected json_numpy actions, got {}", brief(other)),
     }
-}
-
-/// OpenVLA's center crop (`openvla_utils.crop_and_resize` with TensorFlow): the central
-/// `area` fraction of the image (each side scaled by its square root) resized back to the same
-/// size by `tf.image.crop_and_resize`'s bilinear rule, in float32 on [0, 1] (`convert_image_dtype`
-/// multiplies by 1/255), clipped and converted back as `convert_image_dtype(saturate=True)` does
-/// (times 255.5, truncated).
-pub fn center_crop(img: &Image, area: f32) -> Image {
-    let (h, w) = (img.height, img.width);
-    let side = area.sqrt().clamp(0.0, 1.0);
-    let offset = (1.0 - side) / 2.0;
-    let (y1, x1, y2, x2) = (offset, offset, offset + side, offset + side);
-    let scale = 1.0f32 / 255.0;
-    let px = |y: usize, x: usize, c: usize| f32::from(img.data[(y * w + x) * 3 + c]) * scale;
-    let height_scale = if h > 1 { (y2 - y1) * (h - 1) as f32 / (h - 1) as f32 } else { 0.0 };
-    let width_scale = if w > 1 { (x2 - x1) * (w - 1) as f32 / (w - 1) as f32 } else { 0.0 };
-    let mut out = Vec::with_capacity(img.data.len());
-    for y in 0..h {
-        let in_y = y1 * (h - 1) as f32 + y as f32 * height_scale;
-        let (top, bottom) = (in_y.floor() as usize, (in_y.ceil() as usize).min(h - 1));
-        let y_lerp = in_y - in_y.floor();
-        for x in 0..w {
-            let in_x = x1 * (w - 1) as f32 + x as f32 * width_scale;
-            let (left, right) = (in_x.floor() as usize, (in_x.ceil() as usize).min(w - 1));
-            let x_lerp = in_x - in_x.floor();
-            for c in 0..3 {
-                let upper = px(top, left, c) + (px(top, right, c) - px(top, left, c)) * x_lerp;
-                let lower = px(bottom, left, c) + (px(bottom, right, c) - px(bottom, left, c)) * x_lerp;
-                let v = (upper + (lower - upper) * y_lerp).clamp(0.0, 1.0);
-                out.push((v * 255.5).clamp(0.0, 255.0) as u8);
-            }
-        }
-    }
-    Image::from_bytes(h, w, out)
 }
 
 fn brief(v: &Value) -> String {
