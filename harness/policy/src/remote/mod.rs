@@ -218,20 +218,19 @@ impl RemotePolicy {
         gr00t::reply(&self.preset, &reply, batch.len())?.into_iter().map(|c| self.finish(c)).collect()
     }
 
-    /// Gripper convention last, so every client hands the env the same convention.
-    fn finish(&self, mut chunk: ActionChunk) -> Result<ActionChunk> {
-        if chunk.is_empty() {
-            bail!("the server returned an empty action chunk");
-        }
-        let g = self.preset.action_dim - 1;
-        for a in &mut chunk {
-            if a.len() != self.preset.action_dim {
-                bail!("the server returned {}-d actions, the preset expects {}", a.len(), self.preset.action_dim);
-            }
-        }
-        actions::gripper_to_env(&mut chunk, g, self.preset.gripper);
-        Ok(chunk)
+    fn finish(&self, chunk: ActionChunk) -> Result<ActionChunk> {
+        to_env(&self.preset, chunk)
     }
+}
+
+/// A server's chunk checked (not empty, the preset's width, finite) and then given the env's
+/// gripper convention, last, so every client hands the env the same convention. The check comes
+/// first: a binarizing rule would turn a NaN gripper into a valid open or close.
+fn to_env(preset: &Preset, chunk: ActionChunk) -> Result<ActionChunk> {
+    let mut chunk =
+        crate::runtime::check_chunk(preset.action_dim, chunk).map_err(|e| anyhow!("{}", e.replacen("policy", "the server", 1)))?;
+    actions::gripper_to_env(&mut chunk, preset.action_dim - 1, preset.gripper);
+    Ok(chunk)
 }
 
 impl Policy for RemotePolicy {
@@ -293,5 +292,16 @@ mod tests {
         assert!(parse_spec("starvla+ws://nohost").unwrap().is_err());
         assert!(parse_spec("zero").is_none());
         assert_eq!(parse_spec("openvla+http://h:8000").unwrap().unwrap(), (Protocol::Openvla, "http://h:8000".into()));
+    }
+
+    #[test]
+    fn a_non_finite_gripper_is_an_error_not_a_binarized_command() {
+        // StarVLA's rule 1 - 2 * (v > 0.5) would make NaN an "open" command.
+        let preset = Preset::load(Protocol::Starvla, None).unwrap();
+        let err = to_env(&preset, vec![vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]]).unwrap_err().to_string();
+        assert!(err.contains("the server returned a non-finite action") && err.contains("dim 6"), "{err}");
+        assert!(to_env(&preset, vec![vec![0.0; 6]]).unwrap_err().to_string().contains("dimension 6"));
+        assert!(to_env(&preset, vec![]).is_err());
+        assert_eq!(to_env(&preset, vec![vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.9]]).unwrap()[0][6], -1.0);
     }
 }
