@@ -117,25 +117,23 @@ if [ $TESTS -eq 1 ] && [ ! -x .venv-rerun/bin/rerun ]; then
   "$PY" -m venv .venv-rerun
   .venv-rerun/bin/python -m pip install -q rerun-sdk==0.36.3
 fi
-# vla-eval (allenai's PyPI package), whose own model-server classes the vla-eval client is tested
-# against (tests/servers/vlaeval_server.py); it needs numpy >= 1.24 and its own pins, so a venv of its own.
-VLA_REQ=tests/servers/vlaeval-requirements.txt
-VLA_STAMP=.venv-vlaeval/.fomo-requirements.sha256
-if [ $TESTS -eq 1 ] && [ "$(cat "$VLA_STAMP" 2>/dev/null)" != "$(sha256sum "$VLA_REQ" | cut -d' ' -f1)" ]; then
-  log "creating .venv-vlaeval (vla-eval 0.8.0, for the vla-eval client's tests)"
-  [ -x .venv-vlaeval/bin/python ] || "$PY" -m venv .venv-vlaeval
-  .venv-vlaeval/bin/python -m pip install -q -r "$VLA_REQ"
-  sha256sum "$VLA_REQ" | cut -d' ' -f1 > "$VLA_STAMP"
-fi
-# FastAPI, uvicorn and json-numpy, what OpenVLA's deploy.py serves with, for the OpenVLA client's
-# test server (tests/servers/openvla_server.py).
-OVLA_REQ=tests/servers/openvla-requirements.txt
-OVLA_STAMP=.venv-openvla/.fomo-requirements.sha256
-if [ $TESTS -eq 1 ] && [ "$(cat "$OVLA_STAMP" 2>/dev/null)" != "$(sha256sum "$OVLA_REQ" | cut -d' ' -f1)" ]; then
-  log "creating .venv-openvla (FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests)"
-  [ -x .venv-openvla/bin/python ] || "$PY" -m venv .venv-openvla
-  .venv-openvla/bin/python -m pip install -q -r "$OVLA_REQ"
-  sha256sum "$OVLA_REQ" | cut -d' ' -f1 > "$OVLA_STAMP"
+# A virtualenv for a peer's test server, from its pinned requirements file; rebuilt when that
+# file changes (its hash is kept in the venv).
+peer_venv() {  # DIR REQUIREMENTS WHAT
+  local stamp="$1/.fomo-requirements.sha256"
+  if [ "$(cat "$stamp" 2>/dev/null)" != "$(sha256sum "$2" | cut -d' ' -f1)" ]; then
+    log "creating $1 ($3)"
+    [ -x "$1/bin/python" ] || "$PY" -m venv "$1"
+    "$1/bin/python" -m pip install -q -r "$2"
+    sha256sum "$2" | cut -d' ' -f1 > "$stamp"
+  fi
+}
+if [ $TESTS -eq 1 ]; then
+  # vla-eval (allenai's PyPI package), whose own model-server classes the vla-eval client is tested
+  # against (tests/servers/vlaeval_server.py); it needs numpy >= 1.24 and its own pins.
+  peer_venv .venv-vlaeval tests/servers/vlaeval-requirements.txt "vla-eval 0.8.0, for the vla-eval client's tests"
+  # FastAPI, uvicorn and json-numpy, what OpenVLA's deploy.py serves with (tests/servers/openvla_server.py).
+  peer_venv .venv-openvla tests/servers/openvla-requirements.txt "FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests"
 fi
 # The Python linter the tests run (ruff.toml), pinned; a venv of its own, as it belongs to no runtime.
 if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff 0.17.5" ]; then

@@ -78,17 +78,22 @@ pub fn open_websocket(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<
     with_backoff(url, t.connect, || handshake(url, api_key, t))
 }
 
-fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, String> {
-    let hostport = url.trim_start_matches("ws://").split('/').next().unwrap_or_default().to_string();
+/// A TCP connection to `HOST:PORT` (2 s to connect), Nagle off: requests are single messages.
+fn tcp_connect(hostport: &str) -> Result<TcpStream, String> {
     let addr = hostport
         .to_socket_addrs()
         .map_err(|e| format!("cannot resolve {hostport}: {e}"))?
         .next()
         .ok_or_else(|| format!("{hostport} resolves to no address"))?;
     let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
+    stream.set_nodelay(true).map_err(|e| e.to_string())?;
+    Ok(stream)
+}
+
+fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, String> {
+    let stream = tcp_connect(url.trim_start_matches("ws://").split('/').next().unwrap_or_default())?;
     stream.set_read_timeout(Some(t.request)).map_err(|e| e.to_string())?;
     stream.set_write_timeout(Some(t.request)).map_err(|e| e.to_string())?;
-    stream.set_nodelay(true).map_err(|e| e.to_string())?;
     let mut request = url.into_client_request().map_err(|e| e.to_string())?;
     if let Some(key) = api_key {
         let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
@@ -216,16 +221,7 @@ const MAX_HTTP_REPLY: usize = 64 << 20;
 impl Http {
     pub fn connect(url: &str, t: &Timeouts) -> Result<Http, CallError> {
         let host = url.trim_start_matches("http://").split('/').next().unwrap_or_default().to_string();
-        with_backoff(url, t.connect, || {
-            let addr = host
-                .to_socket_addrs()
-                .map_err(|e| format!("cannot resolve {host}: {e}"))?
-                .next()
-                .ok_or_else(|| format!("{host} resolves to no address"))?;
-            let stream = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).map_err(|e| e.to_string())?;
-            stream.set_nodelay(true).map_err(|e| e.to_string())?;
-            Ok(Http { stream, host: host.clone(), closed: false })
-        })
+        with_backoff(url, t.connect, || Ok(Http { stream: tcp_connect(&host)?, host: host.clone(), closed: false }))
     }
 
     pub fn is_closed(&self) -> bool {
