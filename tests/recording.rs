@@ -141,7 +141,41 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
 
     let o = run(&["run", "libero-goal", "--record", "hologram", "--out", tmp.path().join("v").to_str().unwrap()], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("unknown recording format \"hologram\" (mcap, rerun, video)"), "{}", text(&o));
+    assert!(text(&o).contains("unknown recording format \"hologram\" (mcap, mcap:jpeg, rerun, video)"), "{}", text(&o));
+}
+
+/// `--record mcap:jpeg`: the cameras as `foxglove.CompressedImage` JPEG frames that Pillow (its
+/// libjpeg-turbo) decodes to exactly the pixels of fomo-eval's own libjpeg model.
+#[test]
+fn mcap_images_can_be_jpeg_frames_that_libjpeg_decodes_as_modelled() {
+    use fomo_core::image::Image;
+    use fomo_core::jpeg::{self, Idct, Settings};
+    let tmp = tempfile::tempdir().unwrap();
+    for (h, w, quality) in [(224usize, 224usize, 90u8), (37, 50, 95)] {
+        let img = Image::from_bytes(h, w, (0..h * w * 3).map(|i| ((i * 7919 % 65521) ^ (i / 97)) as u8).collect());
+        let file = tmp.path().join(format!("{h}x{w}.jpg"));
+        std::fs::write(&file, jpeg::encode(&img, quality, true)).unwrap();
+        let o = std::process::Command::new(python())
+            .args(["-c", "import sys; from PIL import Image; sys.stdout.buffer.write(Image.open(sys.argv[1]).convert('RGB').tobytes())"])
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        let modelled = jpeg::round_trip(&img, Settings { quality, chroma_420: true, idct: Idct::Accurate });
+        assert!(o.stdout == modelled.data, "{h}x{w} q{quality}: Pillow's decode differs from the model");
+    }
+    let out = tmp.path().join("run");
+    let args = ["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "8", "--policy", "random:2", "--record", "mcap:jpeg"];
+    let o = run(&[&args[..], &["--out", out.to_str().unwrap()]].concat(), 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check(&out.join("recordings/libero_goal/task00_trial00.mcap"));
+    assert!(summary["schemas"].as_array().unwrap().contains(&serde_json::json!("foxglove.CompressedImage:protobuf")), "{summary}");
+    assert_eq!(summary["topics"]["/camera/agentview"], 1, "{summary}");
+    let img = &summary["images"][0];
+    assert_eq!(
+        (img[1].as_u64(), img[2].as_u64(), img[3].as_str(), img[4].as_u64()),
+        (Some(224), Some(224), Some("jpeg"), Some(224 * 224 * 3))
+    );
 }
 
 /// FoMoVLA's optional heads in every format: point tracks as Foxglove ImageAnnotations in the

@@ -3,6 +3,7 @@ message: the protobuf images and image annotations through the file's own FileDe
 JSON channels as JSON.
 Prints a JSON summary for the Rust test to check. Usage: check_mcap.py FILE"""
 
+import io
 import json
 import sys
 
@@ -17,7 +18,15 @@ class JsonDecoderFactory(McapDecoderFactory):
 
 
 def image_row(image, message) -> list:
-    """A foxglove.RawImage as [frame_id, width, height, encoding, bytes, log_time]."""
+    """A foxglove.RawImage as [frame_id, width, height, encoding, bytes, log_time]; a
+    foxglove.CompressedImage, decoded by Pillow, as [frame_id, width, height, format, decoded bytes,
+    log_time]."""
+    if hasattr(image, "format"):
+        from PIL import Image
+
+        decoded = Image.open(io.BytesIO(image.data))
+        decoded.load()
+        return [image.frame_id, decoded.width, decoded.height, image.format, len(decoded.tobytes()), message.log_time]
     return [image.frame_id, image.width, image.height, image.encoding, len(image.data), message.log_time]
 
 

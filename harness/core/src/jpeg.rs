@@ -86,6 +86,31 @@ pub fn round_trip(img: &Image, s: Settings) -> Image {
     Image::from_bytes(h, w, out)
 }
 
+/// A baseline JFIF file of `img` (the standard Huffman tables of the JPEG spec's Annex K), whose
+/// pixels, decoded by libjpeg with `idct`, are [`round_trip`]'s.
+pub fn encode(img: &Image, quality: u8, chroma_420: bool) -> Vec<u8> {
+    let (w, h) = (img.width, img.height);
+    let (ycc_y, ycc_cb, ycc_cr) = rgb_to_ycc(img);
+    let luma_q = quant_table(&LUMA, quality);
+    let chroma_q = quant_table(&CHROMA, quality);
+    // Planes over whole MCUs (16x16 pixels for 4:2:0, 8x8 otherwise); the blocks past the image's
+    // own blocks are edge repetitions, cropped by every decoder.
+    let mcu = if chroma_420 { 16 } else { 8 };
+    let (mx, my) = (w.div_ceil(mcu), h.div_ceil(mcu));
+    let y = quantize(&pad(&ycc_y, w, h, mx * mcu, my * mcu), &luma_q);
+    let chroma = |p: &[i32]| {
+        if chroma_420 {
+            quantize(&pad_rows(&downsample(p, w, h, mx * 8), mx * 8, h.div_ceil(2), my * 8), &chroma_q)
+        } else {
+            quantize(&pad(p, w, h, mx * 8, my * 8), &chroma_q)
+        }
+    };
+    let (cb, cr) = (chroma(&ycc_cb), chroma(&ycc_cr));
+    entropy::file(w, h, chroma_420, [&luma_q, &chroma_q], [&y, &cb, &cr], mx, my)
+}
+
+mod entropy;
+
 const SCALEBITS: i32 = 16;
 const ONE_HALF: i32 = 1 << (SCALEBITS - 1);
 
@@ -186,8 +211,12 @@ fn upsample(p: &Plane, cw: usize, ch: usize, w: usize, h: usize) -> Vec<i32> {
 
 /// Every 8x8 block of a padded plane: forward DCT, quantization, dequantization, inverse DCT.
 fn code_plane(p: &Plane, q: &[i32; 64], idct: Idct) -> Plane {
-    let ifast_mult = ifast_multipliers(q);
-    let mut data = vec![0i32; p.data.len()];
+    reconstruct(&quantize(p, q), p.width, p.height, q, idct)
+}
+
+/// The quantized DCT coefficients (natural order) of every 8x8 block of a padded plane, row by row.
+fn quantize(p: &Plane, q: &[i32; 64]) -> Vec<[i32; 64]> {
+    let mut blocks = Vec::with_capacity(p.data.len() / 64);
     for by in (0..p.height).step_by(8) {
         for bx in (0..p.width).step_by(8) {
             let mut block = [0i32; 64];
@@ -199,26 +228,37 @@ fn code_plane(p: &Plane, q: &[i32; 64], idct: Idct) -> Plane {
             fdct_islow(&mut block);
             // jcdctmgr.c: the DCT's output is 8x too large, so the divisor is the table entry x 8;
             // the quotient rounds half away from zero.
-            let coef: [i32; 64] = std::array::from_fn(|i| {
+            blocks.push(std::array::from_fn(|i| {
                 let (v, d) = (block[i], q[i] << 3);
                 if v < 0 {
                     -((-v + (d >> 1)) / d)
                 } else {
                     (v + (d >> 1)) / d
                 }
-            });
-            let pixels = match idct {
-                Idct::Fast => idct_ifast(&coef, &ifast_mult),
-                Idct::Accurate => idct_islow(&coef, q),
-            };
-            for r in 0..8 {
-                for c in 0..8 {
-                    data[(by + r) * p.width + bx + c] = i32::from(pixels[r * 8 + c]);
-                }
+            }));
+        }
+    }
+    blocks
+}
+
+/// The decoder's side of [`quantize`]: a `width` x `height` plane from its blocks.
+fn reconstruct(blocks: &[[i32; 64]], width: usize, height: usize, q: &[i32; 64], idct: Idct) -> Plane {
+    let ifast_mult = ifast_multipliers(q);
+    let mut data = vec![0i32; width * height];
+    let per_row = width / 8;
+    for (i, coef) in blocks.iter().enumerate() {
+        let (by, bx) = (i / per_row * 8, i % per_row * 8);
+        let pixels = match idct {
+            Idct::Fast => idct_ifast(coef, &ifast_mult),
+            Idct::Accurate => idct_islow(coef, q),
+        };
+        for r in 0..8 {
+            for c in 0..8 {
+                data[(by + r) * width + bx + c] = i32::from(pixels[r * 8 + c]);
             }
         }
     }
-    Plane { width: p.width, height: p.height, data }
+    Plane { width, height, data }
 }
 
 /// `(x + 2^(n-1)) >> n`, libjpeg's DESCALE.

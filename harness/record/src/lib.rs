@@ -1,6 +1,7 @@
 //! Rollout recording (`--record mcap,rerun,video`): one file per format and recorded episode under
 //! `RUN/recordings/SUITE/taskNN_trialNN.{mcap,rrd,mp4}`. MCAP: Foxglove's well-known
-//! `foxglove.RawImage` (protobuf) for the images the policy saw, JSON-schema channels for actions,
+//! `foxglove.RawImage` (protobuf) for the images the policy saw (`mcap:jpeg`: `foxglove.CompressedImage`
+//! with JPEG frames instead), JSON-schema channels for actions,
 //! proprio state and episode events, and the episode's metadata as an MCAP metadata record.
 //! Rerun: the same on a `step` timeline (rerun_file.rs). MP4: the cameras side by side (video.rs).
 //!
@@ -25,6 +26,8 @@ use crate::plan::EpisodePlan;
 use crate::policy::{Observation, PolicyVisuals};
 
 const STEP_NS: u64 = 50_000_000;
+/// `mcap:jpeg`: 4:2:0 at quality 90, ~10-20x smaller than raw RGB frames and visually lossless.
+const MCAP_JPEG_QUALITY: u8 = 90;
 /// LIBERO's control rate: video frames are shown at 20 / (actions per policy call) per second.
 const CONTROL_HZ: f64 = 20.0;
 
@@ -40,9 +43,9 @@ pub fn parse_config(formats: &[String], episodes: Option<RecordEpisodes>) -> Res
     }
     for f in formats {
         match f.as_str() {
-            "mcap" | "rerun" => {}
+            "mcap" | "mcap:jpeg" | "rerun" => {}
             "video" => video::check_ffmpeg()?,
-            other => bail!("unknown recording format {other:?} (mcap, rerun, video)"),
+            other => bail!("unknown recording format {other:?} (mcap, mcap:jpeg, rerun, video)"),
         }
     }
     Ok(Some(RecordConfig { formats: formats.to_vec(), episodes: episodes.unwrap_or(RecordEpisodes::All) }))
@@ -107,14 +110,17 @@ impl Recording {
         let perturbation = plan.task.perturbation.as_ref();
         for f in &self.config.formats {
             let ext = match f.as_str() {
-                "mcap" => "mcap",
+                "mcap" | "mcap:jpeg" => "mcap",
                 "rerun" => "rrd",
                 _ => "mp4",
             };
             let partial = PathBuf::from(format!("{}.{ext}.partial", stem.display()));
             r.files.push((partial.clone(), stem.with_extension(ext)));
             match ext {
-                "mcap" => r.mcap = Some(mcap_file::McapEpisode::create(&partial, &plan.prompt, perturbation)?),
+                "mcap" => {
+                    let jpeg = (f == "mcap:jpeg").then_some(MCAP_JPEG_QUALITY);
+                    r.mcap = Some(mcap_file::McapEpisode::create(&partial, &plan.prompt, perturbation, jpeg)?)
+                }
                 "rrd" => r.rerun = Some(rerun_file::RerunEpisode::create(&partial, &plan.prompt, perturbation)?),
                 _ => r.video = Some(video::VideoEpisode::new(partial, CONTROL_HZ / self.actions_per_frame as f64)),
             }

@@ -1,4 +1,5 @@
-//! The MCAP part of a recording: Foxglove's `foxglove.RawImage` (protobuf) per camera, JSON-schema
+//! The MCAP part of a recording: Foxglove's `foxglove.RawImage` (protobuf) per camera, or with
+//! `--record mcap:jpeg` `foxglove.CompressedImage` holding a baseline JPEG (fomo_core::jpeg), JSON-schema
 //! channels for actions, state and events, and an `episode` metadata record. A policy with visual
 //! outputs (FoMoVLA's optional heads) adds, per camera, `foxglove.ImageAnnotations` with its point
 //! tracks (`/foresight/CAM/tracks`, in the camera image's pixels), its change heatmap as an image
@@ -22,6 +23,8 @@ pub struct McapEpisode {
     state: u16,
     event: u16,
     sequence: u32,
+    /// The JPEG quality of the camera images (`mcap:jpeg`); None: raw RGB.
+    jpeg: Option<u8>,
     /// Channels added on first use (cameras, visual outputs): topic -> channel.
     lazy: BTreeMap<String, u16>,
 }
@@ -30,6 +33,8 @@ pub struct McapEpisode {
 enum Schema<'a> {
     /// The file's `foxglove.RawImage` schema.
     RawImage,
+    /// `foxglove.CompressedImage` (protobuf).
+    CompressedImage,
     /// `foxglove.ImageAnnotations` (protobuf).
     ImageAnnotations,
     /// A JSON schema: name, text.
@@ -45,7 +50,7 @@ const EVENT_SCHEMA: &str = r#"{"title":"fomo.EpisodeEvent","type":"object","prop
 const FORESIGHT_SCHEMA: &str = r#"{"title":"fomo.Foresight","type":"object","properties":{"step":{"type":"integer"},"cameras":{"type":"array","items":{"type":"object","properties":{"camera":{"type":"string"},"grid":{"type":"array","items":{"type":"integer"}},"tracks":{"type":["object","null"]},"change":{"type":["array","null"],"items":{"type":"number"}}}}}}}"#;
 
 impl McapEpisode {
-    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>) -> Result<Self> {
+    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>, jpeg: Option<u8>) -> Result<Self> {
         let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let mut w = mcap::WriteOptions::new()
             // zstd chunks, as Foxglove and the mcap CLI write them: raw RGB frames shrink ~3-6x, and
@@ -63,7 +68,7 @@ impl McapEpisode {
         let action = json_channel("fomo.Action", ACTION_SCHEMA, "/action")?;
         let state = json_channel("fomo.State", STATE_SCHEMA, "/state")?;
         let event = json_channel("fomo.EpisodeEvent", EVENT_SCHEMA, "/episode")?;
-        let mut r = McapEpisode { writer: Some(w), image_schema, action, state, event, sequence: 0, lazy: BTreeMap::new() };
+        let mut r = McapEpisode { writer: Some(w), image_schema, action, state, event, sequence: 0, jpeg, lazy: BTreeMap::new() };
         r.json(r.event, 0, &serde_json::json!({"step": 0, "event": "instruction", "text": instruction}))?;
         if let Some(p) = perturbation {
             let id = r.writer.as_mut().expect("recorder is open").add_schema(
@@ -92,8 +97,14 @@ impl McapEpisode {
     /// What the policy is about to see at `step`: its images and the proprio state.
     pub fn observation(&mut self, step: usize, obs: &Observation) -> Result<()> {
         for (cam, img) in &obs.images {
-            let channel = self.channel(&format!("/camera/{cam}"), Schema::RawImage)?;
-            let msg = protobuf::raw_image(step as u64 * STEP_NS, cam, img.width as u32, img.height as u32, &img.data);
+            let t = step as u64 * STEP_NS;
+            let (schema, msg) = match self.jpeg {
+                Some(quality) => {
+                    (Schema::CompressedImage, protobuf::compressed_image(t, cam, "jpeg", &fomo_core::jpeg::encode(img, quality, true)))
+                }
+                None => (Schema::RawImage, protobuf::raw_image(t, cam, img.width as u32, img.height as u32, &img.data)),
+            };
+            let channel = self.channel(&format!("/camera/{cam}"), schema)?;
             self.write(channel, step, &msg)?;
         }
         self.json(self.state, step, &serde_json::json!({"step": step, "proprio": obs.proprio}))
@@ -107,6 +118,9 @@ impl McapEpisode {
         let w = self.writer.as_mut().expect("recorder is open");
         let (id, encoding) = match schema {
             Schema::RawImage => (self.image_schema, "protobuf"),
+            Schema::CompressedImage => {
+                (w.add_schema("foxglove.CompressedImage", "protobuf", &protobuf::compressed_image_descriptor_set())?, "protobuf")
+            }
             Schema::ImageAnnotations => {
                 (w.add_schema("foxglove.ImageAnnotations", "protobuf", &protobuf::image_annotations_descriptor_set())?, "protobuf")
             }

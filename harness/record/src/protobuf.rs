@@ -1,4 +1,5 @@
-//! Just enough protobuf to write `foxglove.RawImage` and `foxglove.ImageAnnotations` messages and
+//! Just enough protobuf to write `foxglove.RawImage`, `foxglove.CompressedImage` and
+//! `foxglove.ImageAnnotations` messages and
 //! the FileDescriptorSets that MCAP readers (Foxglove, `mcap-protobuf-support`) decode them with.
 //! Field numbers follow Foxglove's RawImage.proto, ImageAnnotations.proto (and the messages it
 //! uses) and google/protobuf/descriptor.proto.
@@ -53,6 +54,16 @@ pub fn raw_image(time_ns: u64, frame_id: &str, width: u32, height: u32, rgb: &[u
     fixed32(&mut m, 5, width * 3);
     bytes(&mut m, 6, rgb);
     bytes(&mut m, 7, frame_id.as_bytes());
+    m
+}
+
+/// `foxglove.CompressedImage`: `data` in `format` (`jpeg`, `png`, ...); `time_ns` is the message time.
+pub fn compressed_image(time_ns: u64, frame_id: &str, format: &str, data: &[u8]) -> Vec<u8> {
+    let mut m = Vec::with_capacity(data.len() + 64);
+    bytes(&mut m, 1, &timestamp(time_ns));
+    bytes(&mut m, 2, data);
+    bytes(&mut m, 3, format.as_bytes());
+    bytes(&mut m, 4, frame_id.as_bytes());
     m
 }
 
@@ -209,6 +220,26 @@ pub fn raw_image_descriptor_set() -> Vec<u8> {
     let mut set = Vec::new();
     bytes(&mut set, 1, &timestamp);
     bytes(&mut set, 1, &raw);
+    set
+}
+
+/// The FileDescriptorSet of `foxglove.CompressedImage` (with google.protobuf.Timestamp).
+pub fn compressed_image_descriptor_set() -> Vec<u8> {
+    let image = file(
+        "foxglove/CompressedImage.proto",
+        "foxglove",
+        &["google/protobuf/timestamp.proto"],
+        "CompressedImage",
+        &[
+            field("timestamp", 1, TYPE_MESSAGE, Some(".google.protobuf.Timestamp")),
+            field("frame_id", 4, TYPE_STRING, None),
+            field("data", 2, TYPE_BYTES, None),
+            field("format", 3, TYPE_STRING, None),
+        ],
+    );
+    let mut set = Vec::new();
+    bytes(&mut set, 1, &timestamp_file());
+    bytes(&mut set, 1, &image);
     set
 }
 

@@ -395,7 +395,7 @@ pub struct RunArgs {
     /// Seconds a worker may take to load a task or build and reset its env before it counts as hung
     #[arg(long, default_value_t = 300.0)]
     pub reset_timeout: f64,
-    /// Record rollouts: mcap (Foxglove-readable), rerun (.rrd), video (MP4, H.264); see docs/recording.md
+    /// Record rollouts: mcap (Foxglove-readable), mcap:jpeg (same, JPEG frames), rerun (.rrd), video (MP4, H.264); see docs/recording.md
     #[arg(long, value_delimiter = ',', value_name = "FORMATS")]
     pub record: Vec<String>,
     /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
