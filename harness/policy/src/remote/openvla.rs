@@ -6,10 +6,11 @@
 //! (the traceback stays in the server's log).
 //!
 //! What is sent comes from the preset, mirroring each project's LIBERO client
-//! (`experiments/robot/libero/run_libero_eval.py`): the image rotated 180° and resized to 224²,
-//! center-cropped to 90 % of its area and resized back (`center_crop`, OpenVLA's default, done by
-//! the client because its server does not), the instruction, and `unnorm_key` (the suite's name,
-//! as the reference sets it). OpenVLA-OFT's server takes `full_image`, `wrist_image` and an 8-d
+//! (`experiments/robot/libero/run_libero_eval.py`): the image rotated 180° and resized to 224² as
+//! the RLDS training data was (a JPEG round trip, then TensorFlow's lanczos3: the episode loop's
+//! `tf_jpeg_lanczos3` resize), center-cropped to 90 % of its area and resized back here
+//! (`center_crop`, OpenVLA's default, done by the client because its server does not), the
+//! instruction, and `unnorm_key` (the suite's name, as the reference sets it). OpenVLA-OFT's server takes `full_image`, `wrist_image` and an 8-d
 //! `state` and crops itself (docs/policy-servers.md has its `--policy-config`). Both binarize the
 //! gripper and flip its sign: env = -sign(2v - 1) ([`Gripper::Open01SignToEnv`]).
 
