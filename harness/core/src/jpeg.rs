@@ -62,25 +62,21 @@ impl Plane {
 
 pub fn round_trip(img: &Image, s: Settings) -> Image {
     let (w, h) = (img.width, img.height);
-    let (ycc_y, ycc_cb, ycc_cr) = rgb_to_ycc(img);
-    let luma_q = quant_table(&LUMA, s.quality);
-    let chroma_q = quant_table(&CHROMA, s.quality);
-    let y = code_plane(&pad(&ycc_y, w, h, w.div_ceil(8) * 8, h.div_ceil(8) * 8), &luma_q, s.idct);
-    let (cb, cr) = if s.chroma_420 {
-        let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-        let (bw, bh) = (cw.div_ceil(8) * 8, ch.div_ceil(8) * 8);
-        let down = |p: &[i32]| code_plane(&pad_rows(&downsample(p, w, h, bw), bw, h.div_ceil(2), bh), &chroma_q, s.idct);
-        let (cb, cr) = (down(&ycc_cb), down(&ycc_cr));
-        (upsample(&cb, cw, ch, w, h), upsample(&cr, cw, ch, w, h))
-    } else {
-        let code = |p: &[i32]| code_plane(&pad(p, w, h, w.div_ceil(8) * 8, h.div_ceil(8) * 8), &chroma_q, s.idct);
-        let crop = |p: Plane| (0..h).flat_map(|r| p.data[r * p.width..r * p.width + w].to_vec()).collect::<Vec<_>>();
-        (crop(code(&ycc_cb)), crop(code(&ycc_cr)))
+    let c = Coded::new(img, s.quality, s.chroma_420);
+    let y = reconstruct(&c.y, c.mx * c.mcu, c.my * c.mcu, &c.luma_q, s.idct);
+    let chroma = |blocks: &[[i32; 64]]| {
+        let plane = reconstruct(blocks, c.mx * 8, c.my * 8, &c.chroma_q, s.idct);
+        if s.chroma_420 {
+            upsample(&plane, w.div_ceil(2), h.div_ceil(2), w, h)
+        } else {
+            (0..h).flat_map(|r| plane.data[r * plane.width..r * plane.width + w].to_vec()).collect()
+        }
     };
+    let (cb, cr) = (chroma(&c.cb), chroma(&c.cr));
     let mut out = Vec::with_capacity(w * h * 3);
     for r in 0..h {
-        for c in 0..w {
-            out.extend(ycc_to_rgb(y.at(r, c), cb[r * w + c], cr[r * w + c]));
+        for col in 0..w {
+            out.extend(ycc_to_rgb(y.at(r, col), cb[r * w + col], cr[r * w + col]));
         }
     }
     Image::from_bytes(h, w, out)
@@ -89,24 +85,44 @@ pub fn round_trip(img: &Image, s: Settings) -> Image {
 /// A baseline JFIF file of `img` (the standard Huffman tables of the JPEG spec's Annex K), whose
 /// pixels, decoded by libjpeg with `idct`, are [`round_trip`]'s.
 pub fn encode(img: &Image, quality: u8, chroma_420: bool) -> Vec<u8> {
-    let (w, h) = (img.width, img.height);
-    let (ycc_y, ycc_cb, ycc_cr) = rgb_to_ycc(img);
-    let luma_q = quant_table(&LUMA, quality);
-    let chroma_q = quant_table(&CHROMA, quality);
-    // Planes over whole MCUs (16x16 pixels for 4:2:0, 8x8 otherwise); the blocks past the image's
-    // own blocks are edge repetitions, cropped by every decoder.
-    let mcu = if chroma_420 { 16 } else { 8 };
-    let (mx, my) = (w.div_ceil(mcu), h.div_ceil(mcu));
-    let y = quantize(&pad(&ycc_y, w, h, mx * mcu, my * mcu), &luma_q);
-    let chroma = |p: &[i32]| {
-        if chroma_420 {
-            quantize(&pad_rows(&downsample(p, w, h, mx * 8), mx * 8, h.div_ceil(2), my * 8), &chroma_q)
-        } else {
-            quantize(&pad(p, w, h, mx * 8, my * 8), &chroma_q)
-        }
-    };
-    let (cb, cr) = (chroma(&ycc_cb), chroma(&ycc_cr));
-    entropy::file(w, h, chroma_420, [&luma_q, &chroma_q], [&y, &cb, &cr], mx, my)
+    let c = Coded::new(img, quality, chroma_420);
+    entropy::file(img.width, img.height, chroma_420, [&c.luma_q, &c.chroma_q], [&c.y, &c.cb, &c.cr], c.mx, c.my)
+}
+
+/// The encoder's output before entropy coding: each component's quantized blocks, row by row over
+/// whole MCUs (16x16 pixels for 4:2:0, 8x8 otherwise). Blocks past the image's own are edge
+/// repetitions that every decoder crops.
+struct Coded {
+    luma_q: [i32; 64],
+    chroma_q: [i32; 64],
+    y: Vec<[i32; 64]>,
+    cb: Vec<[i32; 64]>,
+    cr: Vec<[i32; 64]>,
+    /// MCUs across and down, and their size in pixels.
+    mx: usize,
+    my: usize,
+    mcu: usize,
+}
+
+impl Coded {
+    fn new(img: &Image, quality: u8, chroma_420: bool) -> Coded {
+        let (w, h) = (img.width, img.height);
+        let (ycc_y, ycc_cb, ycc_cr) = rgb_to_ycc(img);
+        let luma_q = quant_table(&LUMA, quality);
+        let chroma_q = quant_table(&CHROMA, quality);
+        let mcu = if chroma_420 { 16 } else { 8 };
+        let (mx, my) = (w.div_ceil(mcu), h.div_ceil(mcu));
+        let y = quantize(&pad(&ycc_y, w, h, mx * mcu, my * mcu), &luma_q);
+        let chroma = |p: &[i32]| {
+            if chroma_420 {
+                quantize(&pad_rows(&downsample(p, w, h, mx * 8), mx * 8, h.div_ceil(2), my * 8), &chroma_q)
+            } else {
+                quantize(&pad(p, w, h, mx * 8, my * 8), &chroma_q)
+            }
+        };
+        let (cb, cr) = (chroma(&ycc_cb), chroma(&ycc_cr));
+        Coded { luma_q, chroma_q, y, cb, cr, mx, my, mcu }
+    }
 }
 
 mod entropy;
@@ -207,11 +223,6 @@ fn upsample(p: &Plane, cw: usize, ch: usize, w: usize, h: usize) -> Vec<i32> {
         }
     }
     out
-}
-
-/// Every 8x8 block of a padded plane: forward DCT, quantization, dequantization, inverse DCT.
-fn code_plane(p: &Plane, q: &[i32; 64], idct: Idct) -> Plane {
-    reconstruct(&quantize(p, q), p.width, p.height, q, idct)
 }
 
 /// The quantized DCT coefficients (natural order) of every 8x8 block of a padded plane, row by row.

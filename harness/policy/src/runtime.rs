@@ -83,7 +83,8 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
             match result {
                 Ok(chunks) => {
                     for (chunk, reply) in chunks.into_iter().zip(replies) {
-                        let _ = reply.send(chunk.map_err(|e| format!("{e:#}")).and_then(|(c, v)| Ok((check_chunk(action_dim, c)?, v))));
+                        let _ = reply
+                            .send(chunk.map_err(|e| format!("{e:#}")).and_then(|(c, v)| Ok((check_chunk(action_dim, c, "policy")?, v))));
                     }
                 }
                 Err(e) => {
@@ -98,16 +99,17 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
 }
 
 /// A chunk that is empty, has the wrong width or holds NaN/inf never reaches a simulator.
-pub fn check_chunk(action_dim: usize, chunk: ActionChunk) -> Result<ActionChunk, String> {
+/// `who` names the source in the message ("policy", "the server").
+pub fn check_chunk(action_dim: usize, chunk: ActionChunk, who: &str) -> Result<ActionChunk, String> {
     if chunk.is_empty() {
-        return Err("policy returned an empty action chunk".into());
+        return Err(format!("{who} returned an empty action chunk"));
     }
     for (t, a) in chunk.iter().enumerate() {
         if a.len() != action_dim {
-            return Err(format!("policy returned an action of dimension {} at chunk index {t}, expected {action_dim}", a.len()));
+            return Err(format!("{who} returned an action of dimension {} at chunk index {t}, expected {action_dim}", a.len()));
         }
         if let Some(d) = a.iter().position(|v| !v.is_finite()) {
-            return Err(format!("policy returned a non-finite action (value {} at chunk index {t}, dim {d})", a[d]));
+            return Err(format!("{who} returned a non-finite action (value {} at chunk index {t}, dim {d})", a[d]));
         }
     }
     Ok(chunk)
@@ -119,10 +121,10 @@ mod tests {
 
     #[test]
     fn non_finite_actions_are_rejected() {
-        let err = check_chunk(2, vec![vec![0.0, f64::NAN]]).unwrap_err();
+        let err = check_chunk(2, vec![vec![0.0, f64::NAN]], "policy").unwrap_err();
         assert!(err.contains("non-finite") && err.contains("dim 1"), "{err}");
-        assert!(check_chunk(2, vec![vec![0.0]]).unwrap_err().contains("dimension 1"));
-        assert!(check_chunk(2, vec![]).is_err());
-        assert!(check_chunk(2, vec![vec![0.1, -1.0]]).is_ok());
+        assert!(check_chunk(2, vec![vec![0.0]], "policy").unwrap_err().contains("dimension 1"));
+        assert!(check_chunk(2, vec![], "policy").is_err());
+        assert!(check_chunk(2, vec![vec![0.1, -1.0]], "policy").is_ok());
     }
 }

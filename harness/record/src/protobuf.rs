@@ -198,14 +198,19 @@ fn timestamp_file() -> Vec<u8> {
     )
 }
 
-/// The FileDescriptorSet of `foxglove.RawImage` (with google.protobuf.Timestamp), as MCAP's
-/// protobuf schema data.
+/// The FileDescriptorSet of one `foxglove.NAME` message whose only dependency is
+/// google.protobuf.Timestamp, as MCAP's protobuf schema data.
+fn with_timestamp(name: &str, fields: &[Vec<u8>]) -> Vec<u8> {
+    let message = file(&format!("foxglove/{name}.proto"), "foxglove", &["google/protobuf/timestamp.proto"], name, fields);
+    let mut set = Vec::new();
+    bytes(&mut set, 1, &timestamp_file());
+    bytes(&mut set, 1, &message);
+    set
+}
+
+/// The FileDescriptorSet of `foxglove.RawImage`.
 pub fn raw_image_descriptor_set() -> Vec<u8> {
-    let timestamp = timestamp_file();
-    let raw = file(
-        "foxglove/RawImage.proto",
-        "foxglove",
-        &["google/protobuf/timestamp.proto"],
+    with_timestamp(
         "RawImage",
         &[
             field("timestamp", 1, TYPE_MESSAGE, Some(".google.protobuf.Timestamp")),
@@ -216,19 +221,12 @@ pub fn raw_image_descriptor_set() -> Vec<u8> {
             field("data", 6, TYPE_BYTES, None),
             field("frame_id", 7, TYPE_STRING, None),
         ],
-    );
-    let mut set = Vec::new();
-    bytes(&mut set, 1, &timestamp);
-    bytes(&mut set, 1, &raw);
-    set
+    )
 }
 
-/// The FileDescriptorSet of `foxglove.CompressedImage` (with google.protobuf.Timestamp).
+/// The FileDescriptorSet of `foxglove.CompressedImage`.
 pub fn compressed_image_descriptor_set() -> Vec<u8> {
-    let image = file(
-        "foxglove/CompressedImage.proto",
-        "foxglove",
-        &["google/protobuf/timestamp.proto"],
+    with_timestamp(
         "CompressedImage",
         &[
             field("timestamp", 1, TYPE_MESSAGE, Some(".google.protobuf.Timestamp")),
@@ -236,11 +234,7 @@ pub fn compressed_image_descriptor_set() -> Vec<u8> {
             field("data", 2, TYPE_BYTES, None),
             field("format", 3, TYPE_STRING, None),
         ],
-    );
-    let mut set = Vec::new();
-    bytes(&mut set, 1, &timestamp_file());
-    bytes(&mut set, 1, &image);
-    set
+    )
 }
 
 /// The FileDescriptorSet of `foxglove.ImageAnnotations` and the messages it uses (Timestamp,

@@ -227,8 +227,7 @@ impl RemotePolicy {
 /// gripper convention, last, so every client hands the env the same convention. The check comes
 /// first: a binarizing rule would turn a NaN gripper into a valid open or close.
 fn to_env(preset: &Preset, chunk: ActionChunk) -> Result<ActionChunk> {
-    let mut chunk =
-        crate::runtime::check_chunk(preset.action_dim, chunk).map_err(|e| anyhow!("{}", e.replacen("policy", "the server", 1)))?;
+    let mut chunk = crate::runtime::check_chunk(preset.action_dim, chunk, "the server").map_err(|e| anyhow!(e))?;
     actions::gripper_to_env(&mut chunk, preset.action_dim - 1, preset.gripper);
     Ok(chunk)
 }

@@ -235,8 +235,8 @@ impl Http {
             std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => CallError::Timeout(timeout),
             _ => CallError::Connection(e.to_string()),
         };
+        // (Reads set their own timeout: what is left of `timeout`.)
         self.stream.set_write_timeout(Some(timeout)).map_err(io)?;
-        self.stream.set_read_timeout(Some(timeout)).map_err(io)?;
         let head = format!(
             "POST {path} HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\nAccept: application/json\r\nContent-Length: {}\r\n\r\n",
             self.host,
