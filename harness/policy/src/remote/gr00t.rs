@@ -14,6 +14,7 @@ use serde::Serialize;
 use super::codec::{self, get, str_map, NdArray};
 use super::messages::{image_array, state_vector};
 use super::preset::{Gr00tSettings, Gr00tWire, Preset};
+use super::{fan_out, Link};
 use crate::{ActionChunk, Observation};
 
 /// The array encoding actually spoken (the preset's `auto` resolved).
@@ -273,6 +274,32 @@ pub fn reply(preset: &Preset, reply: &Value, batch: usize) -> Result<Vec<ActionC
                 .collect()
         })
         .collect())
+}
+
+/// The GR00T client: the whole batch in one request, in the array wire its handshake settled.
+struct Client {
+    handshake: Handshake,
+}
+
+/// Asks the server for its modality config on the first connection, before any episode.
+pub(super) fn start(link: &Link, preset: &Preset, _metadata: &Value) -> Result<Box<dyn super::Client>> {
+    let reply = link
+        .call(0, &modality_config_request(preset))
+        .map_err(|e| anyhow!("{e}"))
+        .context("the GR00T server's answer to get_modality_config")?;
+    Ok(Box::new(Client { handshake: handshake(preset, &reply)? }))
+}
+
+impl super::Client for Client {
+    fn act(&self, link: &Link, preset: &Preset, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        let chunks =
+            request(preset, batch, self.handshake.wire).and_then(|r| Ok(link.call(0, &r)?)).and_then(|r| reply(preset, &r, batch.len()));
+        fan_out(batch, chunks)
+    }
+
+    fn details(&self) -> Option<(&'static str, serde_json::Value)> {
+        Some(("gr00t", serde_json::to_value(&self.handshake).expect("a handshake serializes")))
+    }
 }
 
 #[cfg(test)]

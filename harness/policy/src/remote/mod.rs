@@ -10,6 +10,7 @@
 pub mod codec;
 pub mod gr00t;
 pub mod messages;
+pub mod openpi;
 pub mod openvla;
 #[cfg(test)]
 mod peer_fixtures;
@@ -21,13 +22,58 @@ pub mod vlaeval;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use rmpv::Value;
 
 use self::preset::{Preset, Protocol};
 use self::transport::{CallError, Http, Timeouts, Ws, ZmqReq};
-use super::actions::{self, ActionStats, NormMode, Unnormalizer};
+use super::actions;
 use super::{ActionChunk, Observation, Policy, PolicySpec};
+
+/// One policy-server protocol on top of its [`Link`]: the requests it sends for a batch and how
+/// its replies become action chunks, still in the server's own conventions ([`to_env`] then
+/// checks them and applies the env's gripper convention, the same for every protocol).
+trait Client: Send + Sync {
+    /// One result per observation of the batch.
+    fn act(&self, link: &Link, preset: &Preset, batch: &[Observation]) -> Vec<Result<ActionChunk>>;
+    /// The chunk length when the server announced one (the preset's `replan_every` otherwise).
+    fn chunk_len(&self) -> Option<usize> {
+        None
+    }
+    /// What the client settled with the server before any episode, recorded in run.json under
+    /// `policy_details.<key>`.
+    fn details(&self) -> Option<(&'static str, serde_json::Value)> {
+        None
+    }
+}
+
+/// How a protocol's requests travel.
+#[derive(Debug, Clone, Copy)]
+enum Transport {
+    Ws,
+    Zmq,
+    Http { route: &'static str },
+}
+
+/// What the registry knows of a protocol: its transport, whether each worker keeps a connection of
+/// its own (servers that take one observation per request) or one batched request serves all, and
+/// how its client starts once the first connection is up (`metadata`: what a websocket server
+/// announced on connecting, Nil otherwise).
+struct Kind {
+    transport: Transport,
+    per_worker: bool,
+    start: fn(&Link, &Preset, &Value) -> Result<Box<dyn Client>>,
+}
+
+/// The one place a protocol is registered (with its preset in preset.rs and its module here).
+fn kind(protocol: Protocol) -> Kind {
+    match protocol {
+        Protocol::Openpi => Kind { transport: Transport::Ws, per_worker: true, start: openpi::start },
+        Protocol::Starvla => Kind { transport: Transport::Ws, per_worker: false, start: starvla::start },
+        Protocol::Gr00t => Kind { transport: Transport::Zmq, per_worker: false, start: gr00t::start },
+        Protocol::Openvla => Kind { transport: Transport::Http { route: openvla::ROUTE }, per_worker: true, start: openvla::start },
+    }
+}
 
 enum Conn {
     Ws(Ws),
@@ -35,18 +81,94 @@ enum Conn {
     Http(Http),
 }
 
+/// The connections to one server: a pool of slots, each opened on first use and reopened after
+/// any failure.
+struct Link {
+    transport: Transport,
+    url: String,
+    api_key: Option<String>,
+    timeouts: Timeouts,
+    pool: Vec<Mutex<Option<Conn>>>,
+}
+
+impl Link {
+    fn open(&self) -> Result<Conn, CallError> {
+        let t = &self.timeouts;
+        Ok(match self.transport {
+            Transport::Ws => Conn::Ws(Ws::connect(&self.url, self.api_key.as_deref(), t)?),
+            Transport::Zmq => Conn::Zmq(ZmqReq::connect(&self.url, t)?),
+            Transport::Http { .. } => Conn::Http(Http::connect(&self.url, t)?),
+        })
+    }
+
+    /// One msgpack request on pool slot `slot`, its reply decoded.
+    fn call(&self, slot: usize, request: &Value) -> Result<Value, CallError> {
+        let bytes = self.call_raw(slot, &codec::encode(request))?;
+        codec::decode(&bytes).map_err(|e| CallError::Server(format!("unreadable reply: {e:#}")))
+    }
+
+    /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
+    fn call_raw(&self, slot: usize, payload: &[u8]) -> Result<Vec<u8>, CallError> {
+        let mut guard = self.pool[slot].lock().unwrap();
+        for attempt in 0..2 {
+            if guard.is_none() {
+                *guard = Some(self.open()?);
+            }
+            let result = match guard.as_mut().expect("connected above") {
+                Conn::Ws(ws) => ws.call(payload.to_vec(), self.timeouts.request),
+                Conn::Zmq(z) => z.call(payload.to_vec(), self.timeouts.request),
+                Conn::Http(h) => {
+                    let Transport::Http { route } = self.transport else { unreachable!("an HTTP connection has an HTTP transport") };
+                    let reply = h.post_json(route, payload, self.timeouts.request);
+                    if h.is_closed() {
+                        *guard = None;
+                    }
+                    reply.and_then(|r| match r.status {
+                        200 => Ok(r.body),
+                        status => Err(CallError::Server(format!("HTTP {status}: {}", transport::snippet(&r.body)))),
+                    })
+                }
+            };
+            match result {
+                Ok(bytes) => return Ok(bytes),
+                Err(e) => {
+                    // Any failure leaves the connection in an unknown state (a REQ socket waiting for
+                    // a reply, a websocket the server closed after its error frame): start afresh.
+                    *guard = None;
+                    if !(e.retryable() && attempt == 0) {
+                        return Err(e);
+                    }
+                }
+            }
+        }
+        unreachable!("the loop returns on its second attempt")
+    }
+
+    /// Servers that take one observation per request: the batch's requests go out side by side,
+    /// one connection each.
+    fn act_each(&self, batch: &[Observation], one: impl Fn(usize, &Observation) -> Result<ActionChunk> + Sync) -> Vec<Result<ActionChunk>> {
+        std::thread::scope(|scope| {
+            let one = &one;
+            let handles: Vec<_> = batch.iter().enumerate().map(|(i, obs)| scope.spawn(move || one(i % self.pool.len(), obs))).collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("policy client thread panicked")))).collect()
+        })
+    }
+}
+
+/// A batched request's one outcome, given to every observation of the batch.
+fn fan_out(batch: &[Observation], r: Result<Vec<ActionChunk>>) -> Vec<Result<ActionChunk>> {
+    match r {
+        Ok(chunks) => chunks.into_iter().map(Ok).collect(),
+        Err(e) => batch.iter().map(|_| Err(anyhow!("{e:#}"))).collect(),
+    }
+}
+
 pub struct RemotePolicy {
     spec: PolicySpec,
     preset: Preset,
-    url: String,
-    timeouts: Timeouts,
-    pool: Vec<Mutex<Option<Conn>>>,
-    unnormalize: Option<Unnormalizer>,
+    link: Link,
+    client: Box<dyn Client>,
     server_metadata: Value,
-    /// GR00T: the array wire and modality config settled before any episode.
-    gr00t: Option<gr00t::Handshake>,
-    /// StarVLA: what its metadata announced (chunk size, un-normalization keys).
-    starvla: Option<starvla::Session>,
 }
 
 /// Recognizes `KIND+SCHEME://HOST:PORT`; None when the spec is not a remote policy.
@@ -84,142 +206,39 @@ pub struct RemoteOptions<'a> {
 }
 
 impl RemotePolicy {
-    /// Loads the preset and connects once, so a wrong address fails the run before any episode.
+    /// Loads the preset, connects once and lets the protocol's client settle what it needs
+    /// (handshakes, announced conventions), so a wrong address or an incompatible server fails the
+    /// run before any episode.
     pub fn connect(spec: &str, protocol: Protocol, url: String, opts: &RemoteOptions) -> Result<Self> {
         let preset = Preset::load(protocol, opts.config)?;
-        let unnormalize = match (&preset.starvla, protocol) {
-            (Some(s), Protocol::Starvla) if !s.statistics.is_empty() => Some(starvla_unnormalizer(s)?),
-            _ => None,
+        let kind = kind(protocol);
+        let pool_size = if kind.per_worker { opts.workers.max(1) } else { 1 };
+        let link = Link {
+            transport: kind.transport,
+            url,
+            api_key: preset.api_key.clone(),
+            timeouts: Timeouts { connect: opts.connect_timeout, request: opts.request_timeout },
+            pool: (0..pool_size).map(|_| Mutex::new(None)).collect(),
         };
-        let timeouts = Timeouts { connect: opts.connect_timeout, request: opts.request_timeout };
-        let one_per_request = matches!(protocol, Protocol::Openpi | Protocol::Openvla);
-        let pool_size = if one_per_request { opts.workers.max(1) } else { 1 };
-        let pool: Vec<Mutex<Option<Conn>>> = (0..pool_size).map(|_| Mutex::new(None)).collect();
-        let mut first = open(protocol, &url, preset.api_key.as_deref(), &timeouts).map_err(|e| anyhow!("{e}"))?;
+        let first = link.open().map_err(|e| anyhow!("{e}"))?;
         let server_metadata = match &first {
             Conn::Ws(ws) => ws.metadata.clone(),
             Conn::Zmq(_) | Conn::Http(_) => Value::Nil,
         };
-        let gr00t = match &mut first {
-            Conn::Zmq(z) => {
-                let asked =
-                    z.call(codec::encode(&gr00t::modality_config_request(&preset)), timeouts.request).map_err(|e| anyhow!("{e}"))?;
-                let reply = codec::decode(&asked).context("the GR00T server's answer to get_modality_config")?;
-                Some(gr00t::handshake(&preset, &reply)?)
-            }
-            Conn::Ws(_) | Conn::Http(_) => None,
-        };
-        let starvla = (protocol == Protocol::Starvla).then(|| starvla::Session::from_metadata(&server_metadata, &preset)).transpose()?;
-        *pool[0].lock().unwrap() = Some(first);
-        let chunk_len = starvla.as_ref().and_then(|s| s.action_chunk_size).unwrap_or(preset.replan_every);
+        *link.pool[0].lock().unwrap() = Some(first);
+        let client = (kind.start)(&link, &preset, &server_metadata)?;
         let spec = PolicySpec {
             name: spec.to_string(),
             cameras: preset.cameras.iter().map(|(cam, _)| cam.clone()).collect(),
             image_size: preset.image_size,
-            chunk_len,
+            chunk_len: client.chunk_len().unwrap_or(preset.replan_every),
             action_dim: preset.action_dim,
             max_batch: opts.workers.max(1),
             resize: Some(preset.resize),
             training_data: preset.training_data.clone(),
             runs_in_worker: false,
         };
-        Ok(RemotePolicy { spec, preset, url, timeouts, pool, unnormalize, server_metadata, gr00t, starvla })
-    }
-
-    /// One msgpack request on pool slot `slot`, its reply decoded.
-    fn call(&self, slot: usize, payload: &[u8]) -> Result<Value, CallError> {
-        let bytes = self.call_raw(slot, payload)?;
-        codec::decode(&bytes).map_err(|e| CallError::Server(format!("unreadable reply: {e:#}")))
-    }
-
-    /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
-    fn call_raw(&self, slot: usize, payload: &[u8]) -> Result<Vec<u8>, CallError> {
-        let mut guard = self.pool[slot].lock().unwrap();
-        for attempt in 0..2 {
-            if guard.is_none() {
-                *guard = Some(open(self.preset.protocol, &self.url, self.preset.api_key.as_deref(), &self.timeouts)?);
-            }
-            let result = match guard.as_mut().expect("connected above") {
-                Conn::Ws(ws) => ws.call(payload.to_vec(), self.timeouts.request),
-                Conn::Zmq(z) => z.call(payload.to_vec(), self.timeouts.request),
-                Conn::Http(h) => {
-                    let reply = h.post_json(openvla::ROUTE, payload, self.timeouts.request);
-                    if h.is_closed() {
-                        *guard = None;
-                    }
-                    reply.and_then(|r| match r.status {
-                        200 => Ok(r.body),
-                        status => Err(CallError::Server(format!("HTTP {status}: {}", openvla::snippet(&r.body)))),
-                    })
-                }
-            };
-            match result {
-                Ok(bytes) => return Ok(bytes),
-                Err(e) => {
-                    // Any failure leaves the connection in an unknown state (a REQ socket waiting for
-                    // a reply, a websocket the server closed after its error frame): start afresh.
-                    *guard = None;
-                    if !(e.retryable() && attempt == 0) {
-                        return Err(e);
-                    }
-                }
-            }
-        }
-        unreachable!("the loop returns on its second attempt")
-    }
-
-    /// Servers that take one observation per request: the batch's requests go out side by side,
-    /// one connection each.
-    fn act_each(&self, batch: &[Observation], one: impl Fn(usize, &Observation) -> Result<ActionChunk> + Sync) -> Vec<Result<ActionChunk>> {
-        std::thread::scope(|scope| {
-            let one = &one;
-            let handles: Vec<_> = batch.iter().enumerate().map(|(i, obs)| scope.spawn(move || one(i % self.pool.len(), obs))).collect();
-            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("policy client thread panicked")))).collect()
-        })
-    }
-
-    fn act_openpi(&self, slot: usize, obs: &Observation) -> Result<ActionChunk> {
-        let request = messages::openpi_request(&self.preset, obs)?;
-        let reply = self.call(slot, &codec::encode(&request))?;
-        self.finish(messages::openpi_reply(&self.preset, &reply)?)
-    }
-
-    fn act_openvla(&self, slot: usize, obs: &Observation) -> Result<ActionChunk> {
-        let body = self.call_raw(slot, &openvla::request(&self.preset, obs)?)?;
-        self.finish(openvla::reply(&self.preset, &body)?)
-    }
-
-    fn act_starvla(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
-        let session = self.starvla.as_ref().expect("a StarVLA client has its session");
-        let request = messages::starvla_request(&self.preset, batch, session.unnorm_key_sent.as_ref())?;
-        let reply = self.call(0, &codec::encode(&request))?;
-        let (chunks, normalized) = messages::starvla_reply(&self.preset, &reply, batch.len())?;
-        chunks
-            .into_iter()
-            .map(|chunk| {
-                let mut chunk = if normalized {
-                    let u = self.unnormalize.as_ref().ok_or_else(|| {
-                        anyhow!("the server returns normalized_actions; give its dataset_statistics.json as [starvla] statistics in --policy-config")
-                    })?;
-                    u.apply(chunk)?
-                } else {
-                    chunk
-                };
-                messages::starvla_as_float32(&mut chunk);
-                self.finish(chunk)
-            })
-            .collect()
-    }
-
-    fn act_gr00t(&self, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
-        let wire = self.gr00t.as_ref().expect("a GR00T client has its handshake").wire;
-        let request = gr00t::request(&self.preset, batch, wire)?;
-        let reply = self.call(0, &codec::encode(&request))?;
-        gr00t::reply(&self.preset, &reply, batch.len())?.into_iter().map(|c| self.finish(c)).collect()
-    }
-
-    fn finish(&self, chunk: ActionChunk) -> Result<ActionChunk> {
-        to_env(&self.preset, chunk)
+        Ok(RemotePolicy { spec, preset, link, client, server_metadata })
     }
 }
 
@@ -238,45 +257,23 @@ impl Policy for RemotePolicy {
     }
 
     fn act(&self, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
-        let fan_out = |r: Result<Vec<ActionChunk>>| match r {
-            Ok(chunks) => chunks.into_iter().map(Ok).collect(),
-            Err(e) => batch.iter().map(|_| Err(anyhow!("{e:#}"))).collect(),
-        };
-        match self.preset.protocol {
-            Protocol::Openpi => self.act_each(batch, |slot, obs| self.act_openpi(slot, obs)),
-            Protocol::Openvla => self.act_each(batch, |slot, obs| self.act_openvla(slot, obs)),
-            Protocol::Starvla => fan_out(self.act_starvla(batch)),
-            Protocol::Gr00t => fan_out(self.act_gr00t(batch)),
-        }
+        self.client.act(&self.link, &self.preset, batch).into_iter().map(|r| r.and_then(|c| to_env(&self.preset, c))).collect()
     }
 
     fn describe(&self) -> serde_json::Value {
-        serde_json::json!({
-            "server": self.url,
+        let mut d = serde_json::json!({
+            "server": self.link.url,
             "preset": self.preset,
             "server_metadata": self.server_metadata.to_string(),
-            "gr00t": self.gr00t,
-            "starvla": self.starvla,
-            "connections": self.pool.len(),
-            "connect_timeout_s": self.timeouts.connect.as_secs_f64(),
-            "request_timeout_s": self.timeouts.request.as_secs_f64(),
-        })
+            "connections": self.link.pool.len(),
+            "connect_timeout_s": self.link.timeouts.connect.as_secs_f64(),
+            "request_timeout_s": self.link.timeouts.request.as_secs_f64(),
+        });
+        if let Some((key, details)) = self.client.details() {
+            d[key] = details;
+        }
+        d
     }
-}
-
-fn open(protocol: Protocol, url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Conn, CallError> {
-    Ok(match protocol {
-        Protocol::Openpi | Protocol::Starvla => Conn::Ws(Ws::connect(url, api_key, t)?),
-        Protocol::Gr00t => Conn::Zmq(ZmqReq::connect(url, t)?),
-        Protocol::Openvla => Conn::Http(Http::connect(url, t)?),
-    })
-}
-
-/// StarVLA's client-side un-normalization (`BaseModelClient.unnormalize_actions`).
-fn starvla_unnormalizer(s: &preset::StarvlaSettings) -> Result<Unnormalizer> {
-    let stats = ActionStats::load(std::path::Path::new(&s.statistics), Some(&s.unnorm_key))?;
-    let mode: NormMode = s.normalization.parse()?;
-    Unnormalizer::starvla(&stats, mode)
 }
 
 #[cfg(test)]

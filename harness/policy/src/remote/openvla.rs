@@ -21,6 +21,8 @@ use serde_json::{json, Map, Value};
 use super::codec::NdArray;
 use super::messages::{image_array, state_vector};
 use super::preset::Preset;
+use super::transport::snippet;
+use super::Link;
 use crate::image::Image;
 use crate::{ActionChunk, Observation};
 use fomo_core::tf_image::center_crop;
@@ -133,12 +135,17 @@ fn brief(v: &Value) -> String {
     }
 }
 
-pub(super) fn snippet(body: &[u8]) -> String {
-    let s = String::from_utf8_lossy(&body[..body.len().min(300)]).to_string();
-    if body.len() > 300 {
-        format!("{s}...")
-    } else {
-        s
+/// The OpenVLA client: one JSON request per observation, each worker on its own keep-alive
+/// connection.
+struct Client;
+
+pub(super) fn start(_link: &Link, _preset: &Preset, _metadata: &rmpv::Value) -> Result<Box<dyn super::Client>> {
+    Ok(Box::new(Client))
+}
+
+impl super::Client for Client {
+    fn act(&self, link: &Link, preset: &Preset, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        link.act_each(batch, |slot, obs| reply(preset, &link.call_raw(slot, &request(preset, obs)?)?))
     }
 }
 

@@ -2,12 +2,15 @@
 //! policy_wrapper.py::metadata`) and what fomo-eval does with it, settled before any episode:
 //! the chunk length to replan at, and which dataset's statistics un-normalize the actions.
 
-use anyhow::{bail, Result};
+use anyhow::{anyhow, bail, Result};
 use rmpv::Value;
 use serde::Serialize;
 
 use super::codec::get;
-use super::preset::Preset;
+use super::preset::{Preset, StarvlaSettings};
+use super::{fan_out, messages, Link};
+use crate::actions::{ActionStats, NormMode, Unnormalizer};
+use crate::{ActionChunk, Observation};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Session {
@@ -58,6 +61,65 @@ impl Session {
             },
         };
         Ok(Session { server_unnormalizes: true, action_chunk_size, unnorm_key_sent: Some(sent), unnorm_key: key })
+    }
+}
+
+/// The StarVLA client: the whole batch in one request, the session settled from the server's
+/// metadata, actions un-normalized here when an older server answers `normalized_actions`.
+struct Client {
+    session: Session,
+    unnormalize: Option<Unnormalizer>,
+}
+
+pub(super) fn start(_link: &Link, preset: &Preset, metadata: &Value) -> Result<Box<dyn super::Client>> {
+    let unnormalize = match &preset.starvla {
+        Some(s) if !s.statistics.is_empty() => Some(unnormalizer(s)?),
+        _ => None,
+    };
+    Ok(Box::new(Client { session: Session::from_metadata(metadata, preset)?, unnormalize }))
+}
+
+/// StarVLA's client-side un-normalization (`BaseModelClient.unnormalize_actions`).
+fn unnormalizer(s: &StarvlaSettings) -> Result<Unnormalizer> {
+    let stats = ActionStats::load(std::path::Path::new(&s.statistics), Some(&s.unnorm_key))?;
+    let mode: NormMode = s.normalization.parse()?;
+    Unnormalizer::starvla(&stats, mode)
+}
+
+impl Client {
+    fn act_batch(&self, link: &Link, preset: &Preset, batch: &[Observation]) -> Result<Vec<ActionChunk>> {
+        let request = messages::starvla_request(preset, batch, self.session.unnorm_key_sent.as_ref())?;
+        let reply = link.call(0, &request)?;
+        let (chunks, normalized) = messages::starvla_reply(preset, &reply, batch.len())?;
+        chunks
+            .into_iter()
+            .map(|chunk| {
+                let mut chunk = if normalized {
+                    let u = self.unnormalize.as_ref().ok_or_else(|| {
+                        anyhow!("the server returns normalized_actions; give its dataset_statistics.json as [starvla] statistics in --policy-config")
+                    })?;
+                    u.apply(chunk)?
+                } else {
+                    chunk
+                };
+                messages::starvla_as_float32(&mut chunk);
+                Ok(chunk)
+            })
+            .collect()
+    }
+}
+
+impl super::Client for Client {
+    fn act(&self, link: &Link, preset: &Preset, batch: &[Observation]) -> Vec<Result<ActionChunk>> {
+        fan_out(batch, self.act_batch(link, preset, batch))
+    }
+
+    fn chunk_len(&self) -> Option<usize> {
+        self.session.action_chunk_size
+    }
+
+    fn details(&self) -> Option<(&'static str, serde_json::Value)> {
+        Some(("starvla", serde_json::to_value(&self.session).expect("a session serializes")))
     }
 }
 

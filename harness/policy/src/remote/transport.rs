@@ -354,6 +354,16 @@ impl Http {
     }
 }
 
+/// The start of a reply body, for an error message.
+pub fn snippet(body: &[u8]) -> String {
+    let s = String::from_utf8_lossy(&body[..body.len().min(300)]).to_string();
+    if body.len() > 300 {
+        format!("{s}...")
+    } else {
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
