@@ -104,73 +104,11 @@ fn smooth_field(h: usize, w: usize, cell: usize, rng: &mut Rng) -> Vec<f64> {
     out
 }
 
-const JPEG_LUMA: [f64; 64] = [
-    16., 11., 10., 16., 24., 40., 51., 61., 12., 12., 14., 19., 26., 58., 60., 55., 14., 13., 16., 24., 40., 57., 69., 56., 14., 17., 22.,
-    29., 51., 87., 80., 62., 18., 22., 37., 56., 68., 109., 103., 77., 24., 35., 55., 64., 81., 104., 113., 92., 49., 64., 78., 87., 103.,
-    121., 120., 101., 72., 92., 95., 98., 112., 100., 103., 99.,
-];
-const JPEG_CHROMA: [f64; 64] = [
-    17., 18., 24., 47., 99., 99., 99., 99., 18., 21., 26., 66., 99., 99., 99., 99., 24., 26., 56., 99., 99., 99., 99., 99., 47., 66., 99.,
-    99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99., 99.,
-    99., 99., 99., 99., 99., 99., 99., 99., 99., 99.,
-];
-
-/// JPEG's lossy step: YCbCr, 8x8 DCT per channel, quantization with the standard tables scaled to
-/// `quality` (libjpeg's rule), inverse. No chroma subsampling and no entropy coding (lossless).
-// `c` picks both the channel and its quantisation table: an index loop reads clearest here.
-#[allow(clippy::needless_range_loop)]
-fn jpeg(img: &Image, quality: f64) -> Image {
-    let (h, w) = (img.height, img.width);
-    let scale = if quality < 50.0 { 5000.0 / quality } else { 200.0 - 2.0 * quality };
-    let q = |t: &[f64; 64], i: usize| ((t[i] * scale + 50.0) / 100.0).floor().clamp(1.0, 255.0);
-    let mut ycc = vec![[0.0f64; 3]; h * w];
-    for (i, px) in img.data.chunks_exact(3).enumerate() {
-        let (r, g, b) = (px[0] as f64, px[1] as f64, px[2] as f64);
-        ycc[i] = [0.299 * r + 0.587 * g + 0.114 * b - 128.0, -0.168736 * r - 0.331264 * g + 0.5 * b, 0.5 * r - 0.418688 * g - 0.081312 * b];
-    }
-    let cos: Vec<f64> = (0..64).map(|i| (((2 * (i / 8) + 1) * (i % 8)) as f64 * std::f64::consts::PI / 16.0).cos()).collect();
-    let a = |u: usize| if u == 0 { std::f64::consts::FRAC_1_SQRT_2 } else { 1.0 };
-    for by in (0..h).step_by(8) {
-        for bx in (0..w).step_by(8) {
-            for c in 0..3 {
-                let table = if c == 0 { &JPEG_LUMA } else { &JPEG_CHROMA };
-                let px = |y: usize, x: usize| ycc[(by + y).min(h - 1) * w + (bx + x).min(w - 1)][c];
-                let mut coef = [0.0f64; 64];
-                for v in 0..8 {
-                    for u in 0..8 {
-                        let mut s = 0.0;
-                        for y in 0..8 {
-                            for x in 0..8 {
-                                s += px(y, x) * cos[x * 8 + u] * cos[y * 8 + v];
-                            }
-                        }
-                        let k = v * 8 + u;
-                        let qk = q(table, k);
-                        coef[k] = (0.25 * a(u) * a(v) * s / qk).round() * qk;
-                    }
-                }
-                for y in 0..8.min(h - by) {
-                    for x in 0..8.min(w - bx) {
-                        let mut s = 0.0;
-                        for v in 0..8 {
-                            for u in 0..8 {
-                                s += a(u) * a(v) * coef[v * 8 + u] * cos[x * 8 + u] * cos[y * 8 + v];
-                            }
-                        }
-                        ycc[(by + y) * w + bx + x][c] = 0.25 * s;
-                    }
-                }
-            }
-        }
-    }
-    let mut out = Vec::with_capacity(h * w * 3);
-    for [y, cb, cr] in ycc {
-        let y = y + 128.0;
-        for v in [y + 1.402 * cr, y - 0.344136 * cb - 0.714136 * cr, y + 1.772 * cb] {
-            out.push(v.round().clamp(0.0, 255.0) as u8);
-        }
-    }
-    Image::from_bytes(h, w, out)
+/// A JPEG save and load at `quality` as Pillow does it (`Image.save(f, "JPEG", quality=q)`, then
+/// `Image.open`): libjpeg's baseline with 4:2:0 chroma and its accurate inverse DCT, pixel for pixel
+/// ([`crate::jpeg`], checked against Pillow in tests/recording.rs).
+fn jpeg(img: &Image, quality: u8) -> Image {
+    crate::jpeg::round_trip(img, crate::jpeg::Settings { quality, chroma_420: true, idct: crate::jpeg::Idct::Accurate })
 }
 
 /// The corrupted image. `rng` is the frame's stream.
@@ -215,7 +153,7 @@ pub fn apply(img: &Image, kind: NoiseKind, severity: u8, rng: &mut Rng) -> Image
                 .collect();
             to_image(img, &out)
         }
-        NoiseKind::Jpeg => jpeg(img, level(severity, [80.0, 55.0, 35.0, 18.0, 8.0])),
+        NoiseKind::Jpeg => jpeg(img, level(severity, [80.0, 55.0, 35.0, 18.0, 8.0]) as u8),
         NoiseKind::BrightnessContrast => {
             let b = rng.sign() * 255.0 * level(severity, [0.04, 0.08, 0.12, 0.16, 0.22]);
             let c = 1.0 + rng.sign() * level(severity, [0.1, 0.2, 0.3, 0.4, 0.5]);
@@ -259,9 +197,14 @@ mod tests {
     }
 
     #[test]
-    fn jpeg_at_high_quality_is_close() {
+    fn jpeg_is_pillows_save_and_load() {
+        // Pillow 13's `Image.save(f, "JPEG", quality=95)` then `Image.open` of this scene differs
+        // from it by 6.17265625 on average (its sharp 8-pixel blue edges lose most under 4:2:0):
+        // .venv/bin/python -c 'import numpy as np, io; from PIL import Image; a = np.array([[[x*6, y*7,
+        // 200 if (x//8+y//8)%2==0 else 40] for x in range(40)] for y in range(32)], np.uint8); b = io.BytesIO();
+        // Image.fromarray(a).save(b, "JPEG", quality=95); print(np.abs(np.asarray(Image.open(b)) - a.astype(float)).mean())'
         let img = scene();
-        let q95 = jpeg(&img, 95.0);
-        assert!(mean_abs_diff(&img, &q95) < 4.0, "{}", mean_abs_diff(&img, &q95));
+        assert_eq!(mean_abs_diff(&img, &jpeg(&img, 95)), 6.17265625);
+        assert!(mean_abs_diff(&img, &jpeg(&img, 8)) > 6.17265625);
     }
 }
