@@ -78,6 +78,6 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             };
             Ok(Arc::new(builtin::RandomPolicy::new(seed)))
         }
-        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, expert, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT"),
+        _ => bail!("unknown policy {spec:?}; known: zero, random:SEED, expert, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, gr00t+zmq://HOST:PORT, openvla+http://HOST:PORT, vlaeval+ws://HOST:PORT"),
     }
 }

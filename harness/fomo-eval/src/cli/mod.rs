@@ -315,7 +315,8 @@ pub struct RunArgs {
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     pub workers: Option<u64>,
     /// Policy: zero | random:SEED | fomovla:DIR | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT |
-    /// gr00t+zmq://HOST:PORT (see docs/fomovla.md, docs/policy-servers.md) [default: zero]
+    /// gr00t+zmq://HOST:PORT | openvla+http://HOST:PORT | vlaeval+ws://HOST:PORT (see
+    /// docs/fomovla.md, docs/policy-servers.md) [default: zero]
     #[arg(long)]
     pub policy: Option<String>,
     /// TOML overriding a policy-server client's preset (cameras, keys, image size, replanning, gripper, ...)
