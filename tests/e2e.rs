@@ -261,7 +261,7 @@ import json, os, sys, time, zmq
 s = zmq.Context().socket(zmq.DEALER)
 s.connect(sys.argv[1])
 print("connected", flush=True)
-s.send_multipart([json.dumps({"type": "ready", "protocol": 5, "pid": 1, "secret": "00" * 16, "blobs": []}).encode()])
+s.send_multipart([json.dumps({"type": "ready", "protocol": 6, "pid": 1, "secret": "00" * 16, "blobs": []}).encode()])
 got = 0
 while not os.path.exists(sys.argv[2]):
     if s.poll(100):
@@ -473,7 +473,7 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
-        stderr.contains("protocol version mismatch") && stderr.contains("protocol 5") && stderr.contains("protocol 99"),
+        stderr.contains("protocol version mismatch") && stderr.contains("protocol 6") && stderr.contains("protocol 99"),
         "{}",
         text(&o)
     );

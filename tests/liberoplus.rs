@@ -20,6 +20,53 @@ fn leaks(prompt: &str) -> bool {
         .any(|p| ["view", "initstate", "noise", "light", "table", "tb", "add", "language"].contains(&p[0]) && p[1].parse::<i64>().is_ok())
 }
 
+/// The catalogue as `list tasks` composes it from the installed files (the names are read in Rust):
+/// every instance, clean prompts, upstream's leaking ones kept, files found, light scenes missing.
+#[test]
+fn the_catalogue_of_all_10030_instances() {
+    // ~6 MB of JSON: into a file, since a pipe nobody reads while waiting would fill up.
+    let listing_file = tempfile::NamedTempFile::new().unwrap();
+    let child = fomo(&["list", "tasks", "libero-plus", "--json"])
+        .stdout(listing_file.reopen().unwrap())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = wait_output(child, 4 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let listing: serde_json::Value = serde_json::from_slice(&std::fs::read(listing_file.path()).unwrap()).unwrap();
+    let mut counts = Vec::new();
+    let (mut leaking_upstream, mut unavailable) = (0, std::collections::BTreeMap::<String, usize>::new());
+    for m in listing["members"].as_array().unwrap() {
+        let tasks = m["tasks"].as_array().unwrap();
+        counts.push((m["suite"].as_str().unwrap().to_string(), tasks.len()));
+        for t in tasks {
+            let (name, prompt) = (t["name"].as_str().unwrap(), t["instruction"].as_str().unwrap());
+            let upstream = t["upstream_instruction"].as_str().unwrap();
+            assert!(!leaks(prompt), "{name}: {prompt}");
+            // Upstream's prompt is the whole file name: the leak the clean prompt fixes.
+            leaking_upstream += usize::from(t["family"] != "language" && upstream != prompt);
+            if t["family"] == "language" {
+                assert_eq!(prompt, upstream, "{name}: a Language instance's rewrite is the prompt");
+            }
+            let missing: Vec<&str> = t["missing_assets"].as_array().map_or(vec![], |a| a.iter().map(|m| m.as_str().unwrap()).collect());
+            // Scene BDDL and init files are always installed; only scene and object assets can lack.
+            assert!(missing.iter().all(|m| !m.ends_with(".bddl") && !m.ends_with(".pruned_init")), "{name}: {missing:?}");
+            assert_eq!(t["available"], missing.is_empty(), "{name}");
+            assert!(t["n_init_states"].as_u64().unwrap() >= 1, "{name}");
+            if !missing.is_empty() {
+                *unavailable.entry(t["family"].as_str().unwrap().to_string()).or_default() += 1;
+            }
+        }
+    }
+    let want = [("libero_spatial", 2402), ("libero_object", 2518), ("libero_goal", 2591), ("libero_10", 2519)];
+    assert_eq!(counts, want.map(|(s, n)| (s.to_string(), n)));
+    assert!(leaking_upstream > 8000, "{leaking_upstream}");
+    // With the registry's assets (docs/liberoplus.md): no Light instance runs, 62 of 1,076 Background
+    // and 696 of 1,525 Layout ones do, and every Camera, Robot, Language and Noise instance.
+    let want = [("background", 1014), ("layout", 829), ("light", 1142)];
+    assert_eq!(unavailable, want.map(|(f, n)| (f.to_string(), n)).into(), "{unavailable:?}");
+}
+
 #[test]
 fn zero_shot_sample_of_seven_covers_every_family() {
     let tmp = tempfile::tempdir().unwrap();

@@ -76,31 +76,13 @@ def _catalog(suite: str) -> int:
 
 
 def _liberoplus_catalog(suite: str) -> int:
-    """Every instance with its instructions, init-state count and missing assets (checked statically)."""
-    from .init_states import load_init_states
-    from .liberoplus_tasks import suite_instances
+    """The task map and facts about the suite's files; Rust reads the names (perturb/liberoplus.rs)."""
+    from .liberoplus_tasks import catalogue
 
     os.environ["LIBERO_CONFIG_PATH"] = os.environ["FOMO_LIBEROPLUS_CONFIG_PATH"]
-    counts: dict[str, int] = {}
-    tasks = []
-    for t in suite_instances(suite, check_assets=True):
-        if t.single_init_state:
-            n = 1
-        else:
-            if t.init_states_file not in counts:
-                counts[t.init_states_file] = int(len(load_init_states(t.init_states_file)))
-            n = counts[t.init_states_file]
-        tasks.append(
-            {
-                "index": t.index,
-                "name": t.name,
-                "instruction": t.language,
-                "upstream_instruction": t.upstream_language,
-                "n_init_states": n,
-                "missing_assets": list(t.missing_assets),
-            }
-        )
-    json.dump({"suite": suite, "tasks": tasks, "classification": classification_file()}, sys.stdout)
+    reply = catalogue(suite)
+    reply["classification"] = classification_file()
+    json.dump(reply, sys.stdout)
     sys.stdout.write("\n")
     return 0
 

@@ -33,6 +33,7 @@ import os
 import random
 import tempfile
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,8 @@ from .demos import DemoBuffer, task_attrs, write_part
 from .expert import Expert
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
-from .liberoplus_tasks import InstanceInfo, suite_instance
+from .liberoplus_tasks import InstanceInfo
+from .liberoplus_tasks import instance as liberoplus_instance
 
 BENCHMARKS = ("libero", "liberoplus")
 RESET_SCHEDULES = ("reference", "rebuild")
@@ -61,14 +63,25 @@ class StepResult:
 
 class LiberoTask:
     def __init__(
-        self, suite: str, task_index: int, cameras: list[str], height: int, width: int, horizon: int, benchmark: str = "libero"
+        self,
+        suite: str,
+        task_index: int,
+        cameras: list[str],
+        height: int,
+        width: int,
+        horizon: int,
+        benchmark: str = "libero",
+        liberoplus: dict[str, Any] | None = None,
     ) -> None:
+        """`liberoplus`: for benchmark "liberoplus", the instance as `load_task` describes it."""
         if benchmark not in BENCHMARKS:
             raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
         self.benchmark = benchmark
         self.info: TaskInfo | InstanceInfo
         if benchmark == "liberoplus":
-            self.info = suite_instance(suite, task_index)
+            if liberoplus is None:
+                raise ValueError("a liberoplus task needs its instance (load_task's `liberoplus` field)")
+            self.info = liberoplus_instance(suite, task_index, liberoplus)
         else:
             tasks = suite_tasks(suite)
             if not 0 <= task_index < len(tasks):

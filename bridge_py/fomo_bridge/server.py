@@ -89,6 +89,7 @@ class Worker:
             width=int(size[1]),
             horizon=int(h["horizon"]),
             benchmark=str(h.get("benchmark", "libero")),
+            liberoplus=h.get("liberoplus"),
         )
         info = self.task.info
         return Message(

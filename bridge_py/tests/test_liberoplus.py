@@ -1,4 +1,4 @@
-"""The LIBERO-Plus instance catalogue, asset check and seeded sensor noise, on the installed package."""
+"""The LIBERO-Plus file facts, asset check, instance loading and seeded sensor noise, on the installed package."""
 
 import os
 import re
@@ -14,57 +14,63 @@ from fomo_bridge import sensor_noise  # noqa: E402
 from fomo_bridge.init_states import load_init_states  # noqa: E402
 
 COUNTS = {"libero_spatial": 2402, "libero_object": 2518, "libero_goal": 2591, "libero_10": 2519}
-SUFFIX_WORDS = re.compile(r"\b(view|initstate|noise|light|table|tb|add|level\d+|sample\d+|language)\b \d")
+
+# Instances these tests load, described as fomo-eval's Rust side describes them in `load_task`
+# (perturb/liberoplus.rs reads the names; tests/liberoplus.rs checks that side).
+ROBOT_1 = {
+    "name": "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate_view_0_0_100_0_0_initstate_1",
+    "scene": "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate",
+    "base": "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate",
+    "own_init_state": False,
+    "noise": 0,
+    "robot_variant": 1,
+    "instruction": "pick up the black bowl between the plate and the ramekin and place it on the plate",
+}
 
 
 @pytest.fixture(scope="module")
-def catalogue():
-    return {s: lp.suite_instances(s) for s in lp.SUITES}
+def goal():
+    return lp.catalogue("libero_goal")
 
 
-def test_instance_counts(catalogue):
-    assert {s: len(v) for s, v in catalogue.items()} == COUNTS
+def test_the_catalogue_lists_the_task_map_and_every_bddl_and_init_file():
+    for suite, n in COUNTS.items():
+        names = lp._names(suite)
+        assert len(names) == n
+    c = lp.catalogue("libero_spatial")
+    assert [t["index"] for t in c["tasks"]] == list(range(COUNTS["libero_spatial"]))
+    stems = {os.path.splitext(f)[0] for f in os.listdir(c["bddl_dir"]) if f.endswith(".bddl")}
+    assert set(c["bddl_files"]) == stems
+    assert len(c["init_states"]) == 10 and set(c["init_states"].values()) == {50}
+    # The words are LIBERO's rule on the whole name (what upstream sends), suffix included.
+    robot = next(t for t in c["tasks"] if t["name"] == ROBOT_1["name"])
+    assert robot["words"].endswith("on the plate view 0 0 100 0 0 initstate 1")
 
 
-def test_clean_prompts_never_carry_the_file_name_suffix(catalogue):
-    leaks = 0
-    for items in catalogue.values():
-        for i in items:
-            assert not SUFFIX_WORDS.search(i.language), (i.name, i.language)
-            if "_language_" not in i.name and i.name != i.base_name:
-                # upstream's prompt is the whole file name: the leak this catalogue fixes
-                assert i.upstream_language != i.language
-                leaks += 1
-    assert leaks > 8000
+def test_bddl_files_carry_their_language_and_missing_assets(goal):
+    language = [f for stem, f in goal["bddl_files"].items() if re.search(r"_language_\d+$", stem)]
+    assert language and all(f["language"] for f in language)
+    light = [f for stem, f in goal["bddl_files"].items() if re.search(r"_light_\d+$", stem)]
+    assert light and all(any("light" in m for m in f["missing_assets"]) for f in light)
+    camera = next(t["name"] for t in goal["tasks"] if "_view_" in t["name"] and "_view_0_0_100_0_0_" not in t["name"])
+    base = goal["bddl_files"][camera.split("_view_")[0]]  # a Camera instance's scene is its base file
+    assert base["missing_assets"] == [] and base["language"]
 
 
-def test_language_instances_use_their_rewritten_instruction(catalogue):
-    i = next(x for x in catalogue["libero_spatial"] if "_language_" in x.name)
-    base = lp.language_from_task_name(i.base_name)
-    assert i.language == i.upstream_language == lp.bddl_language(i.scene_bddl_file)
-    assert i.language != base
-
-
-def test_every_instance_resolves_to_existing_files(catalogue):
-    for items in catalogue.values():
-        for i in items:
-            assert os.path.exists(i.scene_bddl_file), i.name
-            assert os.path.exists(i.init_states_file), i.name
+def test_an_instance_is_checked_against_the_task_map_and_resolves_to_existing_files():
+    i = lp.instance("libero_spatial", 258, ROBOT_1)
+    assert os.path.exists(i.scene_bddl_file) and os.path.exists(i.init_states_file)
+    assert i.bddl_file.endswith("_initstate_1.bddl") and i.robot_variant == 1 and not i.single_init_state
+    with pytest.raises(ValueError, match="another LIBERO-Plus install"):
+        lp.instance("libero_spatial", 257, ROBOT_1)
 
 
 def test_layout_init_state_is_one_row():
-    i = next(x for x in lp.suite_instances("libero_object") if "_level" in x.name)
+    index, name = next((i, n) for i, n in enumerate(lp._names("libero_object")) if "_level" in n)
+    spec = {**ROBOT_1, "name": name, "scene": name, "base": "unused", "own_init_state": True, "robot_variant": 0}
+    i = lp.instance("libero_object", index, spec)
     states = load_init_states(i.init_states_file, single=True)
     assert states.shape[0] == 1
-
-
-def test_asset_check_finds_a_missing_light_scene_and_passes_a_present_camera_one():
-    items = lp.suite_instances("libero_goal")
-    light = next(x for x in items if re.search(r"_light_\d+$", x.name))
-    camera = next(x for x in items if "_view_" in x.name and "_view_0_0_100_0_0_" not in x.name)
-    assert lp.missing_assets(light.scene_bddl_file), light.name
-    assert any("light" in m for m in lp.missing_assets(light.scene_bddl_file))
-    assert lp.missing_assets(camera.scene_bddl_file) == []
 
 
 def test_sensor_noise_is_seeded_and_changes_pixels():
@@ -86,9 +92,7 @@ def test_robot_instance_starts_at_its_variants_joints_not_the_base_init_state():
     os.environ.setdefault("MUJOCO_GL", "egl")
     from fomo_bridge.libero_env import LiberoTask
 
-    items = lp.suite_instances("libero_spatial")
-    index = next(i.index for i in items if i.robot_variant != 0 and i.noise == 0 and "_view_0_0_100_0_0_" in i.name)
-    task = LiberoTask("libero_spatial", index, [], 32, 32, horizon=20, benchmark="liberoplus")
+    task = LiberoTask("libero_spatial", 258, [], 32, 32, horizon=20, benchmark="liberoplus", liberoplus=ROBOT_1)
     try:
         task.reset(0, seed=7)
         robot = task.env.env.robots[0]

@@ -90,10 +90,25 @@ def worker_loop(
         t += CHUNK
 
 
+_SPATIAL_0 = "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate"
 CASES = [
-    ("libero", "libero_spatial", 0),
-    # A LIBERO-Plus Camera instance (its env moves the camera; upstream runs one trial per instance).
-    ("liberoplus", "libero_spatial", 608),
+    ("libero", "libero_spatial", 0, None),
+    # A LIBERO-Plus Camera instance (its env moves the camera; upstream runs one trial per instance),
+    # described as fomo-eval's `load_task` describes it.
+    (
+        "liberoplus",
+        "libero_spatial",
+        608,
+        {
+            "name": f"{_SPATIAL_0}_view_0_0_100_2_352_initstate_0",
+            "scene": _SPATIAL_0,
+            "base": _SPATIAL_0,
+            "own_init_state": False,
+            "noise": 0,
+            "robot_variant": 0,
+            "instruction": _SPATIAL_0.replace("_", " "),
+        },
+    ),
 ]
 
 
@@ -109,9 +124,9 @@ def assert_same(where: str, g: dict, w: dict) -> None:
     assert hashlib.sha256(g["sim_state"].tobytes()).digest() == hashlib.sha256(w["sim_state"].tobytes()).digest(), where
 
 
-@pytest.mark.parametrize("benchmark,suite,task_index", CASES)
-def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_index: int) -> None:
-    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark)
+@pytest.mark.parametrize("benchmark,suite,task_index,instance", CASES)
+def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_index: int, instance: dict | None) -> None:
+    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark, liberoplus=instance)
     requests = [CHUNK * i for i in range(CHUNKS + 1)]
     plan = actions(CHUNK * CHUNKS)
     try:

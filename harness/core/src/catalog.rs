@@ -81,10 +81,11 @@ impl Catalog {
     /// last line that is a JSON object.
     pub fn from_bridge_stdout(benchmark: Benchmark, suite: &str, stdout: &str) -> Result<Self> {
         let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_default();
-        let mut reply: Catalog = serde_json::from_str(line).with_context(|| format!("unreadable task list for {suite}: {line:.200}"))?;
+        let unreadable = || format!("unreadable task list for {suite}: {line:.200}");
         if benchmark == Benchmark::Liberoplus {
-            liberoplus::annotate_names(&mut reply.tasks);
+            let files: liberoplus::InstalledFiles = serde_json::from_str(line).with_context(unreadable)?;
+            return Ok(Catalog { tasks: liberoplus::tasks_from_files(&files), classification: files.classification });
         }
-        Ok(reply)
+        serde_json::from_str(line).with_context(unreadable)
     }
 }

@@ -13,7 +13,8 @@ use crate::plan::EpisodePlan;
 use crate::policy::runtime::PolicyClient;
 use crate::policy::{EpisodeEnd, Observation};
 use crate::run::DispatcherLink;
-use crate::worker::protocol::{self, LoadTask, RawObservation};
+use crate::suite::Benchmark;
+use crate::worker::protocol::{self, LiberoplusInstance, LoadTask, RawObservation};
 use crate::worker::{WorkerError, WorkerHandle};
 
 /// Settings shared by every episode of a run.
@@ -204,6 +205,7 @@ async fn drive(
             image_size: s.render_size,
             // robosuite raises past its horizon; leave room for warm-up and the whole budget.
             horizon: s.warmup_steps + plan.max_steps + 1,
+            liberoplus: (plan.member.benchmark == Benchmark::Liberoplus).then(|| LiberoplusInstance::of(&plan.task)),
         };
         let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
         // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.

@@ -59,6 +59,44 @@ pub struct LoadTask {
     pub image_size: [u32; 2],
     /// robosuite's hard step limit: warm-up + budget + 1.
     pub horizon: u32,
+    /// LIBERO-Plus: the instance as read from its name here (the worker never parses names).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub liberoplus: Option<LiberoplusInstance>,
+}
+
+/// What a worker needs to build a LIBERO-Plus instance (fomo_core::perturb::liberoplus reads it
+/// from the name).
+#[derive(Debug, Serialize, JsonSchema)]
+pub struct LiberoplusInstance {
+    /// The instance name; the worker checks it against its own task map at `task_index`.
+    pub name: String,
+    /// The BDDL file (stem) that describes the scene.
+    pub scene: String,
+    /// The base LIBERO task, whose init-state file the instance uses unless it has its own.
+    pub base: String,
+    /// Layout instances: one init state in the instance's own file.
+    pub own_init_state: bool,
+    /// Upstream's sensor-noise id (1-50), 0 for none; the worker corrupts the agentview image.
+    pub noise: u32,
+    /// Upstream's robot variant (Panda<k>), 0 for none.
+    pub robot_variant: u32,
+    /// The instruction the policy gets (reported back in `task_loaded` and recorded with demos).
+    pub instruction: String,
+}
+
+impl LiberoplusInstance {
+    pub fn of(task: &fomo_core::catalog::TaskEntry) -> Self {
+        use fomo_core::perturb::liberoplus as lp;
+        LiberoplusInstance {
+            name: task.name.clone(),
+            scene: lp::scene_name(&task.name).into(),
+            base: lp::base_name(&task.name).into(),
+            own_init_state: lp::has_own_init_state(&task.name),
+            noise: lp::noise_id(&task.name),
+            robot_variant: lp::robot_variant(&task.name),
+            instruction: task.instruction.clone(),
+        }
+    }
 }
 
 /// Start an episode: bring the env to `trial`'s scene under the schedule, then apply the init state.
@@ -282,6 +320,7 @@ fn examples() -> Value {
         cameras: vec!["agentview".into(), "robot0_eye_in_hand".into()],
         image_size: [64, 64],
         horizon: 20,
+        liberoplus: None,
     };
     let reset = Reset {
         init_state_index: 0,

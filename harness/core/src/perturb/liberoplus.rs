@@ -1,7 +1,10 @@
-//! The official LIBERO-Plus instances: which family an instance belongs to (from its name), the
-//! exact perturbation its name encodes, its difficulty (from the upstream classification file when
-//! one is given), and the zero-shot guard. The simulator side (paths, env, noise) is in
-//! bridge_py/fomo_bridge/liberoplus_tasks.py; docs/liberoplus.md has the protocol.
+//! The official LIBERO-Plus instances. This is the one reader of their names: which family an
+//! instance belongs to, the exact perturbation its name encodes, its base task, the BDDL file that
+//! describes its scene and which init-state file it uses. The catalogue is composed here from the
+//! facts the simulator side reports about the installed files (bridge_py/fomo_bridge/
+//! liberoplus_tasks.py reads files, never names), and `load_task` sends the worker what it needs
+//! (`LiberoplusInstance`). Also: the difficulty (from the upstream classification file when one is
+//! given) and the zero-shot guard. docs/liberoplus.md has the protocol.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -53,6 +56,39 @@ fn level_sample(name: &str) -> Option<(u32, u32)> {
     Some((level, sample))
 }
 
+/// `name` without a trailing `tag` + digits (`_light_3`), or None when it has no such ending.
+fn strip_numbered_end<'a>(name: &'a str, tag: &str) -> Option<&'a str> {
+    let digits = name.len() - name.trim_end_matches(|c: char| c.is_ascii_digit()).len();
+    let head = name[..name.len() - digits].strip_suffix(tag)?;
+    (digits > 0).then_some(head)
+}
+
+/// The base LIBERO task an instance perturbs: the name without its suffixes, which stack
+/// (Language instances also carry `_view_0_0_100_0_0_initstate_0`).
+pub fn base_name(name: &str) -> &str {
+    let mut name = scene_name(name);
+    loop {
+        let level = strip_numbered_end(name, "_sample").and_then(|n| strip_numbered_end(n, "_level"));
+        let stripped = ["_language_", "_light_", "_table_", "_tb_", "_add_"].iter().find_map(|t| strip_numbered_end(name, t));
+        match stripped.or(level) {
+            Some(shorter) => name = shorter,
+            None => return name,
+        }
+    }
+}
+
+/// The BDDL file (stem) that describes an instance's scene: Camera, Robot and Noise instances have
+/// no file of their own; the env is handed the base file's path with the view suffix.
+pub fn scene_name(name: &str) -> &str {
+    name.find("_view_").map_or(name, |i| &name[..i])
+}
+
+/// Layout instances (`_add_`, `_level`) store one init state of their own; the others use the
+/// base task's file.
+pub fn has_own_init_state(name: &str) -> bool {
+    name.contains("_add_") || name.contains("_level")
+}
+
 /// The family of an instance, from its name alone; the rules are checked in this order
 /// (they agree with the upstream classification file on all 10,030 instances: tested).
 pub fn family_of(name: &str) -> Family {
@@ -76,6 +112,16 @@ pub fn family_of(name: &str) -> Family {
 }
 
 const NOISE_KINDS: [&str; 5] = ["motion_blur", "gaussian_blur", "zoom_blur", "fog", "glass_blur"];
+
+/// Upstream's sensor-noise id (1-50: five corruptions x ten severities); 0 = none.
+pub fn noise_id(name: &str) -> u32 {
+    parse_view(name).and_then(|v| v.noise).unwrap_or(0)
+}
+
+/// Upstream's robot variant k (Panda<k>: default joints + 0.1 x a fixed random unit vector); 0 = none.
+pub fn robot_variant(name: &str) -> u32 {
+    parse_view(name).map_or(0, |v| v.robot_variant)
+}
 
 /// The exact perturbation an instance's name encodes, for the journal.
 pub fn perturbation_of(name: &str) -> Value {
@@ -106,6 +152,81 @@ pub fn perturbation_of(name: &str) -> Value {
         p["layout_displacement"] = json!({ "level": level, "sample": sample });
     }
     p
+}
+
+// -- the catalogue, from the installed files ------------------------------------------------------
+
+/// What `python -m fomo_bridge catalog SUITE --benchmark liberoplus` reports: the task map's names
+/// in order and facts about the files on disk, none of them derived from an instance name.
+#[derive(Deserialize)]
+pub struct InstalledFiles {
+    pub tasks: Vec<NamedTask>,
+    pub bddl_dir: String,
+    pub init_dir: String,
+    /// Every BDDL file of the suite, by stem.
+    pub bddl_files: BTreeMap<String, BddlFile>,
+    /// Every base init-state file of the suite, by stem: how many states it holds.
+    pub init_states: BTreeMap<String, usize>,
+    #[serde(default)]
+    pub classification: Option<std::path::PathBuf>,
+}
+
+#[derive(Deserialize)]
+pub struct NamedTask {
+    pub index: usize,
+    pub name: String,
+    /// LIBERO's rule for the instruction, applied to the whole name (what the upstream scripts send).
+    pub words: String,
+}
+
+#[derive(Deserialize)]
+pub struct BddlFile {
+    /// The file's `(:language ...)` clause, if it has one.
+    pub language: Option<String>,
+    /// Asset files its scene needs that are not installed.
+    pub missing_assets: Vec<String>,
+}
+
+/// Each instance of the suite as a catalogue entry: the instruction a policy gets is the base task's
+/// LIBERO instruction (its file name's words) or, for Language instances, the rewritten one in the
+/// instance's BDDL; upstream's own prompt (the whole name's words, suffix included) is kept for
+/// `--upstream-prompts`. A scene or init file that is not installed makes the instance unavailable.
+pub fn tasks_from_files(files: &InstalledFiles) -> Vec<TaskEntry> {
+    files
+        .tasks
+        .iter()
+        .map(|t| {
+            let scene = scene_name(&t.name);
+            let base = base_name(&t.name);
+            let mut missing = Vec::new();
+            let scene_file = files.bddl_files.get(scene);
+            if scene_file.is_none() {
+                missing.push(format!("{}/{scene}.bddl", files.bddl_dir));
+            }
+            let rewritten = (family_of(&t.name) == Family::Language).then(|| scene_file.and_then(|f| f.language.clone())).flatten();
+            // LIBERO's rule maps the name's characters one to one (`_` -> ` `) after a fixed scene
+            // prefix, and the base is a prefix of the name: the base's words are the name's words
+            // without the suffix's characters.
+            let base_words = t.words.get(..t.words.len().saturating_sub(t.name.len() - base.len())).unwrap_or(&t.words);
+            let n_init_states = if has_own_init_state(&t.name) {
+                1
+            } else {
+                files.init_states.get(base).copied().unwrap_or_else(|| {
+                    missing.push(format!("{}/{base}.pruned_init", files.init_dir));
+                    0
+                })
+            };
+            missing.extend(scene_file.map(|f| f.missing_assets.iter().cloned()).into_iter().flatten());
+            missing.sort();
+            missing.dedup();
+            let mut e = TaskEntry::new(t.index, &t.name, rewritten.as_deref().unwrap_or(base_words), n_init_states);
+            e.upstream_instruction = Some(rewritten.unwrap_or_else(|| t.words.clone()));
+            e.missing_assets = missing;
+            e.family = Some(family_of(&t.name));
+            e.perturbation = Some(perturbation_of(&t.name));
+            e
+        })
+        .collect()
 }
 
 #[derive(Deserialize)]
@@ -190,14 +311,6 @@ impl Classification {
     }
 }
 
-/// Sets every LIBERO-Plus task's family and perturbation from its name.
-pub fn annotate_names(tasks: &mut [TaskEntry]) {
-    for t in tasks {
-        t.family = Some(family_of(&t.name));
-        t.perturbation = Some(perturbation_of(&t.name));
-    }
-}
-
 /// `--zero-shot`: a policy that says it was trained on LIBERO-Plus data is not zero-shot.
 pub fn check_zero_shot(policy: &str, training_data: &[String]) -> Result<()> {
     let normalize = |s: &str| s.to_ascii_lowercase().chars().filter(char::is_ascii_alphanumeric).collect::<String>();
@@ -240,6 +353,92 @@ mod tests {
     }
 
     #[test]
+    fn base_scene_and_init_file_from_names() {
+        let base = "put_the_bowl_on_the_plate";
+        for (name, scene, own) in [
+            ("put_the_bowl_on_the_plate_language_3_view_0_0_100_0_0_initstate_0", "put_the_bowl_on_the_plate_language_3", false),
+            ("put_the_bowl_on_the_plate_view_15_0_110_0_0_initstate_0_noise_23", base, false),
+            ("put_the_bowl_on_the_plate_light_8", "put_the_bowl_on_the_plate_light_8", false),
+            ("put_the_bowl_on_the_plate_tb_18", "put_the_bowl_on_the_plate_tb_18", false),
+            ("put_the_bowl_on_the_plate_add_4", "put_the_bowl_on_the_plate_add_4", true),
+            ("put_the_bowl_on_the_plate_level2_sample7", "put_the_bowl_on_the_plate_level2_sample7", true),
+            (base, base, false),
+        ] {
+            assert_eq!(base_name(name), base, "{name}");
+            assert_eq!(scene_name(name), scene, "{name}");
+            assert_eq!(has_own_init_state(name), own, "{name}");
+        }
+        // Words of the task that look like suffixes stay: only trailing tag + digits are stripped.
+        assert_eq!(
+            base_name("pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate_table_12"),
+            "pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate"
+        );
+        assert_eq!(base_name("KITCHEN_SCENE3_turn_on_the_stove_light_"), "KITCHEN_SCENE3_turn_on_the_stove_light_");
+        assert_eq!(
+            (noise_id("x_view_0_0_100_0_0_initstate_4_noise_37"), robot_variant("x_view_0_0_100_0_0_initstate_4_noise_37")),
+            (37, 4)
+        );
+        assert_eq!((noise_id("x_light_3"), robot_variant("x_light_3")), (0, 0));
+    }
+
+    fn files_like(f: &InstalledFiles) -> InstalledFiles {
+        InstalledFiles {
+            tasks: vec![],
+            bddl_dir: f.bddl_dir.clone(),
+            init_dir: f.init_dir.clone(),
+            bddl_files: BTreeMap::new(),
+            init_states: f.init_states.clone(),
+            classification: None,
+        }
+    }
+
+    /// The catalogue from file facts: instructions, upstream prompts, init counts, missing files.
+    #[test]
+    fn tasks_from_installed_files() {
+        let words = |s: &str| s.replace('_', " ");
+        let bddl = |stem: &str, language: Option<&str>, missing: &[&str]| {
+            let f = BddlFile { language: language.map(str::to_string), missing_assets: missing.iter().map(|m| m.to_string()).collect() };
+            (stem.to_string(), f)
+        };
+        let names = [
+            "a_b_view_10_0_100_0_0_initstate_0",
+            "a_b_language_2_view_0_0_100_0_0_initstate_0",
+            "a_b_light_1",
+            "a_b_add_3",
+            "c_d_view_0_0_100_0_0_initstate_1",
+        ];
+        let files = InstalledFiles {
+            tasks: names.iter().enumerate().map(|(i, n)| NamedTask { index: i, name: n.to_string(), words: words(n) }).collect(),
+            bddl_dir: "B".into(),
+            init_dir: "I".into(),
+            bddl_files: BTreeMap::from([
+                bddl("a_b", Some("A the B"), &[]),
+                bddl("a_b_language_2", Some("do a with b"), &[]),
+                bddl("a_b_light_1", Some("A the B"), &["scenes/light.xml"]),
+                bddl("a_b_add_3", Some("A the B"), &[]),
+            ]),
+            init_states: BTreeMap::from([("a_b".to_string(), 50)]),
+            classification: None,
+        };
+        let t = tasks_from_files(&files);
+        assert_eq!(t.iter().map(|t| t.instruction.as_str()).collect::<Vec<_>>(), ["a b", "do a with b", "a b", "a b", "c d"]);
+        assert_eq!(t[0].upstream_instruction.as_deref(), Some("a b view 10 0 100 0 0 initstate 0"));
+        assert_eq!(t[1].upstream_instruction.as_deref(), Some("do a with b"));
+        assert_eq!(t.iter().map(|t| t.n_init_states).collect::<Vec<_>>(), [50, 50, 50, 1, 0]);
+        assert_eq!(t[2].missing_assets, ["scenes/light.xml"]);
+        assert_eq!(t[4].missing_assets, ["B/c_d.bddl", "I/c_d.pruned_init"]);
+        // LIBERO-10 names start with the scene, which LIBERO's rule drops.
+        let named = |name: &str, words: &str| InstalledFiles {
+            tasks: vec![NamedTask { index: 0, name: name.into(), words: words.into() }],
+            ..files_like(&files)
+        };
+        let scene = named("KITCHEN_SCENE3_turn_on_the_stove_light_4", "turn on the stove light 4");
+        assert_eq!(tasks_from_files(&scene)[0].instruction, "turn on the stove");
+        assert_eq!(t[0].family, Some(Family::Camera));
+        assert!(t[..4].iter().all(|t| t.perturbation.is_some() && t.index < 4));
+    }
+
+    #[test]
     fn perturbation_parameters() {
         let p = perturbation_of("x_view_-10_5_120_3_0_initstate_4_noise_37");
         assert_eq!(p["family"], "noise");
@@ -274,12 +473,15 @@ mod tests {
         let path = shared_classification().expect("shared classification file");
         let c = Classification::load(&path).unwrap();
         let name = c.entries[&("libero_goal".to_string(), 0)].0.clone();
-        let mut tasks = vec![TaskEntry::new(0, &name, "x", 50)];
-        annotate_names(&mut tasks);
+        let entry = |name: &str| {
+            let mut t = TaskEntry::new(0, name, "x", 50);
+            t.family = Some(family_of(name));
+            t
+        };
+        let mut tasks = vec![entry(&name)];
         c.annotate("libero_goal", &mut tasks).unwrap();
         assert_eq!(tasks[0].difficulty, c.entries[&("libero_goal".to_string(), 0)].2);
-        let mut wrong = vec![TaskEntry::new(0, "something_else_light_1", "x", 50)];
-        annotate_names(&mut wrong);
+        let mut wrong = vec![entry("something_else_light_1")];
         let err = c.annotate("libero_goal", &mut wrong).unwrap_err().to_string();
         assert!(err.contains("the installed package has something_else_light_1"), "{err}");
     }
