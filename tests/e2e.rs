@@ -66,6 +66,13 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
     assert_eq!(manifest["config"]["reset_schedule"], "reference");
     assert_eq!(manifest["simulator"]["robosuite"], "1.4.1");
     assert_eq!(manifest["render_backend"], "egl");
+    // The OpenGL implementation that rendered the frames (this machine has no GPU: Mesa's llvmpipe).
+    let gl = &manifest["simulator"]["gl"];
+    assert!(gl["renderer"].as_str().is_some_and(|r| r.starts_with("llvmpipe")), "{gl}");
+    assert!(
+        gl["vendor"].as_str().is_some_and(|v| v.contains("Mesa")) && gl["version"].as_str().is_some_and(|v| v.contains("Mesa")),
+        "{gl}"
+    );
     assert_eq!(manifest["policy"]["cameras"], serde_json::json!(["agentview", "robot0_eye_in_hand"]));
 
     let results = json(&dir.join("results.json"));

@@ -129,6 +129,9 @@ def _probe() -> int:
             renderer.update_scene(mujoco.MjData(model))
             pixels = renderer.render()
         report["render"] = "ok" if pixels.shape == (32, 32, 3) else f"unexpected frame shape {pixels.shape}"
+        from .libero_env import gl_info
+
+        report["gl"] = gl_info()
     except Exception as exc:
         report["render"] = f"{type(exc).__name__}: {exc}"
     json.dump(report, sys.stdout)

@@ -363,6 +363,21 @@ def render_backend() -> str:
     return os.environ.get("MUJOCO_GL", "")
 
 
+def gl_info() -> dict[str, str]:
+    """The OpenGL implementation MuJoCo's offscreen context gets under this backend (Mesa llvmpipe
+    on a CPU machine, the NVIDIA driver on a GPU one): recorded in run.json, since frames may differ."""
+    import mujoco
+    from OpenGL import GL
+
+    ctx = mujoco.GLContext(1, 1)
+    try:
+        ctx.make_current()
+        names = {"vendor": GL.GL_VENDOR, "renderer": GL.GL_RENDERER, "version": GL.GL_VERSION}
+        return {k: GL.glGetString(e).decode() for k, e in names.items()}
+    finally:
+        ctx.free()
+
+
 _RENDER_PACKAGES = {
     "egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libopengl0",
     "osmesa": "libosmesa6",

@@ -14,7 +14,7 @@ import numpy as np
 import zmq
 
 from . import PROTOCOL_VERSION, WORKER_VERSION, lock
-from .libero_env import LiberoTask, render_backend
+from .libero_env import LiberoTask, gl_info, render_backend
 from .parent_watch import orphaned
 from .wire import Message, decode, encode
 
@@ -57,6 +57,13 @@ class Worker:
         }
         self.closing = False
 
+    def _gl(self) -> dict[str, str]:
+        try:
+            return gl_info()
+        except Exception as exc:  # no context at all: the first render names the missing packages
+            unknown = f"unavailable ({type(exc).__name__}: {exc})"
+            return {"vendor": unknown, "renderer": unknown, "version": unknown}
+
     # -- handlers -------------------------------------------------------------------------------
     def hello(self, msg: Message) -> Message:
         theirs = msg.header.get("protocol")
@@ -72,6 +79,7 @@ class Worker:
                 "worker_id": self.worker_id,
                 "pid": os.getpid(),
                 "render_backend": render_backend(),
+                "gl": self._gl(),
                 "versions": versions(),
             }
         )

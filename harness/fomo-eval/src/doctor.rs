@@ -45,7 +45,10 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
             "osmesa" => "apt-get install libosmesa6 (or use --render-backend egl)",
             _ => "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libopengl0 (or use --render-backend osmesa)",
         };
-        checks.push(Check { name: "rendering", result: ok_or("render", render_fix).map(|_| format!("ok (MUJOCO_GL={backend})")) });
+        // Which OpenGL implementation renders: Mesa's llvmpipe on a CPU, a GPU driver elsewhere.
+        let gl = report.get("gl").map(|g| format!(", {} / {}", g["vendor"].as_str().unwrap_or("?"), g["renderer"].as_str().unwrap_or("?")));
+        let rendered = move |_| format!("ok (MUJOCO_GL={backend}{})", gl.unwrap_or_default());
+        checks.push(Check { name: "rendering", result: ok_or("render", render_fix).map(rendered) });
         if let Some(v) = report.get("versions") {
             let drift = v.get("lock_drift").and_then(Value::as_str).unwrap_or("not reported").to_string();
             checks.push(Check {

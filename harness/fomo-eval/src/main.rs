@@ -65,12 +65,12 @@ fn main() -> ExitCode {
                 }
                 Ok(ExitCode::SUCCESS)
             }
-            Command::Compare { baseline, candidate, alpha, min_effect, json } => {
+            Command::Compare { baseline, candidate, alpha, min_effect, allow_mixed_renderers, json } => {
                 let alpha_ok = alpha > 0.0 && alpha < 1.0;
                 if !alpha_ok || !(0.0..=1.0).contains(&min_effect) {
                     return Err(BadInput(anyhow::anyhow!("--alpha must be in (0, 1) and --min-effect in [0, 1]")).into());
                 }
-                let o = compare::Options { alpha, min_effect };
+                let o = compare::Options { alpha, min_effect, allow_mixed_renderers };
                 let rows = compare::run(&baseline, &candidate, o)?;
                 print!("{}", compare::render(&rows, o));
                 if let Some(path) = json {

@@ -40,6 +40,8 @@ pub struct CellComparison {
 pub struct Options {
     pub alpha: f64,
     pub min_effect: f64,
+    /// Compare runs rendered by different OpenGL implementations (`--allow-mixed-renderers`).
+    pub allow_mixed_renderers: bool,
 }
 
 /// What makes two runs incomparable, every difference named; empty when comparable.
@@ -82,6 +84,9 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
         s.as_str().to_string()
     };
     check("reset schedule (--reset-schedule)", schedule(a), schedule(b));
+    if let Some(r) = renderer_difference(a, b) {
+        d.push(r);
+    }
     let ka: BTreeSet<String> = a.records.iter().map(|r| r.key()).collect();
     let kb: BTreeSet<String> = b.records.iter().map(|r| r.key()).collect();
     if ka != kb {
@@ -96,6 +101,22 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
         d.push(format!("instance sets differ: {}; {}", only(&ka, &kb, "baseline"), only(&kb, &ka, "candidate")));
     }
     d
+}
+
+/// The renderer that made the frames, as recorded (run.json `simulator.gl`; older runs recorded
+/// none). Mesa's llvmpipe and a GPU driver may render different pixels, so a closed-loop policy
+/// may act differently under them.
+fn renderer(run: &RunData) -> Option<String> {
+    let gl = run.manifest.simulator.get("gl")?;
+    Some(format!("{} / {}", gl.get("vendor")?.as_str()?, gl.get("renderer")?.as_str()?))
+}
+
+const RENDERER: &str = "renderer (OpenGL vendor / renderer)";
+
+/// Runs whose frames came from different OpenGL implementations, when both recorded theirs.
+fn renderer_difference(a: &RunData, b: &RunData) -> Option<String> {
+    let (x, y) = (renderer(a)?, renderer(b)?);
+    (x != y).then(|| format!("{RENDERER}: baseline {x}, candidate {y} (--allow-mixed-renderers compares them anyway)"))
 }
 
 fn compare_cell(scope: String, a: &Cell, b: &Cell, o: Options) -> CellComparison {
@@ -173,7 +194,10 @@ pub fn render(rows: &[CellComparison], o: Options) -> String {
 pub fn run(baseline: &std::path::Path, candidate: &std::path::Path, o: Options) -> Result<Vec<CellComparison>> {
     let a = RunData::load(baseline).map_err(crate::BadInput::from)?;
     let b = RunData::load(candidate).map_err(crate::BadInput::from)?;
-    let d = differences(&a, &b);
+    let mut d = differences(&a, &b);
+    if o.allow_mixed_renderers {
+        d.retain(|x| !x.starts_with(RENDERER));
+    }
     if !d.is_empty() {
         return Err(crate::BadInput(anyhow::anyhow!("the runs are not comparable:\n  {}", d.join("\n  "))).into());
     }
@@ -185,7 +209,7 @@ mod tests {
     use super::*;
     use crate::report::tests::constructed_run;
 
-    const O: Options = Options { alpha: 0.05, min_effect: 0.0 };
+    const O: Options = Options { alpha: 0.05, min_effect: 0.0, allow_mixed_renderers: false };
 
     fn verdict(rows: &[CellComparison], scope: &str) -> Verdict {
         rows.iter().find(|r| r.scope.starts_with(scope)).unwrap_or_else(|| panic!("no cell {scope}")).verdict
@@ -222,7 +246,7 @@ mod tests {
         assert_eq!(verdict(&rows, "libero_spatial/2"), Verdict::Unchanged);
         assert_eq!(verdict(&rows, "libero_spatial/3"), Verdict::Underpowered, "3 vs 3 episodes can never reach p < 0.05");
         // A minimum effect larger than the change turns a significant regression into UNCHANGED.
-        let strict = compare(&base, &cand, Options { alpha: 0.05, min_effect: 0.5 });
+        let strict = compare(&base, &cand, Options { min_effect: 0.5, ..O });
         assert_eq!(verdict(&strict, "libero_spatial/0"), Verdict::Unchanged);
     }
 
@@ -263,5 +287,30 @@ mod tests {
         assert!(d.contains("seed: baseline 7, candidate 0"), "{d}");
         assert!(d.contains("reset schedule (--reset-schedule): baseline rebuild, candidate reference"), "{d}");
         assert!(d.contains("instance sets differ: 1 only in the baseline (libero_spatial/0/9); none only in the candidate"), "{d}");
+    }
+
+    #[test]
+    fn runs_rendered_by_different_opengl_implementations_are_not_compared_unless_allowed() {
+        let tmp = tempfile::tempdir().unwrap();
+        let rows = [("libero_spatial", 0, 5, 5, 0)];
+        let mut base = constructed_run(&tmp.path().join("a"), "a", &rows);
+        let mut cand = constructed_run(&tmp.path().join("b"), "b", &rows);
+        assert!(differences(&base, &cand).is_empty(), "runs that recorded no renderer (before it was recorded) compare");
+        let gl = |renderer: &str| serde_json::json!({"vendor": "V", "renderer": renderer, "version": "4.5"});
+        base.manifest.simulator = serde_json::json!({ "gl": gl("llvmpipe (LLVM 15.0.6, 256 bits)") });
+        cand.manifest.simulator = serde_json::json!({ "gl": gl("NVIDIA H100 80GB HBM3/PCIe/SSE2") });
+        let d = differences(&base, &cand).join("\n");
+        assert!(
+            d.contains("renderer (OpenGL vendor / renderer): baseline V / llvmpipe (LLVM 15.0.6, 256 bits), candidate V / NVIDIA H100"),
+            "{d}"
+        );
+        for run in [&base, &cand] {
+            crate::manifest::write_json_atomic(&run.dir.join("run.json"), &run.manifest).unwrap();
+        }
+        let err = super::run(&base.dir, &cand.dir, O).unwrap_err().to_string();
+        assert!(err.contains("not comparable") && err.contains("--allow-mixed-renderers"), "{err}");
+        assert!(super::run(&base.dir, &cand.dir, Options { allow_mixed_renderers: true, ..O }).is_ok());
+        cand.manifest.simulator = serde_json::json!({ "gl": gl("llvmpipe (LLVM 15.0.6, 256 bits)") });
+        assert!(differences(&base, &cand).is_empty());
     }
 }

@@ -111,7 +111,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
         ))
         .into());
     }
-    let o = Options { alpha: plan.alpha, min_effect: plan.min_effect };
+    let o = Options { alpha: plan.alpha, min_effect: plan.min_effect, allow_mixed_renderers: false };
     let rows = compare::compare(&baseline, &candidate, o);
     print!("{}", compare::render(&rows, o));
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;

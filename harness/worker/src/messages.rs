@@ -183,7 +183,18 @@ pub struct HelloReply {
     pub worker_id: String,
     pub pid: u32,
     pub render_backend: String,
+    /// The OpenGL implementation MuJoCo renders with (`GL_VENDOR`, `GL_RENDERER`, `GL_VERSION`):
+    /// Mesa's llvmpipe on a CPU, the GPU's driver elsewhere. Frames may differ between the two.
+    pub gl: GlInfo,
     pub versions: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Deserialize, JsonSchema)]
+#[allow(dead_code)] // kept as a raw header for run.json; here for the schema
+pub struct GlInfo {
+    pub vendor: String,
+    pub renderer: String,
+    pub version: String,
 }
 
 /// What the worker reports about a loaded task.

@@ -178,6 +178,11 @@ pub enum Command {
         /// Smallest change in success rate (0..1) that counts as a regression or improvement
         #[arg(long, default_value_t = 0.0)]
         min_effect: f64,
+        /// Compare runs whose frames came from different OpenGL implementations (run.json
+        /// `simulator.gl`: Mesa llvmpipe on a CPU, a GPU driver elsewhere), which may render
+        /// different pixels; refused by default
+        #[arg(long)]
+        allow_mixed_renderers: bool,
         /// Also write the comparison as JSON
         #[arg(long, value_name = "FILE")]
         json: Option<PathBuf>,

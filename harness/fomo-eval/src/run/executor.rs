@@ -169,8 +169,10 @@ async fn start(s: &ExecutorSettings, index: usize, generation: &mut u32, link: &
     link.status(index, "starting worker");
     let Some(handle) = spawn_with_retries(s, index, generation, link).await? else { return Ok(None) };
     let mut simulator = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
-    if let Some(b) = handle.hello.header.get("render_backend") {
-        simulator["render_backend"] = b.clone();
+    for key in ["render_backend", "gl"] {
+        if let Some(v) = handle.hello.header.get(key) {
+            simulator[key] = v.clone();
+        }
     }
     link.send(ToDispatcher::Hello { simulator });
     Ok(Some(WorkerSlot::new(handle, link.clone())))
