@@ -126,6 +126,24 @@ fn broken_checkpoints_are_refused_with_every_problem_named() {
     );
 }
 
+/// `--device cuda` on this CPU-only install: refused before any episode, naming the libtorch and
+/// the fix (on a CUDA libtorch without a GPU the line says so instead; not testable here).
+#[test]
+fn cuda_on_a_cpu_only_libtorch_is_refused_with_the_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("demo");
+    init_demo(&ckpt);
+    let out = tmp.path().join("run");
+    let policy = format!("fomovla:{}", ckpt.display());
+    let args = ["run", "libero-spatial", "--tasks", "0", "--trials", "1", "--max-steps", "4", "--device", "cuda"];
+    let o = run(&[&args[..], &["--policy", &policy, "--out", out.to_str().unwrap()]].concat(), 2 * MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--device cuda: fomo-eval is linked with a CPU-only libtorch (") && err.contains(".deps/libtorch/lib"), "{err}");
+    assert!(err.contains("LIBTORCH=<torch install dir> cargo build --release"), "{err}");
+    assert!(episodes(&out).is_empty());
+}
+
 /// scripts/convert_starvla_checkpoint.py on a safetensors checkpoint (standard library only):
 /// a DDP-style `module.` prefix added and removed again gives the fixture's tensors byte for byte,
 /// a config.json that matches the fixture's, and a checkpoint that loads strictly and acts.

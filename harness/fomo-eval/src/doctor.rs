@@ -62,16 +62,15 @@ pub async fn run(paths: &Paths, backend: &str) -> anyhow::Result<ExitCode> {
             checks.push(Check { name: "versions", result: Ok(v.to_string()) });
         }
     }
-    let libtorch = std::path::Path::new(crate::paths::BUILD_ROOT).join(".deps/libtorch/lib/libtorch_cpu.so");
+    // The libtorch this binary runs with (`make setup` unpacks a CPU-only one into .deps/libtorch;
+    // LIBTORCH at build time may name another, e.g. a CUDA torch install).
+    let lib = crate::fomovla::policy::Libtorch::linked();
     checks.push(Check {
         name: "libtorch",
-        result: if libtorch.exists() {
-            Ok(libtorch.display().to_string())
-        } else {
-            Err((
-                format!("{} is missing", libtorch.display()),
-                "run `make setup` (unpacks the CPU libtorch from the PyPI torch wheel)".into(),
-            ))
+        result: match &lib.dir {
+            Some(dir) if lib.has_cuda => Ok(format!("{} (CUDA build, {} CUDA device(s) usable)", dir.display(), lib.cuda_devices)),
+            Some(dir) => Ok(format!("{} (CPU-only: --device cuda needs a CUDA libtorch, docs/setup.md)", dir.display())),
+            None => Err(("libtorch_cpu.so is not among this process's libraries".into(), "run `make setup`, then rebuild".into())),
         },
     });
     let mut failed = 0;

@@ -41,14 +41,52 @@ pub fn parse_device(s: &str) -> Result<Device> {
         },
     })
     .and_then(|d| match d {
-        Device::Cuda(n) if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize => {
-            bail!(
-                "device {s} requested but this libtorch sees {} CUDA device(s)",
-                if tch::Cuda::is_available() { tch::Cuda::device_count() } else { 0 }
-            )
+        Device::Cuda(n) if cuda_devices() <= n => {
+            let lib = Libtorch::linked();
+            if !lib.has_cuda {
+                bail!(
+                    "--device {s}: fomo-eval is linked with a CPU-only libtorch ({}, no libtorch_cuda.so); \
+                     rebuild it against a CUDA libtorch: LIBTORCH=<torch install dir> cargo build --release (docs/setup.md, \"CUDA\")",
+                    lib.dir.as_deref().map_or("location unknown".into(), |d| d.display().to_string())
+                )
+            }
+            bail!("--device {s}: this CUDA libtorch sees {} CUDA device(s) (no GPU, or no NVIDIA driver)", cuda_devices())
         }
         d => Ok(d),
     })
+}
+
+fn cuda_devices() -> usize {
+    if tch::Cuda::is_available() {
+        tch::Cuda::device_count() as usize
+    } else {
+        0
+    }
+}
+
+/// The libtorch this process runs with, for `doctor` and `--device` errors.
+pub struct Libtorch {
+    /// Its `lib/` directory, from the loaded libtorch_cpu.so (Linux /proc/self/maps).
+    pub dir: Option<std::path::PathBuf>,
+    /// A CUDA build: libtorch_cuda.so beside it.
+    pub has_cuda: bool,
+    /// CUDA devices it can use (0 without a GPU or without CUDA).
+    pub cuda_devices: usize,
+}
+
+impl Libtorch {
+    pub fn linked() -> Self {
+        // Touch libtorch first so that it is mapped (it is loaded lazily by some linkers).
+        let cuda_devices = cuda_devices();
+        let maps = std::fs::read_to_string("/proc/self/maps").unwrap_or_default();
+        let dir = maps
+            .lines()
+            .filter_map(|l| l.split_whitespace().nth(5))
+            .find(|p| p.ends_with("/libtorch_cpu.so"))
+            .and_then(|p| std::path::Path::new(p).parent().map(std::path::Path::to_path_buf));
+        let has_cuda = dir.as_ref().is_some_and(|d| d.join("libtorch_cuda.so").exists());
+        Libtorch { dir, has_cuda, cuda_devices }
+    }
 }
 
 pub fn parse_dtype(s: &str) -> Result<Kind> {
