@@ -1,7 +1,7 @@
 # The two commands of the README: `make run` (set up everything, then the main job) and `make test`.
 BIN := target/release/fomo-eval
 
-.PHONY: setup run test bench
+.PHONY: setup run test bench try-cuda-install
 
 setup:
 	bash scripts/setup.sh
@@ -26,3 +26,8 @@ test:
 
 bench: setup
 	.venv/bin/python scripts/bench_overhead.py
+
+# The CUDA libtorch's install path, forced on any machine (GPU or not), with the test suite on it;
+# then back to the machine's own variant (scripts/try_cuda_install.sh; QUICK=1 for the FoMoVLA tests).
+try-cuda-install:
+	bash scripts/try_cuda_install.sh

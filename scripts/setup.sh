@@ -10,7 +10,8 @@
 #      .venv-vlaeval (vla-eval's own model server, for the vla-eval client's tests),
 #      .venv-openvla (FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests) and
 #      .venv-lint (ruff, the Python linter; ruff.toml).
-#   3. The CPU libtorch directory (.deps/libtorch) taken from the PyPI torch wheel, for tch.
+#   3. The libtorch tch links (.deps/libtorch) from the pinned PyPI torch wheels: CPU-only, or CUDA
+#      where an NVIDIA driver is present or FOMO_TORCH=cuda asks (FOMO_TORCH=cpu forces the CPU one).
 #   4. The release build of the `fomo-eval` binary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -142,35 +143,27 @@ if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff
   .venv-lint/bin/python -m pip install -q ruff==0.17.5
 fi
 
-# 3. CPU libtorch for tch (see docs/setup.md) --------------------------------------------------
+# 3. libtorch for tch (see docs/setup.md) ---------------------------------------------------------
+# FOMO_TORCH=auto (default) takes the CUDA variant where an NVIDIA driver is present, else the CPU
+# one; cpu / cuda choose. The variant is swapped in place, and the build below relinks against it.
 LT=.deps/libtorch
-if [ ! -e "$LT/lib/libtorch_cpu.so" ] || [ ! -e "$LT/lib/libtorch.so" ]; then
-  log "unpacking a CPU-only libtorch from the PyPI torch 2.15.0 wheel"
-  rm -rf .deps/wheels "$LT" && mkdir -p .deps/wheels "$LT/lib"
-  .venv/bin/python -m pip download -q --no-deps -d .deps/wheels \
-    torch==2.15.0 nvidia-cuda-runtime==13.2.86 nvidia-cuda-cupti==13.2.86
-  .venv/bin/python - "$LT" .deps/wheels <<'PYEOF'
-import glob, os, shutil, sys, zipfile
-out, wheels = sys.argv[1], sys.argv[2]
-keep = {"libtorch_cpu.so", "libc10.so", "libgomp.so.1", "libshm.so", "libcudart.so.13", "libcupti.so.13"}
-for whl in glob.glob(os.path.join(wheels, "*.whl")):
-    with zipfile.ZipFile(whl) as z:
-        for name in z.namelist():
-            base = os.path.basename(name)
-            if name.startswith("torch/include/") and not name.endswith("/"):
-                dest = os.path.join(out, name[len("torch/"):])
-            elif base in keep:
-                dest = os.path.join(out, "lib", base)
-            else:
-                continue
-            os.makedirs(os.path.dirname(dest), exist_ok=True)
-            with z.open(name) as src, open(dest, "wb") as dst:
-                shutil.copyfileobj(src, dst)
-PYEOF
-  ln -sfn libtorch_cpu.so "$LT/lib/libtorch.so"
-  rm -rf .deps/wheels
+TORCH_WANT=${FOMO_TORCH:-auto}
+if [ "$TORCH_WANT" = auto ]; then
+  if [ -e /proc/driver/nvidia/version ] || command -v nvidia-smi >/dev/null 2>&1; then TORCH_WANT=cuda; else TORCH_WANT=cpu; fi
+fi
+case $TORCH_WANT in
+  cpu | cuda) ;;
+  *) log "FOMO_TORCH=$TORCH_WANT: use auto (the default), cpu or cuda"; exit 2 ;;
+esac
+# A set-up made before VARIANT was written holds the CPU variant.
+TORCH_HAVE=$(cat "$LT/VARIANT" 2>/dev/null || { [ -e "$LT/lib/libtorch_cpu.so" ] && [ -e "$LT/lib/libtorch.so" ] && echo cpu; } || echo none)
+if [ "$TORCH_HAVE" != "$TORCH_WANT" ]; then
+  log "unpacking the $TORCH_WANT libtorch from the pinned PyPI torch 2.15.0 wheels (scripts/libtorch/)"
+  bash scripts/libtorch.sh "$TORCH_WANT" "$LT" .venv/bin/python
+  # torch-sys' build script keeps a link to libtorch_cuda from a CUDA variant: rerun it for the CPU one.
+  if [ "$TORCH_HAVE" = cuda ] && [ -d target/release ]; then cargo clean --release -q -p torch-sys; fi
 else
-  log "CPU libtorch present"
+  log "$TORCH_HAVE libtorch present"
 fi
 
 # 4. Build ----------------------------------------------------------------------------------------

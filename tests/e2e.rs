@@ -34,6 +34,8 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
             "random:1",
             "--message-format",
             "json",
+            "--render-devices",
+            "0",
             "--out",
             &out,
         ],
@@ -66,6 +68,9 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
     assert_eq!(manifest["config"]["reset_schedule"], "reference");
     assert_eq!(manifest["simulator"]["robosuite"], "1.4.1");
     assert_eq!(manifest["render_backend"], "egl");
+    // --render-devices 0: both workers on EGL device 0, recorded with the session; one renderer.
+    assert_eq!(manifest["sessions"][0]["render_devices"], serde_json::json!([0]));
+    assert!(manifest["simulator"].get("gl_other").is_none(), "{}", manifest["simulator"]);
     // The OpenGL implementation that rendered the frames (this machine has no GPU: Mesa's llvmpipe).
     let gl = &manifest["simulator"]["gl"];
     assert!(gl["renderer"].as_str().is_some_and(|r| r.starts_with("llvmpipe")), "{gl}");
@@ -449,9 +454,32 @@ fn doctor_reports_a_working_setup() {
     let o = run(&["doctor"], MIN);
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    for check in ["worker python", "simulator import", "LIBERO assets", "rendering", "libtorch"] {
+    for check in ["worker python", "simulator import", "LIBERO assets", "rendering", "libtorch", "gpu"] {
         assert!(stdout.lines().any(|l| l.starts_with("ok") && l.contains(check)), "{check}: {stdout}");
     }
+    // `--render-backend cpu` renders through Mesa's llvmpipe only (what this GPU-less machine has).
+    let o = run(&["doctor", "--render-backend", "cpu"], MIN);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.lines().any(|l| l.starts_with("ok") && l.contains("rendering") && l.contains("llvmpipe")), "{stdout}");
+    // --render-devices picks EGL devices: with another backend it is bad input, before any worker starts.
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run(
+        &[
+            "run",
+            "libero-goal",
+            "--policy",
+            "random:1",
+            "--render-backend",
+            "osmesa",
+            "--render-devices",
+            "0",
+            "--out",
+            &out_dir(&tmp, "r"),
+        ],
+        MIN,
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--render-devices picks EGL devices; it needs --render-backend egl, not osmesa"));
     let o = run(&["--python", "/nonexistent/python", "doctor"], MIN);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stdout).contains("fix: run `make setup`"), "{}", text(&o));

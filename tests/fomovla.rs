@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use common::*;
@@ -126,10 +126,16 @@ fn broken_checkpoints_are_refused_with_every_problem_named() {
     );
 }
 
-/// `--device cuda` on this CPU-only install: refused before any episode, naming the libtorch and
-/// the fix (on a CUDA libtorch without a GPU the line says so instead; not testable here).
+/// `--device cuda` without a usable GPU: refused before any episode with one line that says why and
+/// what fixes it. On the CPU-only libtorch (`make setup` here) it names that libtorch and the set-up
+/// command of the CUDA one; on the CUDA libtorch (`make setup FOMO_TORCH=cuda`, which
+/// scripts/try_cuda_install.sh forces on this GPU-less machine) it says there is no CUDA device.
 #[test]
-fn cuda_on_a_cpu_only_libtorch_is_refused_with_the_fix() {
+fn cuda_without_a_gpu_is_refused_with_the_reason() {
+    if Path::new("/proc/driver/nvidia/version").exists() {
+        eprintln!("an NVIDIA driver is present: --device cuda may work here, so this test has nothing to check");
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let ckpt = tmp.path().join("demo");
     init_demo(&ckpt);
@@ -139,8 +145,17 @@ fn cuda_on_a_cpu_only_libtorch_is_refused_with_the_fix() {
     let o = run(&[&args[..], &["--policy", &policy, "--out", out.to_str().unwrap()]].concat(), 2 * MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("--device cuda: fomo-eval is linked with a CPU-only libtorch (") && err.contains(".deps/libtorch/lib"), "{err}");
-    assert!(err.contains("LIBTORCH=<torch install dir> cargo build --release"), "{err}");
+    let libtorch = std::env::var("LIBTORCH").map(PathBuf::from).unwrap_or_else(|_| repo().join(".deps/libtorch"));
+    if libtorch.join("lib/libtorch_cuda.so").exists() {
+        assert!(err.contains("--device cuda: no CUDA device: this CUDA libtorch (") && err.contains("sees 0 (no NVIDIA driver"), "{err}");
+    } else {
+        assert!(
+            err.contains("--device cuda: fomo-eval is linked with a CPU-only libtorch (") && err.contains(".deps/libtorch/lib"),
+            "{err}"
+        );
+        assert!(err.contains("make setup FOMO_TORCH=cuda"), "{err}");
+    }
+    assert_eq!(err.lines().filter(|l| l.contains("--device cuda")).count(), 1, "one line: {err}");
     assert!(episodes(&out).is_empty());
 }
 

@@ -1,4 +1,6 @@
-// Bakes the git revision into the binary for run manifests.
+// Bakes the git revision into the binary for run manifests, and links libtorch.
+include!("../libtorch_link.rs");
+
 fn main() {
     let rev = std::process::Command::new("git")
         .args(["rev-parse", "--short=12", "HEAD"])
@@ -13,13 +15,7 @@ fn main() {
         .ok()
         .is_some_and(|o| !o.stdout.is_empty());
     println!("cargo:rustc-env=FOMO_GIT_REVISION={rev}{}", if dirty { "-dirty" } else { "" });
-    // Bake libtorch's location into every binary so `fomo-eval` runs without LD_LIBRARY_PATH.
-    if let Ok(libtorch) = std::env::var("LIBTORCH") {
-        let lib = std::path::Path::new(&libtorch).join("lib");
-        let lib = lib.canonicalize().unwrap_or(lib);
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
-    }
-    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    link_libtorch();
     println!("cargo:rerun-if-changed=../../.git/HEAD");
     println!("cargo:rerun-if-changed=../../.git/index");
 }

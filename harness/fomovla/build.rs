@@ -1,10 +1,6 @@
-// The crate's own test binaries link libtorch (the binary's build.rs does the same for fomo-eval):
-// bake its location in so they run without LD_LIBRARY_PATH.
+// The crate's own test binaries link libtorch (fomo-eval's build script does the same for the CLI).
+include!("../libtorch_link.rs");
+
 fn main() {
-    if let Ok(libtorch) = std::env::var("LIBTORCH") {
-        let lib = std::path::Path::new(&libtorch).join("lib");
-        let lib = lib.canonicalize().unwrap_or(lib);
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
-    }
-    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    link_libtorch();
 }

@@ -70,6 +70,10 @@ pub struct Session {
     pub shard: Option<usize>,
     /// LP_NUM_THREADS each worker rendered with.
     pub render_threads: String,
+    /// `--render-devices`: the EGL devices the workers rendered on, round-robin (worker i on
+    /// device i mod N); absent: each on the backend's default device.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render_devices: Option<Vec<u32>>,
     pub ended_at: Option<String>,
     pub status: String,
 }

@@ -56,7 +56,7 @@ fn main() -> ExitCode {
                 demos_command(&suite, episodes, &out, tasks, workers, image_size, paths).await
             }
             Command::List { what, suite, json } => list_command(&what, suite.as_deref(), json, &paths).await.map(|_| ExitCode::SUCCESS),
-            Command::Doctor { render_backend } => doctor::run(&paths, &render_backend).await,
+            Command::Doctor { render_backend } => doctor::run(&paths, render_backend).await,
             Command::Report { runs, format, labels, out, oracle } => {
                 let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("report") } else { PathBuf::from("report") });
                 let files = report::write(&runs, &labels, &format, &out, oracle.as_deref()).map_err(BadInput::from)?;

@@ -41,17 +41,7 @@ pub fn parse_device(s: &str) -> Result<Device> {
         },
     })
     .and_then(|d| match d {
-        Device::Cuda(n) if cuda_devices() <= n => {
-            let lib = Libtorch::linked();
-            if !lib.has_cuda {
-                bail!(
-                    "--device {s}: fomo-eval is linked with a CPU-only libtorch ({}, no libtorch_cuda.so); \
-                     rebuild it against a CUDA libtorch: LIBTORCH=<torch install dir> cargo build --release (docs/setup.md, \"CUDA\")",
-                    lib.dir.as_deref().map_or("location unknown".into(), |d| d.display().to_string())
-                )
-            }
-            bail!("--device {s}: this CUDA libtorch sees {} CUDA device(s) (no GPU, or no NVIDIA driver)", cuda_devices())
-        }
+        Device::Cuda(n) if cuda_devices() <= n => bail!("--device {s}: {}", Libtorch::linked().why_no_cuda_device(n)),
         d => Ok(d),
     })
 }
@@ -64,12 +54,18 @@ fn cuda_devices() -> usize {
     }
 }
 
+/// The set-up command that installs the CUDA libtorch (scripts/libtorch.sh) and relinks fomo-eval.
+const CUDA_SETUP: &str = "make setup FOMO_TORCH=cuda";
+
 /// The libtorch this process runs with, for `doctor` and `--device` errors.
 pub struct Libtorch {
     /// Its `lib/` directory, from the loaded libtorch_cpu.so (Linux /proc/self/maps).
     pub dir: Option<std::path::PathBuf>,
-    /// A CUDA build: libtorch_cuda.so beside it.
+    /// A CUDA build: libtorch_cuda.so is loaded.
     pub has_cuda: bool,
+    /// libtorch_cuda.so lies beside libtorch_cpu.so but is not loaded: the binary was linked
+    /// before the CUDA variant was installed there.
+    pub cuda_not_linked: bool,
     /// CUDA devices it can use (0 without a GPU or without CUDA).
     pub cuda_devices: usize,
 }
@@ -79,14 +75,65 @@ impl Libtorch {
         // Touch libtorch first so that it is mapped (it is loaded lazily by some linkers).
         let cuda_devices = cuda_devices();
         let maps = std::fs::read_to_string("/proc/self/maps").unwrap_or_default();
-        let dir = maps
-            .lines()
-            .filter_map(|l| l.split_whitespace().nth(5))
-            .find(|p| p.ends_with("/libtorch_cpu.so"))
-            .and_then(|p| std::path::Path::new(p).parent().map(std::path::Path::to_path_buf));
-        let has_cuda = dir.as_ref().is_some_and(|d| d.join("libtorch_cuda.so").exists());
-        Libtorch { dir, has_cuda, cuda_devices }
+        let loaded = |lib: &str| -> Option<std::path::PathBuf> {
+            maps.lines()
+                .filter_map(|l| l.split_whitespace().nth(5))
+                .find(|p| p.ends_with(&format!("/{lib}")))
+                .and_then(|p| std::path::Path::new(p).parent().map(std::path::Path::to_path_buf))
+        };
+        let dir = loaded("libtorch_cpu.so");
+        let has_cuda = loaded("libtorch_cuda.so").is_some();
+        let cuda_not_linked = !has_cuda && dir.as_ref().is_some_and(|d| d.join("libtorch_cuda.so").exists());
+        Libtorch { dir, has_cuda, cuda_not_linked, cuda_devices }
     }
+
+    fn dir_text(&self) -> String {
+        self.dir.as_deref().map_or("location unknown".into(), |d| d.display().to_string())
+    }
+
+    /// Why `cuda:N` is not usable, with what fixes it: one line.
+    pub fn why_no_cuda_device(&self, n: usize) -> String {
+        if self.cuda_not_linked {
+            format!(
+                "{} holds a CUDA libtorch, but this fomo-eval was linked before it was installed (libtorch_cuda.so is not loaded); \
+                 rebuild it: cargo build --release --locked",
+                self.dir_text()
+            )
+        } else if !self.has_cuda {
+            format!(
+                "fomo-eval is linked with a CPU-only libtorch ({}, no libtorch_cuda.so); install the CUDA one and rebuild: \
+                 {CUDA_SETUP} (docs/setup.md, \"CUDA\")",
+                self.dir_text()
+            )
+        } else if self.cuda_devices == 0 {
+            format!("no CUDA device: this CUDA libtorch ({}) sees 0 ({})", self.dir_text(), nvidia_driver())
+        } else {
+            format!("no CUDA device {n}: this CUDA libtorch sees {} (cuda:0..cuda:{})", self.cuda_devices, self.cuda_devices - 1)
+        }
+    }
+}
+
+/// The NVIDIA kernel driver, as /proc says: its version line, or that there is none.
+pub fn nvidia_driver() -> String {
+    match std::fs::read_to_string("/proc/driver/nvidia/version") {
+        Ok(v) => v.lines().next().unwrap_or_default().split_whitespace().collect::<Vec<_>>().join(" "),
+        Err(_) => "no NVIDIA driver: /proc/driver/nvidia/version does not exist".into(),
+    }
+}
+
+/// The NVIDIA GPUs the driver lists (/proc/driver/nvidia/gpus/*/information, "Model:" lines).
+pub fn nvidia_gpus() -> Vec<String> {
+    let Ok(dirs) = std::fs::read_dir("/proc/driver/nvidia/gpus") else { return Vec::new() };
+    let mut gpus: Vec<(String, String)> = dirs
+        .flatten()
+        .filter_map(|d| {
+            let info = std::fs::read_to_string(d.path().join("information")).ok()?;
+            let model = info.lines().find_map(|l| l.strip_prefix("Model:"))?.trim().to_string();
+            Some((d.file_name().to_string_lossy().into_owned(), model))
+        })
+        .collect();
+    gpus.sort();
+    gpus.into_iter().map(|(bus, model)| format!("{model} ({bus})")).collect()
 }
 
 pub fn parse_dtype(s: &str) -> Result<Kind> {

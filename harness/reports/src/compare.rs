@@ -105,10 +105,15 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
 
 /// The renderer that made the frames, as recorded (run.json `simulator.gl`; older runs recorded
 /// none). Mesa's llvmpipe and a GPU driver may render different pixels, so a closed-loop policy
-/// may act differently under them.
+/// may act differently under them. A run whose workers rendered with several (`simulator.gl_other`)
+/// lists them all.
 fn renderer(run: &RunData) -> Option<String> {
-    let gl = run.manifest.simulator.get("gl")?;
-    Some(format!("{} / {}", gl.get("vendor")?.as_str()?, gl.get("renderer")?.as_str()?))
+    let sim = &run.manifest.simulator;
+    let name = |gl: &serde_json::Value| Some(format!("{} / {}", gl.get("vendor")?.as_str()?, gl.get("renderer")?.as_str()?));
+    let mut all = vec![name(sim.get("gl")?)?];
+    let others = sim.get("gl_other").and_then(|o| o.as_array()).map(Vec::as_slice).unwrap_or_default();
+    all.extend(others.iter().filter_map(name));
+    Some(all.join(" + "))
 }
 
 const RENDERER: &str = "renderer (OpenGL vendor / renderer)";
@@ -310,6 +315,10 @@ mod tests {
         let err = super::run(&base.dir, &cand.dir, O).unwrap_err().to_string();
         assert!(err.contains("not comparable") && err.contains("--allow-mixed-renderers"), "{err}");
         assert!(super::run(&base.dir, &cand.dir, Options { allow_mixed_renderers: true, ..O }).is_ok());
+        // A run whose workers rendered on two renderers differs from one rendered on either alone.
+        cand.manifest.simulator["gl_other"] = serde_json::json!([gl("llvmpipe (LLVM 15.0.6, 256 bits)")]);
+        let d = differences(&base, &cand).join("\n");
+        assert!(d.contains("candidate V / NVIDIA H100 80GB HBM3/PCIe/SSE2 + V / llvmpipe"), "{d}");
         cand.manifest.simulator = serde_json::json!({ "gl": gl("llvmpipe (LLVM 15.0.6, 256 bits)") });
         assert!(differences(&base, &cand).is_empty());
     }

@@ -62,7 +62,9 @@ pub struct WorkerLaunch {
     pub paths: Paths,
     pub sock_dir: PathBuf,
     pub log_dir: PathBuf,
-    pub render_backend: String,
+    pub render_backend: crate::RenderBackend,
+    /// `--render-devices`: the EGL devices, given to workers round-robin (empty: the default one).
+    pub render_devices: Vec<u32>,
     pub tcp: Option<String>,
     pub startup_timeout: Duration,
     /// Mesa llvmpipe rasterizer threads per worker (LP_NUM_THREADS), unless the user set it.
@@ -119,9 +121,8 @@ impl WorkerHandle {
             &std::process::id().to_string(),
         ]));
         let secret = worker_secret().map_err(|e| spawn_err(format!("cannot read /dev/urandom: {e}")))?;
+        cmd.envs(launch.render_backend.env(crate::render::device_of(&launch.render_devices, index)));
         cmd.env("FOMO_EVAL_WORKER_SECRET", &secret)
-            .env("MUJOCO_GL", &launch.render_backend)
-            .env("PYOPENGL_PLATFORM", &launch.render_backend)
             .env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
             .stdin(Stdio::null())
             .stdout(Stdio::from(log))

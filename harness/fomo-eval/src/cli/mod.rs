@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
+use crate::worker::RenderBackend;
 use crate::{demos, history, image, perturb, plan, record, report};
 
 pub const EXIT_CODES: &str = "\
@@ -220,10 +221,11 @@ pub enum Command {
     /// Work with policies directly (no simulator)
     #[command(subcommand)]
     Policy(PolicyCommand),
-    /// Check the Python environment, simulator import, assets and rendering; print the fix for each failure
+    /// Check the Python environment, simulator import, assets, rendering, libtorch and GPUs; print the fix for each failure
     Doctor {
-        #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
-        render_backend: String,
+        /// MuJoCo offscreen backend to check (as for `run --render-backend`)
+        #[arg(long, default_value = "egl", value_parser = render_backend)]
+        render_backend: RenderBackend,
     },
 }
 
@@ -383,9 +385,16 @@ pub struct RunArgs {
     /// Replace the official init states with rows of this JSON file (a deviation; for tests and studies)
     #[arg(long, value_name = "JSON")]
     pub init_states: Option<PathBuf>,
-    /// MuJoCo offscreen backend
-    #[arg(long, default_value = "egl", value_parser = ["egl", "osmesa"])]
-    pub render_backend: String,
+    /// MuJoCo offscreen backend: egl (the EGL implementation the machine has: an NVIDIA GPU's driver
+    /// where one is installed, else Mesa's llvmpipe on the CPU), cpu (EGL through Mesa's llvmpipe
+    /// only, also on a GPU machine: the frames of a CPU machine), osmesa. Frames may differ between
+    /// a GPU and llvmpipe; run.json records the renderer and `compare` refuses mixed ones
+    #[arg(long, default_value = "egl", value_parser = render_backend)]
+    pub render_backend: RenderBackend,
+    /// EGL devices for the workers, given round-robin (worker i renders on device i mod N; with
+    /// several GPUs, e.g. 0,1,2,3). Indices of EGL's device list (MUJOCO_EGL_DEVICE_ID); egl only
+    #[arg(long, value_name = "N,...", value_delimiter = ',')]
+    pub render_devices: Vec<u32>,
     /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1). Each worker is authenticated
     /// (a per-worker secret) but the traffic is not encrypted: a loopback address is required unless
     /// --tcp-allow-remote is given
@@ -511,6 +520,10 @@ pub fn one_line(e: &clap::Error) -> String {
     let text = e.render().to_string();
     let message: Vec<&str> = text.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
     format!("{}; see --help", message.join(" "))
+}
+
+fn render_backend(s: &str) -> Result<RenderBackend, String> {
+    RenderBackend::parse(s)
 }
 
 fn parse_shard(s: &str) -> Result<fomo_core::shard::Shard, String> {

@@ -66,6 +66,7 @@ impl RunRequest {
             (None, None) => PathBuf::from("runs").join(format!("{}-{}", protocol.suite.name, crate::manifest::now().replace(':', "-"))),
         };
         let reset = seconds("--reset-timeout", args.reset_timeout)?;
+        args.render_backend.check_devices(&args.render_devices).map_err(|e| BadInput(anyhow!(e)))?;
         let runtime = run::RunOptions {
             connect_timeout: seconds("--connect-timeout", args.connect_timeout)?,
             request_timeout: seconds("--request-timeout", args.request_timeout)?,
@@ -74,6 +75,7 @@ impl RunRequest {
             device: args.device.clone().or_else(|| last.and_then(|s| s.device.clone())),
             max_retries: args.max_retries,
             render_backend: args.render_backend,
+            render_devices: args.render_devices,
             tcp: args.tcp,
             paths,
             timeouts: episode::Timeouts {
@@ -226,7 +228,10 @@ mod tests {
         assert_eq!((typed.workers, typed.out.as_deref()), (Some(2), Some(Path::new("runs/n/x"))));
         // Every flag the plan does not set keeps the default a typed `fomo-eval run` gets.
         let (d, bare) = (RunArgs::defaults(), args(&["libero-goal"]));
-        assert_eq!((d.connect_timeout, d.step_timeout, d.max_retries, &d.render_backend), (60.0, 5.0, 2, &"egl".to_string()));
+        assert_eq!(
+            (d.connect_timeout, d.step_timeout, d.max_retries, &d.render_backend),
+            (60.0, 5.0, 2, &crate::worker::RenderBackend::Egl)
+        );
         assert_eq!(
             (d.connect_timeout, d.step_timeout, d.max_retries, &d.render_backend),
             (bare.connect_timeout, bare.step_timeout, bare.max_retries, &bare.render_backend)

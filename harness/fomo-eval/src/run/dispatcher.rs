@@ -22,7 +22,8 @@ pub struct Dispatcher {
     /// Every journaled record by episode id, those of earlier sessions included; the first record
     /// of an episode wins, as when the journal is read back.
     pub records: BTreeMap<String, EpisodeRecord>,
-    /// What the first worker said about its simulator.
+    /// What the first worker said about its simulator (plus `gl_other`: renderers other workers
+    /// reported, e.g. on other GPUs with --render-devices).
     pub simulator: Option<Value>,
     /// Executors whose worker could not be started again.
     pub retired: usize,
@@ -81,9 +82,7 @@ impl Dispatcher {
                 // for nobody, which is fine, since the run is stopping.
                 let _ = reply.send(self.queue.next(held.as_ref()));
             }
-            ToDispatcher::Hello { simulator } => {
-                self.simulator.get_or_insert(simulator);
-            }
+            ToDispatcher::Hello { simulator } => self.hello(simulator),
             ToDispatcher::Retire { why } => {
                 self.retired += 1;
                 self.reporter.note(format!("warning: {why} ({} retired so far)", self.retired));
@@ -91,6 +90,27 @@ impl Dispatcher {
             ToDispatcher::Event(ev) => self.event(ev)?,
         }
         Ok(())
+    }
+
+    /// Keeps the first worker's simulator; a worker that renders with another OpenGL implementation
+    /// is noted (its frames may differ from the others') and recorded under `gl_other`.
+    fn hello(&mut self, simulator: Value) {
+        let Some(first) = &mut self.simulator else {
+            self.simulator = Some(simulator);
+            return;
+        };
+        let (Some(gl), Some(fields)) = (simulator.get("gl"), first.as_object_mut()) else { return };
+        if fields.get("gl") == Some(gl) {
+            return;
+        }
+        let other = fields.entry("gl_other").or_insert_with(|| Value::Array(Vec::new()));
+        if let Value::Array(list) = other {
+            if !list.contains(gl) {
+                list.push(gl.clone());
+                self.reporter
+                    .note(format!("warning: workers render with different OpenGL implementations ({gl}); their frames may differ"));
+            }
+        }
     }
 
     /// Journals a finished episode (a failed write stops the run: the journal is the truth), then

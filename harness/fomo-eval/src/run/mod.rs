@@ -48,7 +48,9 @@ pub struct RunOptions {
     /// `--device` of an in-process model (cpu, cuda, cuda:N, auto); None = cpu.
     pub device: Option<String>,
     pub max_retries: u32,
-    pub render_backend: String,
+    pub render_backend: crate::worker::RenderBackend,
+    /// `--render-devices`: EGL devices, round-robin over the workers (empty: the default one).
+    pub render_devices: Vec<u32>,
     pub tcp: Option<String>,
     pub paths: Paths,
     pub timeouts: Timeouts,
@@ -198,7 +200,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             policy_details,
             resize,
             config: config.clone(),
-            render_backend: opts.render_backend.clone(),
+            render_backend: opts.render_backend.to_string(),
             simulator: Value::Null,
             machine: Machine::detect(),
             started_at: manifest::now(),
@@ -222,6 +224,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         shard: config.shard.map(|s| s.index),
         device: opts.device.clone(),
         render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
+        render_devices: (!opts.render_devices.is_empty()).then(|| opts.render_devices.clone()),
         ended_at: None,
         status: "running".into(),
     });
@@ -293,7 +296,8 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
         paths: opts.paths.clone(),
         sock_dir: sock_dir.clone(),
         log_dir: opts.out.join("workers"),
-        render_backend: opts.render_backend.clone(),
+        render_backend: opts.render_backend,
+        render_devices: opts.render_devices.clone(),
         tcp: opts.tcp.clone(),
         startup_timeout: Duration::from_secs(180),
         render_threads: render_threads(p.workers),
