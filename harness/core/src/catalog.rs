@@ -27,7 +27,7 @@ pub struct TaskEntry {
     pub difficulty: Option<u8>,
     /// The exact perturbation, recorded with every episode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub perturbation: Option<serde_json::Value>,
+    pub perturbation: Option<crate::perturb::Perturbation>,
     /// A perturbation that rewrites the instruction: what the policy gets instead.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prompt: Option<String>,

@@ -112,7 +112,7 @@ pub struct EpisodeRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub difficulty: Option<u8>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub perturbation: Option<serde_json::Value>,
+    pub perturbation: Option<crate::perturb::Perturbation>,
     /// `--policy expert`: the expert's phase when the episode ended (what failed, for failures).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_phase: Option<String>,

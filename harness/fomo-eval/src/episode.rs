@@ -110,7 +110,7 @@ pub async fn run(
     };
     let mut base = plan.record(outcome, attempts, slot.handle.id.clone());
     if let (Some(p), Some(a)) = (base.perturbation.as_mut(), applied) {
-        p["applied"] = a;
+        p.set_applied(a);
     }
     let record = EpisodeRecord {
         steps,
@@ -227,12 +227,15 @@ async fn drive(
     let renders = !policy.spec.runs_in_worker || e.recorder.is_some();
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
     // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
-    let perturbation = plan.task.perturbation.as_ref().filter(|p| p["source"] == "fomo-plus");
+    let perturbation = match &plan.task.perturbation {
+        Some(crate::perturb::Perturbation::Native(n)) => Some(n.drawn.clone()),
+        _ => None,
+    };
     let mut obs = protocol::reset(
         &mut slot.handle,
         &protocol::Reset {
             init_state_index: plan.key.init_state_index,
-            perturbation: perturbation.cloned(),
+            perturbation,
             seed: plan.key.seed,
             render: s.warmup_steps == 0 && renders,
             demo: s.demos.is_some() && policy.spec.runs_in_worker,

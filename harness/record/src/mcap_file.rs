@@ -50,7 +50,12 @@ const EVENT_SCHEMA: &str = r#"{"title":"fomo.EpisodeEvent","type":"object","prop
 const FORESIGHT_SCHEMA: &str = r#"{"title":"fomo.Foresight","type":"object","properties":{"step":{"type":"integer"},"cameras":{"type":"array","items":{"type":"object","properties":{"camera":{"type":"string"},"grid":{"type":"array","items":{"type":"integer"}},"tracks":{"type":["object","null"]},"change":{"type":["array","null"],"items":{"type":"number"}}}}}}}"#;
 
 impl McapEpisode {
-    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>, jpeg: Option<u8>) -> Result<Self> {
+    pub fn create(
+        partial: &Path,
+        instruction: &str,
+        perturbation: Option<&fomo_core::perturb::Perturbation>,
+        jpeg: Option<u8>,
+    ) -> Result<Self> {
         let file = File::create(partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let mut w = mcap::WriteOptions::new()
             // zstd chunks, as Foxglove and the mcap CLI write them: raw RGB frames shrink ~3-6x, and
@@ -77,7 +82,7 @@ impl McapEpisode {
                 PERTURBATION_SCHEMA.as_bytes(),
             )?;
             let channel = r.writer.as_mut().expect("recorder is open").add_channel(id, "/perturbation", "json", &none)?;
-            r.json(channel, 0, p)?;
+            r.write(channel, 0, &serde_json::to_vec(p)?)?;
         }
         Ok(r)
     }

@@ -19,7 +19,7 @@ pub struct RerunEpisode {
 }
 
 impl RerunEpisode {
-    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&serde_json::Value>) -> Result<Self> {
+    pub fn create(partial: &Path, instruction: &str, perturbation: Option<&fomo_core::perturb::Perturbation>) -> Result<Self> {
         let rec = rerun::RecordingStreamBuilder::new("fomo-eval")
             .save(partial)
             .with_context(|| format!("cannot create {}", partial.display()))?;
@@ -27,7 +27,7 @@ impl RerunEpisode {
         r.stream().set_time_sequence("step", 0);
         r.text("instruction", instruction)?;
         if let Some(p) = perturbation {
-            r.text("perturbation", &p.to_string())?;
+            r.text("perturbation", &serde_json::to_string(p)?)?;
         }
         Ok(r)
     }

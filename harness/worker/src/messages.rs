@@ -108,9 +108,10 @@ pub struct Reset {
     pub render: bool,
     pub trial: u32,
     pub reset_schedule: ResetSchedule,
-    /// The native engine's parameters (docs/perturbations.md).
+    /// The native engine's parameters (docs/perturbations.md): family, severity and the family's
+    /// parameters under its key.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub perturbation: Option<Value>,
+    pub perturbation: Option<fomo_core::perturb::native::Drawn>,
     /// Buffer the episode for `save_demo`.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     #[schemars(default)]

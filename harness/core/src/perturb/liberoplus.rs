@@ -10,10 +10,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use serde::Deserialize;
-use serde_json::{json, Value};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
-use super::Family;
+use super::{Family, Perturbation};
 use crate::catalog::TaskEntry;
 
 /// The upstream camera view that means "unchanged" (horizontal, vertical, distance %, two rotations).
@@ -123,35 +124,89 @@ pub fn robot_variant(name: &str) -> u32 {
     parse_view(name).map_or(0, |v| v.robot_variant)
 }
 
+/// The perturbation a LIBERO-Plus instance's name encodes, as the journal records it. Which keys
+/// are there depends on the name's suffixes; the worker reads the instance itself
+/// (`LiberoplusInstance`), so this is a record, not an instruction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Encoded {
+    pub family: Family,
+    /// `_view_H_V_D_RZ_RY`: the camera pose.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<View>,
+    /// `_initstate_K`: upstream's robot variant (0 = none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_init_variant: Option<u32>,
+    /// `_noise_N` (1-50): the kind and severity it stands for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseId>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub language_rewrite: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub light_variant: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table_texture: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table_and_wall_texture: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub added_objects_variant: Option<u32>,
+    /// `_levelL_sampleS`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout_displacement: Option<LevelSample>,
+    /// What the worker reported doing, if it ever reports anything for an instance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub applied: Option<Value>,
+}
+
+/// A camera pose of upstream's view suffix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct View {
+    pub horizontal_deg: i64,
+    pub vertical_deg: i64,
+    pub distance_scale: f64,
+    pub rotation_z_deg: i64,
+    pub rotation_y_deg: i64,
+}
+
+/// Upstream's noise number: ten severities of each of five kinds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct NoiseId {
+    pub id: u32,
+    pub kind: String,
+    pub severity: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LevelSample {
+    pub level: u32,
+    pub sample: u32,
+}
+
 /// The exact perturbation an instance's name encodes, for the journal.
-pub fn perturbation_of(name: &str) -> Value {
-    let family = family_of(name);
-    let mut p = json!({ "source": "liberoplus", "family": family.key() });
-    if let Some(v) = parse_view(name) {
-        p["camera"] = json!({
-            "horizontal_deg": v.view[0], "vertical_deg": v.view[1], "distance_scale": v.view[2] as f64 / 100.0,
-            "rotation_z_deg": v.view[3], "rotation_y_deg": v.view[4],
-        });
-        p["robot_init_variant"] = json!(v.robot_variant);
-        if let Some(n) = v.noise.filter(|n| (1..=50).contains(n)) {
-            p["noise"] = json!({ "id": n, "kind": NOISE_KINDS[(n as usize - 1) / 10], "severity": (n - 1) % 10 + 1 });
-        }
+pub fn perturbation_of(name: &str) -> Encoded {
+    let view = parse_view(name);
+    Encoded {
+        family: family_of(name),
+        camera: view.as_ref().map(|v| View {
+            horizontal_deg: v.view[0],
+            vertical_deg: v.view[1],
+            distance_scale: v.view[2] as f64 / 100.0,
+            rotation_z_deg: v.view[3],
+            rotation_y_deg: v.view[4],
+        }),
+        robot_init_variant: view.as_ref().map(|v| v.robot_variant),
+        noise: view.as_ref().and_then(|v| v.noise).filter(|n| (1..=50).contains(n)).map(|n| NoiseId {
+            id: n,
+            kind: NOISE_KINDS[(n as usize - 1) / 10].into(),
+            severity: (n - 1) % 10 + 1,
+        }),
+        language_rewrite: numbered(name, "_language_"),
+        light_variant: numbered(name, "_light_"),
+        table_texture: numbered(name, "_table_"),
+        table_and_wall_texture: numbered(name, "_tb_"),
+        added_objects_variant: numbered(name, "_add_"),
+        layout_displacement: level_sample(name).map(|(level, sample)| LevelSample { level, sample }),
+        applied: None,
     }
-    for (tag, key) in [
-        ("_language_", "language_rewrite"),
-        ("_light_", "light_variant"),
-        ("_table_", "table_texture"),
-        ("_tb_", "table_and_wall_texture"),
-        ("_add_", "added_objects_variant"),
-    ] {
-        if let Some(n) = numbered(name, tag) {
-            p[key] = json!(n);
-        }
-    }
-    if let Some((level, sample)) = level_sample(name) {
-        p["layout_displacement"] = json!({ "level": level, "sample": sample });
-    }
-    p
 }
 
 // -- the catalogue, from the installed files ------------------------------------------------------
@@ -223,7 +278,7 @@ pub fn tasks_from_files(files: &InstalledFiles) -> Vec<TaskEntry> {
             e.upstream_instruction = Some(rewritten.unwrap_or_else(|| t.words.clone()));
             e.missing_assets = missing;
             e.family = Some(family_of(&t.name));
-            e.perturbation = Some(perturbation_of(&t.name));
+            e.perturbation = Some(Perturbation::Liberoplus(perturbation_of(&t.name)));
             e
         })
         .collect()
@@ -326,6 +381,7 @@ pub fn check_zero_shot(policy: &str, training_data: &[String]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
     fn shared_classification() -> Option<std::path::PathBuf> {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/liberoplus_task_classification.json");
@@ -440,13 +496,15 @@ mod tests {
 
     #[test]
     fn perturbation_parameters() {
-        let p = perturbation_of("x_view_-10_5_120_3_0_initstate_4_noise_37");
+        let p = serde_json::to_value(Perturbation::Liberoplus(perturbation_of("x_view_-10_5_120_3_0_initstate_4_noise_37"))).unwrap();
+        assert_eq!(p["source"], "liberoplus");
         assert_eq!(p["family"], "noise");
         assert_eq!(p["camera"]["horizontal_deg"], -10);
         assert_eq!(p["camera"]["distance_scale"], 1.2);
         assert_eq!(p["robot_init_variant"], 4);
         assert_eq!(p["noise"], json!({"id": 37, "kind": "fog", "severity": 7}));
-        assert_eq!(perturbation_of("x_level3_sample1")["layout_displacement"], json!({"level": 3, "sample": 1}));
+        let p = serde_json::to_value(perturbation_of("x_level3_sample1")).unwrap();
+        assert_eq!(p["layout_displacement"], json!({"level": 3, "sample": 1}));
     }
 
     /// The name rule against the upstream classification file, all 10,030 instances.

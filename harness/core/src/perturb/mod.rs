@@ -14,8 +14,54 @@ pub use crate::rng::SplitMix64 as Rng;
 
 use serde::{Deserialize, Serialize};
 
+/// The exact perturbation of an instance, recorded with every episode (journal, recordings, `list
+/// tasks --json`); a native one is also what the worker's `reset` applies.
+#[derive(Debug, Clone, PartialEq, Deserialize, schemars::JsonSchema)]
+#[serde(tag = "source")]
+pub enum Perturbation {
+    /// Drawn by the harness's own engine (suite fomo-plus).
+    #[serde(rename = "fomo-plus")]
+    Native(native::Instance),
+    /// Encoded in an official LIBERO-Plus instance's name.
+    #[serde(rename = "liberoplus")]
+    Liberoplus(liberoplus::Encoded),
+}
+
+impl Perturbation {
+    pub fn family(&self) -> Family {
+        match self {
+            Perturbation::Native(n) => n.drawn.family,
+            Perturbation::Liberoplus(e) => e.family,
+        }
+    }
+
+    /// Records what the worker reported doing to apply it.
+    pub fn set_applied(&mut self, applied: serde_json::Value) {
+        match self {
+            Perturbation::Native(n) => n.applied = Some(applied),
+            Perturbation::Liberoplus(e) => e.applied = Some(applied),
+        }
+    }
+}
+
+/// Written as one JSON object with its keys sorted, `source` among them: the bytes journals have
+/// held since perturbations were recorded (serde_json's own map sorts its keys), so old and new
+/// episode records and digests agree.
+impl Serialize for Perturbation {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::Error;
+        let (source, fields) = match self {
+            Perturbation::Native(n) => ("fomo-plus", serde_json::to_value(n)),
+            Perturbation::Liberoplus(e) => ("liberoplus", serde_json::to_value(e)),
+        };
+        let mut v = fields.map_err(S::Error::custom)?;
+        v["source"] = source.into();
+        v.serialize(s)
+    }
+}
+
 /// One robustness axis. The order is the paper's table order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Family {
     Camera,
@@ -70,5 +116,38 @@ impl std::str::FromStr for Family {
 impl std::fmt::Display for Family {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.key())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Perturbations as journals recorded them before the type existed (one per fomo-plus family
+    /// and four LIBERO-Plus instances, cut from episodes.jsonl of `run fomo-plus --sample 7` and
+    /// `run libero-plus --zero-shot --sample 7` made with bf39879): each reads into its typed form
+    /// and is written back byte for byte.
+    #[test]
+    fn recorded_perturbations_read_and_write_back_byte_for_byte() {
+        let recorded = include_str!("../../../../tests/fixtures/perturbations.jsonl");
+        let mut families = std::collections::BTreeSet::new();
+        let mut sources = std::collections::BTreeSet::new();
+        for line in recorded.lines() {
+            let p: Perturbation = serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"));
+            assert_eq!(serde_json::to_string(&p).unwrap(), line);
+            families.insert(p.family());
+            sources.insert(match p {
+                Perturbation::Native(n) => {
+                    assert!(n.applied.is_some() || n.drawn.family == Family::Noise || n.drawn.family == Family::Language);
+                    "fomo-plus"
+                }
+                Perturbation::Liberoplus(_) => "liberoplus",
+            });
+        }
+        assert_eq!(families.len(), 7);
+        assert_eq!(sources.len(), 2);
+        // A record of an unknown source is refused.
+        let bad = recorded.lines().next().unwrap().replace("\"source\":\"fomo-plus\"", "\"source\":\"other\"");
+        assert!(serde_json::from_str::<Perturbation>(&bad).is_err());
     }
 }

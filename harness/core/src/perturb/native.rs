@@ -4,11 +4,11 @@
 //! layout: bridge_py/fomo_bridge/perturb.py) or in the harness (noise: [`super::noise`], language:
 //! [`super::language`]). docs/perturbations.md describes each family and its severity scale.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
 
 use super::noise::NoiseKind;
-use super::{language, Family, Rng};
+use super::{language, Family, Perturbation, Rng};
 use crate::catalog::TaskEntry;
 
 /// `[perturbations]` of a suite file.
@@ -61,38 +61,131 @@ fn round(x: f64, digits: i32) -> f64 {
     (x * m).round() / m
 }
 
+/// One instance of the engine: its family and severity and the parameters drawn for them. The
+/// worker applies camera, robot, light, background and layout; the harness noise and language.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Drawn {
+    pub family: Family,
+    pub severity: u8,
+    /// The parameters, under the family's key (`{"camera": {...}}`).
+    #[serde(flatten)]
+    pub params: Params,
+}
+
+/// The parameters of one family (docs/perturbations.md says what each one does).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Params {
+    Camera(Camera),
+    Robot(Robot),
+    Language(Language),
+    Light(Light),
+    Background(Background),
+    Noise(Noise),
+    Layout(Layout),
+}
+
+/// Moves one camera about its look-at point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Camera {
+    pub name: String,
+    pub azimuth_deg: f64,
+    pub elevation_deg: f64,
+    pub distance_scale: f64,
+    pub fovy_delta_deg: f64,
+}
+
+/// Offsets the robot's initial joint angles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Robot {
+    pub joint_offset: Vec<f64>,
+    pub norm_rad: f64,
+}
+
+/// Rewrites the instruction (applied by the harness: the policy's prompt).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Language {
+    pub instruction: String,
+    pub rules: Vec<String>,
+}
+
+/// Scales, tints and turns the scene's lights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Light {
+    pub diffuse_scale: f64,
+    pub color: Vec<f64>,
+    pub direction_deg: f64,
+    pub ambient_delta: f64,
+    pub shadows: bool,
+}
+
+/// Tints floor, wall and table, with a procedural texture from severity 3.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Background {
+    pub floor_rgba: Vec<f64>,
+    pub wall_rgba: Vec<f64>,
+    pub table_rgba: Vec<f64>,
+    /// checker | stripes | noise; null below severity 3.
+    pub texture: Option<String>,
+    pub texture_mix: f64,
+    pub texture_seed: u64,
+}
+
+/// Sensor noise on the policy's images (applied by the harness, [`super::noise`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Noise {
+    pub kind: NoiseKind,
+    pub severity: u8,
+    pub seed: u64,
+}
+
+/// Displaces the task's objects and adds distractors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Layout {
+    pub displacement_m: f64,
+    pub direction_deg: f64,
+    pub fallback_index: u64,
+    // The distractors came a few commits after the engine (ef748d3): runs made before read as none.
+    #[serde(default)]
+    pub distractors: u8,
+    #[serde(default)]
+    pub distractor_categories: Vec<String>,
+    #[serde(default)]
+    pub distractor_points: Vec<[f64; 2]>,
+}
+
 /// The parameters of one (family, severity), drawn from `rng`. Severity scales are linear in s.
-pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: &str, rng: &mut Rng) -> Value {
+pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: &str, rng: &mut Rng) -> Params {
     let s = severity as f64;
     match family {
-        Family::Camera => json!({ "camera": {
-            "name": spec.camera,
-            "azimuth_deg": round(rng.sign() * 4.0 * s * rng.range(0.75, 1.25), 3),
-            "elevation_deg": round(rng.sign() * 1.5 * s * rng.range(0.5, 1.0), 3),
-            "distance_scale": round(1.0 + rng.sign() * 0.04 * s * rng.range(0.5, 1.0), 4),
-            "fovy_delta_deg": round(rng.sign() * 1.5 * s * rng.range(0.5, 1.0), 3),
-        }}),
+        Family::Camera => Params::Camera(Camera {
+            name: spec.camera.clone(),
+            azimuth_deg: round(rng.sign() * 4.0 * s * rng.range(0.75, 1.25), 3),
+            elevation_deg: round(rng.sign() * 1.5 * s * rng.range(0.5, 1.0), 3),
+            distance_scale: round(1.0 + rng.sign() * 0.04 * s * rng.range(0.5, 1.0), 4),
+            fovy_delta_deg: round(rng.sign() * 1.5 * s * rng.range(0.5, 1.0), 3),
+        }),
         Family::Robot => {
             // A random direction in joint space, 0.03 s rad long (s = 3 is upstream's 0.1 rad).
             let v: Vec<f64> = (0..7).map(|_| rng.next_normal()).collect();
             let n = v.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
-            json!({ "robot": { "joint_offset": v.iter().map(|x| round(0.03 * s * x / n, 6)).collect::<Vec<_>>(), "norm_rad": round(0.03 * s, 4) } })
+            Params::Robot(Robot { joint_offset: v.iter().map(|x| round(0.03 * s * x / n, 6)).collect(), norm_rad: round(0.03 * s, 4) })
         }
         Family::Language => {
-            let (text, rules) = language::rewrite(instruction, severity, rng);
-            json!({ "language": { "instruction": text, "rules": rules } })
+            let (instruction, rules) = language::rewrite(instruction, severity, rng);
+            Params::Language(Language { instruction, rules })
         }
         Family::Light => {
             let brighter = rng.sign() > 0.0;
             let scale = if brighter { 1.0 + 0.2 * s } else { 1.0 / (1.0 + 0.3 * s) };
             let color: Vec<f64> = (0..3).map(|_| round(1.0 + 0.06 * s * rng.range(-1.0, 1.0), 4)).collect();
-            json!({ "light": {
-                "diffuse_scale": round(scale, 4),
-                "color": color,
-                "direction_deg": round(rng.sign() * 6.0 * s * rng.range(0.5, 1.0), 3),
-                "ambient_delta": round(rng.sign() * 0.03 * s, 4),
-                "shadows": severity >= 3,
-            }})
+            Params::Light(Light {
+                diffuse_scale: round(scale, 4),
+                color,
+                direction_deg: round(rng.sign() * 6.0 * s * rng.range(0.5, 1.0), 3),
+                ambient_delta: round(rng.sign() * 0.03 * s, 4),
+                shadows: severity >= 3,
+            })
         }
         Family::Background => {
             let mut tint = || {
@@ -102,31 +195,34 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
                 rgba.push(1.0);
                 rgba
             };
-            let (floor, wall, table) = (tint(), tint(), tint());
-            let texture = (severity >= 3).then(|| *rng.pick(&["checker", "stripes", "noise"]));
-            json!({ "background": {
-                "floor_rgba": floor, "wall_rgba": wall, "table_rgba": table,
-                "texture": texture, "texture_mix": round(0.15 * (s - 2.0).max(0.0), 3), "texture_seed": rng.next_u64() % (1 << 31),
-            }})
+            let (floor_rgba, wall_rgba, table_rgba) = (tint(), tint(), tint());
+            let texture = (severity >= 3).then(|| rng.pick(&["checker", "stripes", "noise"]).to_string());
+            Params::Background(Background {
+                floor_rgba,
+                wall_rgba,
+                table_rgba,
+                texture,
+                texture_mix: round(0.15 * (s - 2.0).max(0.0), 3),
+                texture_seed: rng.next_u64() % (1 << 31),
+            })
         }
         Family::Noise => {
             let kind = *rng.pick(&NoiseKind::ALL);
-            json!({ "noise": { "kind": kind, "severity": severity, "seed": rng.next_u64() % (1 << 53) } })
+            Params::Noise(Noise { kind, severity, seed: rng.next_u64() % (1 << 53) })
         }
         Family::Layout => {
             let mut categories = DISTRACTORS.to_vec();
             rng.shuffle(&mut categories);
             let points: Vec<[f64; 2]> = (0..24).map(|_| [round(rng.next_f64(), 4), round(rng.next_f64(), 4)]).collect();
-            let distractors = [0, 0, 1, 1, 2][severity.clamp(1, 5) as usize - 1];
-            json!({ "layout": {
-                "displacement_m": round(0.015 * s, 4),
-                "direction_deg": round(rng.range(0.0, 360.0), 3),
-                "fallback_index": rng.next_u64() % 64,
+            Params::Layout(Layout {
+                displacement_m: round(0.015 * s, 4),
+                direction_deg: round(rng.range(0.0, 360.0), 3),
+                fallback_index: rng.next_u64() % 64,
                 // Distractors from LIBERO's own object set: none at s1-2, one at s3-4, two at s5.
-                "distractors": distractors,
-                "distractor_categories": categories,
-                "distractor_points": points,
-            }})
+                distractors: [0, 0, 1, 1, 2][severity.clamp(1, 5) as usize - 1],
+                distractor_categories: categories.into_iter().map(str::to_string).collect(),
+                distractor_points: points,
+            })
         }
     }
 }
@@ -141,18 +237,18 @@ pub fn expand(suite: &str, base: &[TaskEntry], spec: &PerturbationSpec, seed: u6
         for (fi, &family) in spec.families.iter().enumerate() {
             for (si, &severity) in spec.severities.iter().enumerate() {
                 let mut rng = Rng::for_stream(seed, &format!("{suite}/{}/{}/{severity}", t.index, family.key()));
-                let mut params = draw(family, severity, spec, &t.instruction, &mut rng);
-                params["source"] = json!("fomo-plus");
-                params["family"] = json!(family.key());
-                params["severity"] = json!(severity);
+                let params = draw(family, severity, spec, &t.instruction, &mut rng);
                 let mut e = t.clone();
                 e.index = (t.index * nf + fi) * ns + si;
                 e.name = format!("{}__{}_s{severity}", t.name, family.key());
                 e.family = Some(family);
                 e.difficulty = Some(severity);
-                e.prompt = params["language"]["instruction"].as_str().map(str::to_string);
+                e.prompt = match &params {
+                    Params::Language(l) => Some(l.instruction.clone()),
+                    _ => None,
+                };
                 e.base = Some(crate::catalog::BaseTask { index: t.index, name: t.name.clone() });
-                e.perturbation = Some(params);
+                e.perturbation = Some(Perturbation::Native(Instance { drawn: Drawn { family, severity, params }, applied: None }));
                 out.push(e);
             }
         }
@@ -160,11 +256,22 @@ pub fn expand(suite: &str, base: &[TaskEntry], spec: &PerturbationSpec, seed: u6
     out
 }
 
+/// A native instance as the journal records it: what was drawn, and what the worker reported
+/// doing to apply it (objects moved, camera pose, ...), in its own words.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Instance {
+    #[serde(flatten)]
+    pub drawn: Drawn,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub applied: Option<serde_json::Value>,
+}
+
 /// The sensor-noise settings of an instance, if it has any.
-pub fn noise_of(perturbation: Option<&Value>) -> Option<(NoiseKind, u8, u64)> {
-    let n = perturbation?.get("noise")?;
-    let kind: NoiseKind = serde_json::from_value(n.get("kind")?.clone()).ok()?;
-    Some((kind, n.get("severity")?.as_u64()? as u8, n.get("seed")?.as_u64()?))
+pub fn noise_of(perturbation: Option<&Perturbation>) -> Option<(NoiseKind, u8, u64)> {
+    match perturbation? {
+        Perturbation::Native(Instance { drawn: Drawn { params: Params::Noise(n), .. }, .. }) => Some((n.kind, n.severity, n.seed)),
+        _ => None,
+    }
 }
 
 #[cfg(test)]
@@ -201,7 +308,8 @@ mod tests {
     #[test]
     fn severity_scales_the_parameters() {
         let t = &base()[0];
-        let at = |f: Family, s: u8| draw(f, s, &spec(), &t.instruction, &mut Rng::for_stream(1, "x"));
+        let drawn = |f: Family, s: u8| draw(f, s, &spec(), &t.instruction, &mut Rng::for_stream(1, "x"));
+        let at = |f: Family, s: u8| serde_json::to_value(drawn(f, s)).unwrap();
         let az = |s| at(Family::Camera, s)["camera"]["azimuth_deg"].as_f64().unwrap().abs();
         assert!(az(5) > az(1));
         assert_eq!(at(Family::Robot, 5)["robot"]["norm_rad"], 0.15);
@@ -213,6 +321,15 @@ mod tests {
             at(Family::Background, 2)["background"]["texture"].is_null() && at(Family::Background, 5)["background"]["texture"].is_string()
         );
         assert_ne!(at(Family::Language, 3)["language"]["instruction"], "put the bowl on the plate");
-        assert!(noise_of(Some(&at(Family::Noise, 2))).is_some());
+        let noise = Perturbation::Native(Instance {
+            drawn: Drawn { family: Family::Noise, severity: 2, params: drawn(Family::Noise, 2) },
+            applied: None,
+        });
+        assert!(noise_of(Some(&noise)).is_some_and(|(_, severity, _)| severity == 2));
+        assert!(noise_of(Some(&Perturbation::Native(Instance {
+            drawn: Drawn { family: Family::Robot, severity: 2, params: drawn(Family::Robot, 2) },
+            applied: None
+        })))
+        .is_none());
     }
 }

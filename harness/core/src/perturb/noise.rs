@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::Rng;
 use crate::image::Image;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum NoiseKind {
     Gaussian,
