@@ -3,6 +3,7 @@
 
 #![allow(dead_code)]
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -36,15 +37,32 @@ pub fn run(args: &[&str], limit: Duration) -> Output {
 }
 
 pub fn wait_output(mut child: Child, limit: Duration) -> Output {
+    // Both pipes are read while the child runs: one that writes more than a pipe holds (64 KiB)
+    // would otherwise block on its write and never exit.
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut buf);
+            }
+            let _ = tx.send(buf);
+        });
+        rx
+    };
+    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
     let start = Instant::now();
     loop {
-        if child.try_wait().unwrap().is_some() {
-            return child.wait_with_output().unwrap();
+        if let Some(status) = child.try_wait().unwrap() {
+            return Output { status, stdout: stdout.recv().unwrap(), stderr: stderr.recv().unwrap() };
         }
         if start.elapsed() > limit {
             let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
-            panic!("fomo-eval did not finish within {limit:?}\nstderr:\n{}", String::from_utf8_lossy(&out.stderr));
+            let _ = child.wait();
+            // Whatever it wrote until now (a process it started may still hold the pipe open).
+            let err = stderr.recv_timeout(Duration::from_secs(5)).unwrap_or_default();
+            panic!("fomo-eval did not finish within {limit:?}\nstderr:\n{}", String::from_utf8_lossy(&err));
         }
         std::thread::sleep(Duration::from_millis(100));
     }
