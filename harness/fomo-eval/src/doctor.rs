@@ -66,14 +66,14 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
     // The libtorch this binary runs with (`make setup` unpacks the CPU-only or, with an NVIDIA
     // driver or FOMO_TORCH=cuda, the CUDA variant into .deps/libtorch; LIBTORCH at build time may
     // name another, e.g. a CUDA torch install).
-    use crate::fomovla::policy::{nvidia_driver, nvidia_gpus, Libtorch};
+    use crate::fomovla::policy::{nvidia_driver, nvidia_gpus, Libtorch, CUDA_SETUP};
     let lib = Libtorch::linked();
     checks.push(Check {
         name: "libtorch",
         result: match &lib.dir {
             Some(dir) if lib.has_cuda => Ok(format!("{} (CUDA build, {} CUDA device(s) usable)", dir.display(), lib.cuda_devices)),
             Some(_) if lib.cuda_not_linked => Err((lib.why_no_cuda_device(0), "cargo build --release --locked".into())),
-            Some(dir) => Ok(format!("{} (CPU-only: --device cuda needs the CUDA one: make setup FOMO_TORCH=cuda)", dir.display())),
+            Some(dir) => Ok(format!("{} (CPU-only: --device cuda needs the CUDA one: {CUDA_SETUP})", dir.display())),
             None => Err(("libtorch_cpu.so is not among this process's libraries".into(), "run `make setup`, then rebuild".into())),
         },
     });
@@ -89,7 +89,7 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
         } else {
             Err((
                 format!("{} present but not usable by this libtorch ({} CUDA device(s))", gpus.join(", "), lib.cuda_devices),
-                "make setup FOMO_TORCH=cuda (the CUDA libtorch), then fomo-eval doctor again".into(),
+                format!("{CUDA_SETUP} (the CUDA libtorch), then fomo-eval doctor again"),
             ))
         },
     });

@@ -55,7 +55,7 @@ fn cuda_devices() -> usize {
 }
 
 /// The set-up command that installs the CUDA libtorch (scripts/libtorch.sh) and relinks fomo-eval.
-const CUDA_SETUP: &str = "make setup FOMO_TORCH=cuda";
+pub const CUDA_SETUP: &str = "make setup FOMO_TORCH=cuda";
 
 /// The libtorch this process runs with, for `doctor` and `--device` errors.
 pub struct Libtorch {

@@ -224,7 +224,7 @@ pub enum Command {
     /// Check the Python environment, simulator import, assets, rendering, libtorch and GPUs; print the fix for each failure
     Doctor {
         /// MuJoCo offscreen backend to check (as for `run --render-backend`)
-        #[arg(long, default_value = "egl", value_parser = render_backend)]
+        #[arg(long, default_value = "egl", value_parser = RenderBackend::parse)]
         render_backend: RenderBackend,
     },
 }
@@ -389,7 +389,7 @@ pub struct RunArgs {
     /// where one is installed, else Mesa's llvmpipe on the CPU), cpu (EGL through Mesa's llvmpipe
     /// only, also on a GPU machine: the frames of a CPU machine), osmesa. Frames may differ between
     /// a GPU and llvmpipe; run.json records the renderer and `compare` refuses mixed ones
-    #[arg(long, default_value = "egl", value_parser = render_backend)]
+    #[arg(long, default_value = "egl", value_parser = RenderBackend::parse)]
     pub render_backend: RenderBackend,
     /// EGL devices for the workers, given round-robin (worker i renders on device i mod N; with
     /// several GPUs, e.g. 0,1,2,3). Indices of EGL's device list (MUJOCO_EGL_DEVICE_ID); egl only
@@ -520,10 +520,6 @@ pub fn one_line(e: &clap::Error) -> String {
     let text = e.render().to_string();
     let message: Vec<&str> = text.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
     format!("{}; see --help", message.join(" "))
-}
-
-fn render_backend(s: &str) -> Result<RenderBackend, String> {
-    RenderBackend::parse(s)
 }
 
 fn parse_shard(s: &str) -> Result<fomo_core::shard::Shard, String> {
