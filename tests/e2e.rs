@@ -273,7 +273,7 @@ import json, os, sys, time, zmq
 s = zmq.Context().socket(zmq.DEALER)
 s.connect(sys.argv[1])
 print("connected", flush=True)
-s.send_multipart([json.dumps({"type": "ready", "protocol": 6, "pid": 1, "secret": "00" * 16, "blobs": []}).encode()])
+s.send_multipart([json.dumps({"type": "ready", "protocol": 7, "pid": 1, "secret": "00" * 16, "blobs": []}).encode()])
 got = 0
 while not os.path.exists(sys.argv[2]):
     if s.poll(100):

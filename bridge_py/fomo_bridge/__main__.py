@@ -12,6 +12,7 @@ def _prepare_environment() -> None:
     # LIBERO writes a config.yaml on first import; keep it inside this environment, never in $HOME.
     os.environ.setdefault("LIBERO_CONFIG_PATH", os.path.join(sys.prefix, "fomo-config", "libero"))
     os.environ.setdefault("FOMO_LIBEROPLUS_CONFIG_PATH", os.path.join(sys.prefix, "fomo-config", "liberoplus"))
+    os.environ.setdefault("FOMO_LIBEROPRO_CONFIG_PATH", os.path.join(sys.prefix, "fomo-config", "liberopro"))
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", backend)
 
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--parent-pid", type=int, default=0)
     c = sub.add_parser("catalog", help="print a suite's tasks as JSON")
     c.add_argument("suite")
-    c.add_argument("--benchmark", choices=("libero", "liberoplus"), default="libero")
+    c.add_argument("--benchmark", choices=("libero", "liberoplus", "liberopro"), default="libero")
     sub.add_parser("probe", help="import the simulator stack, render one frame, print versions as JSON")
     sub.add_parser("merge-demos", help="merge demonstration part files; reads a JSON spec on stdin")
     args = parser.parse_args(argv)
@@ -40,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "merge-demos":
         return _merge_demos()
     if args.command == "catalog":
-        return _catalog(args.suite) if args.benchmark == "libero" else _liberoplus_catalog(args.suite)
+        if args.benchmark == "liberoplus":
+            return _liberoplus_catalog(args.suite)
+        return _liberopro_catalog(args.suite) if args.benchmark == "liberopro" else _catalog(args.suite)
     return _probe()
 
 
@@ -83,6 +86,16 @@ def _liberoplus_catalog(suite: str) -> int:
     reply = catalogue(suite)
     reply["classification"] = classification_file()
     json.dump(reply, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
+
+
+def _liberopro_catalog(suite: str) -> int:
+    """Facts about the base suite's perturbed folders; Rust composes the instances (perturb/liberopro.rs)."""
+    from .liberopro_tasks import catalogue
+
+    os.environ["LIBERO_CONFIG_PATH"] = os.environ["FOMO_LIBEROPRO_CONFIG_PATH"]
+    json.dump(catalogue(suite), sys.stdout)
     sys.stdout.write("\n")
     return 0
 

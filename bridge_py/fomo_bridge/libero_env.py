@@ -20,6 +20,9 @@ the moment the (always present) proprio observable samples, so the image and the
 instant, as in the reference loop with use_camera_obs=True. Images are returned exactly as MuJoCo
 renders them (OpenGL origin: upside down); flips and resizes are the orchestrator's job.
 
+LIBERO-PRO instances run through the `liberopro` package's own env class (it registers the objects
+its folders add), with their folder's BDDL and init-state files and nothing done on top.
+
 LIBERO-Plus instances run through the `liberoplus` package's own env class (it parses the camera,
 robot and noise suffixes of the instance name). Two things are done here on top of it, both
 recorded in docs/liberoplus.md: sensor noise is applied with a seeded RNG (sensor_noise.py), and a
@@ -29,6 +32,7 @@ overwrite them with the base task's joints.
 
 from __future__ import annotations
 
+import importlib
 import os
 import random
 import tempfile
@@ -44,8 +48,9 @@ from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
 from .liberoplus_tasks import InstanceInfo
 from .liberoplus_tasks import instance as liberoplus_instance
+from .liberopro_tasks import instance as liberopro_instance
 
-BENCHMARKS = ("libero", "liberoplus")
+BENCHMARKS = ("libero", "liberoplus", "liberopro")
 RESET_SCHEDULES = ("reference", "rebuild")
 
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
@@ -72,8 +77,9 @@ class LiberoTask:
         horizon: int,
         benchmark: str = "libero",
         liberoplus: dict[str, Any] | None = None,
+        liberopro: dict[str, Any] | None = None,
     ) -> None:
-        """`liberoplus`: for benchmark "liberoplus", the instance as `load_task` describes it."""
+        """`liberoplus` / `liberopro`: for those benchmarks, the instance as `load_task` describes it."""
         if benchmark not in BENCHMARKS:
             raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
         self.benchmark = benchmark
@@ -82,6 +88,10 @@ class LiberoTask:
             if liberoplus is None:
                 raise ValueError("a liberoplus task needs its instance (load_task's `liberoplus` field)")
             self.info = liberoplus_instance(suite, task_index, liberoplus)
+        elif benchmark == "liberopro":
+            if liberopro is None:
+                raise ValueError("a liberopro task needs its instance (load_task's `liberopro` field)")
+            self.info = liberopro_instance(suite, task_index, liberopro)
         else:
             tasks = suite_tasks(suite)
             if not 0 <= task_index < len(tasks):
@@ -113,18 +123,18 @@ class LiberoTask:
     def _env_class(self) -> type:
         # Heavy imports, only once a task is loaded. Both packages read LIBERO_CONFIG_PATH when
         # first imported; each gets its own directory (they would overwrite each other's config).
-        if self.benchmark == "liberoplus":
-            saved = os.environ.get("LIBERO_CONFIG_PATH")
-            os.environ["LIBERO_CONFIG_PATH"] = os.environ.get("FOMO_LIBEROPLUS_CONFIG_PATH", saved or "")
-            try:
-                from liberoplus.liberoplus.envs import OffScreenRenderEnv
-            finally:
-                if saved is not None:
-                    os.environ["LIBERO_CONFIG_PATH"] = saved
-            return OffScreenRenderEnv
-        from libero.libero.envs import OffScreenRenderEnv
+        if self.benchmark == "libero":
+            from libero.libero.envs import OffScreenRenderEnv
 
-        return OffScreenRenderEnv
+            return OffScreenRenderEnv
+        saved = os.environ.get("LIBERO_CONFIG_PATH")
+        os.environ["LIBERO_CONFIG_PATH"] = os.environ.get(f"FOMO_{self.benchmark.upper()}_CONFIG_PATH", saved or "")
+        try:
+            envs = importlib.import_module(f"{self.benchmark}.{self.benchmark}.envs")
+        finally:
+            if saved is not None:
+                os.environ["LIBERO_CONFIG_PATH"] = saved
+        return envs.OffScreenRenderEnv
 
     def _build(self, seed: int, bddl_file: str | None = None) -> None:
         OffScreenRenderEnv = self._env_class()

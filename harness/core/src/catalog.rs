@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::perturb::{liberoplus, Family};
+use crate::perturb::{liberoplus, liberopro, Family};
 use crate::suite::Benchmark;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -85,6 +85,10 @@ impl Catalog {
         if benchmark == Benchmark::Liberoplus {
             let files: liberoplus::InstalledFiles = serde_json::from_str(line).with_context(unreadable)?;
             return Ok(Catalog { tasks: liberoplus::tasks_from_files(&files), classification: files.classification });
+        }
+        if benchmark == Benchmark::Liberopro {
+            let files: liberopro::InstalledFiles = serde_json::from_str(line).with_context(unreadable)?;
+            return Ok(Catalog { tasks: liberopro::tasks_from_files(&files), classification: None });
         }
         serde_json::from_str(line).with_context(unreadable)
     }

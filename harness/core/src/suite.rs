@@ -16,6 +16,8 @@ pub enum Benchmark {
     Libero,
     /// LIBERO-Plus: its instances carry their perturbation (docs/liberoplus.md).
     Liberoplus,
+    /// LIBERO-PRO: a base suite's tasks in the package's perturbed folders (docs/liberopro.md).
+    Liberopro,
 }
 
 impl Benchmark {
@@ -24,7 +26,13 @@ impl Benchmark {
         match self {
             Benchmark::Libero => "libero",
             Benchmark::Liberoplus => "liberoplus",
+            Benchmark::Liberopro => "liberopro",
         }
+    }
+
+    /// Whether its instances carry their own perturbation (the run's perturbation options apply).
+    pub fn is_perturbed(self) -> bool {
+        self != Benchmark::Libero
     }
 }
 
@@ -82,7 +90,10 @@ impl SuiteDef {
         if let Some(p) = &self.perturbations {
             p.validate()?;
             if self.members.iter().any(|m| m.benchmark != Benchmark::Libero) {
-                bail!("suite {}: [perturbations] apply to LIBERO members (LIBERO-Plus instances carry their own)", self.name);
+                bail!(
+                    "suite {}: [perturbations] apply to LIBERO members (LIBERO-Plus and LIBERO-PRO instances carry their own)",
+                    self.name
+                );
             }
         }
         if self.defaults.warmup_action.is_empty() {

@@ -14,7 +14,7 @@ use crate::policy::runtime::PolicyClient;
 use crate::policy::{EpisodeEnd, Observation};
 use crate::run::DispatcherLink;
 use crate::suite::Benchmark;
-use crate::worker::protocol::{self, LiberoplusInstance, LoadTask, RawObservation};
+use crate::worker::protocol::{self, LiberoplusInstance, LiberoproInstance, LoadTask, RawObservation};
 use crate::worker::{WorkerError, WorkerHandle};
 
 /// Settings shared by every episode of a run.
@@ -206,6 +206,7 @@ async fn drive(
             // robosuite raises past its horizon; leave room for warm-up and the whole budget.
             horizon: s.warmup_steps + plan.max_steps + 1,
             liberoplus: (plan.member.benchmark == Benchmark::Liberoplus).then(|| LiberoplusInstance::of(&plan.task)),
+            liberopro: LiberoproInstance::of(&plan.task),
         };
         let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
         // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.

@@ -425,7 +425,12 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
                 println!("{}:", m.suite);
                 for t in tasks {
                     let family = t.family.map(|f| format!("[{}] ", f.label())).unwrap_or_default();
-                    let missing = if t.missing_assets.is_empty() { String::new() } else { "  UNAVAILABLE: assets missing".into() };
+                    // The first reason, in full: a missing asset's path or what is wrong with the files.
+                    let missing = match t.missing_assets.as_slice() {
+                        [] => String::new(),
+                        [one] => format!("  UNAVAILABLE: {one}"),
+                        [first, rest @ ..] => format!("  UNAVAILABLE: {first} (+{} more)", rest.len()),
+                    };
                     println!("  {:>2}  {family}{}  ({} init states){missing}", t.index, t.instruction, t.n_init_states);
                 }
             }

@@ -62,6 +62,31 @@ pub struct LoadTask {
     /// LIBERO-Plus: the instance as read from its name here (the worker never parses names).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub liberoplus: Option<LiberoplusInstance>,
+    /// LIBERO-PRO: the folder and base task of the instance (fomo_core::perturb::liberopro).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub liberopro: Option<LiberoproInstance>,
+}
+
+/// What a worker needs to build a LIBERO-PRO instance: its files are `<folder>/<task>.bddl` and
+/// `<folder>/<task>.pruned_init` of the installed package.
+#[derive(Debug, Serialize, JsonSchema)]
+pub struct LiberoproInstance {
+    pub folder: String,
+    pub task: String,
+    /// The instruction the policy gets (reported back in `task_loaded` and recorded with demos).
+    pub instruction: String,
+}
+
+impl LiberoproInstance {
+    /// None for a task that is not a LIBERO-PRO instance.
+    pub fn of(task: &fomo_core::catalog::TaskEntry) -> Option<Self> {
+        match &task.perturbation {
+            Some(fomo_core::perturb::Perturbation::Liberopro(p)) => {
+                Some(LiberoproInstance { folder: p.folder.clone(), task: p.task.clone(), instruction: task.instruction.clone() })
+            }
+            _ => None,
+        }
+    }
 }
 
 /// What a worker needs to build a LIBERO-Plus instance (fomo_core::perturb::liberoplus reads it
@@ -333,6 +358,7 @@ fn examples() -> Value {
         image_size: [64, 64],
         horizon: 20,
         liberoplus: None,
+        liberopro: None,
     };
     let reset = Reset {
         init_state_index: 0,

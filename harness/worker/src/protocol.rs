@@ -7,7 +7,7 @@ use serde::de::DeserializeOwned;
 use serde_json::Value;
 
 use super::messages::{DemoSaved, ExpertStep, ObservationHeader, Request, SaveDemo, Step};
-pub use super::messages::{LiberoplusInstance, LoadTask, Reset, TaskLoaded};
+pub use super::messages::{LiberoplusInstance, LiberoproInstance, LoadTask, Reset, TaskLoaded};
 use super::process::{WorkerError, WorkerHandle};
 use super::wire::{Blob, DType, Message};
 use crate::image::Image;

@@ -1,10 +1,11 @@
 //! Perturbation families: the seven robustness axes of LIBERO-Plus, shared by the official
 //! LIBERO-Plus instances ([`liberoplus`]), the harness's own seeded engine ([`native`]: parameters
 //! drawn here, applied by the worker or, for [`noise`] and [`language`], here) and selection /
-//! sampling over instances ([`sample`]).
+//! sampling over instances ([`sample`]); and the five of LIBERO-PRO ([`liberopro`]).
 
 pub mod language;
 pub mod liberoplus;
+pub mod liberopro;
 pub mod native;
 pub mod noise;
 pub mod sample;
@@ -25,6 +26,9 @@ pub enum Perturbation {
     /// Encoded in an official LIBERO-Plus instance's name.
     #[serde(rename = "liberoplus")]
     Liberoplus(liberoplus::Encoded),
+    /// A LIBERO-PRO instance: the perturbed folder its files come from.
+    #[serde(rename = "liberopro")]
+    Liberopro(liberopro::Perturbed),
 }
 
 impl Perturbation {
@@ -32,6 +36,7 @@ impl Perturbation {
         match self {
             Perturbation::Native(n) => n.drawn.family,
             Perturbation::Liberoplus(e) => e.family,
+            Perturbation::Liberopro(p) => p.family,
         }
     }
 
@@ -40,6 +45,8 @@ impl Perturbation {
         match self {
             Perturbation::Native(n) => n.applied = Some(applied),
             Perturbation::Liberoplus(e) => e.applied = Some(applied),
+            // Nothing is applied on top of LIBERO-PRO's files.
+            Perturbation::Liberopro(_) => {}
         }
     }
 }
@@ -53,6 +60,7 @@ impl Serialize for Perturbation {
         let (source, fields) = match self {
             Perturbation::Native(n) => ("fomo-plus", serde_json::to_value(n)),
             Perturbation::Liberoplus(e) => ("liberoplus", serde_json::to_value(e)),
+            Perturbation::Liberopro(p) => ("liberopro", serde_json::to_value(p)),
         };
         let mut v = fields.map_err(S::Error::custom)?;
         v["source"] = source.into();
@@ -60,7 +68,7 @@ impl Serialize for Perturbation {
     }
 }
 
-/// One robustness axis. The order is the paper's table order.
+/// One robustness axis: LIBERO-Plus' seven, then LIBERO-PRO's five, each in its paper's table order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Family {
@@ -71,11 +79,38 @@ pub enum Family {
     Background,
     Noise,
     Layout,
+    /// LIBERO-PRO: objects of another appearance (color, texture, scale).
+    Object,
+    /// LIBERO-PRO: objects at swapped or moved positions.
+    Position,
+    /// LIBERO-PRO: a paraphrased instruction.
+    Semantic,
+    /// LIBERO-PRO: another task in the same scene.
+    Task,
+    /// LIBERO-PRO: another workspace (table, room).
+    Environment,
 }
 
 impl Family {
-    pub const ALL: [Family; 7] =
+    pub const ALL: [Family; 12] = [
+        Family::Camera,
+        Family::Robot,
+        Family::Language,
+        Family::Light,
+        Family::Background,
+        Family::Noise,
+        Family::Layout,
+        Family::Object,
+        Family::Position,
+        Family::Semantic,
+        Family::Task,
+        Family::Environment,
+    ];
+    /// The LIBERO-Plus families (also the ones the harness's own engine draws).
+    pub const LIBERO_PLUS: [Family; 7] =
         [Family::Camera, Family::Robot, Family::Language, Family::Light, Family::Background, Family::Noise, Family::Layout];
+    /// LIBERO-PRO's five generalisation dimensions, in its leaderboard's column order.
+    pub const LIBERO_PRO: [Family; 5] = [Family::Object, Family::Position, Family::Semantic, Family::Task, Family::Environment];
 
     pub fn key(self) -> &'static str {
         match self {
@@ -86,6 +121,11 @@ impl Family {
             Family::Background => "background",
             Family::Noise => "noise",
             Family::Layout => "layout",
+            Family::Object => "object",
+            Family::Position => "position",
+            Family::Semantic => "semantic",
+            Family::Task => "task",
+            Family::Environment => "environment",
         }
     }
 
@@ -99,6 +139,11 @@ impl Family {
             Family::Background => "Background",
             Family::Noise => "Noise",
             Family::Layout => "Layout",
+            Family::Object => "Object",
+            Family::Position => "Position",
+            Family::Semantic => "Semantic",
+            Family::Task => "Task",
+            Family::Environment => "Environment",
         }
     }
 }
@@ -142,6 +187,7 @@ mod tests {
                     "fomo-plus"
                 }
                 Perturbation::Liberoplus(_) => "liberoplus",
+                Perturbation::Liberopro(_) => "liberopro",
             });
         }
         assert_eq!(families.len(), 7);

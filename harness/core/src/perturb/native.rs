@@ -52,6 +52,12 @@ impl PerturbationSpec {
         if let Some(s) = self.severities.iter().find(|s| !(1..=5).contains(*s)) {
             anyhow::bail!("[perturbations] severity {s} is not in 1..5");
         }
+        if let Some(f) = self.families.iter().find(|f| !Family::LIBERO_PLUS.contains(f)) {
+            anyhow::bail!(
+                "[perturbations] family {f} is LIBERO-PRO's (its instances are its files); the engine draws {}",
+                Family::LIBERO_PLUS.map(Family::key).join(", ")
+            );
+        }
         Ok(())
     }
 }
@@ -224,6 +230,7 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
                 distractor_points: points,
             })
         }
+        other => unreachable!("PerturbationSpec::validate admits the LIBERO-Plus families only, not {other}"),
     }
 }
 
@@ -279,7 +286,7 @@ mod tests {
     use super::*;
 
     fn spec() -> PerturbationSpec {
-        PerturbationSpec { families: Family::ALL.to_vec(), severities: vec![1, 2, 3, 4, 5], camera: agentview() }
+        PerturbationSpec { families: Family::LIBERO_PLUS.to_vec(), severities: vec![1, 2, 3, 4, 5], camera: agentview() }
     }
 
     fn base() -> Vec<TaskEntry> {

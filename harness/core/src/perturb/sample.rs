@@ -67,7 +67,7 @@ mod tests {
     fn population() -> Vec<Stratum> {
         let mut v = Vec::new();
         for suite in ["libero_spatial", "libero_goal"] {
-            for f in Family::ALL {
+            for f in Family::LIBERO_PLUS {
                 for d in 1..=5u8 {
                     for _ in 0..(3 + d as usize) {
                         v.push(Stratum { family: Some(f), suite: suite.into(), difficulty: Some(d) });
@@ -84,7 +84,7 @@ mod tests {
         let s = stratified(&pop, 7, 1);
         let mut fams: Vec<Family> = s.iter().map(|&i| pop[i].family.unwrap()).collect();
         fams.sort();
-        assert_eq!(fams, Family::ALL.to_vec());
+        assert_eq!(fams, Family::LIBERO_PLUS.to_vec());
     }
 
     #[test]

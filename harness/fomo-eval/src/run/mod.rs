@@ -121,16 +121,25 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
     };
     let (catalogs, classification) = read_catalogs(config, &opts.paths).await?;
-    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberoplus);
+    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark.is_perturbed());
     if config.zero_shot {
         if !perturbed {
-            bail!(BadInput(anyhow!("--zero-shot applies to perturbation suites (libero-plus, fomo-plus), not {}", config.suite.name)));
+            bail!(BadInput(anyhow!(
+                "--zero-shot applies to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
+                config.suite.name
+            )));
         }
-        liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+        // fomo-plus is measured against LIBERO-Plus-trained policies as LIBERO-Plus is.
+        if config.suite.members.iter().any(|m| m.benchmark != Benchmark::Liberopro) {
+            liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+        }
+        if config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberopro) {
+            crate::perturb::liberopro::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+        }
     }
     if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
         bail!(BadInput(anyhow!(
-            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, fomo-plus), not {}",
+            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
             config.suite.name
         )));
     }
