@@ -109,7 +109,19 @@ CASES = [
             "instruction": _SPATIAL_0.replace("_", " "),
         },
     ),
+    # A LIBERO-PRO instance of each dimension whose folder changes what is simulated (Object: the
+    # objects, Position: their placement, Task: the goal; Semantic changes only the instruction and
+    # Environment has no files), as `load_task` describes it; its reference is LIBERO-PRO's evaluator: the same calls with the
+    # liberopro env class, the perturbed folder's BDDL and the perturbed folder's init states.
+    ("liberopro", "libero_object", 0, {"folder": "libero_object_object", "task": "pick_up_the_alphabet_soup_and_place_it_in_the_basket"}),
+    ("liberopro", "libero_goal", 18, {"folder": "libero_goal_swap", "task": "put_the_bowl_on_the_plate"}),
+    ("liberopro", "libero_goal", 31, {"folder": "libero_goal_task", "task": "put_the_bowl_on_the_stove"}),
 ]
+
+
+def load(benchmark: str, suite: str, task_index: int, instance: dict | None) -> LiberoTask:
+    extra = {} if instance is None else {benchmark: {"instruction": "-"} | instance}
+    return LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark, **extra)
 
 
 def assert_same(where: str, g: dict, w: dict) -> None:
@@ -126,7 +138,10 @@ def assert_same(where: str, g: dict, w: dict) -> None:
 
 @pytest.mark.parametrize("benchmark,suite,task_index,instance", CASES)
 def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_index: int, instance: dict | None) -> None:
-    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark, liberoplus=instance)
+    task = load(benchmark, suite, task_index, instance)
+    if benchmark == "liberopro":
+        assert task.info.bddl_file.endswith(f"/{instance['folder']}/{instance['task']}.bddl")
+        assert task.info.init_states_file.endswith(f"/{instance['folder']}/{instance['task']}.pruned_init")
     requests = [CHUNK * i for i in range(CHUNKS + 1)]
     plan = actions(CHUNK * CHUNKS)
     try:
@@ -143,13 +158,22 @@ def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_i
     assert late_differs > 0
 
 
-@pytest.mark.parametrize("suite,task_index", [("libero_spatial", 0), ("libero_spatial", 1), ("libero_goal", 0)])
-def test_trials_in_order_sit_in_the_reference_loops_scenes(suite: str, task_index: int) -> None:
+@pytest.mark.parametrize(
+    "benchmark,suite,task_index,instance",
+    [
+        ("libero", "libero_spatial", 0, None),
+        ("libero", "libero_spatial", 1, None),
+        ("libero", "libero_goal", 0, None),
+        # LIBERO-PRO runs 50 trials per instance as LIBERO does: the same reset schedule.
+        ("liberopro", "libero_goal", 18, {"folder": "libero_goal_swap", "task": "put_the_bowl_on_the_plate"}),
+    ],
+)
+def test_trials_in_order_sit_in_the_reference_loops_scenes(benchmark: str, suite: str, task_index: int, instance: dict | None) -> None:
     """Trials 0-2 of two tasks of each of two suites whose fixtures (cabinet, stove) every reset
     re-places, at the first policy observation of each trial (after warm-up): one worker, in order,
     reusing its env. (libero_goal task 1 runs below, also out of order.)"""
     requests = [0]
-    task = LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600)
+    task = load(benchmark, suite, task_index, instance)
     try:
         got = {k: worker_loop(task, requests, actions(0), trial=k)[0] for k in (0, 1, 2)}
         env_class, bddl, init_states = task._env_class(), task.info.bddl_file, task.init_states

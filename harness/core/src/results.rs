@@ -53,6 +53,77 @@ pub struct Results {
     /// Perturbation suites (LIBERO-Plus): the paper's table.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub families: Option<FamilyTable>,
+    /// LIBERO-PRO runs: its leaderboard's layout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub liberopro: Option<ProTable>,
+}
+
+/// LIBERO-PRO's leaderboard layout (its README): per base suite one cell per dimension (Object,
+/// Position, Semantic, Task, Environment), and a Total that is the mean of the cells with evaluated
+/// episodes (the leaderboard leaves a dimension it could not run as "-" and out of its Total).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ProTable {
+    pub suites: Vec<SuiteFamilies>,
+    /// The mean of the evaluated cells' rates; None when no cell has an evaluated episode.
+    pub total: Option<f64>,
+    /// How many cells that mean is over.
+    pub total_cells: usize,
+    /// Episode-weighted over every evaluated LIBERO-PRO episode.
+    pub total_micro: Cell,
+}
+
+impl ProTable {
+    /// From the family table's suite x family rows, when any is a LIBERO-PRO dimension: every
+    /// suite gets all five cells, in the leaderboard's order (n = 0 where nothing was selected).
+    fn of(t: &FamilyTable) -> Option<ProTable> {
+        let pro = |f: &Family| Family::LIBERO_PRO.contains(f);
+        if !t.by_suite.iter().any(|s| s.rows.iter().any(|r| pro(&r.family))) {
+            return None;
+        }
+        let suites: Vec<SuiteFamilies> = t
+            .by_suite
+            .iter()
+            .filter(|s| s.rows.iter().any(|r| pro(&r.family)))
+            .map(|s| SuiteFamilies {
+                suite: s.suite.clone(),
+                rows: Family::LIBERO_PRO
+                    .iter()
+                    .map(|f| {
+                        s.rows.iter().find(|r| r.family == *f).cloned().unwrap_or(FamilyRow {
+                            family: *f,
+                            cell: Counts::default().cell(),
+                            unavailable: 0,
+                        })
+                    })
+                    .collect(),
+            })
+            .collect();
+        let rates: Vec<f64> = suites.iter().flat_map(|s| &s.rows).filter(|r| r.cell.n > 0).map(|r| r.cell.success_rate).collect();
+        let mut micro = Counts::default();
+        for r in suites.iter().flat_map(|s| &s.rows) {
+            micro.s += r.cell.successes;
+            micro.f += r.cell.n - r.cell.successes;
+            micro.e += r.cell.errors;
+        }
+        Some(ProTable {
+            total: (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64),
+            total_cells: rates.len(),
+            total_micro: micro.cell(),
+            suites,
+        })
+    }
+}
+
+/// A dimension's short column header, as LIBERO-PRO's leaderboard prints it.
+pub fn pro_column(f: Family) -> &'static str {
+    match f {
+        Family::Object => "Obj",
+        Family::Position => "Pos",
+        Family::Semantic => "Sem",
+        Family::Task => "Task",
+        Family::Environment => "Env",
+        other => other.label(),
+    }
 }
 
 /// One family's cell, with the selected instances that could not run here.
@@ -221,7 +292,8 @@ pub fn aggregate<'a>(
         })
         .collect();
     let families = family_table(&records, unavailable, suite_order);
-    Results { suites, overall: overall.cell(), planned_episodes: planned, finished_episodes: finished, families }
+    let liberopro = families.as_ref().and_then(ProTable::of);
+    Results { suites, overall: overall.cell(), planned_episodes: planned, finished_episodes: finished, families, liberopro }
 }
 
 fn pct(x: f64) -> String {
@@ -286,6 +358,37 @@ pub fn render_family_table(t: &FamilyTable) -> String {
     out
 }
 
+/// LIBERO-PRO's layout: one line per suite, one column per dimension (rate, successes/n), Total.
+pub fn render_pro_table(t: &ProTable) -> String {
+    let mut out = format!("{:<16}", "LIBERO-PRO");
+    for f in Family::LIBERO_PRO {
+        out.push_str(&format!(" {:>16}", pro_column(f)));
+    }
+    out.push('\n');
+    for s in &t.suites {
+        out.push_str(&format!("{:<16}", s.suite));
+        for r in &s.rows {
+            let text = match (r.cell.n, r.unavailable) {
+                (0, 0) => "-".to_string(),
+                (0, u) => format!("- (+{u} unav.)"),
+                (n, _) => format!("{}% {}/{n}", pct(r.cell.success_rate).trim(), r.cell.successes),
+            };
+            out.push_str(&format!(" {text:>16}"));
+        }
+        out.push('\n');
+    }
+    match t.total {
+        Some(m) => out.push_str(&format!(
+            "Total (mean of {} evaluated cells, as the leaderboard): {}%; episode-weighted: {}\n",
+            t.total_cells,
+            pct(m).trim(),
+            row("", &t.total_micro).trim()
+        )),
+        None => out.push_str("Total: no cell evaluated\n"),
+    }
+    out
+}
+
 /// The table printed at the end of a run.
 pub fn render_table(r: &Results) -> String {
     let mut out = String::new();
@@ -310,6 +413,10 @@ pub fn render_table(r: &Results) -> String {
     if let Some(f) = &r.families {
         out.push('\n');
         out.push_str(&render_family_table(f));
+    }
+    if let Some(p) = &r.liberopro {
+        out.push('\n');
+        out.push_str(&render_pro_table(p));
     }
     if r.finished_episodes < r.planned_episodes {
         out.push_str(&format!("incomplete: {} of {} planned episodes finished\n", r.finished_episodes, r.planned_episodes));

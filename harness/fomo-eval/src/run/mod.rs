@@ -216,7 +216,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             ended_at: None,
             status: "running".into(),
             sessions: Vec::new(),
-            protocol_notes: protocol_notes(config, perturbed, classification.as_deref()),
+            protocol_notes: protocol_notes(config, classification.as_deref()),
             unavailable: unavailable.clone(),
             inputs,
             plan: Some(plan_digest(config, &full_plan, plan.len())),
@@ -440,14 +440,26 @@ fn plan_digest(config: &RunConfig, full_plan: &str, episodes: usize) -> crate::s
 }
 
 /// What a reader of the manifest must know about how the protocol was applied.
-fn protocol_notes(config: &RunConfig, perturbed: bool, classification: Option<&Path>) -> Vec<String> {
+fn protocol_notes(config: &RunConfig, classification: Option<&Path>) -> Vec<String> {
     let mut notes = Vec::new();
+    let has = |b: Benchmark| config.suite.members.iter().any(|m| m.benchmark == b);
     if config.zero_shot {
-        notes.push("zero-shot: the policy is evaluated without any adaptation on perturbed (LIBERO-Plus) data".into());
+        let data = if has(Benchmark::Liberopro) { "LIBERO-PRO" } else { "LIBERO-Plus" };
+        notes.push(format!("zero-shot: the policy is evaluated without any adaptation on perturbed ({data}) data"));
+    }
+    if has(Benchmark::Liberopro) {
+        notes.push(if config.upstream_prompts {
+            "prompts: upstream file-name instructions (--upstream-prompts; what LIBERO-PRO's scripts send: the base task's, whatever the folder changed)".into()
+        } else {
+            "prompts: each folder's BDDL instruction where it differs from the base task's (Semantic, Task), else the base task's LIBERO instruction".into()
+        });
+        notes.push(
+            "files: BDDL and init states of each instance's own LIBERO-PRO folder, 50 trials over its 50 init states as LIBERO".into(),
+        );
     }
     if config.suite.perturbations.is_some() {
         notes.push("fomo-plus: parameters drawn from (seed, suite, task, family, severity); noise and language applied by the harness, the rest by the worker; realised values in each episode's perturbation.applied".into());
-    } else if perturbed {
+    } else if has(Benchmark::Liberoplus) {
         notes.push(if config.upstream_prompts {
             "prompts: upstream file-name instructions, suffixes included (--upstream-prompts; reproduces the leaderboard scripts)".into()
         } else {

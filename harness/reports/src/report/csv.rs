@@ -57,5 +57,17 @@ pub fn render_families(runs: &[RunData]) -> String {
             s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,\n", field(&r.label)));
         }
     }
+    // LIBERO-PRO: its leaderboard Total, and the clean suites' cells that give its "Ori" column.
+    for g in super::pro_grids(runs) {
+        let label = field(&g.run.label);
+        if let Some(t) = g.table.total {
+            s.push_str(&format!("{label},liberopro_total,Total (mean of {} cells),,,,{t:.6},,,\n", g.table.total_cells));
+        }
+        for row in &g.table.suites {
+            if let Some(c) = g.original(&row.suite) {
+                s.push_str(&format!("{label},liberopro_original,{},{},0\n", field(&row.suite), counts(c)));
+            }
+        }
+    }
     s
 }

@@ -6,6 +6,41 @@ use super::{
     cell_text, difficulty_lines, family_lines, has_families, layout, pct, suite_family_lines, suite_mean, FamilyLine, Flagged, RunData,
 };
 
+/// LIBERO-PRO's leaderboard layout per LIBERO-PRO run: suites x dimensions (+ Ori), and Total.
+fn pro_tables(runs: &[RunData]) -> String {
+    let mut s = String::new();
+    for g in super::pro_grids(runs) {
+        s.push_str(&format!(
+            "<h2>LIBERO-PRO: {}</h2>\n<p>Success rate in %, Wilson 95% interval, (successes/evaluated). Total: the mean of the evaluated cells, as LIBERO-PRO's leaderboard computes it.</p>\n<table><tr><th>suite</th>",
+            esc(&g.run.label)
+        ));
+        for f in crate::perturb::Family::LIBERO_PRO {
+            s.push_str(&format!("<th>{}</th>", crate::results::pro_column(f)));
+        }
+        if g.original.is_some() {
+            s.push_str("<th>Ori</th>");
+        }
+        s.push_str("</tr>\n");
+        for row in &g.table.suites {
+            s.push_str(&format!("<tr><td>{}</td>", esc(&row.suite)));
+            for r in &row.rows {
+                s.push_str(&format!("<td>{}</td>", esc(&super::family_cell_text(&Some((r.cell.clone(), r.unavailable))))));
+            }
+            if g.original.is_some() {
+                s.push_str(&format!("<td>{}</td>", esc(&g.original(&row.suite).map_or("-".into(), cell_text))));
+            }
+            s.push_str("</tr>\n");
+        }
+        s.push_str(&format!(
+            "<tr><th>Total</th><td colspan=\"5\">{} (mean of {} cells); episode-weighted {}</td></tr></table>\n",
+            g.table.total.map_or("-".into(), pct),
+            g.table.total_cells,
+            esc(&cell_text(&g.table.total_micro))
+        ));
+    }
+    s
+}
+
 fn family_bars(lines: &[FamilyLine]) -> String {
     let rows: Vec<(String, Vec<Option<Cell>>)> = lines
         .iter()
@@ -224,6 +259,7 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
     if has_families(runs) {
         s.push_str("<h2>Per perturbation family</h2>\n<p>Evaluated instances only; unavailable ones (assets not installed) are counted beside the label. Total: episode-weighted (official).</p>\n");
         s.push_str(&family_bars(&family_lines(runs)));
+        s.push_str(&pro_tables(runs));
         s.push_str("<h2>Per suite and family</h2>\n");
         s.push_str(&family_bars(&suite_family_lines(runs)));
         s.push_str("<h2>Per difficulty level</h2>\n");

@@ -1,9 +1,11 @@
 //! `report.md`: the runs, the overall and per-suite table, and one per-task table per suite.
 
 use super::{
-    cell_text, difficulty_lines, family_cell_text, family_lines, family_macro, has_families, layout, pct, suite_family_lines, suite_mean,
-    FamilyLine, Flagged, RunData,
+    cell_text, difficulty_lines, family_cell_text, family_lines, family_macro, has_families, layout, pct, pro_grids, suite_family_lines,
+    suite_mean, FamilyLine, Flagged, RunData,
 };
+use crate::perturb::Family;
+use crate::results::pro_column;
 
 fn family_rows(lines: &[FamilyLine]) -> String {
     lines.iter().map(|l| format!("| {} | {} |\n", l.label, l.cells.iter().map(family_cell_text).collect::<Vec<_>>().join(" | "))).collect()
@@ -50,6 +52,7 @@ pub fn render(runs: &[RunData]) -> String {
         s.push_str(&family_rows(&family_lines(runs)));
         let macros: Vec<String> = runs.iter().map(|r| family_macro(r).map_or("-".into(), pct)).collect();
         s.push_str(&format!("| Total (macro, mean of families) | {} |\n", macros.join(" | ")));
+        s.push_str(&pro_sections(runs));
         s.push_str("\n### Per suite and family\n\n");
         s.push_str(&header(runs));
         s.push_str(&family_rows(&suite_family_lines(runs)));
@@ -65,6 +68,42 @@ pub fn render(runs: &[RunData]) -> String {
         for (idx, name) in tasks {
             let cells: Vec<String> = runs.iter().map(|r| r.task(&suite, idx).map_or("-".into(), |t| cell_text(&t.cell))).collect();
             s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
+        }
+    }
+    s
+}
+
+/// LIBERO-PRO's leaderboard layout, one table per LIBERO-PRO run: suites x dimensions, the clean
+/// suite's rate beside them when the report has that run, and the leaderboard's Total.
+fn pro_sections(runs: &[RunData]) -> String {
+    let mut s = String::new();
+    for g in pro_grids(runs) {
+        s.push_str(&format!(
+            "\n### LIBERO-PRO: {}\n\nEach cell: success rate in %, Wilson 95% interval, (successes/evaluated); `-`: nothing evaluated. Total: the mean of the evaluated cells, as LIBERO-PRO's leaderboard computes it.\n\n",
+            g.run.label
+        ));
+        let heads: Vec<&str> = Family::LIBERO_PRO.iter().map(|f| pro_column(*f)).collect();
+        let ori = g.original.is_some();
+        s.push_str(&format!(
+            "| suite | {}{} |\n|---|{}{}\n",
+            heads.join(" | "),
+            if ori { " | Ori" } else { "" },
+            "---|".repeat(5),
+            if ori { "---|" } else { "" }
+        ));
+        for row in &g.table.suites {
+            let cells: Vec<String> = row.rows.iter().map(|r| family_cell_text(&Some((r.cell.clone(), r.unavailable)))).collect();
+            let original = if ori { format!(" | {}", g.original(&row.suite).map_or("-".into(), cell_text)) } else { String::new() };
+            s.push_str(&format!("| {} | {}{original} |\n", row.suite, cells.join(" | ")));
+        }
+        let total = g.table.total.map_or("-".into(), pct);
+        s.push_str(&format!(
+            "| **Total** | {total} (mean of {} cells); episode-weighted {} |\n",
+            g.table.total_cells,
+            cell_text(&g.table.total_micro)
+        ));
+        if let Some(o) = g.original {
+            s.push_str(&format!("\nOri: run `{}` ({}).\n", o.dir.display(), o.label));
         }
     }
     s

@@ -128,6 +128,37 @@ pub fn difficulty_lines(runs: &[RunData]) -> Vec<FamilyLine> {
         .collect()
 }
 
+/// One run's LIBERO-PRO table, and the clean LIBERO run of the same policy in the report that gives
+/// its "Ori" column (the leaderboard's original-suite numbers), if there is one.
+pub struct ProGrid<'a> {
+    pub run: &'a RunData,
+    pub table: &'a crate::results::ProTable,
+    pub original: Option<&'a RunData>,
+}
+
+impl ProGrid<'_> {
+    /// The clean LIBERO rate of `suite` from the paired run.
+    pub fn original(&self, suite: &str) -> Option<&Cell> {
+        self.original?.suite(suite).map(|s| &s.cell)
+    }
+}
+
+/// Every LIBERO-PRO run's grid, in report order. A run is the original of a LIBERO-PRO run when
+/// it is a plain LIBERO run (no family table) of the same policy sharing at least one suite.
+pub fn pro_grids(runs: &[RunData]) -> Vec<ProGrid<'_>> {
+    runs.iter()
+        .filter_map(|r| {
+            let table = r.results.liberopro.as_ref()?;
+            let original = runs.iter().find(|o| {
+                o.results.families.is_none()
+                    && o.manifest.policy.name == r.manifest.policy.name
+                    && table.suites.iter().any(|s| o.suite(&s.suite).is_some())
+            });
+            Some(ProGrid { run: r, table, original })
+        })
+        .collect()
+}
+
 /// The mean of the family rates (macro Total) of a run, if it has a family table.
 pub fn family_macro(run: &RunData) -> Option<f64> {
     run.results.families.as_ref()?.total_macro
