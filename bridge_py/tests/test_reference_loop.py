@@ -109,12 +109,12 @@ CASES = [
             "instruction": _SPATIAL_0.replace("_", " "),
         },
     ),
-    # A LIBERO-PRO instance of each dimension whose folder changes what is simulated (Object: the
-    # objects, Position: their placement, Task: the goal; Semantic changes only the instruction and
-    # Environment has no files), as `load_task` describes it; its reference is LIBERO-PRO's evaluator: the same calls with the
-    # liberopro env class, the perturbed folder's BDDL and the perturbed folder's init states.
+    # LIBERO-PRO instances whose folder changes what is simulated (Object: the objects, Task: the
+    # goal; Position, the placements, runs below over three trials; Semantic changes only the
+    # instruction and Environment has no files), as `load_task` describes them. Their reference is
+    # LIBERO-PRO's evaluator: the same calls with the liberopro env class and the perturbed
+    # folder's BDDL and init states.
     ("liberopro", "libero_object", 0, {"folder": "libero_object_object", "task": "pick_up_the_alphabet_soup_and_place_it_in_the_basket"}),
-    ("liberopro", "libero_goal", 18, {"folder": "libero_goal_swap", "task": "put_the_bowl_on_the_plate"}),
     ("liberopro", "libero_goal", 31, {"folder": "libero_goal_task", "task": "put_the_bowl_on_the_stove"}),
 ]
 
