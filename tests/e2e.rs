@@ -405,7 +405,7 @@ fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
 fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
     let o = run(&["run", "libero-nope"], MIN);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown suite \"libero-nope\"; known suites: fomo-plus, libero, libero-10, libero-90, libero-goal, libero-object, libero-plus, libero-spatial"), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown suite \"libero-nope\"; known suites: fomo-plus, libero, libero-10, libero-90, libero-goal, libero-object, libero-plus, libero-pro, libero-spatial"), "{}", text(&o));
 
     let o = run(&["run", "libero-goal", "--policy", "telepathy"], MIN);
     assert_eq!(o.status.code(), Some(2));
@@ -508,7 +508,7 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
-        stderr.contains("protocol version mismatch") && stderr.contains("protocol 6") && stderr.contains("protocol 99"),
+        stderr.contains("protocol version mismatch") && stderr.contains("protocol 7") && stderr.contains("protocol 99"),
         "{}",
         text(&o)
     );

@@ -31,15 +31,20 @@ fn the_catalogue_from_the_installed_package() {
         .iter()
         .flat_map(|m| {
             let suite = m["suite"].as_str().unwrap().to_string();
-            m["tasks"].as_array().unwrap().iter().map(move |t| {
-                ((suite.clone(), t["index"].as_u64().unwrap() as usize), t["instruction"].as_str().unwrap().to_string())
-            })
+            m["tasks"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(move |t| ((suite.clone(), t["index"].as_u64().unwrap() as usize), t["instruction"].as_str().unwrap().to_string()))
         })
         .collect();
     let mut unavailable: BTreeMap<String, usize> = BTreeMap::new();
     let mut reasons = BTreeSet::new();
     let members = pro["members"].as_array().unwrap();
-    assert_eq!(members.iter().map(|m| m["suite"].as_str().unwrap()).collect::<Vec<_>>(), ["libero_goal", "libero_spatial", "libero_10", "libero_object"]);
+    assert_eq!(
+        members.iter().map(|m| m["suite"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["libero_goal", "libero_spatial", "libero_10", "libero_object"]
+    );
     for m in members {
         let suite = m["suite"].as_str().unwrap();
         let tasks = m["tasks"].as_array().unwrap();
