@@ -109,13 +109,14 @@ CASES = [
             "instruction": _SPATIAL_0.replace("_", " "),
         },
     ),
-    # LIBERO-PRO instances whose folder changes what is simulated (Object: the objects, Task: the
-    # goal; Position, the placements, runs below over three trials; Semantic changes only the
-    # instruction and Environment has no files), as `load_task` describes them. Their reference is
-    # LIBERO-PRO's evaluator: the same calls with the liberopro env class and the perturbed
-    # folder's BDDL and init states.
+    # LIBERO-PRO instances of each dimension that can be built (Environment has no files), as
+    # `load_task` describes them: Object (other objects), Task (another goal), Semantic (only the
+    # BDDL's language differs, but the folder has init files of its own); Position, the
+    # placements, runs below over three trials. Their reference is LIBERO-PRO's evaluator: the
+    # same calls with the liberopro env class and the perturbed folder's BDDL and init states.
     ("liberopro", "libero_object", 0, {"folder": "libero_object_object", "task": "pick_up_the_alphabet_soup_and_place_it_in_the_basket"}),
     ("liberopro", "libero_goal", 31, {"folder": "libero_goal_task", "task": "put_the_bowl_on_the_stove"}),
+    ("liberopro", "libero_goal", 21, {"folder": "libero_goal_lan", "task": "put_the_bowl_on_the_stove"}),
 ]
 
 
@@ -159,23 +160,26 @@ def test_observations_are_the_reference_loops(benchmark: str, suite: str, task_i
 
 
 @pytest.mark.parametrize(
-    "benchmark,suite,task_index,instance",
+    "benchmark,suite,task_index,instance,order",
     [
-        ("libero", "libero_spatial", 0, None),
-        ("libero", "libero_spatial", 1, None),
-        ("libero", "libero_goal", 0, None),
-        # LIBERO-PRO runs 50 trials per instance as LIBERO does: the same reset schedule.
-        ("liberopro", "libero_goal", 18, {"folder": "libero_goal_swap", "task": "put_the_bowl_on_the_plate"}),
+        ("libero", "libero_spatial", 0, None, (0, 1, 2)),
+        ("libero", "libero_spatial", 1, None, (0, 1, 2)),
+        ("libero", "libero_goal", 0, None, (0, 1, 2)),
+        # LIBERO-PRO runs 50 trials per instance as LIBERO does: the same reset schedule, also out of
+        # order (trial 2 first, then 0: rebuilds and replays; then 1: reuses the env).
+        ("liberopro", "libero_goal", 18, {"folder": "libero_goal_swap", "task": "put_the_bowl_on_the_plate"}, (2, 0, 1)),
     ],
 )
-def test_trials_in_order_sit_in_the_reference_loops_scenes(benchmark: str, suite: str, task_index: int, instance: dict | None) -> None:
+def test_trials_sit_in_the_reference_loops_scenes(
+    benchmark: str, suite: str, task_index: int, instance: dict | None, order: tuple[int, ...]
+) -> None:
     """Trials 0-2 of two tasks of each of two suites whose fixtures (cabinet, stove) every reset
-    re-places, at the first policy observation of each trial (after warm-up): one worker, in order,
-    reusing its env. (libero_goal task 1 runs below, also out of order.)"""
+    re-places, at the first policy observation of each trial (after warm-up): one worker, in the
+    given order, reusing its env where it can. (libero_goal task 1 runs below, also out of order.)"""
     requests = [0]
     task = load(benchmark, suite, task_index, instance)
     try:
-        got = {k: worker_loop(task, requests, actions(0), trial=k)[0] for k in (0, 1, 2)}
+        got = {k: worker_loop(task, requests, actions(0), trial=k)[0] for k in order}
         env_class, bddl, init_states = task._env_class(), task.info.bddl_file, task.init_states
     finally:
         task.close()

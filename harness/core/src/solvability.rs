@@ -83,6 +83,9 @@ pub struct TaskCeiling {
 pub struct Unsolved {
     pub suite: String,
     pub task_index: usize,
+    /// The task's name (for LIBERO-PRO `folder:task`, which says the perturbed suite).
+    #[serde(default)]
+    pub task_name: String,
     pub trial: u32,
     pub init_state_index: usize,
     pub seed: u64,
@@ -100,6 +103,10 @@ pub struct Solvability {
     pub tasks: Vec<TaskCeiling>,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub families: BTreeMap<String, Ceiling>,
+    /// Per (suite, family), keyed `suite / Family`: for LIBERO-PRO one row per perturbed suite
+    /// (`libero_goal / Position` is the package's `libero_goal_swap`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub suite_families: BTreeMap<String, Ceiling>,
     pub unsolved: Vec<Unsolved>,
 }
 
@@ -108,6 +115,7 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
     let mut tasks: BTreeMap<(String, usize), TaskCeiling> = BTreeMap::new();
     let mut families: BTreeMap<String, Ceiling> = BTreeMap::new();
     let mut suites: BTreeMap<String, Ceiling> = BTreeMap::new();
+    let mut suite_families: BTreeMap<String, Ceiling> = BTreeMap::new();
     let mut unsolved = Vec::new();
     for r in records {
         overall.add(r);
@@ -125,6 +133,7 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
             .add(r);
         if let Some(f) = r.family {
             families.entry(f.label().to_string()).or_default().add(r);
+            suite_families.entry(format!("{} / {}", r.suite, f.label())).or_default().add(r);
         }
         if r.outcome != Outcome::Success {
             let why = match r.outcome {
@@ -134,6 +143,7 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
             unsolved.push(Unsolved {
                 suite: r.suite.clone(),
                 task_index: r.task_index,
+                task_name: r.task_name.clone(),
                 trial: r.trial,
                 init_state_index: r.init_state_index,
                 seed: r.seed,
@@ -147,8 +157,9 @@ pub fn from_records(records: &[EpisodeRecord]) -> Solvability {
     tasks.iter_mut().for_each(|t| t.ceiling.finish());
     families.values_mut().for_each(Ceiling::finish);
     suites.values_mut().for_each(Ceiling::finish);
+    suite_families.values_mut().for_each(Ceiling::finish);
     unsolved.sort_by(|a, b| (&a.suite, a.task_index, a.trial).cmp(&(&b.suite, b.task_index, b.trial)));
-    Solvability { overall, suites, tasks, families, unsolved }
+    Solvability { overall, suites, tasks, families, suite_families, unsolved }
 }
 
 fn phases_text(c: &Ceiling) -> String {
@@ -192,6 +203,13 @@ pub fn render_markdown(s: &Solvability, suite: &str) -> String {
             out.push_str(&row(f, c));
         }
     }
+    // One suite's families are its family rows already; the cross table pays with several suites.
+    if s.suites.len() > 1 && !s.suite_families.is_empty() {
+        out.push_str(&format!("\n## Per suite and family\n\n{head}"));
+        for (k, c) in &s.suite_families {
+            out.push_str(&row(k, c));
+        }
+    }
     out.push_str(&format!("\n## Per task\n\n{head}"));
     for t in &s.tasks {
         out.push_str(&row(&format!("{} {}: {}", t.suite, t.task_index, t.task_name), &t.ceiling));
@@ -200,9 +218,10 @@ pub fn render_markdown(s: &Solvability, suite: &str) -> String {
     if !s.unsolved.is_empty() {
         out.push_str("| suite | task | trial | init state | seed | outcome | why |\n|---|---|---|---|---|---|---|\n");
         for u in &s.unsolved {
+            let task = if u.task_name.is_empty() { u.task_index.to_string() } else { format!("{}: {}", u.task_index, u.task_name) };
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {:?} | {} |\n",
-                u.suite, u.task_index, u.trial, u.init_state_index, u.seed, u.outcome, u.why
+                "| {} | {task} | {} | {} | {} | {:?} | {} |\n",
+                u.suite, u.trial, u.init_state_index, u.seed, u.outcome, u.why
             ));
         }
     }
@@ -247,5 +266,33 @@ mod tests {
         assert_eq!(s.unsolved[2].why, "expert_no_grasp");
         let md = render_markdown(&s, "libero-object");
         assert!(md.contains("in:grasp 2") && md.contains("| 1/4 |"), "{md}");
+        assert!(!md.contains("Per suite and family"), "one suite, no family: no cross table");
+    }
+
+    /// LIBERO-PRO's view: one row per (suite, dimension), i.e. per perturbed suite of the package.
+    #[test]
+    fn per_suite_and_family_when_several_suites_carry_families() {
+        let pro = |suite: &str, family: Family, task: usize, outcome: Outcome| {
+            let mut r = rec(task, 0, outcome, Some("on:grasp"), None);
+            r.suite = suite.into();
+            r.family = Some(family);
+            r.task_name = format!("{suite}_swap:t{task}");
+            r
+        };
+        let recs = vec![
+            pro("libero_goal", Family::Position, 10, Outcome::Success),
+            pro("libero_goal", Family::Position, 11, Outcome::Failure),
+            pro("libero_goal", Family::Object, 0, Outcome::Success),
+            pro("libero_10", Family::Position, 10, Outcome::Failure),
+        ];
+        let s = from_records(&recs);
+        let cell = |k: &str| (s.suite_families[k].solved, s.suite_families[k].attempted);
+        assert_eq!(cell("libero_goal / Position"), (1, 2));
+        assert_eq!(cell("libero_goal / Object"), (1, 1));
+        assert_eq!(cell("libero_10 / Position"), (0, 1));
+        assert_eq!(s.suite_families.len(), 3);
+        let md = render_markdown(&s, "libero-pro");
+        assert!(md.contains("## Per suite and family") && md.contains("| libero_10 / Position | 0/1 |"), "{md}");
+        assert!(md.contains("| libero_goal | 11: libero_goal_swap:t11 |"), "unsolved rows name the task: {md}");
     }
 }
