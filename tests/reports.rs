@@ -123,25 +123,25 @@ fn html_report_renders_in_headless_chromium() {
     assert_eq!(r["requests"], serde_json::json!(["https://example.invalid/x.png"]), "{r}");
 }
 
-/// A real nightly plan (tiny: one episode of 4 steps) through the binary: the first night becomes
+/// A real nightly job (tiny: one episode of 4 steps) through the binary: the first night becomes
 /// the accepted baseline, the second is compared with it and, being identical, accepted too.
 #[test]
-fn nightly_plan_runs_registers_and_gates() {
+fn nightly_job_runs_registers_and_gates() {
     let tmp = tempfile::tempdir().unwrap();
-    let plan = tmp.path().join("plan.toml");
+    let job = tmp.path().join("job.toml");
     let runs = tmp.path().join("nightly");
     std::fs::write(
-        &plan,
+        &job,
         format!(
             "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\n",
             runs.display()
         ),
     )
     .unwrap();
-    let first = run(&["nightly", plan.to_str().unwrap()], 5 * MIN);
+    let first = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(first.status.success(), "{}", text(&first));
     assert!(String::from_utf8_lossy(&first.stdout).contains("first baseline"), "{}", text(&first));
-    let second = run(&["nightly", plan.to_str().unwrap()], 5 * MIN);
+    let second = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(second.status.success(), "{}", text(&second));
     assert!(String::from_utf8_lossy(&second.stdout).contains("new accepted baseline"), "{}", text(&second));
     let hist = run(&["history", "--db", runs.join("history.sqlite").to_str().unwrap()], MIN);

@@ -1,4 +1,4 @@
-"""Entry points: `python -m fomo_bridge worker ...`, `catalog SUITE`, `probe`."""
+"""Entry points: `python -m fomo_bridge worker ...`, `catalog SUITE`, `selfcheck`."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("catalog", help="print a suite's tasks as JSON")
     c.add_argument("suite")
     c.add_argument("--benchmark", choices=("libero", "liberoplus", "liberopro"), default="libero")
-    sub.add_parser("probe", help="import the simulator stack, render one frame, print versions as JSON")
+    sub.add_parser("selfcheck", help="import the simulator stack, render one frame, print versions as JSON")
     sub.add_parser("merge-demos", help="merge demonstration part files; reads a JSON spec on stdin")
     args = parser.parse_args(argv)
     _prepare_environment()
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.benchmark == "liberoplus":
             return _liberoplus_catalog(args.suite)
         return _liberopro_catalog(args.suite) if args.benchmark == "liberopro" else _catalog(args.suite)
-    return _probe()
+    return _selfcheck()
 
 
 def _merge_demos() -> int:
@@ -115,7 +115,7 @@ def classification_file() -> str | None:
     return None
 
 
-def _probe() -> int:
+def _selfcheck() -> int:
     """Used by `fomo-eval doctor`: each check reports ok/error separately so the fix can be named."""
     report: dict[str, object] = {"python": sys.version.split()[0], "mujoco_gl": os.environ.get("MUJOCO_GL")}
     try:

@@ -56,7 +56,7 @@ RESET_SCHEDULES = ("reference", "rebuild")
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos")
 
 # The observable whose sampling moment stands for the camera observables' (same rate, same life).
-TIMING_PROBE = "robot0_eef_pos"
+CLOCK_OBSERVABLE = "robot0_eef_pos"
 
 
 @dataclass
@@ -161,16 +161,16 @@ class LiberoTask:
 
     def _hook_observable_update(self) -> None:
         """Renders the cameras, when a capture is armed, inside the observable update in which the
-        timing probe samples: the moment robosuite's camera observables would have rendered."""
+        clock observable samples: the moment robosuite's camera observables would have rendered."""
         assert self.env is not None
         inner = self.env.env
         original = inner._update_observables
 
         def update(force: bool = False) -> None:
-            probe = inner._observables[TIMING_PROBE]
-            before = probe._current_observed_value
+            clock = inner._observables[CLOCK_OBSERVABLE]
+            before = clock._current_observed_value
             original(force)
-            if self.capture_armed and probe._current_observed_value is not before:
+            if self.capture_armed and clock._current_observed_value is not before:
                 self.capture_armed = False
                 self.captured = {cam: self._render_raw(cam) for cam in self.cameras}
 

@@ -1,5 +1,5 @@
 //! What a run writes beside its journal, as stored in run.json and named on disk: which episodes
-//! are recorded and where a recording goes (the recorders are `fomo_record`), and the part files
+//! are recorded and where a recording goes (the recorders are `fomo_recording`), and the part files
 //! of a demonstration dataset (`fomo-eval demos`).
 
 use std::path::{Path, PathBuf};

@@ -29,6 +29,9 @@ pub struct RunConfig {
     pub suite: SuiteDef,
     /// Task indices to run; None = all tasks of every member suite.
     pub tasks: Option<Vec<usize>>,
+    /// `--members`: the member suites kept (`suite` holds only those); None = all of them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub members: Option<Vec<String>>,
     pub trials: u32,
     /// Overrides every member's step budget (a deviation from the protocol).
     pub max_steps: Option<u32>,
@@ -191,6 +194,9 @@ impl RunConfig {
         }
         if self.trials != self.suite.defaults.trials {
             out.push(format!("{} trials per task (official: {})", self.trials, self.suite.defaults.trials));
+        }
+        if let Some(m) = &self.members {
+            out.push(format!("member subset {}", m.join(",")));
         }
         if let Some(t) = &self.tasks {
             out.push(format!("task subset {t:?}"));
@@ -365,6 +371,7 @@ pub(crate) mod tests {
                 perturbations: None,
             },
             tasks,
+            members: None,
             trials,
             max_steps: None,
             seed: 7,

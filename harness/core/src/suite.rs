@@ -107,12 +107,12 @@ impl SuiteDef {
 }
 
 /// All suites found in a directory, keyed by name.
-pub struct SuiteCatalog {
+pub struct SuiteDir {
     pub dir: PathBuf,
     pub suites: BTreeMap<String, SuiteDef>,
 }
 
-impl SuiteCatalog {
+impl SuiteDir {
     pub fn load(dir: &Path) -> Result<Self> {
         let mut suites = BTreeMap::new();
         let entries = std::fs::read_dir(dir).with_context(|| format!("cannot read the suites directory {}", dir.display()))?;
@@ -140,8 +140,8 @@ impl SuiteCatalog {
 mod tests {
     use super::*;
 
-    fn repo_suites() -> SuiteCatalog {
-        SuiteCatalog::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../suites")).unwrap()
+    fn repo_suites() -> SuiteDir {
+        SuiteDir::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../suites")).unwrap()
     }
 
     #[test]

@@ -20,12 +20,12 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
     let python_ok = python.is_ok();
     checks.push(Check { name: "worker python", result: python });
     if python_ok {
-        let mut probe = tokio::process::Command::from(paths.bridge_command(&["probe"]));
-        let out = probe.envs(backend.env(None)).output().await?;
+        let mut selfcheck = tokio::process::Command::from(paths.bridge_command(&["selfcheck"]));
+        let out = selfcheck.envs(backend.env(None)).output().await?;
         let stdout = String::from_utf8_lossy(&out.stdout);
         let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or("{}");
         let report: Value = serde_json::from_str(line).unwrap_or(Value::Null);
-        let field = |k: &str| report.get(k).and_then(Value::as_str).unwrap_or("probe did not run").to_string();
+        let field = |k: &str| report.get(k).and_then(Value::as_str).unwrap_or("the worker's selfcheck did not run").to_string();
         let ok_or = |k: &str, fix: &str| {
             let v = field(k);
             if v == "ok" {

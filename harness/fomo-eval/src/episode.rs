@@ -29,7 +29,7 @@ pub struct EpisodeSettings {
     pub init_states: Option<Vec<Vec<f64>>>,
     pub timeouts: Timeouts,
     /// `--record`: where and which episodes to record.
-    pub recording: Option<crate::record::Recording>,
+    pub recording: Option<crate::recording::Recording>,
     /// The policy spec, for recordings' metadata.
     pub policy_name: String,
     /// `fomo-eval demos`: where successful expert episodes are written as part files.
@@ -131,11 +131,11 @@ pub async fn run(
 }
 
 /// Feeds the recorder, if any; a failing recorder is dropped (its partial file removed).
-fn record(
-    recorder: &mut Option<crate::record::EpisodeRecorder>,
+fn feed_recorder(
+    recorder: &mut Option<crate::recording::EpisodeRecorder>,
     notes: &DispatcherLink,
     plan: &EpisodePlan,
-    f: impl FnOnce(&mut crate::record::EpisodeRecorder) -> anyhow::Result<()>,
+    f: impl FnOnce(&mut crate::recording::EpisodeRecorder) -> anyhow::Result<()>,
 ) {
     if let Some(r) = recorder.as_mut() {
         if let Err(e) = f(r) {
@@ -167,7 +167,7 @@ struct SoFar {
     frames: Sha256,
     /// Policy steps executed (warm-up excluded).
     steps: usize,
-    recorder: Option<crate::record::EpisodeRecorder>,
+    recorder: Option<crate::recording::EpisodeRecorder>,
     /// What the worker did to apply a native perturbation.
     applied: Option<serde_json::Value>,
     /// The expert's last phase.
@@ -263,7 +263,7 @@ async fn drive(
         let policy_obs =
             (!in_worker || e.recorder.is_some()).then(|| to_policy_observation(plan, s, e.steps, &obs, &policy.spec.image_size, noise));
         if let Some(o) = &policy_obs {
-            record(&mut e.recorder, &slot.notes, plan, |r| r.observation(e.steps, o));
+            feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.observation(e.steps, o));
         }
         let (k, executed) = if in_worker {
             // The expert acts inside the worker; it renders only when something records the frames.
@@ -277,7 +277,7 @@ async fn drive(
             let chunk = if e.recorder.is_some() {
                 let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
                 if let Some(v) = visuals {
-                    record(&mut e.recorder, &slot.notes, plan, |r| r.visuals(e.steps, &v));
+                    feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.visuals(e.steps, &v));
                 }
                 chunk
             } else {
@@ -287,7 +287,7 @@ async fn drive(
             obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
             (k, chunk[..obs.executed.min(k)].to_vec())
         };
-        record(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
+        feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
         hash_frames(&mut e.frames, &obs);
         if obs.done {

@@ -14,7 +14,7 @@ mod slurm;
 use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, shard, solvability, suite};
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
-use fomo_record as record;
+use fomo_recording as recording;
 use fomo_reports::{compare, history, nightly, report};
 use fomo_worker as worker;
 
@@ -98,15 +98,15 @@ fn main() -> ExitCode {
                 }
                 Ok(ExitCode::SUCCESS)
             }
-            Command::Nightly { plan } => {
-                let plan = nightly::Plan::load(&plan).map_err(BadInput::from)?;
+            Command::Nightly { job } => {
+                let job = nightly::Job::load(&job).map_err(BadInput::from)?;
                 let stamp = manifest::now().replace(':', "-");
-                let out = plan.runs_dir.join(format!("{}-{stamp}", plan.name));
-                let code = run_command(RunArgs::for_nightly(&plan, &out), paths).await?;
+                let out = job.runs_dir.join(format!("{}-{stamp}", job.name));
+                let code = run_command(RunArgs::for_nightly(&job, &out), paths).await?;
                 if code != ExitCode::SUCCESS {
                     return Ok(code);
                 }
-                nightly::gate(&plan, &out)
+                nightly::gate(&job, &out)
             }
             Command::Repair { dir, dry_run } => repair_command(&dir, dry_run),
             Command::Merge { dirs, out, allow_missing, expect_shards, history } => {
@@ -123,9 +123,9 @@ fn main() -> ExitCode {
                 Ok(if status.done() { ExitCode::SUCCESS } else { ExitCode::from(1) })
             }
             Command::Slurm(args) => {
-                let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
+                let suite_dir = suite::SuiteDir::load(&paths.suites_dir).map_err(BadInput::from)?;
                 let argv: Vec<String> = std::env::args().collect();
-                slurm::submit(*args, &argv, &catalog, paths)
+                slurm::submit(*args, &argv, &suite_dir, paths)
             }
             Command::Completions { .. } => unreachable!("answered before the runtime starts"),
             Command::Policy(cmd) => tokio::task::spawn_blocking(move || policy_command(cmd)).await?.map(|_| ExitCode::SUCCESS),
@@ -146,8 +146,8 @@ fn main() -> ExitCode {
 }
 
 async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
-    let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
-    let cli::request::RunRequest { protocol, runtime, history: history_db } = cli::request::RunRequest::from_args(args, &catalog, paths)?;
+    let suite_dir = suite::SuiteDir::load(&paths.suites_dir).map_err(BadInput::from)?;
+    let cli::request::RunRequest { protocol, runtime, history: history_db } = cli::request::RunRequest::from_args(args, &suite_dir, paths)?;
     let run_dir = runtime.out.clone();
     // A shard is a part of a run: `merge` registers the whole (and SQLite on a cluster's shared
     // file system, written by many shards at once, is unsafe).
@@ -390,20 +390,20 @@ fn repair_command(dir: &std::path::Path, dry_run: bool) -> anyhow::Result<ExitCo
 }
 
 async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths::Paths) -> anyhow::Result<()> {
-    let catalog = suite::SuiteCatalog::load(&paths.suites_dir).map_err(BadInput::from)?;
+    let suite_dir = suite::SuiteDir::load(&paths.suites_dir).map_err(BadInput::from)?;
     match (what, suite) {
         ("suites", _) if json => {
-            let defs: Vec<&suite::SuiteDef> = catalog.suites.values().collect();
+            let defs: Vec<&suite::SuiteDef> = suite_dir.suites.values().collect();
             println!("{}", serde_json::to_string_pretty(&defs)?);
         }
         ("suites", _) => {
-            for def in catalog.suites.values() {
+            for def in suite_dir.suites.values() {
                 let budgets: Vec<String> = def.members.iter().map(|m| format!("{} ({} steps)", m.suite, m.max_steps)).collect();
                 println!("{:<16} {}\n{:<16} {}", def.name, def.description, "", budgets.join(", "));
             }
         }
         ("tasks", Some(name)) => {
-            let def = catalog.get(name).map_err(BadInput::from)?;
+            let def = suite_dir.get(name).map_err(BadInput::from)?;
             let mut members = Vec::new();
             for m in &def.members {
                 let mut tasks = crate::worker::catalog::suite_tasks(paths, m.benchmark, &m.suite).await?.tasks;
@@ -424,7 +424,12 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
                 }
                 println!("{}:", m.suite);
                 for t in tasks {
-                    let family = t.family.map(|f| format!("[{}] ", f.label())).unwrap_or_default();
+                    // LIBERO-PRO: the package folder says what the dimension changed for this task.
+                    let family = match (&t.family, &t.perturbation) {
+                        (Some(f), Some(perturb::Perturbation::Liberopro(p))) => format!("[{} {}] ", f.label(), p.folder),
+                        (Some(f), _) => format!("[{}] ", f.label()),
+                        (None, _) => String::new(),
+                    };
                     // The first reason, in full: a missing asset's path or what is wrong with the files.
                     let missing = match t.missing_assets.as_slice() {
                         [] => String::new(),

@@ -175,7 +175,7 @@ fn sbatch(args: &[String]) -> Result<String> {
     Ok(id)
 }
 
-pub fn submit(args: SlurmArgs, argv: &[String], catalog: &crate::suite::SuiteCatalog, paths: crate::paths::Paths) -> Result<ExitCode> {
+pub fn submit(args: SlurmArgs, argv: &[String], suite_dir: &crate::suite::SuiteDir, paths: crate::paths::Paths) -> Result<ExitCode> {
     if args.run.resume.is_some() || args.run.shard.is_some() {
         bail!(BadInput(anyhow!(
             "`fomo-eval slurm` sets --shard and --resume itself; to continue, resubmit shards with `sbatch --array=I OUT/slurm/array.sbatch`"
@@ -195,10 +195,10 @@ pub fn submit(args: SlurmArgs, argv: &[String], catalog: &crate::suite::SuiteCat
     }
     let n = args.shards as usize;
     // The arguments are checked as the first shard will read them, before anything is submitted.
-    let mut probe = clone_run_args(argv)?;
-    probe.shard = Some(fomo_core::shard::Shard { index: 0, count: n });
-    probe.out = Some(out.join("shards").join("0"));
-    crate::cli::request::RunRequest::from_args(probe, catalog, paths)?;
+    let mut first_shard = clone_run_args(argv)?;
+    first_shard.shard = Some(fomo_core::shard::Shard { index: 0, count: n });
+    first_shard.out = Some(out.join("shards").join("0"));
+    crate::cli::request::RunRequest::from_args(first_shard, suite_dir, paths)?;
 
     let exe = std::env::current_exe().context("cannot find the fomo-eval executable")?;
     let cwd = std::env::current_dir()?;

@@ -1,4 +1,4 @@
-//! `fomo-eval nightly PLAN.toml`: run a fixed evaluation plan, register it in the run history,
+//! `fomo-eval nightly JOB.toml`: run a fixed evaluation (the nightly job), register it in the run history,
 //! compare it with the last accepted run of the same suite, write the comparison report, accept the
 //! run when no cell regressed, and exit with the gate's code (docs/nightly.md).
 
@@ -15,7 +15,7 @@ use crate::BadInput;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Plan {
+pub struct Job {
     pub suite: String,
     pub policy: String,
     #[serde(default)]
@@ -61,31 +61,31 @@ fn alpha() -> f64 {
     0.05
 }
 
-impl Plan {
+impl Job {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let plan: Plan = toml::from_str(&text).with_context(|| format!("{} is not a nightly plan", path.display()))?;
-        let alpha_ok = plan.alpha > 0.0 && plan.alpha < 1.0;
-        if !alpha_ok || !(0.0..=1.0).contains(&plan.min_effect) {
+        let job: Job = toml::from_str(&text).with_context(|| format!("{} is not a nightly job file", path.display()))?;
+        let alpha_ok = job.alpha > 0.0 && job.alpha < 1.0;
+        if !alpha_ok || !(0.0..=1.0).contains(&job.min_effect) {
             anyhow::bail!("{}: alpha must be in (0, 1) and min_effect in [0, 1]", path.display());
         }
         // The ranges `fomo-eval run` checks on its flags (the run is built from these fields).
         let bad = [
-            ("trials", plan.trials == Some(0), "at least 1"),
-            ("max_steps", plan.max_steps == Some(0), "at least 1"),
-            ("workers", !(1..=256).contains(&plan.workers), "1 to 256"),
-            ("seed", plan.seed.is_some_and(|s| s > u64::from(u32::MAX)), "at most 4294967295"),
+            ("trials", job.trials == Some(0), "at least 1"),
+            ("max_steps", job.max_steps == Some(0), "at least 1"),
+            ("workers", !(1..=256).contains(&job.workers), "1 to 256"),
+            ("seed", job.seed.is_some_and(|s| s > u64::from(u32::MAX)), "at most 4294967295"),
         ];
         if let Some((key, _, range)) = bad.iter().find(|(_, is_bad, _)| *is_bad) {
             anyhow::bail!("{}: {key} must be {range}", path.display());
         }
-        Ok(plan)
+        Ok(job)
     }
 }
 
 /// After the night's run finished: register, compare with the last accepted run, report, accept.
-pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
-    let db = plan.history.clone().unwrap_or_else(|| plan.runs_dir.join("history.sqlite"));
+pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
+    let db = job.history.clone().unwrap_or_else(|| job.runs_dir.join("history.sqlite"));
     let mut history = History::open(&db)?;
     let candidate = RunData::load(run_dir)?;
     history.register(&candidate)?;
@@ -93,7 +93,7 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
         history.accept(run_dir)?;
         report::write(
             &[run_dir.to_path_buf()],
-            std::slice::from_ref(&plan.name),
+            std::slice::from_ref(&job.name),
             &[Format::Markdown, Format::Html, Format::Csv],
             &run_dir.join("report"),
             None,
@@ -105,19 +105,19 @@ pub fn gate(plan: &Plan, run_dir: &Path) -> Result<ExitCode> {
     let diffs = compare::differences(&baseline, &candidate);
     if !diffs.is_empty() {
         return Err(BadInput(anyhow!(
-            "tonight's run cannot be compared with the accepted baseline {}:\n  {}\n(a changed plan needs a new baseline: accept this run with a new history file)",
+            "tonight's run cannot be compared with the accepted baseline {}:\n  {}\n(a changed job needs a new baseline: accept this run with a new history file)",
             baseline_dir.display(),
             diffs.join("\n  ")
         ))
         .into());
     }
-    let o = Options { alpha: plan.alpha, min_effect: plan.min_effect, allow_mixed_renderers: false };
+    let o = Options { alpha: job.alpha, min_effect: job.min_effect, allow_mixed_renderers: false };
     let rows = compare::compare(&baseline, &candidate, o);
     print!("{}", compare::render(&rows, o));
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
     let labels = [
         format!("baseline ({})", baseline_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
-        plan.name.clone(),
+        job.name.clone(),
     ];
     report::write(
         &[baseline_dir.clone(), run_dir.to_path_buf()],
@@ -145,14 +145,14 @@ mod tests {
     use super::*;
     use crate::report::tests::constructed_run;
 
-    fn plan(dir: &Path) -> Plan {
+    fn job(dir: &Path) -> Job {
         toml::from_str(&format!("suite = \"libero-spatial\"\npolicy = \"zero\"\nruns_dir = \"{}\"\n", dir.display())).unwrap()
     }
 
     #[test]
     fn the_gate_accepts_the_first_run_then_rejects_a_regression_and_keeps_the_baseline() {
         let tmp = tempfile::tempdir().unwrap();
-        let p = plan(tmp.path());
+        let p = job(tmp.path());
         let first = tmp.path().join("n1");
         constructed_run(&first, "zero", &[("libero_spatial", 0, 45, 5, 0)]);
         assert_eq!(gate(&p, &first).unwrap(), ExitCode::SUCCESS);
@@ -174,13 +174,13 @@ mod tests {
     }
 
     #[test]
-    fn plans_reject_unknown_keys_and_values_out_of_range() {
-        assert!(toml::from_str::<Plan>("suite = \"x\"\npolicy = \"zero\"\ntrails = 3\n").is_err());
+    fn jobs_reject_unknown_keys_and_values_out_of_range() {
+        assert!(toml::from_str::<Job>("suite = \"x\"\npolicy = \"zero\"\ntrails = 3\n").is_err());
         let tmp = tempfile::tempdir().unwrap();
         let load = |extra: &str| {
-            let path = tmp.path().join("plan.toml");
+            let path = tmp.path().join("job.toml");
             std::fs::write(&path, format!("suite = \"libero-goal\"\npolicy = \"zero\"\n{extra}")).unwrap();
-            Plan::load(&path).map_err(|e| e.to_string())
+            Job::load(&path).map_err(|e| e.to_string())
         };
         assert!(load("trials = 3\n").is_ok());
         assert!(load("trials = 0\n").unwrap_err().ends_with("trials must be at least 1"));

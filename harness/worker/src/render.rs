@@ -48,7 +48,7 @@ impl RenderBackend {
         }
     }
 
-    /// The environment a worker (or `doctor`'s probe) renders with. `device` is an EGL device
+    /// The environment a worker (or `doctor`'s selfcheck) renders with. `device` is an EGL device
     /// index (`--render-devices`): robosuite's EGL context opens the MUJOCO_EGL_DEVICE_ID-th device
     /// of eglQueryDevicesEXT.
     pub fn env(self, device: Option<u32>) -> Vec<(&'static str, String)> {

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand};
 
 use crate::worker::RenderBackend;
-use crate::{demos, history, image, perturb, plan, record, report};
+use crate::{demos, history, image, perturb, plan, recording, report};
 
 pub const EXIT_CODES: &str = "\
 Exit codes:
@@ -208,12 +208,12 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Run a fixed plan, compare with the last accepted run, write the report, exit with the gate's code
-    #[command(after_help = "See docs/nightly.md for the plan format, a cron line and a CI job.\n\n\
+    /// Run a fixed job (a TOML file), compare with the last accepted run, write the report, exit with the gate's code
+    #[command(after_help = "See docs/nightly.md for the job file, a cron line and a CI job.\n\n\
         Exit codes:\n  0    no regression (the run becomes the accepted baseline; the first run always does)\n  \
-        1    a cell regressed (the run is kept but not accepted)\n  2    bad plan, or tonight's run is not comparable with the baseline\n  \
+        1    a cell regressed (the run is kept but not accepted)\n  2    bad job file, or tonight's run is not comparable with the baseline\n  \
         3    some episodes ended in an error\n  130  interrupted")]
-    Nightly { plan: PathBuf },
+    Nightly { job: PathBuf },
     /// Print a shell completion script
     #[command(after_help = "Examples:\n  fomo-eval completions bash > ~/.local/share/bash-completion/completions/fomo-eval\n  \
         fomo-eval completions zsh > \"${fpath[1]}/_fomo-eval\"\n  fomo-eval completions fish > ~/.config/fish/completions/fomo-eval.fish")]
@@ -311,6 +311,10 @@ pub struct RunArgs {
     /// Comma-separated task indices within each member suite, each once [default: all]
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     pub tasks: Option<Vec<usize>>,
+    /// Only these member suites of SUITE, e.g. `libero-pro --members libero_goal,libero_10`
+    /// (`fomo-eval list suites` names each suite's members) [default: all]
+    #[arg(long, value_delimiter = ',', value_name = "SUITES")]
+    pub members: Option<Vec<String>>,
     /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's, 50]
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub trials: Option<u32>,
@@ -415,16 +419,18 @@ pub struct RunArgs {
     pub record: Vec<String>,
     /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
     #[arg(long, value_name = "WHICH")]
-    pub record_episodes: Option<record::RecordEpisodes>,
+    pub record_episodes: Option<recording::RecordEpisodes>,
     /// LIBERO-Plus: the policy is evaluated without adaptation on perturbed data; recorded in the
     /// manifest, and a policy whose metadata declares LIBERO-Plus training data is refused
     #[arg(long)]
     pub zero_shot: bool,
-    /// LIBERO-Plus: a stratified, seed-deterministic subset of N instances over suite x family x
-    /// difficulty (7 = one per family), drawn over all instances before unavailable ones are set aside
+    /// LIBERO-Plus, LIBERO-PRO, fomo-plus: a stratified, seed-deterministic subset of N instances over
+    /// suite x family x difficulty (7 = one per LIBERO-Plus family), drawn over all instances before
+    /// unavailable ones are set aside
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub sample: Option<u64>,
-    /// LIBERO-Plus: only these families: camera,robot,language,light,background,noise,layout
+    /// Only instances of these families: LIBERO-Plus / fomo-plus camera,robot,language,light,
+    /// background,noise,layout; LIBERO-PRO object,position,semantic,task,environment
     #[arg(long, value_delimiter = ',', value_name = "FAMILIES")]
     pub families: Option<Vec<perturb::Family>>,
     /// LIBERO-Plus: send the upstream file-name instructions (suffixes included), as the leaderboard
@@ -459,18 +465,18 @@ impl RunArgs {
     }
 
     /// The run of a nightly plan (its keys were range-checked when it was loaded).
-    pub fn for_nightly(plan: &crate::nightly::Plan, out: &std::path::Path) -> Self {
+    pub fn for_nightly(job: &crate::nightly::Job, out: &std::path::Path) -> Self {
         let mut a = Self::defaults();
-        a.suite = Some(plan.suite.clone());
-        a.policy = Some(plan.policy.clone());
-        a.workers = Some(plan.workers);
-        a.tasks = plan.tasks.clone();
-        a.trials = plan.trials;
-        a.seed = plan.seed;
-        a.max_steps = plan.max_steps;
-        a.device = plan.device.clone();
-        a.dtype = plan.dtype.clone();
-        a.policy_config = plan.policy_config.clone();
+        a.suite = Some(job.suite.clone());
+        a.policy = Some(job.policy.clone());
+        a.workers = Some(job.workers);
+        a.tasks = job.tasks.clone();
+        a.trials = job.trials;
+        a.seed = job.seed;
+        a.max_steps = job.max_steps;
+        a.device = job.device.clone();
+        a.dtype = job.dtype.clone();
+        a.policy_config = job.policy_config.clone();
         a.out = Some(out.to_path_buf());
         a
     }

@@ -14,8 +14,8 @@ use anyhow::anyhow;
 use super::RunArgs;
 use crate::manifest::Manifest;
 use crate::plan::{ResetSchedule, RunConfig};
-use crate::suite::SuiteCatalog;
-use crate::{episode, paths, record, run, BadInput};
+use crate::suite::SuiteDir;
+use crate::{episode, paths, recording, run, BadInput};
 
 pub struct RunRequest {
     pub protocol: RunConfig,
@@ -25,12 +25,12 @@ pub struct RunRequest {
 }
 
 impl RunRequest {
-    pub fn from_args(args: RunArgs, catalog: &SuiteCatalog, paths: paths::Paths) -> Result<Self, BadInput> {
+    pub fn from_args(args: RunArgs, suite_dir: &SuiteDir, paths: paths::Paths) -> Result<Self, BadInput> {
         let stored = match &args.resume {
             Some(dir) => Some(Manifest::load(dir)?),
             None => None,
         };
-        let protocol = protocol(&args, catalog, stored.as_ref().map(|m| &m.config))?;
+        let protocol = protocol(&args, suite_dir, stored.as_ref().map(|m| &m.config))?;
         if let Some(m) = &stored {
             let changed = m.config.differences(&protocol);
             if !changed.is_empty() {
@@ -94,12 +94,20 @@ impl RunRequest {
 }
 
 /// The protocol the arguments ask for; with `stored`, every unset argument takes its stored value.
-fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) -> Result<RunConfig, BadInput> {
+fn protocol(args: &RunArgs, suite_dir: &SuiteDir, stored: Option<&RunConfig>) -> Result<RunConfig, BadInput> {
     let suite = match (&args.suite, stored) {
         (Some(name), Some(s)) if *name == s.suite.name => s.suite.clone(),
-        (Some(name), _) => catalog.get(name)?.clone(),
+        (Some(name), _) => suite_dir.get(name)?.clone(),
         (None, Some(s)) => s.suite.clone(),
         (None, None) => return Err(BadInput(anyhow!("name a SUITE to run (or --resume DIR); see `fomo-eval list suites`"))),
+    };
+    let members = args.members.clone().or_else(|| stored.and_then(|s| s.members.clone()));
+    let suite = match (&members, stored) {
+        // The stored suite holds the stored members already.
+        (Some(m), Some(s)) if s.suite.name == suite.name && s.members.as_ref() == Some(m) => suite,
+        // Other members than the stored ones: narrowed from the suite file, for the difference to name them.
+        (Some(m), _) => only_members(suite_dir.get(&suite.name).cloned().unwrap_or(suite), m)?,
+        (None, _) => suite,
     };
     if let Some(tasks) = &args.tasks {
         let mut seen = std::collections::BTreeSet::new();
@@ -108,12 +116,13 @@ fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) 
         }
     }
     let absolute = |p: &PathBuf| std::path::absolute(p).unwrap_or_else(|_| p.clone());
-    let record = match record::parse_config(&args.record, args.record_episodes)? {
+    let record = match recording::parse_config(&args.record, args.record_episodes)? {
         Some(r) => Some(r),
         None => stored.and_then(|s| s.record.clone()),
     };
     Ok(RunConfig {
         tasks: args.tasks.clone().or_else(|| stored.and_then(|s| s.tasks.clone())),
+        members,
         trials: args.trials.or(stored.map(|s| s.trials)).unwrap_or(suite.defaults.trials),
         max_steps: args.max_steps.or(stored.and_then(|s| s.max_steps)),
         seed: args.seed.or(stored.map(|s| s.seed)).unwrap_or(suite.defaults.seed),
@@ -141,6 +150,22 @@ fn protocol(args: &RunArgs, catalog: &SuiteCatalog, stored: Option<&RunConfig>) 
     })
 }
 
+/// `suite` with only the `names` members, in the suite's order.
+fn only_members(mut suite: crate::suite::SuiteDef, names: &[String]) -> Result<crate::suite::SuiteDef, BadInput> {
+    let known: Vec<&str> = suite.members.iter().map(|m| m.suite.as_str()).collect();
+    let mut seen = std::collections::BTreeSet::new();
+    for n in names {
+        if !known.contains(&n.as_str()) {
+            return Err(BadInput(anyhow!("--members: {n:?} is not a member of {} (its members: {})", suite.name, known.join(", "))));
+        }
+        if !seen.insert(n) {
+            return Err(BadInput(anyhow!("--members lists {n} twice")));
+        }
+    }
+    suite.members.retain(|m| names.contains(&m.suite));
+    Ok(suite)
+}
+
 /// The command-line name of a stored protocol key.
 fn flag_of(key: &str) -> &str {
     match key {
@@ -156,6 +181,7 @@ fn flag_of(key: &str) -> &str {
         "reset_schedule" => "--reset-schedule",
         "shard" => "--shard",
         "tasks" => "--tasks",
+        "members" => "--members",
         "trials" => "--trials",
         "seed" => "--seed",
         "policy" => "--policy",
@@ -199,32 +225,32 @@ mod tests {
         }
     }
 
-    fn catalog() -> SuiteCatalog {
-        SuiteCatalog::load(&Path::new(paths::BUILD_ROOT).join("suites")).unwrap()
+    fn suite_dir() -> SuiteDir {
+        SuiteDir::load(&Path::new(paths::BUILD_ROOT).join("suites")).unwrap()
     }
 
     #[test]
     fn the_first_command_again_keeps_the_stored_protocol_and_unset_arguments_inherit_it() {
         let first = ["libero-goal", "--tasks", "0,3", "--trials", "2", "--policy", "random:4", "--shuffle", "1"];
-        let stored = protocol(&args(&first), &catalog(), None).unwrap();
+        let stored = protocol(&args(&first), &suite_dir(), None).unwrap();
         assert_eq!((stored.trials, stored.seed, stored.shuffle), (2, stored.suite.defaults.seed, Some(1)));
         let again =
-            protocol(&args(&[&first[..], &["--resume", "/r", "--device", "cpu", "--workers", "3"]].concat()), &catalog(), Some(&stored));
+            protocol(&args(&[&first[..], &["--resume", "/r", "--device", "cpu", "--workers", "3"]].concat()), &suite_dir(), Some(&stored));
         assert!(stored.differences(&again.unwrap()).is_empty());
-        let bare = protocol(&args(&["--resume", "/r"]), &catalog(), Some(&stored)).unwrap();
+        let bare = protocol(&args(&["--resume", "/r"]), &suite_dir(), Some(&stored)).unwrap();
         assert_eq!(bare, stored);
     }
 
     #[test]
-    fn a_nightly_plan_makes_the_same_protocol_as_the_run_command_it_stands_for() {
-        let plan: crate::nightly::Plan = toml::from_str(
+    fn a_nightly_job_makes_the_same_protocol_as_the_run_command_it_stands_for() {
+        let job: crate::nightly::Job = toml::from_str(
             "suite = \"libero-goal\"\npolicy = \"random:1\"\ntasks = [0, 2]\ntrials = 3\nseed = 9\nmax_steps = 20\nworkers = 2\n",
         )
         .unwrap();
-        let typed = RunArgs::for_nightly(&plan, Path::new("runs/n/x"));
+        let typed = RunArgs::for_nightly(&job, Path::new("runs/n/x"));
         let argv = ["libero-goal", "--policy", "random:1", "--tasks", "0,2", "--trials", "3", "--seed", "9", "--max-steps", "20"];
         let parsed = args(&[&argv[..], &["--workers", "2", "--out", "runs/n/x"]].concat());
-        assert_eq!(protocol(&typed, &catalog(), None).unwrap(), protocol(&parsed, &catalog(), None).unwrap());
+        assert_eq!(protocol(&typed, &suite_dir(), None).unwrap(), protocol(&parsed, &suite_dir(), None).unwrap());
         assert_eq!((typed.workers, typed.out.as_deref()), (Some(2), Some(Path::new("runs/n/x"))));
         // Every flag the plan does not set keeps the default a typed `fomo-eval run` gets.
         let (d, bare) = (RunArgs::defaults(), args(&["libero-goal"]));
@@ -242,17 +268,42 @@ mod tests {
     fn tcp_needs_a_loopback_address_unless_remote_is_allowed() {
         let p = || paths::Paths::resolve(None, None);
         for host in ["127.0.0.1", "localhost", "::1", "127.0.0.2"] {
-            assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", host]), &catalog(), p()).is_ok(), "{host}");
+            assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", host]), &suite_dir(), p()).is_ok(), "{host}");
         }
-        let e = RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0"]), &catalog(), p()).err().unwrap();
+        let e = RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0"]), &suite_dir(), p()).err().unwrap();
         assert!(e.to_string().contains("not a loopback address"), "{e}");
-        assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0", "--tcp-allow-remote"]), &catalog(), p()).is_ok());
+        assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0", "--tcp-allow-remote"]), &suite_dir(), p()).is_ok());
+    }
+
+    #[test]
+    fn members_narrow_the_suite_and_a_resume_keeps_them() {
+        let first = ["libero-pro", "--members", "libero_10,libero_goal", "--trials", "1"];
+        let stored = protocol(&args(&first), &suite_dir(), None).unwrap();
+        // The suite's order, not the argument's; recorded as a deviation.
+        assert_eq!(stored.suite.members.iter().map(|m| m.suite.as_str()).collect::<Vec<_>>(), ["libero_goal", "libero_10"]);
+        assert!(stored.deviations(8).contains(&"member subset libero_10,libero_goal".to_string()));
+        let bare = protocol(&args(&["--resume", "/r"]), &suite_dir(), Some(&stored)).unwrap();
+        assert_eq!(bare, stored);
+        let again = protocol(&args(&[&first[..], &["--resume", "/r"]].concat()), &suite_dir(), Some(&stored)).unwrap();
+        assert!(stored.differences(&again).is_empty());
+        let other = protocol(&args(&["--resume", "/r", "--members", "libero_object"]), &suite_dir(), Some(&stored)).unwrap();
+        assert_eq!(
+            stored.differences(&other).iter().map(|(k, _, _)| flag_of(k)).collect::<Vec<_>>(),
+            ["--members"],
+            "the suite is compared by name; the members key names the change"
+        );
+        let e = protocol(&args(&["libero-pro", "--members", "libero_90"]), &suite_dir(), None).err().unwrap();
+        assert!(
+            e.to_string().contains("not a member of libero-pro (its members: libero_goal, libero_spatial, libero_10, libero_object)"),
+            "{e}"
+        );
+        assert!(protocol(&args(&["libero-pro", "--members", "libero_10,libero_10"]), &suite_dir(), None).is_err());
     }
 
     #[test]
     fn a_changed_argument_is_named_with_both_values() {
-        let stored = protocol(&args(&["libero-goal", "--trials", "2"]), &catalog(), None).unwrap();
-        let given = protocol(&args(&["--resume", "/r", "--trials", "3", "--seed", "9"]), &catalog(), Some(&stored)).unwrap();
+        let stored = protocol(&args(&["libero-goal", "--trials", "2"]), &suite_dir(), None).unwrap();
+        let given = protocol(&args(&["--resume", "/r", "--trials", "3", "--seed", "9"]), &suite_dir(), Some(&stored)).unwrap();
         let d: Vec<String> = stored.differences(&given).iter().map(|(k, a, b)| format!("{}: {a} -> {b}", flag_of(k))).collect();
         assert_eq!(d, vec![format!("--seed: {} -> 9", stored.seed), "--trials: 2 -> 3".to_string()]);
     }

@@ -278,7 +278,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         recording: config
             .record
             .clone()
-            .map(|c| crate::record::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
+            .map(|c| crate::recording::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
         demos: config.demos.as_ref().map(|d| d.parts_dir()),
         reset_schedule: config.reset_schedule,
