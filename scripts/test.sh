@@ -34,7 +34,20 @@ for t in tests/*.rs; do
   stage "cargo test $name" cargo test --release --locked --test "$name" || status=1
 done
 stage ruff .venv-lint/bin/ruff check --quiet . || status=1
-stage pytest .venv/bin/python -m pytest -q bridge_py/tests || status=1
+# pytest in two processes side by side: its tests are single-threaded Python and physics (a pytest
+# process keeps ~0.9 of the two cores busy), and the reference-loop trials are half of its time.
+pytest_halves() {
+  local a b rc=0 log_a log_b
+  log_a=$(mktemp) log_b=$(mktemp)
+  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "not test_trials_sit" > "$log_a" 2>&1 & a=$!
+  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "test_trials_sit" > "$log_b" 2>&1 & b=$!
+  wait $a || rc=1
+  wait $b || rc=1
+  cat "$log_a" "$log_b"
+  rm -f "$log_a" "$log_b"
+  return $rc
+}
+stage pytest pytest_halves || status=1
 # The reliability drill, small (docs/reliability.md has the full one and its last numbers).
 stage "drill (small)" .venv/bin/python scripts/drill.py --kills 2 --no-full-disk || status=1
 exit $status
