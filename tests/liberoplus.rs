@@ -164,22 +164,8 @@ fn upstream_prompts_reproduce_the_leaderboard_leak_and_say_so() {
 
 #[test]
 fn zero_shot_refuses_a_policy_trained_on_liberoplus_and_other_suites() {
+    assert_zero_shot_refused("libero-plus", &["libero_spatial", "libero_plus_mixdata"], "declares LIBERO-Plus training data");
     let tmp = tempfile::tempdir().unwrap();
-    let ckpt = tmp.path().join("ckpt");
-    let o = run(&["policy", "init-demo", ckpt.to_str().unwrap()], MIN);
-    assert!(o.status.success(), "{}", text(&o));
-    let cfg_path = ckpt.join("config.json");
-    let mut cfg = json(&cfg_path);
-    cfg["training_data"] = serde_json::json!(["libero_spatial", "libero_plus_mixdata"]);
-    std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
-
-    let out = tmp.path().join("run");
-    let policy = format!("fomovla:{}", ckpt.display());
-    let o = run(&["run", "libero-plus", "--zero-shot", "--sample", "1", "--policy", &policy, "--out", out.to_str().unwrap()], 3 * MIN);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("declares LIBERO-Plus training data"), "{}", text(&o));
-    assert!(!out.join("episodes.jsonl").exists(), "nothing runs");
-
     let o = run(&["run", "libero-goal", "--zero-shot", "--out", tmp.path().join("goal").to_str().unwrap()], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("--zero-shot applies to perturbation suites"), "{}", text(&o));

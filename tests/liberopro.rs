@@ -148,18 +148,5 @@ fn a_sample_runs_every_dimension_and_reports_the_leaderboard_table() {
 
 #[test]
 fn zero_shot_refuses_a_policy_trained_on_liberopro() {
-    let tmp = tempfile::tempdir().unwrap();
-    let ckpt = tmp.path().join("ckpt");
-    let o = run(&["policy", "init-demo", ckpt.to_str().unwrap()], MIN);
-    assert!(o.status.success(), "{}", text(&o));
-    let cfg_path = ckpt.join("config.json");
-    let mut cfg = json(&cfg_path);
-    cfg["training_data"] = serde_json::json!(["libero_spatial", "LIBERO-PRO_swap"]);
-    std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
-    let out = tmp.path().join("run");
-    let policy = format!("fomovla:{}", ckpt.display());
-    let o = run(&["run", "libero-pro", "--zero-shot", "--sample", "1", "--policy", &policy, "--out", out.to_str().unwrap()], 3 * MIN);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("declares LIBERO-PRO training data"), "{}", text(&o));
-    assert!(!out.join("episodes.jsonl").exists(), "nothing runs");
+    assert_zero_shot_refused("libero-pro", &["libero_spatial", "LIBERO-PRO_swap"], "declares LIBERO-PRO training data");
 }

@@ -17,7 +17,6 @@ does when it builds an instance (benchmark/__init__.py and envs/env_wrapper.py o
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -57,15 +56,6 @@ def _task_map() -> dict[str, list[str]]:
     return load_task_map(liberoplus_root())
 
 
-def bddl_language(path: str) -> str:
-    with open(path, encoding="utf-8") as f:
-        text = f.read()
-    m = re.search(r"\(:language\s+([^)]*)\)", text)
-    if m is None:
-        raise ValueError(f"{path} has no (:language ...) clause")
-    return " ".join(m.group(1).split())
-
-
 def _names(suite: str) -> list[str]:
     if suite not in SUITES:
         raise KeyError(f"unknown LIBERO-Plus suite {suite!r}; known: {', '.join(SUITES)}")
@@ -81,17 +71,7 @@ def catalogue(suite: str) -> dict[str, Any]:
     """The facts Rust composes the catalogue from (perturb/liberoplus.rs `InstalledFiles`)."""
     names = _names(suite)
     bddl_dir, init_dir = _dirs(suite)
-    bddl_files: dict[str, dict[str, Any]] = {}
-    for file in sorted(os.listdir(bddl_dir)):
-        stem, ext = os.path.splitext(file)
-        if ext != ".bddl":
-            continue
-        path = os.path.join(bddl_dir, file)
-        try:
-            language: str | None = bddl_language(path)
-        except ValueError:
-            language = None
-        bddl_files[stem] = {"language": language, "missing_assets": missing_assets(path)}
+    bddl_files = package_assets.bddl_files("liberoplus", bddl_dir)
     init_states = {
         stem: int(len(load_init_states(os.path.join(init_dir, file))))
         for file in sorted(os.listdir(init_dir))

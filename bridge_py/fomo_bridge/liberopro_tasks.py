@@ -21,7 +21,6 @@ from typing import Any
 from . import package_assets
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, language_from_task_name, load_task_map
-from .liberoplus_tasks import bddl_language
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 
@@ -49,18 +48,7 @@ def _count_states(path: str) -> int | str:
 
 
 def _folder(bddl_dir: str, init_dir: str) -> dict[str, Any]:
-    bddl_files: dict[str, dict[str, Any]] = {}
-    if os.path.isdir(bddl_dir):
-        for file in sorted(os.listdir(bddl_dir)):
-            stem, ext = os.path.splitext(file)
-            if ext != ".bddl":
-                continue
-            path = os.path.join(bddl_dir, file)
-            try:
-                language: str | None = bddl_language(path)
-            except ValueError:
-                language = None
-            bddl_files[stem] = {"language": language, "missing_assets": package_assets.missing("liberopro", path)}
+    bddl_files = package_assets.bddl_files("liberopro", bddl_dir) if os.path.isdir(bddl_dir) else {}
     init_states: dict[str, int | str] = {}
     if os.path.isdir(init_dir):
         for file in sorted(os.listdir(init_dir)):
@@ -80,7 +68,7 @@ def catalogue(suite: str) -> dict[str, Any]:
     base_languages = {}
     for n in names:
         try:
-            base_languages[n] = bddl_language(os.path.join(bddl_root, suite, f"{n}.bddl"))
+            base_languages[n] = package_assets.bddl_language(os.path.join(bddl_root, suite, f"{n}.bddl"))
         except (OSError, ValueError):
             base_languages[n] = None
     prefix = suite + "_"

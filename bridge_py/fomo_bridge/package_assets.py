@@ -155,3 +155,30 @@ def missing(pkg: str, scene_bddl: str) -> list[str]:
     for c in dict.fromkeys([f for f in fixtures if f.lower() in registry] + objects):
         out += _object_missing(pkg, c)
     return sorted(set(out))
+
+
+def bddl_language(path: str) -> str:
+    """A BDDL file's `(:language ...)` clause, whitespace collapsed."""
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    m = re.search(r"\(:language\s+([^)]*)\)", text)
+    if m is None:
+        raise ValueError(f"{path} has no (:language ...) clause")
+    return " ".join(m.group(1).split())
+
+
+def bddl_files(pkg: str, bddl_dir: str) -> dict[str, dict[str, Any]]:
+    """Each BDDL file of a folder, by stem: its language (None when it has no clause) and the
+    assets its scene needs that `pkg` does not have installed."""
+    out: dict[str, dict[str, Any]] = {}
+    for file in sorted(os.listdir(bddl_dir)):
+        stem, ext = os.path.splitext(file)
+        if ext != ".bddl":
+            continue
+        path = os.path.join(bddl_dir, file)
+        try:
+            language: str | None = bddl_language(path)
+        except ValueError:
+            language = None
+        out[stem] = {"language": language, "missing_assets": missing(pkg, path)}
+    return out

@@ -205,3 +205,23 @@ impl Drop for Server {
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
+
+/// `run SUITE --zero-shot` with a demo checkpoint whose config.json declares `training_data`: refused
+/// with exit 2 and a line containing `says`, before any episode.
+pub fn assert_zero_shot_refused(suite: &str, training_data: &[&str], says: &str) {
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("ckpt");
+    let o = run(&["policy", "init-demo", ckpt.to_str().unwrap()], Duration::from_secs(60));
+    assert!(o.status.success(), "{}", text(&o));
+    let cfg_path = ckpt.join("config.json");
+    let mut cfg = json(&cfg_path);
+    cfg["training_data"] = serde_json::json!(training_data);
+    std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
+    let out = tmp.path().join("run");
+    let policy = format!("fomovla:{}", ckpt.display());
+    let o =
+        run(&["run", suite, "--zero-shot", "--sample", "1", "--policy", &policy, "--out", out.to_str().unwrap()], Duration::from_secs(180));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains(says), "{}", text(&o));
+    assert!(!out.join("episodes.jsonl").exists(), "nothing runs");
+}

@@ -366,18 +366,6 @@ impl Classification {
     }
 }
 
-/// `--zero-shot`: a policy that says it was trained on LIBERO-Plus data is not zero-shot.
-pub fn check_zero_shot(policy: &str, training_data: &[String]) -> Result<()> {
-    let normalize = |s: &str| s.to_ascii_lowercase().chars().filter(char::is_ascii_alphanumeric).collect::<String>();
-    if let Some(d) = training_data.iter().find(|d| normalize(d).contains("liberoplus")) {
-        bail!(
-            "--zero-shot: policy {policy} declares LIBERO-Plus training data ({d:?}), so its LIBERO-Plus numbers would not be zero-shot; \
-             run without --zero-shot to evaluate it anyway (the manifest then says so)"
-        );
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -542,13 +530,5 @@ mod tests {
         let mut wrong = vec![entry("something_else_light_1")];
         let err = c.annotate("libero_goal", &mut wrong).unwrap_err().to_string();
         assert!(err.contains("the installed package has something_else_light_1"), "{err}");
-    }
-
-    #[test]
-    fn zero_shot_refuses_liberoplus_training_data() {
-        assert!(check_zero_shot("p", &["libero_spatial".into(), "LIBERO-10".into()]).is_ok());
-        let err = check_zero_shot("p", &["libero_plus_mixdata".into()]).unwrap_err().to_string();
-        assert!(err.contains("LIBERO-Plus training data"), "{err}");
-        assert!(check_zero_shot("p", &["LIBERO-Plus".into()]).is_err());
     }
 }

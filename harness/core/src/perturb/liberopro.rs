@@ -19,7 +19,6 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{bail, Result};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -163,18 +162,6 @@ pub fn tasks_from_files(files: &InstalledFiles) -> Vec<TaskEntry> {
     out
 }
 
-/// `--zero-shot` on LIBERO-PRO: refused for a policy that declares LIBERO-PRO training data.
-pub fn check_zero_shot(policy: &str, training_data: &[String]) -> Result<()> {
-    let normalize = |s: &str| s.to_ascii_lowercase().chars().filter(char::is_ascii_alphanumeric).collect::<String>();
-    if let Some(d) = training_data.iter().find(|d| normalize(d).contains("liberopro")) {
-        bail!(
-            "--zero-shot: policy {policy} declares LIBERO-PRO training data ({d:?}), so its LIBERO-PRO numbers would not be zero-shot; \
-             run without --zero-shot to evaluate it anyway (the manifest then says so)"
-        );
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,11 +212,5 @@ mod tests {
         assert_eq!(by(Family::Environment).missing_assets.len(), 2);
         let p = serde_json::to_string(&by(Family::Semantic).perturbation).unwrap();
         assert_eq!(p, r#"{"family":"semantic","folder":"libero_goal_lan","source":"liberopro","task":"put_the_bowl_on_the_plate"}"#);
-    }
-
-    #[test]
-    fn zero_shot_refuses_liberopro_training_data() {
-        assert!(check_zero_shot("p", &["LIBERO-PRO object".into()]).is_err());
-        assert!(check_zero_shot("p", &["libero_spatial".into(), "LIBERO-Plus".into()]).is_ok());
     }
 }

@@ -164,9 +164,35 @@ impl std::fmt::Display for Family {
     }
 }
 
+/// `--zero-shot` on `benchmark` (its name as written, e.g. "LIBERO-Plus"): refused for a policy whose
+/// metadata declares training data of it. Entries are matched on their letters and digits, so
+/// `libero_plus_mixdata` and "LIBERO-Plus" both count for LIBERO-Plus.
+pub fn check_zero_shot(benchmark: &str, policy: &str, training_data: &[String]) -> anyhow::Result<()> {
+    let letters = |s: &str| s.to_ascii_lowercase().chars().filter(char::is_ascii_alphanumeric).collect::<String>();
+    let key = letters(benchmark);
+    if let Some(d) = training_data.iter().find(|d| letters(d).contains(&key)) {
+        anyhow::bail!(
+            "--zero-shot: policy {policy} declares {benchmark} training data ({d:?}), so its {benchmark} numbers would not be zero-shot; \
+             run without --zero-shot to evaluate it anyway (the manifest then says so)"
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zero_shot_refuses_the_benchmarks_own_training_data_by_its_letters() {
+        let check = |b: &str, d: &[&str]| check_zero_shot(b, "p", &d.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        assert!(check("LIBERO-Plus", &["libero_spatial", "LIBERO-10"]).is_ok());
+        let err = check("LIBERO-Plus", &["libero_plus_mixdata"]).unwrap_err().to_string();
+        assert!(err.contains("declares LIBERO-Plus training data (\"libero_plus_mixdata\")"), "{err}");
+        assert!(check("LIBERO-Plus", &["LIBERO-Plus"]).is_err());
+        assert!(check("LIBERO-PRO", &["LIBERO-PRO object"]).is_err());
+        assert!(check("LIBERO-PRO", &["libero_spatial", "LIBERO-Plus"]).is_ok());
+    }
 
     /// Perturbations as journals recorded them before the type existed (one per fomo-plus family
     /// and four LIBERO-Plus instances, cut from episodes.jsonl of `run fomo-plus --sample 7` and

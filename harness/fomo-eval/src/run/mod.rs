@@ -131,10 +131,10 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
         // fomo-plus is measured against LIBERO-Plus-trained policies as LIBERO-Plus is.
         if config.suite.members.iter().any(|m| m.benchmark != Benchmark::Liberopro) {
-            liberoplus::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+            crate::perturb::check_zero_shot("LIBERO-Plus", &spec.name, &spec.training_data).map_err(BadInput::from)?;
         }
         if config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberopro) {
-            crate::perturb::liberopro::check_zero_shot(&spec.name, &spec.training_data).map_err(BadInput::from)?;
+            crate::perturb::check_zero_shot("LIBERO-PRO", &spec.name, &spec.training_data).map_err(BadInput::from)?;
         }
     }
     if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
