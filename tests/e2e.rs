@@ -507,11 +507,9 @@ fn a_worker_speaking_another_protocol_version_is_refused_by_name() {
     );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        stderr.contains("protocol version mismatch") && stderr.contains("protocol 7") && stderr.contains("protocol 99"),
-        "{}",
-        text(&o)
-    );
+    // The version this harness speaks, as the committed schema (generated from its types) says.
+    let ours = format!("protocol {}", json(&repo().join("docs/protocol.schema.json"))["protocol"]);
+    assert!(stderr.contains("protocol version mismatch") && stderr.contains(&ours) && stderr.contains("protocol 99"), "{}", text(&o));
     assert!(episodes(out.as_ref()).is_empty(), "nothing is journaled by a worker that was refused");
 }
 

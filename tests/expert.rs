@@ -38,9 +38,7 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
 
     // The orchestrator recorded the expert's actions like any policy's: one per executed step.
     let mcap = val.join("recordings/libero_object/task01_trial00.mcap");
-    let check = std::process::Command::new(python()).arg(repo().join("tests/support/check_mcap.py")).arg(&mcap).output().unwrap();
-    assert!(check.status.success(), "{}", text(&check));
-    let summary: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    let summary = mcap_summary(&mcap);
     assert_eq!(summary["actions"].as_u64().unwrap(), steps, "{summary}");
     assert!(!summary["images"].as_array().unwrap().is_empty(), "recording asks the expert's worker to render");
 

@@ -170,3 +170,66 @@ fn zero_shot_refuses_a_policy_trained_on_liberoplus_and_other_suites() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("--zero-shot applies to perturbation suites"), "{}", text(&o));
 }
+
+/// Sensor noise corrupts the policy's copy of the agentview image only, seeded (fomo_core::perturb::
+/// sensor): two noise instances of one scene (names that differ in the noise suffix alone) under the
+/// same actions have the same renders and states (the frames hash is the worker's hash of what it
+/// rendered) and the same wrist image, while the policy's agentview images differ; run again, an
+/// instance gives its policy the same corrupted images.
+#[test]
+fn sensor_noise_corrupts_the_policys_agentview_copy_only_and_is_seeded() {
+    let list = run(&["list", "tasks", "libero-plus", "--json"], 2 * MIN);
+    assert!(list.status.success(), "{}", text(&list));
+    let listing: serde_json::Value = serde_json::from_slice(&list.stdout).unwrap();
+    let spatial = listing["members"].as_array().unwrap().iter().find(|m| m["suite"] == "libero_spatial").unwrap();
+    let noisy: Vec<&serde_json::Value> = spatial["tasks"].as_array().unwrap().iter().filter(|t| t["family"] == "noise").collect();
+    let scene = |t: &serde_json::Value| t["name"].as_str().unwrap().split("_noise_").next().unwrap().to_string();
+    let kind = |t: &serde_json::Value| t["perturbation"]["noise"]["kind"].as_str().unwrap().to_string();
+    let a = noisy.iter().find(|t| kind(t) == "motion_blur").expect("a motion-blur instance");
+    let b = noisy.iter().find(|t| kind(t) == "gaussian_blur" && scene(t) == scene(a)).expect("a gaussian-blur instance of its scene");
+    let (ia, ib) = (a["index"].to_string(), b["index"].to_string());
+
+    let tmp = tempfile::tempdir().unwrap();
+    let go = |name: &str, tasks: &str| {
+        let out = tmp.path().join(name);
+        let args = ["run", "libero-plus", "--members", "libero_spatial", "--tasks", tasks, "--trials", "1", "--max-steps", "2"];
+        let o = run(
+            &[&args[..], &["--policy", "zero", "--record", "mcap", "--workers", "1", "--out", out.to_str().unwrap()]].concat(),
+            4 * MIN,
+        );
+        assert!(o.status.success(), "{}", text(&o));
+        out
+    };
+    let both = go("both", &format!("{ia},{ib}"));
+    let eps = episodes(&both);
+    assert_eq!(eps.len(), 2);
+    assert_eq!(eps[0]["frames_sha256"], eps[1]["frames_sha256"], "the renders are untouched: {eps:?}");
+    assert_eq!(eps[0]["final_state_sha256"], eps[1]["final_state_sha256"]);
+    let first_images = |out: &std::path::Path, index: &str| {
+        let file = out.join(format!("recordings/libero_spatial/task{index}_trial00.mcap"));
+        let summary = mcap_summary(&file);
+        let at = |topic: &str| {
+            summary["image_sha256"].as_array().unwrap().iter().find(|r| r[0] == topic && r[1] == 0).unwrap_or_else(|| panic!("{summary}"))
+                [2]
+            .clone()
+        };
+        (at("/camera/agentview"), at("/camera/robot0_eye_in_hand"))
+    };
+    let (agent_a, wrist_a) = first_images(&both, &ia);
+    let (agent_b, wrist_b) = first_images(&both, &ib);
+    assert_eq!(wrist_a, wrist_b, "upstream corrupts the agentview image only");
+    assert_ne!(agent_a, agent_b, "each instance's corruption reaches the policy");
+    let again = go("again", &ia);
+    assert_eq!(first_images(&again, &ia).0, agent_a, "the same corruption on a rerun");
+    assert!(json(&both.join("run.json"))["config"]["sensor_noise"] == "frame_stream");
+
+    // A run started before the seeding was recorded seeded its noise the earlier way: its noise
+    // episodes still to run are refused on --resume, never mixed into it.
+    let mut manifest = json(&again.join("run.json"));
+    manifest["config"].as_object_mut().unwrap().remove("sensor_noise");
+    std::fs::write(again.join("run.json"), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
+    std::fs::write(again.join("episodes.jsonl"), "").unwrap();
+    let o = run(&["run", "--resume", again.to_str().unwrap()], 2 * MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("seeded sensor noise another way (`before_protocol_8`"), "{}", text(&o));
+}

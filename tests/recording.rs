@@ -29,12 +29,6 @@ fn rrd_rows(file: &std::path::Path) -> std::collections::BTreeMap<String, u64> {
     rows
 }
 
-fn check(file: &std::path::Path) -> serde_json::Value {
-    let o = std::process::Command::new(python()).arg(repo().join("tests/support/check_mcap.py")).arg(file).output().unwrap();
-    assert!(o.status.success(), "{}", text(&o));
-    serde_json::from_slice(&o.stdout).unwrap()
-}
-
 #[test]
 fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes() {
     let tmp = tempfile::tempdir().unwrap();
@@ -99,7 +93,7 @@ fn recordings_are_valid_mcap_with_foxglove_images_and_only_the_chosen_episodes()
     assert_eq!(stream["pix_fmt"], "yuv420p");
     assert_eq!((stream["width"].as_u64(), stream["height"].as_u64()), (Some(448), Some(224)));
     assert_eq!(stream["nb_read_frames"], "2");
-    let summary = check(&dir.join("task00_trial00.mcap"));
+    let summary = mcap_summary(&dir.join("task00_trial00.mcap"));
     assert_eq!(
         summary["schemas"],
         serde_json::json!([
@@ -168,7 +162,7 @@ fn mcap_images_can_be_jpeg_frames_that_libjpeg_decodes_as_modelled() {
     let args = ["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "8", "--policy", "random:2", "--record", "mcap:jpeg"];
     let o = run(&[&args[..], &["--out", out.to_str().unwrap()]].concat(), 5 * MIN);
     assert!(o.status.success(), "{}", text(&o));
-    let summary = check(&out.join("recordings/libero_goal/task00_trial00.mcap"));
+    let summary = mcap_summary(&out.join("recordings/libero_goal/task00_trial00.mcap"));
     assert!(summary["schemas"].as_array().unwrap().contains(&serde_json::json!("foxglove.CompressedImage:protobuf")), "{summary}");
     assert_eq!(summary["topics"]["/camera/agentview"], 1, "{summary}");
     let img = &summary["images"][0];
@@ -210,7 +204,7 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     );
     assert!(o.status.success(), "{}", text(&o));
     let dir = out.join("recordings/libero_spatial");
-    let summary = check(&dir.join("task00_trial00.mcap"));
+    let summary = mcap_summary(&dir.join("task00_trial00.mcap"));
     // The demo's 8-action chunks: 16 steps = 2 policy calls, each with its predictions.
     assert_eq!(summary["topics"]["/foresight/agentview/tracks"], 2, "{summary}");
     assert_eq!(summary["topics"]["/foresight/agentview/change"], 2, "{summary}");

@@ -25,7 +25,8 @@ its folders add), with their folder's BDDL and init-state files and nothing done
 
 LIBERO-Plus instances run through the `liberoplus` package's own env class (it parses the camera,
 robot and noise suffixes of the instance name). Two things are done here on top of it, both
-recorded in docs/liberoplus.md: sensor noise is applied with a seeded RNG (sensor_noise.py), and a
+recorded in docs/liberoplus.md: the wrapper's own (unseeded) sensor noise is switched off, the
+orchestrator has the images corrupted with a seeded RNG (`corrupt`, sensor_noise.py), and a
 Robot instance's perturbed arm joints are set again after the init state, which would otherwise
 overwrite them with the base task's joints.
 """
@@ -41,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from . import perturb, sensor_noise
+from . import perturb
 from .demos import DemoBuffer, task_attrs, write_part
 from .expert import Expert
 from .init_states import load_init_states
@@ -102,16 +103,12 @@ class LiberoTask:
         self.horizon = horizon
         single = isinstance(self.info, InstanceInfo) and self.info.single_init_state
         self.init_states = load_init_states(self.info.init_states_file, single=single)
-        self.noise = self.info.noise if isinstance(self.info, InstanceInfo) else 0
         self.env = None
         # What the env was built for (scene file, its text, seed) and how often it was reset since.
         self.env_key: tuple[str, str, int] | None = None
         self.resets = 0
         self.rebuilt = False
         self.obs: dict[str, np.ndarray] = {}
-        self.seed = 0
-        self.init_state_index = 0
-        self.frames = 0
         self.pending_textures: dict[int, np.ndarray] = {}
         # Images rendered at the last observable sampling point, valid until the next step or reset.
         self.captured: dict[str, np.ndarray] = {}
@@ -154,8 +151,8 @@ class LiberoTask:
         except Exception as exc:
             raise explain_render_failure(exc) from exc
         if hasattr(self.env, "noise"):
-            # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; we render
-            # on demand and corrupt in render() instead.
+            # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; the
+            # orchestrator has our renders corrupted, seeded, with the `corrupt` request instead.
             self.env.noise = 0
         self._hook_observable_update()
 
@@ -232,7 +229,6 @@ class LiberoTask:
             self.env.sim.data.qpos[robot._ref_joint_pos_indexes] = arm
             self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
             self.obs = self._regenerate_obs()
-        self.seed, self.init_state_index, self.frames = seed, init_state_index, 0
         self.pending_textures = {}
         # The reference's reset observation is sampled (forced) right after set_init_state: a
         # render now is of that instant.
@@ -327,13 +323,10 @@ class LiberoTask:
     def render(self, camera: str) -> np.ndarray:
         """The camera's image of the current observation: the one captured at the sampling point
         of the last step if there is one, else rendered now (after a reset: the reference's
-        instant too). Sensor noise corrupts it either way."""
+        instant too). Never corrupted: sensor noise is applied to the policy's copy (`corrupt`)."""
         img = self.captured.get(camera)
         if img is None:
             img = self._render_raw(camera)
-        if self.noise and camera == "agentview":  # upstream corrupts the agentview image only
-            self.frames += 1
-            img = sensor_noise.apply(self.noise, img, self.seed, self.init_state_index, self.frames)
         return img
 
     def _render_raw(self, camera: str) -> np.ndarray:

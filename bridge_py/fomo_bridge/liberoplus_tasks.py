@@ -41,8 +41,6 @@ class InstanceInfo:
     init_states_file: str
     # Layout instances store one flattened state; the others reuse the base task's array.
     single_init_state: bool
-    # Upstream's sensor-noise id (1-50: five corruptions x ten severities); 0 = none.
-    noise: int = 0
     # Upstream's robot variant k (Panda<k>: default joints + 0.1 x a fixed random unit vector); 0 = none.
     robot_variant: int = 0
 
@@ -89,7 +87,7 @@ def catalogue(suite: str) -> dict[str, Any]:
 
 
 def instance(suite: str, index: int, spec: dict[str, Any]) -> InstanceInfo:
-    """The instance `load_task` describes (`liberoplus`: name, scene, base, own_init_state, noise,
+    """The instance `load_task` describes (`liberoplus`: name, scene, base, own_init_state,
     robot_variant, instruction), checked against the installed task map."""
     names = _names(suite)
     if not 0 <= index < len(names):
@@ -113,7 +111,6 @@ def instance(suite: str, index: int, spec: dict[str, Any]) -> InstanceInfo:
         scene_bddl_file=os.path.join(bddl_dir, f"{spec['scene']}.bddl"),
         init_states_file=init_file,
         single_init_state=own,
-        noise=int(spec["noise"]),
         robot_variant=int(spec["robot_variant"]),
     )
 

@@ -2,8 +2,9 @@
 
 Upstream applies them inside its env wrapper with numpy's global RNG, unseeded, so two runs of the
 same instance see different corruptions. We call upstream's own corruption functions (so the
-corruption itself is exactly upstream's), but with the global RNG seeded from (episode seed,
-init state, frame number) for the call and restored afterwards.
+corruption itself is exactly upstream's), with the global RNG seeded for the call with the seed the
+orchestrator sends (`corrupt` request: which frames are corrupted and with which seed is decided in
+Rust, fomo_core::perturb::sensor) and restored afterwards.
 
 Noise ids (from the instance name's `_noise_N`): 1-10 motion blur, 11-20 gaussian blur,
 21-30 zoom blur, 31-40 fog, 41-50 glass blur; severity = (N - 1) % 10 + 1.
@@ -22,17 +23,21 @@ def describe(noise: int) -> dict[str, object]:
     return {"kind": KINDS[(noise - 1) // 10], "severity": (noise - 1) % 10 + 1}
 
 
-def apply(noise: int, image: np.ndarray, seed: int, init_state_index: int, frame: int) -> np.ndarray:
-    """The corrupted copy of `image` (H x W x 3 uint8, as rendered)."""
+def apply(noise: int, image: np.ndarray, seed: int) -> np.ndarray:
+    """The corrupted copy of `image` (H x W x 3 uint8, as rendered), numpy seeded `seed` (32 bits)."""
     from PIL import Image
 
     from liberoplus.liberoplus.envs import env_wrapper as upstream
 
     spec = describe(noise)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"sensor noise corrupts uint8 [H, W, 3] images, not {image.dtype} {list(image.shape)}")
+    if not 0 <= seed < 2**32:
+        raise ValueError(f"numpy's seed has 32 bits; {seed} does not fit")
     fn = getattr(upstream, str(spec["kind"]))
     saved = np.random.get_state()
     try:
-        np.random.seed(np.uint32((seed * 1_000_003 + init_state_index * 7_919 + frame) % (2**32)))
+        np.random.seed(np.uint32(seed))
         out = fn(Image.fromarray(image), severity=int(spec["severity"]))  # type: ignore[arg-type]
     finally:
         np.random.set_state(saved)

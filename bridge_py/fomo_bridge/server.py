@@ -13,7 +13,7 @@ from typing import Any, Callable
 import numpy as np
 import zmq
 
-from . import PROTOCOL_VERSION, WORKER_VERSION, lock
+from . import PROTOCOL_VERSION, WORKER_VERSION, lock, sensor_noise
 from .libero_env import LiberoTask, gl_info, render_backend
 from .parent_watch import orphaned
 from .wire import Message, decode, encode
@@ -53,6 +53,7 @@ class Worker:
             "step": self.step,
             "expert_step": self.expert_step,
             "save_demo": self.save_demo,
+            "corrupt": self.corrupt,
             "close": self.close,
         }
         self.closing = False
@@ -151,6 +152,15 @@ class Worker:
         """Writes the episode buffered since a `reset` with `demo: true` to `path` (docs/expert.md)."""
         samples = self._task().save_demo(str(msg.header["path"]), str(msg.header["key"]))
         return Message({"type": "demo_saved", "samples": samples})
+
+    def corrupt(self, msg: Message) -> Message:
+        """LIBERO-Plus' sensor noise `noise` on the blob `image`, numpy seeded `seed` (the
+        orchestrator decides which frames and with which seed: fomo_core::perturb::sensor)."""
+        image = msg.blobs.get("image")
+        if image is None:
+            raise ValueError("corrupt needs an `image` blob of shape [H, W, 3]")
+        out = sensor_noise.apply(int(msg.header["noise"]), np.asarray(image), int(msg.header["seed"]))
+        return Message({"type": "corrupted"}, {"image": out})
 
     def close(self, msg: Message) -> Message:
         if self.task is not None:

@@ -22,7 +22,6 @@ ROBOT_1 = {
     "scene": "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate",
     "base": "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate",
     "own_init_state": False,
-    "noise": 0,
     "robot_variant": 1,
     "instruction": "pick up the black bowl between the plate and the ramekin and place it on the plate",
 }
@@ -76,16 +75,22 @@ def test_layout_init_state_is_one_row():
 def test_sensor_noise_is_seeded_and_changes_pixels():
     img = (np.random.default_rng(0).random((256, 256, 3)) * 255).astype(np.uint8)
     for noise in (5, 15, 25, 35):  # motion, gaussian, zoom blur, fog (glass blur is slow)
-        a = sensor_noise.apply(noise, img, seed=7, init_state_index=0, frame=1)
-        b = sensor_noise.apply(noise, img, seed=7, init_state_index=0, frame=1)
+        a = sensor_noise.apply(noise, img, seed=7)
+        b = sensor_noise.apply(noise, img, seed=7)
         assert a.shape == img.shape and a.dtype == np.uint8
         assert np.array_equal(a, b), noise
         assert not np.array_equal(a, img), noise
-    # the random parts (motion angle, fog fractal) follow the seed
-    assert not np.array_equal(sensor_noise.apply(35, img, 7, 0, 1), sensor_noise.apply(35, img, 7, 0, 2))
+    # the random parts (motion angle, fog fractal) follow the seed, all 32 bits of it
+    assert not np.array_equal(sensor_noise.apply(35, img, 7), sensor_noise.apply(35, img, 8))
+    assert not np.array_equal(sensor_noise.apply(35, img, 7), sensor_noise.apply(35, img, 7 + 2**31))
     state = np.random.get_state()[1].copy()
-    sensor_noise.apply(35, img, 7, 0, 3)
+    sensor_noise.apply(35, img, 3)
     assert np.array_equal(state, np.random.get_state()[1]), "the global RNG is restored"
+    for bad in (img[..., 0], img.astype(np.float32)):
+        with pytest.raises(ValueError, match="uint8"):
+            sensor_noise.apply(15, bad, 1)
+    with pytest.raises(ValueError, match="32 bits"):
+        sensor_noise.apply(15, img, 2**32)
 
 
 def test_robot_instance_starts_at_its_variants_joints_not_the_base_init_state():

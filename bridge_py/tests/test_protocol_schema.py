@@ -60,21 +60,31 @@ def test_a_real_worker_accepts_the_orchestrators_requests_and_answers_with_valid
         env=env,
     )
     seen = []
+    last_frames: list = [None]
     try:
 
         def receive() -> tuple[bytes, dict]:
             assert sock.poll(120_000), "the worker did not answer within 120 s"
             peer, *frames = sock.recv_multipart()
+            last_frames[0] = frames
             msg = decode(frames)
             return peer, {**msg.header, "blobs": json.loads(frames[0])["blobs"]}
 
         peer, ready = receive()
         check(schema["replies"]["ready"], ready)
         assert ready["secret"] == secret
+        image = (np.random.default_rng(0).random((32, 32, 3)) * 255).astype(np.uint8)
         for i, example in enumerate(schema["examples"]):
-            blobs = {"actions": np.zeros((2, 7))} if example["type"] == "step" else {}
+            blobs = {"step": {"actions": np.zeros((2, 7))}, "corrupt": {"image": image}}.get(example["type"], {})
             sock.send_multipart([peer, *encode(Message({**example, "id": i}, blobs))])
             _, reply = receive()
+            if example["type"] == "corrupt":
+                # upstream's function with numpy seeded as asked: the very bytes a direct call gives
+                from fomo_bridge import sensor_noise
+
+                got = decode(last_frames[0]).blobs["image"]
+                want = sensor_noise.apply(example["noise"], image, example["seed"])
+                assert got.shape == image.shape and np.array_equal(got, want) and not np.array_equal(got, image)
             kind = reply["type"]
             assert kind in schema["answers"][example["type"]], f"{example['type']} answered {kind}: {reply}"
             check(schema["replies"][kind], reply)
@@ -92,5 +102,6 @@ def test_a_real_worker_accepts_the_orchestrators_requests_and_answers_with_valid
         ("load_task", "task_loaded"),
         ("reset", "observation"),
         ("step", "observation"),
+        ("corrupt", "corrupted"),
         ("close", "closed"),
     ], seen

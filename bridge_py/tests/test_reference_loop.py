@@ -104,7 +104,6 @@ CASES = [
             "scene": _SPATIAL_0,
             "base": _SPATIAL_0,
             "own_init_state": False,
-            "noise": 0,
             "robot_variant": 0,
             "instruction": _SPATIAL_0.replace("_", " "),
         },

@@ -20,6 +20,14 @@ pub fn python() -> PathBuf {
     repo().join(".venv/bin/python")
 }
 
+/// An MCAP recording read by the reference Python reader (tests/support/check_mcap.py): its
+/// schemas, topics, images (with a digest of each one's pixels), events and actions.
+pub fn mcap_summary(file: &Path) -> Value {
+    let o = Command::new(python()).arg(repo().join("tests/support/check_mcap.py")).arg(file).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 pub fn fomo(args: &[&str]) -> Command {
     let mut cmd = Command::new(BIN);
     cmd.args(args).stdin(Stdio::null());

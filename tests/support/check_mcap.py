@@ -1,8 +1,9 @@
 """Reads an MCAP recording with the reference Python reader (CRC validation on) and decodes every
 message: the protobuf images and image annotations through the file's own FileDescriptorSets, the
-JSON channels as JSON.
+JSON channels as JSON; a digest of every camera image's pixels.
 Prints a JSON summary for the Rust test to check. Usage: check_mcap.py FILE"""
 
+import hashlib
 import io
 import json
 import sys
@@ -40,6 +41,8 @@ def main(path: str) -> None:
             "topics": {},
             "metadata": {m.name: dict(m.metadata) for m in reader.iter_metadata()},
             "images": [],
+            # [topic, log_time, sha256 of its data: raw pixels, or the compressed bytes] per camera image
+            "image_sha256": [],
             "events": [],
             "actions": 0,
             "annotations": [],
@@ -49,6 +52,7 @@ def main(path: str) -> None:
             out["topics"][channel.topic] = out["topics"].get(channel.topic, 0) + 1
             if channel.topic.startswith("/camera/"):
                 out["images"].append(image_row(decoded, message))
+                out["image_sha256"].append([channel.topic, message.log_time, hashlib.sha256(decoded.data).hexdigest()])
             elif channel.topic == "/episode":
                 out["events"].append(decoded)
             elif channel.topic == "/action":

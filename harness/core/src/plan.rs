@@ -77,6 +77,10 @@ pub struct RunConfig {
     /// the option existed holds none: those runs were made with `rebuild` and resume with it.
     #[serde(default = "ResetSchedule::before_it_was_recorded")]
     pub reset_schedule: ResetSchedule,
+    /// How sensor noise is seeded (crate::perturb::sensor). A run.json written before it was
+    /// recorded holds none: those runs used the earlier seeding, which is no longer computed.
+    #[serde(default = "crate::perturb::sensor::Seeding::before_it_was_recorded")]
+    pub sensor_noise: crate::perturb::sensor::Seeding,
     /// `--shard I/N`: this run holds shard I of the plan's N (crate::shard); None = the whole plan.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<crate::shard::Shard>,
@@ -378,6 +382,7 @@ pub(crate) mod tests {
             policy: "zero".into(),
             replan_every: None,
             reset_schedule: ResetSchedule::Reference,
+            sensor_noise: crate::perturb::sensor::Seeding::FrameStream,
             shard: None,
             resize: None,
             policy_config: None,

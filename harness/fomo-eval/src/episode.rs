@@ -9,6 +9,7 @@ use sha2::{Digest, Sha256};
 
 use crate::image::{Image, ResizeMethod};
 use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
+use crate::perturb::sensor::{Corruption, SensorNoise};
 use crate::plan::EpisodePlan;
 use crate::policy::runtime::PolicyClient;
 use crate::policy::{EpisodeEnd, Observation};
@@ -256,12 +257,16 @@ async fn drive(
     }
     hash_frames(&mut e.frames, &obs);
     let budget = plan.max_steps as usize;
-    let noise = crate::perturb::native::noise_of(plan.task.perturbation.as_ref());
+    let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
     let in_worker = policy.spec.runs_in_worker;
     while e.steps < budget {
         // The expert needs no observation from here; one is built only when it is recorded.
-        let policy_obs =
-            (!in_worker || e.recorder.is_some()).then(|| to_policy_observation(plan, s, e.steps, &obs, &policy.spec.image_size, noise));
+        let policy_obs = if !in_worker || e.recorder.is_some() {
+            let images = with_sensor_noise(&mut slot.handle, noise.as_ref(), e.steps, &obs.images, s.timeouts.step_base).await?;
+            Some(to_policy_observation(plan, s, e.steps, images, &obs, &policy.spec.image_size))
+        } else {
+            None
+        };
         if let Some(o) = &policy_obs {
             feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.observation(e.steps, o));
         }
@@ -323,28 +328,45 @@ fn hash_frames(frames: &mut Sha256, obs: &RawObservation) {
     }
 }
 
-/// `noise`: the episode's sensor-noise settings (native Noise family), if any.
+/// The camera images as the policy's observation gets them: each image as rendered, corrupted where
+/// the episode's sensor noise says (fomo_core::perturb::sensor: the one place noise is applied,
+/// before the rotation and the resize). LIBERO-Plus' corruptions are upstream's functions, computed
+/// by the worker.
+async fn with_sensor_noise(
+    worker: &mut WorkerHandle,
+    noise: Option<&SensorNoise>,
+    step: usize,
+    images: &BTreeMap<String, Image>,
+    timeout: Duration,
+) -> Result<BTreeMap<String, Image>, EpisodeError> {
+    let mut out = BTreeMap::new();
+    for (cam, img) in images {
+        let img = match noise {
+            Some(n) if n.corrupts(cam) => match n.corruption {
+                Corruption::Native { kind, severity } => crate::perturb::noise::apply(img, kind, severity, &mut n.frame_rng(cam, step)),
+                Corruption::Upstream { id } => protocol::corrupt(worker, id, n.numpy_seed(cam, step), img, timeout).await?,
+            },
+            _ => img.clone(),
+        };
+        out.insert(cam.clone(), img);
+    }
+    Ok(out)
+}
+
+/// `images`: the observation's camera images, sensor noise applied ([`with_sensor_noise`]).
 fn to_policy_observation(
     plan: &EpisodePlan,
     s: &EpisodeSettings,
     step: usize,
+    images: BTreeMap<String, Image>,
     obs: &RawObservation,
     size: &[u32; 2],
-    noise: Option<(crate::perturb::noise::NoiseKind, u8, u64)>,
 ) -> Observation {
-    let images: BTreeMap<String, Image> = obs
-        .images
-        .iter()
+    let images: BTreeMap<String, Image> = images
+        .into_iter()
         .map(|(cam, img)| {
-            let img = if s.rotate_180 { img.rotate_180() } else { img.clone() };
-            // Sensor noise hits the camera's image as rendered, before the policy's resize.
-            let img = match noise {
-                Some((kind, severity, seed)) => {
-                    crate::perturb::noise::apply(&img, kind, severity, &mut crate::perturb::Rng::for_stream(seed, &format!("{cam}/{step}")))
-                }
-                None => img,
-            };
-            (cam.clone(), img.resize(size[0] as usize, size[1] as usize, s.resize))
+            let img = if s.rotate_180 { img.rotate_180() } else { img };
+            (cam, img.resize(size[0] as usize, size[1] as usize, s.resize))
         })
         .collect();
     Observation { episode: plan.key.clone(), step, instruction: plan.prompt.clone(), images, proprio: obs.proprio.clone() }

@@ -84,6 +84,12 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
         s.as_str().to_string()
     };
     check("reset schedule (--reset-schedule)", schedule(a), schedule(b));
+    // Noise episodes of runs seeded another way saw other corruptions (fomo_core::perturb::sensor).
+    let noisy = |run: &RunData| run.records.iter().any(|r| r.family == Some(fomo_core::perturb::Family::Noise));
+    if noisy(a) || noisy(b) {
+        let seeding = |run: &RunData| run.manifest.config.sensor_noise.as_str().to_string();
+        check("sensor-noise seeding", seeding(a), seeding(b));
+    }
     if let Some(r) = renderer_difference(a, b) {
         d.push(r);
     }
@@ -269,7 +275,7 @@ mod tests {
                 &[],
             )
         };
-        let (base, cand) = (run("a", (28, 2)), run("b", (10, 20)));
+        let (mut base, cand) = (run("a", (28, 2)), run("b", (10, 20)));
         let rows = compare(&base, &cand, O);
         assert_eq!(verdict(&rows, "family Camera"), Verdict::Regressed);
         assert_eq!(verdict(&rows, "family Noise"), Verdict::Unchanged);
@@ -277,6 +283,16 @@ mod tests {
         let mut leaky = run("c", (28, 2));
         leaky.manifest.config.upstream_prompts = true;
         assert!(differences(&base, &leaky).join("\n").contains("LIBERO-Plus prompts"));
+        // Noise episodes seeded another way saw other corruptions; runs without noise never differ so.
+        let mut reseeded = run("d", (28, 2));
+        reseeded.manifest.config.sensor_noise = fomo_core::perturb::sensor::Seeding::FrameStream;
+        base.manifest.config.sensor_noise = fomo_core::perturb::sensor::Seeding::BeforeProtocol8;
+        let d = differences(&base, &reseeded).join("\n");
+        assert!(d.contains("sensor-noise seeding: baseline before_protocol_8, candidate frame_stream"), "{d}");
+        let plain = |name: &str| constructed_run(&tmp.path().join(name), name, &[("libero_spatial", 0, 5, 5, 0)]);
+        let (p, mut q) = (plain("e"), plain("f"));
+        q.manifest.config.sensor_noise = fomo_core::perturb::sensor::Seeding::FrameStream;
+        assert!(differences(&p, &q).is_empty(), "no noise episode, nothing the seeding changed");
     }
 
     #[test]

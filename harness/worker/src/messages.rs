@@ -101,8 +101,6 @@ pub struct LiberoplusInstance {
     pub base: String,
     /// Layout instances: one init state in the instance's own file.
     pub own_init_state: bool,
-    /// Upstream's sensor-noise id (1-50), 0 for none; the worker corrupts the agentview image.
-    pub noise: u32,
     /// Upstream's robot variant (Panda<k>), 0 for none.
     pub robot_variant: u32,
     /// The instruction the policy gets (reported back in `task_loaded` and recorded with demos).
@@ -117,7 +115,6 @@ impl LiberoplusInstance {
             scene: lp::scene_name(&task.name).into(),
             base: lp::base_name(&task.name).into(),
             own_init_state: lp::has_own_init_state(&task.name),
-            noise: lp::noise_id(&task.name),
             robot_variant: lp::robot_variant(&task.name),
             instruction: task.instruction.clone(),
         }
@@ -163,6 +160,15 @@ pub struct SaveDemo {
     pub key: String,
 }
 
+/// Corrupt the `uint8 [H, W, 3]` blob `image` with LIBERO-Plus' sensor noise `noise` (1-50), by
+/// upstream's own function with numpy's global RNG seeded `seed` for the call
+/// (fomo_core::perturb::sensor: the harness decides which frames, with which seed). Needs no task.
+#[derive(Debug, Serialize, JsonSchema)]
+pub struct Corrupt {
+    pub noise: u32,
+    pub seed: u32,
+}
+
 /// Close the env and exit.
 #[derive(Debug, Serialize, JsonSchema)]
 pub struct Close {}
@@ -187,6 +193,7 @@ request_types!(
     Step => "step",
     ExpertStep => "expert_step",
     SaveDemo => "save_demo",
+    Corrupt => "corrupt",
     Close => "close",
 );
 
@@ -268,6 +275,11 @@ pub struct DemoSaved {
     pub samples: u64,
 }
 
+/// The answer to `corrupt`: the corrupted image in the blob `image`, of the request's shape.
+#[derive(Debug, Deserialize, JsonSchema)]
+#[allow(dead_code)] // the reply's type and blob are what is read; here for the schema
+pub struct Corrupted {}
+
 #[derive(Debug, Deserialize, JsonSchema)]
 #[allow(dead_code)] // the reply's type is all that is read; here for the schema
 pub struct Closed {}
@@ -323,6 +335,7 @@ pub fn schema() -> Value {
         ("task_loaded", header_schema::<TaskLoaded>("task_loaded", true)),
         ("observation", header_schema::<ObservationHeader>("observation", true)),
         ("demo_saved", header_schema::<DemoSaved>("demo_saved", true)),
+        ("corrupted", header_schema::<Corrupted>("corrupted", true)),
         ("closed", header_schema::<Closed>("closed", true)),
         ("error", header_schema::<ErrorReply>("error", true)),
     ]
@@ -341,6 +354,7 @@ pub fn schema() -> Value {
             "step": ["observation", "error"],
             "expert_step": ["observation", "error"],
             "save_demo": ["demo_saved", "error"],
+            "corrupt": ["corrupted", "error"],
             "close": ["closed", "error"]
         },
         // One request of each type as the orchestrator makes it, for the Python side's test.
@@ -376,6 +390,7 @@ fn examples() -> Value {
         header(reset.message()),
         header(Step { render: true }.message()),
         header(ExpertStep { max_actions: 2, render: false }.message()),
+        header(Corrupt { noise: 15, seed: 7 }.message()),
         header(Close {}.message()),
     ])
 }

@@ -11,7 +11,7 @@ use zeromq::{RouterSocket, Socket, SocketRecv, SocketSend, ZmqMessage};
 use super::wire::{Message, WireError};
 use crate::paths::Paths;
 
-pub const PROTOCOL_VERSION: u64 = 7;
+pub const PROTOCOL_VERSION: u64 = 8;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {

@@ -6,7 +6,7 @@ use std::time::Duration;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 
-use super::messages::{DemoSaved, ExpertStep, ObservationHeader, Request, SaveDemo, Step};
+use super::messages::{Corrupt, Corrupted, DemoSaved, ExpertStep, ObservationHeader, Request, SaveDemo, Step};
 pub use super::messages::{LiberoplusInstance, LiberoproInstance, LoadTask, Reset, TaskLoaded};
 use super::process::{WorkerError, WorkerHandle};
 use super::wire::{Blob, DType, Message};
@@ -85,6 +85,24 @@ pub async fn save_demo(w: &mut WorkerHandle, path: &std::path::Path, key: &str, 
     let msg = SaveDemo { path: path.to_string_lossy().into_owned(), key: key.into() }.message();
     let reply = w.request(msg, timeout).await?;
     Ok(header::<DemoSaved>(&w.id, &reply, "demo_saved")?.samples)
+}
+
+/// `image` corrupted by LIBERO-Plus' sensor noise `noise` with numpy seeded `seed` (upstream's
+/// function, in the worker: fomo_core::perturb::sensor). The reply must hold an image of the same
+/// shape, else it is malformed.
+pub async fn corrupt(w: &mut WorkerHandle, noise: u32, seed: u32, image: &Image, timeout: Duration) -> Result<Image, WorkerError> {
+    let mut msg = Corrupt { noise, seed }.message();
+    msg.blobs.push(Blob::u8s("image", vec![image.height, image.width, 3], &image.data));
+    let reply = w.request(msg, timeout).await?;
+    header::<Corrupted>(&w.id, &reply, "corrupted")?;
+    let bad = |detail: String| WorkerError::Malformed { worker: w.id.clone(), reply: "corrupted".into(), detail };
+    match reply.blobs.iter().find(|b| b.name == "image") {
+        Some(b) if b.dtype == DType::Uint8 && b.shape == [image.height, image.width, 3] => {
+            Ok(Image::from_bytes(image.height, image.width, b.data.to_vec()))
+        }
+        Some(b) => Err(bad(format!("image {:?} {:?} for a {}x{} request", b.dtype, b.shape, image.height, image.width))),
+        None => Err(bad("no `image` blob".into())),
+    }
 }
 
 /// A reply's header as its typed form: every field the protocol requires must be there with its

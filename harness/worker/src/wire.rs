@@ -48,6 +48,10 @@ impl Blob {
         Blob { name: name.to_string(), dtype: DType::Float64, shape, data: data.into() }
     }
 
+    pub fn u8s(name: &str, shape: Vec<usize>, values: &[u8]) -> Self {
+        Blob { name: name.to_string(), dtype: DType::Uint8, shape, data: Bytes::copy_from_slice(values) }
+    }
+
     pub fn to_f64s(&self) -> Result<Vec<f64>, WireError> {
         match self.dtype {
             DType::Float64 => Ok(self.data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()),

@@ -114,11 +114,6 @@ pub fn family_of(name: &str) -> Family {
 
 const NOISE_KINDS: [&str; 5] = ["motion_blur", "gaussian_blur", "zoom_blur", "fog", "glass_blur"];
 
-/// Upstream's sensor-noise id (1-50: five corruptions x ten severities); 0 = none.
-pub fn noise_id(name: &str) -> u32 {
-    parse_view(name).and_then(|v| v.noise).unwrap_or(0)
-}
-
 /// Upstream's robot variant k (Panda<k>: default joints + 0.1 x a fixed random unit vector); 0 = none.
 pub fn robot_variant(name: &str) -> u32 {
     parse_view(name).map_or(0, |v| v.robot_variant)
@@ -418,6 +413,7 @@ mod tests {
             "pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate"
         );
         assert_eq!(base_name("KITCHEN_SCENE3_turn_on_the_stove_light_"), "KITCHEN_SCENE3_turn_on_the_stove_light_");
+        let noise_id = |name: &str| perturbation_of(name).noise.map_or(0, |n| n.id);
         assert_eq!(
             (noise_id("x_view_0_0_100_0_0_initstate_4_noise_37"), robot_variant("x_view_0_0_100_0_0_initstate_4_noise_37")),
             (37, 4)

@@ -9,6 +9,7 @@ pub mod liberopro;
 pub mod native;
 pub mod noise;
 pub mod sample;
+pub mod sensor;
 
 /// The harness's generator (crate::rng), named for what it does here.
 pub use crate::rng::SplitMix64 as Rng;

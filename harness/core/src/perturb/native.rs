@@ -273,14 +273,6 @@ pub struct Instance {
     pub applied: Option<serde_json::Value>,
 }
 
-/// The sensor-noise settings of an instance, if it has any.
-pub fn noise_of(perturbation: Option<&Perturbation>) -> Option<(NoiseKind, u8, u64)> {
-    match perturbation? {
-        Perturbation::Native(Instance { drawn: Drawn { params: Params::Noise(n), .. }, .. }) => Some((n.kind, n.severity, n.seed)),
-        _ => None,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -332,11 +324,16 @@ mod tests {
             drawn: Drawn { family: Family::Noise, severity: 2, params: drawn(Family::Noise, 2) },
             applied: None,
         });
-        assert!(noise_of(Some(&noise)).is_some_and(|(_, severity, _)| severity == 2));
-        assert!(noise_of(Some(&Perturbation::Native(Instance {
+        let robot = Perturbation::Native(Instance {
             drawn: Drawn { family: Family::Robot, severity: 2, params: drawn(Family::Robot, 2) },
-            applied: None
-        })))
-        .is_none());
+            applied: None,
+        });
+        let noise_of = |p: Perturbation| {
+            let mut task = t.clone();
+            task.perturbation = Some(p);
+            crate::perturb::sensor::SensorNoise::of("libero_goal", &task, 7, 0).map(|n| n.corruption)
+        };
+        assert!(matches!(noise_of(noise), Some(crate::perturb::sensor::Corruption::Native { severity: 2, .. })));
+        assert_eq!(noise_of(robot), None);
     }
 }

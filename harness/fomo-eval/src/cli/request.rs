@@ -145,6 +145,9 @@ fn protocol(args: &RunArgs, suite_dir: &SuiteDir, stored: Option<&RunConfig>) ->
             .or_else(|| stored.and_then(|s| s.classification.clone())),
         demos: args.demos.clone().or_else(|| stored.and_then(|s| s.demos.clone())),
         reset_schedule: args.reset_schedule.or(stored.map(|s| s.reset_schedule)).unwrap_or(ResetSchedule::Reference),
+        // Not an argument: a new run seeds noise the one way this version computes; a resumed one
+        // keeps what it was made with (and is refused if that is no longer computed, run/mod.rs).
+        sensor_noise: stored.map_or(crate::perturb::sensor::Seeding::FrameStream, |s| s.sensor_noise),
         shard: args.shard.or(stored.and_then(|s| s.shard)),
         suite,
     })

@@ -24,6 +24,7 @@ use crate::journal::{EpisodeRecord, Journal, Outcome};
 use crate::manifest::{self, Machine, Manifest, Session};
 use crate::paths::Paths;
 use crate::perturb::liberoplus;
+use crate::perturb::sensor::{Seeding, SensorNoise};
 use crate::plan::{EpisodePlan, RunConfig};
 use crate::policies;
 use crate::reporter::{MessageFormat, Reporter, RunEvent};
@@ -162,6 +163,19 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
     }
     let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
+    if config.sensor_noise != Seeding::FrameStream {
+        let noisy = |p: &&EpisodePlan| SensorNoise::of(&p.key.suite, &p.task, p.key.seed, p.key.trial).is_some();
+        if let Some(p) = remaining.iter().find(noisy) {
+            bail!(BadInput(anyhow!(
+                "{} was started by an earlier fomo-eval that seeded sensor noise another way (`{}`, docs/perturbations.md), \
+                 which this version no longer computes, and episode {} still to run has sensor noise: finish the run with \
+                 the fomo-eval that started it, or start a new run",
+                opts.out.display(),
+                config.sensor_noise.as_str(),
+                p.id()
+            )));
+        }
+    }
 
     let inputs = inputs::digests(config).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
@@ -458,14 +472,14 @@ fn protocol_notes(config: &RunConfig, classification: Option<&Path>) -> Vec<Stri
         );
     }
     if config.suite.perturbations.is_some() {
-        notes.push("fomo-plus: parameters drawn from (seed, suite, task, family, severity); noise and language applied by the harness, the rest by the worker; realised values in each episode's perturbation.applied".into());
+        notes.push("fomo-plus: parameters drawn from (seed, suite, task, family, severity); noise and language applied by the harness (noise on each camera's image as rendered, seeded per instance, trial, camera and policy step: frame_stream), the rest by the worker; realised values in each episode's perturbation.applied".into());
     } else if has(Benchmark::Liberoplus) {
         notes.push(if config.upstream_prompts {
             "prompts: upstream file-name instructions, suffixes included (--upstream-prompts; reproduces the leaderboard scripts)".into()
         } else {
             "prompts: clean instructions (the base task's LIBERO instruction; the rewritten one for Language instances)".into()
         });
-        notes.push("sensor noise: upstream's corruption functions on the agentview image, RNG seeded per (seed, init state, frame)".into());
+        notes.push("sensor noise: upstream's corruption functions on the agentview image as rendered, numpy's RNG seeded per (instance, seed, trial, policy step): frame_stream".into());
         notes.push("robot init: a Robot instance's arm starts at its variant's joints, set again after the base init state".into());
         notes.push(match classification {
             Some(p) => format!("difficulty levels from {}", p.display()),
