@@ -7,8 +7,9 @@ worker reaches exactly that scene: it keeps its env per task and scene and, for 
 until it has been reset k+1 times since it was built and seeded (rebuilding first if it is already
 past that count). Stepping does not consume the RNG, so what ran in between does not matter: an
 episode is a pure function of (task, scene, trial, init state, seed), whichever worker runs it and
-whatever ran before. The `rebuild` schedule (runs made before it existed) builds and seeds a new env
-for every episode: every trial in trial 0's scene.
+whatever ran before. Resets are made in place (in_place_reset.py): byte-identical to robosuite's
+hard reset without recompiling the model. The `rebuild` schedule (runs made before it
+existed) builds and seeds a new env for every episode: every trial in trial 0's scene.
 
 Rendering: camera observables are left out of robosuite (use_camera_obs=False) and cameras are rendered
 on demand with sim.render, the same call robosuite's camera sensor makes, so steps inside an action
@@ -43,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import perturb
+from .in_place_reset import InPlaceReset, record_compiles
 from .demos import DemoBuffer, task_attrs, write_part
 from .expert import Expert
 from .init_states import load_init_states
@@ -104,6 +106,7 @@ class LiberoTask:
         single = isinstance(self.info, InstanceInfo) and self.info.single_init_state
         self.init_states = load_init_states(self.info.init_states_file, single=single)
         self.env = None
+        self.resetter: InPlaceReset | None = None
         # What the env was built for (scene file, its text, seed) and how often it was reset since.
         self.env_key: tuple[str, str, int] | None = None
         self.resets = 0
@@ -139,6 +142,7 @@ class LiberoTask:
         self.rebuilt = True
         np.random.seed(seed)
         random.seed(seed)
+        record_compiles()
         try:
             self.env = OffScreenRenderEnv(
                 bddl_file_name=bddl_file or self.info.bddl_file,
@@ -154,6 +158,7 @@ class LiberoTask:
             # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; the
             # orchestrator has our renders corrupted, seeded, with the `corrupt` request instead.
             self.env.noise = 0
+        self.resetter = InPlaceReset(self.env)
         self._hook_observable_update()
 
     def _hook_observable_update(self) -> None:
@@ -238,6 +243,8 @@ class LiberoTask:
         if not perturbation:
             return {}
         applied = perturb.apply(self.env, perturbation)
+        if self.resetter is not None:
+            self.resetter.model_changed = True  # the next reset recompiles (in_place_reset.py)
         self.pending_textures = applied.textures
         self.obs = self._regenerate_obs()
         return applied.details
@@ -255,8 +262,9 @@ class LiberoTask:
             self.env.seed(seed)
             self.env_key, self.resets = key, 0
         assert self.env is not None
+        assert self.resetter is not None
         while self.resets <= trial:
-            self.env.reset()
+            self.resetter.reset()
             self.resets += 1
 
     def _robot_variant(self) -> bool:
@@ -359,6 +367,7 @@ class LiberoTask:
         if self.env is not None:
             self.env.close()
             self.env = None
+        self.resetter = None
         self.env_key, self.resets = None, 0
 
 
