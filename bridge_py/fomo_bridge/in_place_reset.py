@@ -11,9 +11,15 @@ from a reset one only through the `mj_forward` calls a new sim gets before the r
 constraint solver from the previous forward's accelerations, so skipping them moves later states
 in the last bits.
 
-The in-place reset therefore puts the compiled `body_pos` / `body_quat` back, resets the data and
-makes the same forward calls, then runs robosuite's own reset with `hard_reset` off, which samples
-the placements from numpy's global RNG exactly as the hard reset does. Checked against hard resets,
+The hard reset also makes the scene's Python objects anew (`_load_model`: objects, robots, the
+placement samplers, which keep state from their last draw: without this, libero_spatial task 4's
+fixtures land millimetres away), which is cheap (~20 ms) and draws nothing from the RNG.
+
+The in-place reset therefore makes the Python objects anew, checks that their XML is the one the sim
+was compiled from (else it falls back to the hard reset), puts the compiled `body_pos` / `body_quat`
+back, resets the data and makes the same forward calls, then runs robosuite's own reset with
+`hard_reset` off, which samples the placements from numpy's global RNG exactly as the hard reset
+does. Checked against hard resets,
 bytes of states and renders, in bridge_py/tests/test_in_place_reset.py and, through the worker,
 against the reference loop's own calls in test_reference_loop.py.
 
@@ -26,7 +32,19 @@ in place.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """What an env's sim was compiled from, and the placement arrays the compile gave."""
+
+    xml: str
+    body_pos: np.ndarray
+    body_quat: np.ndarray
 
 
 def record_compiles() -> None:
@@ -39,10 +57,10 @@ def record_compiles() -> None:
         return
     original = MujocoEnv._initialize_sim
 
-    def initialize_sim(self: Any, *args: Any, **kwargs: Any) -> None:
-        original(self, *args, **kwargs)
+    def initialize_sim(self: Any, xml_string: str | None = None) -> None:
+        original(self, xml_string)
         model = self.sim.model
-        self._fomo_compiled = (model.body_pos.copy(), model.body_quat.copy())
+        self._fomo_compiled = Compiled(xml_string or self.model.get_xml(), model.body_pos.copy(), model.body_quat.copy())
 
     initialize_sim.records_compiles = True  # type: ignore[attr-defined]
     MujocoEnv._initialize_sim = initialize_sim
@@ -61,12 +79,18 @@ class InPlaceReset:
 
     def reset(self) -> bool:
         """One `env.reset()`; True if it was made in place, False if robosuite rebuilt the sim."""
-        if self.model_changed:
+        compiled: Compiled = self.inner._fomo_compiled
+        if not self.model_changed:
+            # The hard reset's Python side, which is cheap and draws nothing from the RNG: the scene's
+            # objects, robots and placement samplers made anew (the samplers keep state from their
+            # last draw). Its XML must be the compiled one, or the scene is not the same.
+            self.inner._load_model()
+        if self.model_changed or self.inner.model.get_xml() != compiled.xml:
             self.env.reset()
             self.model_changed = False
             return False
         sim = self.inner.sim
-        sim.model.body_pos[:], sim.model.body_quat[:] = self.inner._fomo_compiled
+        sim.model.body_pos[:], sim.model.body_quat[:] = compiled.body_pos, compiled.body_quat
         # The forwards a new sim gets: _initialize_sim's, and the render context's, which the reset
         # makes itself if the sim has none yet.
         context = self.inner.has_offscreen_renderer and sim._render_context_offscreen is not None

@@ -3,9 +3,11 @@
 Two envs of one task, built and seeded alike: one reset the way the reference loop resets (robosuite's
 hard reset, every time, the first right after the build), one with InPlaceReset. Trial after trial, the model's fixture placement, the
 state after set_init_state, both cameras' raw renders and the state after a few steps must be the
-same bytes. The cases: fixtures re-placed on every reset (libero_goal), a floor scene of free objects
-whose states drift in the last bits when the solver's warm start differs (libero_object 3: what the
-two forwards of a new sim are replayed for), and a LIBERO-Plus Robot instance (its own env class).
+same bytes. The cases: fixtures re-placed on every reset (libero_goal 1), a scene whose placement
+samplers keep state from their last draw (libero_spatial 4: what the scene's Python objects are
+made anew for), a floor scene of free objects whose states drift in the last bits when the solver's
+warm start differs (libero_object 3: what the two forwards of a new sim are replayed for), and a
+LIBERO-Plus Robot instance (its own env class).
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ def trials(task: LiberoTask, in_place: bool) -> tuple[list[list[str]], list[bool
 
 CASES = [
     ("libero", "libero_goal", 1, None),
+    ("libero", "libero_spatial", 4, None),
     ("libero", "libero_object", 3, None),
     ("liberoplus", "libero_spatial", 258, ROBOT_1),
 ]
