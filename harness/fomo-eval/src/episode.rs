@@ -262,7 +262,9 @@ async fn drive(
     while e.steps < budget {
         // The expert needs no observation from here; one is built only when it is recorded.
         let policy_obs = if !in_worker || e.recorder.is_some() {
-            let images = with_sensor_noise(&mut slot.handle, noise.as_ref(), e.steps, &obs.images, s.timeouts.step_base).await?;
+            // The images are this observation's only use of them: moved, never copied.
+            let images = std::mem::take(&mut obs.images);
+            let images = with_sensor_noise(&mut slot.handle, noise.as_ref(), e.steps, images, s.timeouts.step_base).await?;
             Some(to_policy_observation(plan, s, e.steps, images, &obs, &policy.spec.image_size))
         } else {
             None
@@ -336,21 +338,19 @@ async fn with_sensor_noise(
     worker: &mut WorkerHandle,
     noise: Option<&SensorNoise>,
     step: usize,
-    images: &BTreeMap<String, Image>,
+    mut images: BTreeMap<String, Image>,
     timeout: Duration,
 ) -> Result<BTreeMap<String, Image>, EpisodeError> {
-    let mut out = BTreeMap::new();
-    for (cam, img) in images {
-        let img = match noise {
-            Some(n) if n.corrupts(cam) => match n.corruption {
+    let Some(n) = noise else { return Ok(images) };
+    for (cam, img) in images.iter_mut() {
+        if n.corrupts(cam) {
+            *img = match n.corruption {
                 Corruption::Native { kind, severity } => crate::perturb::noise::apply(img, kind, severity, &mut n.frame_rng(cam, step)),
                 Corruption::Upstream { id } => protocol::corrupt(worker, id, n.numpy_seed(cam, step), img, timeout).await?,
-            },
-            _ => img.clone(),
-        };
-        out.insert(cam.clone(), img);
+            };
+        }
     }
-    Ok(out)
+    Ok(images)
 }
 
 /// `images`: the observation's camera images, sensor noise applied ([`with_sensor_noise`]).
