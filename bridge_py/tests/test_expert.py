@@ -97,3 +97,20 @@ def test_the_knob_skill_turns_the_stove_on_by_libero_s_own_predicate():
     assert done and t.success(), f"stove still off after {steps} steps, phase {expert.phase}"
     assert expert.phase.startswith("turnon:")
     t.close()
+
+
+def test_a_grasp_its_own_steps_took_away_is_the_experts_failure_not_the_scenes():
+    """libero_goal 3: the bowl is graspable as the scene is given, but the top drawer the expert
+    opens first hangs over it. That is a failure of the expert (counted, with its phase), not
+    `expert_no_grasp`, which says the scene as given leaves no grasp."""
+    t = settled("libero_goal", 3)
+    expert = Expert(t.env.env)  # the given scene has a grasp: no ExpertNoGrasp here
+    steps = 0
+    while expert.gave_up is None and steps < 250:
+        t.step(expert.act()[None, :])
+        steps += 1
+    assert expert.done_goals == ["(open wooden_cabinet_1_top_region)"], expert.phase
+    assert expert.phase.startswith("in:grasp: no collision-free grasp of akita_black_bowl_1 after the expert's earlier steps")
+    assert (expert.act() == expert._idle()).all(), "having given up, it holds still"
+    t.close()
+

@@ -7,8 +7,10 @@ state, seed) as with every other policy.
 
 Outcomes besides success/failure, raised before the first action:
 - ExpertUnsupported: a goal predicate it has no skill for (episode `expert_unsupported`);
-- ExpertNoGrasp: no collision-free grasp of a named object (episode `expert_no_grasp`), checked
-  for the first object before any action and for later objects when their turn comes.
+- ExpertNoGrasp: no collision-free grasp of a named object in the scene as given (episode
+  `expert_no_grasp`), checked for the first object before any action. A grasp that the expert's
+  own actions took away (a drawer it opened over the object) is its failure instead: it gives up
+  with that phase, and the episode runs out its budget as a counted failure.
 """
 
 from __future__ import annotations
@@ -85,9 +87,10 @@ class Expert:
                 self.current = None
                 return
             except ExpertNoGrasp as exc:
-                if self._attempts[goal] == 1:
+                if self.arm.steps == 0:
                     raise  # the scene as given leaves no grasp
-                self.gave_up = f"{goal.predicate}:grasp: {exc} after an earlier attempt moved it"
+                # The expert's own actions left none (an earlier attempt, a drawer it opened).
+                self.gave_up = f"{goal.predicate}:grasp: {exc} after the expert's earlier steps"
                 self.current = None
                 return
             if goal.holds(self.env):
