@@ -114,3 +114,28 @@ def test_a_grasp_its_own_steps_took_away_is_the_experts_failure_not_the_scenes()
     assert (expert.act() == expert._idle()).all(), "having given up, it holds still"
     t.close()
 
+
+def test_a_grasp_that_slipped_is_not_tried_again():
+    """The expert is deterministic, so a retry of the grasp that slipped slips again from the same
+    state. libero_goal 5 ("push the plate to the front of the stove"), init state 5 as `validate`
+    runs it (seed 7, its trial's reset): the plate's thin rim slips at the first rim point; the
+    retry takes another and the task is solved (with one grasp for both, it failed `on:grasp`)."""
+    t = LiberoTask("libero_goal", 5, [], 32, 32, 300)
+    t.reset(5, 7, trial=5)
+    t.step(np.repeat(NOOP, 10, axis=0))
+    scene = skills.Scene(t.env.env)
+    arm_pos = np.array(t.env.env.sim.data.site_xpos[t.env.env.robots[0].eef_site_id])
+    first = skills.plan_grasp(scene, "plate_1", arm_pos)
+    other = skills.plan_grasp(scene, "plate_1", arm_pos, avoid=[first])
+    apart = np.linalg.norm(other.pos[:2] - first.pos[:2]) > skills.SAME_GRASP_DISTANCE
+    assert apart or abs(other.closing @ first.closing) < np.cos(np.deg2rad(skills.SAME_GRASP_TURN))
+    expert = Expert(t.env.env)
+    done, steps, phases = False, 0, []
+    while not done and steps < 290:
+        done = t.step(expert.act()[None, :]).done
+        steps += 1
+        if not phases or phases[-1] != expert.phase:
+            phases.append(expert.phase)
+    assert done and t.success(), f"not solved in {steps} steps: {phases}"
+    assert phases.count("on:lift") == 2, f"not one slip and one retry: {phases}"
+    t.close()

@@ -78,7 +78,29 @@ def _rotated(v: np.ndarray, deg: float) -> np.ndarray:
     return np.array([v[0] * np.cos(a) - v[1] * np.sin(a), v[0] * np.sin(a) + v[1] * np.cos(a)])
 
 
-def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
+SAME_GRASP_DISTANCE = 0.02  # a grasp this near a slipped one, closing within SAME_GRASP_TURN of it,
+SAME_GRASP_TURN = 30.0  # counts as the same grasp (the next rim grasp is 20 degrees round)
+
+
+def _fresh_grasp(scene: Scene, name: str, arm_pos: np.ndarray, slipped: list[Grasp]) -> Grasp:
+    """A grasp unlike every one in `slipped`, else (none left) the best one again."""
+    if slipped:
+        try:
+            return plan_grasp(scene, name, arm_pos, avoid=slipped)
+        except ExpertNoGrasp:
+            pass
+    return plan_grasp(scene, name, arm_pos)
+
+
+def _unlike(pos: np.ndarray, closing: np.ndarray, avoid: list[Grasp]) -> bool:
+    turn = np.cos(np.deg2rad(SAME_GRASP_TURN))
+    return all(np.linalg.norm(pos[:2] - g.pos[:2]) > SAME_GRASP_DISTANCE or abs(float(closing @ g.closing)) < turn for g in avoid)
+
+
+def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray, avoid: list[Grasp] | None = None) -> Grasp:
+    """The first collision-free grasp of `name` in the order below, skipping any like one of
+    `avoid` (grasps that slipped)."""
+    avoid = avoid or []
     shape = scene.shape(name)
     obstacles = scene.others(name)
     # Centre grasps: across the narrowest axis of what lies between the finger pads at that height
@@ -105,7 +127,7 @@ def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
                     continue
                 xy = closing * (c.max() + c.min()) / 2 + perp * ((p.max() + p.min()) / 2 + offset)
                 pos = np.array([xy[0], xy[1], z])
-                if _gripper_clear(obstacles, pos, closing):
+                if _unlike(pos, closing, avoid) and _gripper_clear(obstacles, pos, closing):
                     return Grasp(pos, closing, "centre")
     # Too wide (a bowl, a mug, a plate) or blocked: the fingers straddle the rim.
     centre = shape.rim_center()
@@ -119,7 +141,7 @@ def plan_grasp(scene: Scene, name: str, arm_pos: np.ndarray) -> Grasp:
         outer = pos + np.array([*(d * (FINGER_REACH + 0.005)), 0.02])
         if geo.count_inside_box(shape.points, outer, np.eye(3), np.array([0.01, 0.012, 0.03])) > 0:
             continue
-        if not _gripper_clear(obstacles, pos, d):
+        if not _unlike(pos, d, avoid) or not _gripper_clear(obstacles, pos, d):
             continue
         candidates.append((float(np.linalg.norm(xy - arm_pos[:2])), deg, Grasp(pos, d, "rim")))
     if not candidates:
@@ -201,12 +223,15 @@ def travel(arm: Arm, scene: Scene, dest: np.ndarray, yaw: float, gripper: float,
 
 def pick_and_place(arm: Arm, scene: Scene, goal: Goal) -> Iterator[np.ndarray]:
     obj, target = goal.args
+    slipped: list[Grasp] = []
     for attempt in range(2):
         try:
-            grasp = plan_grasp(scene, obj, arm.pos)
+            # A grasp that slipped once slips again from nearly the same state (the expert is
+            # deterministic): the retry takes another one if there is one.
+            grasp = _fresh_grasp(scene, obj, arm.pos, slipped)
         except ExpertNoGrasp:
             if attempt == 0:
-                raise  # the scene as given leaves no grasp: not the expert's failure
+                raise  # whose failure that is, Expert decides (were there steps before?)
             raise ExpertGaveUp(f"grasp: {obj} slipped and then had no collision-free grasp") from None
         yaw = arm.closing_yaw(grasp.closing)
         shape = scene.shape(obj)
@@ -218,6 +243,7 @@ def pick_and_place(arm: Arm, scene: Scene, goal: Goal) -> Iterator[np.ndarray]:
         yield from arm.run(Move(lift, yaw, CLOSED, "lift", tol=0.02, max_steps=60))
         if _holding(scene, obj, z_before):
             break
+        slipped.append(grasp)
         yield from arm.hold(OPEN, 8, "grasp")
     else:
         raise ExpertGaveUp(f"grasp: {obj} slipped twice")
