@@ -116,7 +116,7 @@ def test_a_grasp_its_own_steps_took_away_is_the_experts_failure_not_the_scenes()
 
 
 def test_a_grasp_that_slipped_is_not_tried_again():
-    """The expert is deterministic, so a retry of the grasp that slipped slips again from the same
+    """The expert is deterministic, so a retry of the grasp that slipped slips again from nearly the same
     state. libero_goal 5 ("push the plate to the front of the stove"), init state 5 as `validate`
     runs it (seed 7, its trial's reset): the plate's thin rim slips at the first rim point; the
     retry takes another and the task is solved (with one grasp for both, it failed `on:grasp`)."""
