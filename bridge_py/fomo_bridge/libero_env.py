@@ -21,15 +21,24 @@ the moment the (always present) proprio observable samples, so the image and the
 instant, as in the reference loop with use_camera_obs=True. Images are returned exactly as MuJoCo
 renders them (OpenGL origin: upside down); flips and resizes are the orchestrator's job.
 
+Shared envs (LIBERO-Plus): instances of one `env_group` (the orchestrator's: same scene and camera
+view, any robot variant and sensor noise) compile to the same model, so a worker that has the env of
+one serves the next with it (`adopt`) instead of building another: it switches the arm to the
+instance's variant (robosuite makes the robots anew from `robot_names` on every reset), seeds the
+env as a fresh build leaves it, and resets it in place. Byte-identical to a fresh build of the
+instance (bridge_py/tests/test_liberoplus_loop.py); the in-place reset falls back to robosuite's
+hard reset if the model is not the compiled one.
+
 LIBERO-PRO instances run through the `liberopro` package's own env class (it registers the objects
 its folders add), with their folder's BDDL and init-state files and nothing done on top.
 
 LIBERO-Plus instances run through the `liberoplus` package's own env class (it parses the camera,
-robot and noise suffixes of the instance name). Two things are done here on top of it, both
-recorded in docs/liberoplus.md: the wrapper's own (unseeded) sensor noise is switched off, the
-orchestrator has the images corrupted with a seeded RNG (`corrupt`, sensor_noise.py), and a
-Robot instance's perturbed arm joints are set again after the init state, which would otherwise
-overwrite them with the base task's joints.
+robot and noise suffixes of the instance name) and calls it as the published loop does (a Robot
+instance included: reset() at the variant's joints, which builds the arm controller there, then the
+base task's init state, whose arm joints the warm-up turns toward the variant's hand pose;
+docs/liberoplus.md). One thing is done on top of it, recorded in docs/liberoplus.md: the wrapper's
+own sensor noise is switched off and the orchestrator has the images corrupted by upstream's own
+functions with its documented seeding instead (`corrupt`, sensor_noise.py).
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ from __future__ import annotations
 import importlib
 import os
 import random
+import re
 import tempfile
 from dataclasses import dataclass
 from typing import Any
@@ -111,6 +121,8 @@ class LiberoTask:
         self.env_key: tuple[str, str, int] | None = None
         self.resets = 0
         self.rebuilt = False
+        # An env taken over from another instance of its env group: seeded anew before its first reset.
+        self.adopted = False
         self.obs: dict[str, np.ndarray] = {}
         self.pending_textures: dict[int, np.ndarray] = {}
         # Images rendered at the last observable sampling point, valid until the next step or reset.
@@ -155,8 +167,9 @@ class LiberoTask:
         except Exception as exc:
             raise explain_render_failure(exc) from exc
         if hasattr(self.env, "noise"):
-            # LIBERO-Plus' wrapper would corrupt camera observations itself, unseeded; the
-            # orchestrator has our renders corrupted, seeded, with the `corrupt` request instead.
+            # LIBERO-Plus' wrapper would corrupt camera observations itself, from one numpy stream
+            # per instance; the orchestrator has our renders corrupted, seeded per frame, with the
+            # `corrupt` request instead.
             self.env.noise = 0
         self.resetter = InPlaceReset(self.env)
         self._hook_observable_update()
@@ -168,6 +181,8 @@ class LiberoTask:
         inner = self.env.env
         original = inner._update_observables
 
+        original = getattr(original, "unhooked", original)  # an adopted env's hook was another task's
+
         def update(force: bool = False) -> None:
             clock = inner._observables[CLOCK_OBSERVABLE]
             before = clock._current_observed_value
@@ -176,14 +191,49 @@ class LiberoTask:
                 self.capture_armed = False
                 self.captured = {cam: self._render_raw(cam) for cam in self.cameras}
 
+        update.unhooked = original  # type: ignore[attr-defined]
         inner._update_observables = update
+
+    def adopt(self, other: LiberoTask) -> bool:
+        """Takes `other`'s env if both are instances of one env group with the same cameras, image
+        size and horizon (what else the env is built from); True if it did. `other` is left without."""
+        mine, theirs = self.info, other.info
+        same = (
+            isinstance(mine, InstanceInfo)
+            and isinstance(theirs, InstanceInfo)
+            and bool(mine.env_group)
+            and (mine.suite, mine.env_group) == (theirs.suite, theirs.env_group)
+            and (self.cameras, self.height, self.width, self.horizon) == (other.cameras, other.height, other.width, other.horizon)
+        )
+        if not same or other.env is None or other.env_key is None:
+            return False
+        self.env, self.resetter, other.env, other.resetter = other.env, other.resetter, None, None
+        _, text, seed = other.env_key
+        self.env_key, self.resets, self.adopted = (self._env_group_key(), text, seed), other.resets, True
+        other.env_key = None
+        self._hook_observable_update()
+        return True
+
+    def _env_group_key(self) -> str:
+        """What `_reach_scene` keys an env by: the env group where there is one, else the scene file."""
+        return self.info.env_group if isinstance(self.info, InstanceInfo) and self.info.env_group else self.info.bddl_file
+
+    def _reseed_adopted(self, seed: int) -> None:
+        """Leaves an adopted env as a fresh build of this instance would be before its first reset:
+        this instance's arm (upstream's wrapper names the variant `Panda<k>`), numpy and Python seeded."""
+        assert self.env is not None and isinstance(self.info, InstanceInfo)
+        inner = self.env.env
+        arm = re.sub(r"\d+$", "", inner.robot_names[0]) + (str(self.info.robot_variant) if self.info.robot_variant else "")
+        inner.robot_names = [arm]
+        random.seed(seed)
+        self.env.seed(seed)
+        self.resets, self.adopted = 0, False
 
     def _regenerate_obs(self) -> dict:
         """`regenerate_obs_from_state` without its side effect on observation timing: the forced
         observable update it makes advances every observable's sampling clock by one substep, which
         would move all later samples (and images) one substep earlier than the reference loop's.
-        Used where fomo-eval sets state that the reference loop does not (perturbations, a Robot
-        instance's joints)."""
+        Used where fomo-eval sets state that the reference loop does not (perturbations)."""
         assert self.env is not None
         observables = self.env.env._observables.values()
         clocks = [(o, o._time_since_last_sample, o._sampled, o._current_delay) for o in observables]
@@ -219,21 +269,17 @@ class LiberoTask:
             scene = os.path.join(self._scratch, os.path.basename(self.info.bddl_file))
             with open(scene, "w", encoding="utf-8") as f:
                 f.write(text)
-        self._reach_scene((scene, text, seed), trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
+        key = (self._env_group_key() if scene == self.info.bddl_file else scene, text, seed)
+        self._reach_scene(key, trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
         assert self.env is not None
         if init_state is None:
             init_state = self.init_states[init_state_index]
         if distractors:
             init_state = perturb.extend_state(self.env, np.asarray(init_state, dtype=np.float64), distractors)
-        # A LIBERO-Plus Robot instance's arm starts where reset() put it (its variant's joints);
-        # set_init_state would overwrite that with the base task's joints, so it is put back.
-        robot = self.env.env.robots[0]
-        arm = np.array(self.env.sim.data.qpos[robot._ref_joint_pos_indexes], dtype=np.float64) if self._robot_variant() else None
+        # A LIBERO-Plus Robot instance as the published loop starts it: reset() put the arm at the
+        # variant's joints and built its controller there; the init state overwrites the joints
+        # with the base task's, and the controller keeps the variant's goals (docs/liberoplus.md).
         self.obs = self.env.set_init_state(init_state)
-        if arm is not None:
-            self.env.sim.data.qpos[robot._ref_joint_pos_indexes] = arm
-            self.env.sim.data.qvel[robot._ref_joint_vel_indexes] = 0.0
-            self.obs = self._regenerate_obs()
         self.pending_textures = {}
         # The reference's reset observation is sampled (forced) right after set_init_state: a
         # render now is of that instant.
@@ -254,21 +300,25 @@ class LiberoTask:
         seeded: the reference loop's scene for that trial. Reuses the env when it was built for the
         same scene and seed and is not past that count; `fresh` always builds anew (the rebuild
         schedule)."""
-        scene, _, seed = key
+        _, _, seed = key
         self.rebuilt = False
+        if self.adopted and not fresh and self.env_key == key:
+            self._reseed_adopted(seed)
         if fresh or self.env is None or self.env_key != key or self.resets > trial:
-            self._build(seed, scene)
+            self._build(seed, self._scene_file(key))
             assert self.env is not None
             self.env.seed(seed)
-            self.env_key, self.resets = key, 0
+            self.env_key, self.resets, self.adopted = key, 0, False
         assert self.env is not None
         assert self.resetter is not None
         while self.resets <= trial:
             self.resetter.reset()
             self.resets += 1
 
-    def _robot_variant(self) -> bool:
-        return isinstance(self.info, InstanceInfo) and self.info.robot_variant != 0
+    def _scene_file(self, key: tuple[str, str, int]) -> str:
+        """The file a fresh env for `key` is built from: the instance's own (its robot variant and
+        noise are in its name), or the scratch scene with distractors."""
+        return self.info.bddl_file if key[0] == self._env_group_key() else key[0]
 
     def step(self, actions: np.ndarray, capture: bool = False) -> StepResult:
         """`capture`: the observation after the chunk will be rendered, so its last step takes the

@@ -41,8 +41,12 @@ class InstanceInfo:
     init_states_file: str
     # Layout instances store one flattened state; the others reuse the base task's array.
     single_init_state: bool
-    # Upstream's robot variant k (Panda<k>: default joints + 0.1 x a fixed random unit vector); 0 = none.
+    # Upstream's robot variant k (MountedPanda<k>: default joints + a fixed random unit vector x 0.1 rad
+    # for k 1-100, 0.2 for 101-200, ... 0.5 for 401-500); 0 = none. The env builds it from the suffix.
     robot_variant: int = 0
+    # The instances whose envs are built alike but for the robot variant and the noise (the
+    # orchestrator's `env_group`): one env serves them all (libero_env.py, "Shared envs"); "" = none.
+    env_group: str = ""
 
 
 def liberoplus_root() -> str:
@@ -112,6 +116,7 @@ def instance(suite: str, index: int, spec: dict[str, Any]) -> InstanceInfo:
         init_states_file=init_file,
         single_init_state=own,
         robot_variant=int(spec["robot_variant"]),
+        env_group=str(spec.get("env_group") or ""),
     )
 
 

@@ -1,7 +1,8 @@
-"""LIBERO-Plus' sensor-noise corruptions, made reproducible.
+"""LIBERO-Plus' sensor-noise corruptions, seeded per frame.
 
-Upstream applies them inside its env wrapper with numpy's global RNG, unseeded, so two runs of the
-same instance see different corruptions. We call upstream's own corruption functions (so the
+Upstream applies them inside its env wrapper with numpy's global RNG, which the published loop's
+`env.seed()` seeds once per instance, so each frame's corruption depends on every draw before it.
+We call upstream's own corruption functions (so the
 corruption itself is exactly upstream's), with the global RNG seeded for the call with the seed the
 orchestrator sends (`corrupt` request: which frames are corrupted and with which seed is decided in
 Rust, fomo_core::perturb::sensor) and restored afterwards.

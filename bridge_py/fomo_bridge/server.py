@@ -87,20 +87,27 @@ class Worker:
 
     def load_task(self, msg: Message) -> Message:
         h = msg.header
-        if self.task is not None:
-            self.task.close()
         size = h.get("image_size", [256, 256])
-        self.task = LiberoTask(
-            suite=h["suite"],
-            task_index=int(h["task_index"]),
-            cameras=list(h.get("cameras", [])),
-            height=int(size[0]),
-            width=int(size[1]),
-            horizon=int(h["horizon"]),
-            benchmark=str(h.get("benchmark", "libero")),
-            liberoplus=h.get("liberoplus"),
-            liberopro=h.get("liberopro"),
-        )
+        previous, self.task = self.task, None
+        try:
+            task = LiberoTask(
+                suite=h["suite"],
+                task_index=int(h["task_index"]),
+                cameras=list(h.get("cameras", [])),
+                height=int(size[0]),
+                width=int(size[1]),
+                horizon=int(h["horizon"]),
+                benchmark=str(h.get("benchmark", "libero")),
+                liberoplus=h.get("liberoplus"),
+                liberopro=h.get("liberopro"),
+            )
+            if previous is not None:
+                # Another instance of the previous one's env group keeps its env (libero_env.py).
+                task.adopt(previous)
+        finally:
+            if previous is not None:
+                previous.close()
+        self.task = task
         info = self.task.info
         return Message(
             {

@@ -91,21 +91,3 @@ def test_sensor_noise_is_seeded_and_changes_pixels():
             sensor_noise.apply(15, bad, 1)
     with pytest.raises(ValueError, match="32 bits"):
         sensor_noise.apply(15, img, 2**32)
-
-
-def test_robot_instance_starts_at_its_variants_joints_not_the_base_init_state():
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from fomo_bridge.libero_env import LiberoTask
-
-    task = LiberoTask("libero_spatial", 258, [], 32, 32, horizon=20, benchmark="liberoplus", liberoplus=ROBOT_1)
-    try:
-        task.reset(0, seed=7)
-        robot = task.env.env.robots[0]
-        joints = np.array(task.env.sim.data.qpos[robot._ref_joint_pos_indexes])
-        np.testing.assert_allclose(joints, robot.init_qpos, atol=1e-9)
-        base = task.init_states[0][1:][robot._ref_joint_pos_indexes]  # state = [time, qpos, qvel]
-        assert np.abs(joints - base).max() > 0.01, "the variant's offset survives the base init state"
-        objects = task.env.sim.data.qpos[len(robot.init_qpos) + 2 :]
-        np.testing.assert_allclose(objects, task.init_states[0][1 + len(robot.init_qpos) + 2 : 1 + len(task.env.sim.data.qpos)])
-    finally:
-        task.close()

@@ -43,15 +43,22 @@ def actions(n: int) -> np.ndarray:
 
 
 def reference_loop(
-    env_class, bddl_file: str, init_states: np.ndarray, trials: int, requests: list[int], plan: np.ndarray
+    env_class,
+    bddl_file: str,
+    init_states: np.ndarray,
+    trials: int,
+    requests: list[int],
+    plan: np.ndarray,
+    seed: int = SEED,
+    size: int = SIZE,
 ) -> list[list[dict]]:
     """The reference's env calls for trials 0..trials-1 of one task; returns, per trial, the
     observation at each step index in `requests` (counted after warm-up, 0 = the first policy
     observation)."""
-    np.random.seed(SEED)
-    env = env_class(bddl_file_name=bddl_file, camera_heights=SIZE, camera_widths=SIZE)
+    np.random.seed(seed)
+    env = env_class(bddl_file_name=bddl_file, camera_heights=size, camera_widths=size)
     try:
-        env.seed(SEED)
+        env.seed(seed)
         per_trial = []
         for k in range(trials):
             env.reset()
@@ -71,12 +78,12 @@ def reference_loop(
 
 
 def worker_loop(
-    task: LiberoTask, requests: list[int], plan: np.ndarray, trial: int = 0, schedule: str = "reference"
+    task: LiberoTask, requests: list[int], plan: np.ndarray, trial: int = 0, schedule: str = "reference", seed: int = SEED
 ) -> tuple[list[dict], list[dict]]:
     """The worker as the orchestrator drives it: reset, one warm-up chunk, then chunks of CHUNK
     actions, rendering after each. Also returns the images a render after the step would give
     (the timing before this fix), to show the difference is real."""
-    task.reset(trial, SEED, trial=trial, schedule=schedule)
+    task.reset(trial, seed, trial=trial, schedule=schedule)
     task.step(np.array([WARMUP] * 10), capture=True)
     got, late = [], []
     t = 0
@@ -119,9 +126,9 @@ CASES = [
 ]
 
 
-def load(benchmark: str, suite: str, task_index: int, instance: dict | None) -> LiberoTask:
+def load(benchmark: str, suite: str, task_index: int, instance: dict | None, size: int = SIZE) -> LiberoTask:
     extra = {} if instance is None else {benchmark: {"instruction": "-"} | instance}
-    return LiberoTask(suite, task_index, CAMERAS, SIZE, SIZE, horizon=600, benchmark=benchmark, **extra)
+    return LiberoTask(suite, task_index, CAMERAS, size, size, horizon=600, benchmark=benchmark, **extra)
 
 
 def assert_same(where: str, g: dict, w: dict) -> None:

@@ -1,4 +1,5 @@
-//! Which pending episode a worker runs next. A worker keeps the env of the task it ran last, and
+//! Which pending episode a worker runs next. A worker keeps the env of the task it ran last (or of
+//! the LIBERO-Plus env group: the instances one env serves, [`TaskKey`]), and
 //! under the reference reset schedule its next trial of that task costs one reset, while any other
 //! choice costs a rebuild and k+1 resets (docs/evaluation.md, "Reset schedule"). So a worker stays
 //! on its task, a free worker takes a task nobody runs, and only when none is left does it join the
@@ -10,11 +11,23 @@ use std::collections::{BTreeMap, VecDeque};
 
 use crate::plan::EpisodePlan;
 
-/// (suite, task index): the unit a worker holds an env for.
-pub type TaskKey = (String, usize);
+/// The unit a worker holds an env for: (suite, task index), or for LIBERO-Plus instances that one
+/// env serves (their `env_group`: one scene and view, any robot variant and noise) (suite, group).
+/// A worker on a group takes its instances one after another, each at the cost of one reset.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub enum TaskKey {
+    Task(String, usize),
+    EnvGroup(String, String),
+}
 
 pub fn task_of(plan: &EpisodePlan) -> TaskKey {
-    (plan.key.suite.clone(), plan.key.task_index)
+    let group = matches!(plan.task.perturbation, Some(crate::perturb::Perturbation::Liberoplus(_)))
+        .then(|| crate::perturb::liberoplus::env_group(&plan.task.name))
+        .flatten();
+    match group {
+        Some(g) => TaskKey::EnvGroup(plan.key.suite.clone(), g.to_string()),
+        None => TaskKey::Task(plan.key.suite.clone(), plan.key.task_index),
+    }
 }
 
 /// What a worker holds after an episode: the task's env, reset as far as that trial.
@@ -134,6 +147,32 @@ mod tests {
         let mut d = Dispatch::new(plan_of(&[0], 3).into());
         let last = d.pending.remove(2).unwrap();
         assert_eq!(d.next(Some(&Held::after(&last))).unwrap().key.trial, 0);
+    }
+
+    #[test]
+    fn a_worker_takes_the_instances_its_env_serves_one_after_another() {
+        // LIBERO-Plus instances: x's Robot variant, y's Noise instance, x's Noise instance, x's Camera one.
+        let names = [
+            "x_view_0_0_100_0_0_initstate_5",
+            "y_view_0_0_100_0_0_initstate_0_noise_2",
+            "x_view_0_0_100_0_0_initstate_0_noise_7",
+            "x_view_10_0_100_0_0_initstate_0",
+        ];
+        let mut plans = plan_of(&[0, 1, 2], 1);
+        plans.push(plans[2].clone());
+        for (i, (p, name)) in plans.iter_mut().zip(names).enumerate() {
+            p.key.task_index = i;
+            p.task.name = name.into();
+            p.task.perturbation = Some(crate::perturb::Perturbation::Liberoplus(crate::perturb::liberoplus::perturbation_of(name)));
+        }
+        assert_eq!(task_of(&plans[0]), task_of(&plans[2]));
+        assert_ne!(task_of(&plans[0]), task_of(&plans[3]), "another camera view is another env");
+        let mut d = Dispatch::new(plans.into());
+        let a = d.next(None).unwrap();
+        let b = d.next(None).unwrap();
+        assert_eq!((a.key.task_index, b.key.task_index), (0, 1));
+        assert_eq!(d.next(Some(&Held::after(&a))).unwrap().key.task_index, 2, "x's env serves x's Noise instance next");
+        assert_eq!(d.next(Some(&Held::after(&b))).unwrap().key.task_index, 3);
     }
 
     #[test]

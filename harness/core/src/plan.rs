@@ -81,6 +81,10 @@ pub struct RunConfig {
     /// recorded holds none: those runs used the earlier seeding, which is no longer computed.
     #[serde(default = "crate::perturb::sensor::Seeding::before_it_was_recorded")]
     pub sensor_noise: crate::perturb::sensor::Seeding,
+    /// How LIBERO-Plus Robot instances start (crate::perturb::liberoplus::RobotStart). A run.json
+    /// written before it was recorded holds none: those runs set the variant's joints again.
+    #[serde(default = "crate::perturb::liberoplus::RobotStart::before_it_was_recorded")]
+    pub robot_start: crate::perturb::liberoplus::RobotStart,
     /// `--shard I/N`: this run holds shard I of the plan's N (crate::shard); None = the whole plan.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<crate::shard::Shard>,
@@ -383,6 +387,7 @@ pub(crate) mod tests {
             replan_every: None,
             reset_schedule: ResetSchedule::Reference,
             sensor_noise: crate::perturb::sensor::Seeding::FrameStream,
+            robot_start: crate::perturb::liberoplus::RobotStart::PublishedLoop,
             shard: None,
             resize: None,
             policy_config: None,

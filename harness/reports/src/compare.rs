@@ -90,6 +90,13 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
         let seeding = |run: &RunData| run.manifest.config.sensor_noise.as_str().to_string();
         check("sensor-noise seeding", seeding(a), seeding(b));
     }
+    // LIBERO-Plus Robot episodes of runs that started them another way began elsewhere
+    // (fomo_core::perturb::liberoplus::RobotStart).
+    let robot = |run: &RunData| run.records.iter().any(|r| fomo_core::perturb::liberoplus::robot_variant(&r.task_name) != 0);
+    if robot(a) || robot(b) {
+        let start = |run: &RunData| run.manifest.config.robot_start.as_str().to_string();
+        check("LIBERO-Plus Robot start", start(a), start(b));
+    }
     if let Some(r) = renderer_difference(a, b) {
         d.push(r);
     }
@@ -293,6 +300,24 @@ mod tests {
         let (p, mut q) = (plain("e"), plain("f"));
         q.manifest.config.sensor_noise = fomo_core::perturb::sensor::Seeding::FrameStream;
         assert!(differences(&p, &q).is_empty(), "no noise episode, nothing the seeding changed");
+    }
+
+    #[test]
+    fn robot_episodes_started_another_way_are_a_difference() {
+        use fomo_core::perturb::liberoplus::RobotStart;
+        let tmp = tempfile::tempdir().unwrap();
+        let run = |name: &str, start: RobotStart, robot: bool| {
+            let mut r = constructed_run(&tmp.path().join(name), name, &[("libero_spatial", 0, 5, 5, 0)]);
+            r.manifest.config.robot_start = start;
+            if robot {
+                r.records.iter_mut().for_each(|e| e.task_name = format!("{}_view_0_0_100_0_0_initstate_250", e.task_name));
+            }
+            r
+        };
+        let d = differences(&run("a", RobotStart::VariantJointsBeforeProtocol9, true), &run("b", RobotStart::PublishedLoop, true));
+        assert!(d.join("\n").contains("Robot start: baseline variant_joints_before_protocol_9, candidate published_loop"), "{d:?}");
+        let same = differences(&run("c", RobotStart::VariantJointsBeforeProtocol9, false), &run("d", RobotStart::PublishedLoop, false));
+        assert!(same.is_empty(), "no Robot episode, nothing the start changed: {same:?}");
     }
 
     #[test]

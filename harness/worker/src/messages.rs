@@ -105,6 +105,10 @@ pub struct LiberoplusInstance {
     pub robot_variant: u32,
     /// The instruction the policy gets (reported back in `task_loaded` and recorded with demos).
     pub instruction: String,
+    /// The instances one env serves (`fomo_core::perturb::liberoplus::env_group`; since version
+    /// 9): a worker whose env was built for an instance of this group serves this one with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_group: Option<String>,
 }
 
 impl LiberoplusInstance {
@@ -117,6 +121,7 @@ impl LiberoplusInstance {
             own_init_state: lp::has_own_init_state(&task.name),
             robot_variant: lp::robot_variant(&task.name),
             instruction: task.instruction.clone(),
+            env_group: lp::env_group(&task.name).map(str::to_string),
         }
     }
 }

@@ -172,7 +172,8 @@ pub fn draw(family: Family, severity: u8, spec: &PerturbationSpec, instruction: 
             fovy_delta_deg: round(rng.sign() * 1.5 * s * rng.range(0.5, 1.0), 3),
         }),
         Family::Robot => {
-            // A random direction in joint space, 0.03 s rad long (s = 3 is upstream's 0.1 rad).
+            // A random direction in joint space, 0.03 s rad long (s = 3 is the 0.1 rad of upstream's
+            // variants 1-100; its 101-500 are 0.2-0.5 rad).
             let v: Vec<f64> = (0..7).map(|_| rng.next_normal()).collect();
             let n = v.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
             Params::Robot(Robot { joint_offset: v.iter().map(|x| round(0.03 * s * x / n, 6)).collect(), norm_rad: round(0.03 * s, 4) })

@@ -148,6 +148,8 @@ fn protocol(args: &RunArgs, suite_dir: &SuiteDir, stored: Option<&RunConfig>) ->
         // Not an argument: a new run seeds noise the one way this version computes; a resumed one
         // keeps what it was made with (and is refused if that is no longer computed, run/mod.rs).
         sensor_noise: stored.map_or(crate::perturb::sensor::Seeding::FrameStream, |s| s.sensor_noise),
+        // Likewise the one Robot start this version computes (refused on resume if not, run/mod.rs).
+        robot_start: stored.map_or(crate::perturb::liberoplus::RobotStart::PublishedLoop, |s| s.robot_start),
         shard: args.shard.or(stored.and_then(|s| s.shard)),
         suite,
     })

@@ -163,19 +163,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
     }
     let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
-    if config.sensor_noise != Seeding::FrameStream {
-        let noisy = |p: &&EpisodePlan| SensorNoise::of(&p.key.suite, &p.task, p.key.seed, p.key.trial).is_some();
-        if let Some(p) = remaining.iter().find(noisy) {
-            bail!(BadInput(anyhow!(
-                "{} was started by an earlier fomo-eval that seeded sensor noise another way (`{}`, docs/perturbations.md), \
-                 which this version no longer computes, and episode {} still to run has sensor noise: finish the run with \
-                 the fomo-eval that started it, or start a new run",
-                opts.out.display(),
-                config.sensor_noise.as_str(),
-                p.id()
-            )));
-        }
-    }
+    refuse_what_is_no_longer_computed(config, &remaining, &opts.out)?;
 
     let inputs = inputs::digests(config).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
@@ -608,4 +596,33 @@ fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {
         bail!("{}: init states must be non-empty rows of finite numbers", path.display());
     }
     Ok(rows)
+}
+
+/// Refuses to resume a run whose remaining episodes this version would make another way than the
+/// run's finished ones were made: sensor noise seeded otherwise (docs/perturbations.md), Robot
+/// instances started otherwise (docs/liberoplus.md). A finished episode is never redone.
+fn refuse_what_is_no_longer_computed(config: &RunConfig, remaining: &VecDeque<EpisodePlan>, out: &Path) -> Result<()> {
+    let refuse = |what: &str, recorded: &str, doc: &str, p: &EpisodePlan| {
+        Err(BadInput(anyhow!(
+            "{} was started by an earlier fomo-eval that {what} another way (`{recorded}`, {doc}), which this version \
+             no longer computes, and episode {} still to run is one of them: finish the run with the fomo-eval that \
+             started it, or start a new run",
+            out.display(),
+            p.id()
+        ))
+        .into())
+    };
+    if config.sensor_noise != Seeding::FrameStream {
+        let noisy = |p: &&EpisodePlan| SensorNoise::of(&p.key.suite, &p.task, p.key.seed, p.key.trial).is_some();
+        if let Some(p) = remaining.iter().find(noisy) {
+            return refuse("seeded sensor noise", config.sensor_noise.as_str(), "docs/perturbations.md", p);
+        }
+    }
+    if config.robot_start != liberoplus::RobotStart::PublishedLoop {
+        let robot = |p: &&EpisodePlan| p.task.family == Some(crate::perturb::Family::Robot) && liberoplus::robot_variant(&p.task.name) != 0;
+        if let Some(p) = remaining.iter().find(robot) {
+            return refuse("started LIBERO-Plus Robot instances", config.robot_start.as_str(), "docs/liberoplus.md", p);
+        }
+    }
+    Ok(())
 }
