@@ -225,16 +225,10 @@ fn a_worker_that_cannot_be_started_again_retires_and_the_run_goes_on_with_the_ot
     assert!(eps.iter().all(|e| e["worker"] == "w0" && e["outcome"] != "error"), "{eps:#?}");
 }
 
-#[test]
-fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaffected() {
-    let tmp = tempfile::tempdir().unwrap();
-    let out = out_dir(&tmp, "run");
-    let mut child =
-        spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "8", "--tcp", "127.0.0.1", "--out", &out]);
-    let orchestrator = child.id();
-    // The worker's endpoint, from its command line, as any local user could read it.
+/// The endpoint of one of `orchestrator`'s workers, from its command line, as any local user could read it.
+fn worker_endpoint(orchestrator: u32, scheme: &str) -> String {
     let mut endpoint = String::new();
-    wait_until(2 * MIN, "a worker's tcp endpoint", || {
+    wait_until(2 * MIN, "a worker's endpoint", || {
         for pid in worker_pids(orchestrator) {
             let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
             let args: Vec<String> = cmdline.split(|b| *b == 0).map(|a| String::from_utf8_lossy(a).into_owned()).collect();
@@ -242,29 +236,104 @@ fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaff
                 endpoint = args[i + 1].clone();
             }
         }
-        endpoint.starts_with("tcp://")
+        endpoint.starts_with(scheme)
     });
-    // A rogue peer: connects, claims to be the worker (without its secret), and counts what it is sent.
-    let stop = tmp.path().join("stop");
+    endpoint
+}
+
+/// Runs `python -c script endpoint stop-file` beside a run; returns what it printed once the run ended.
+fn rogue_beside(child: std::process::Child, script: &str, endpoint: &str, tmp: &tempfile::TempDir) -> (std::process::Output, String) {
+    let stop = tmp.path().join(format!("stop-{}", script.len()));
     let rogue = std::process::Command::new(python())
-        .args(["-c", ROGUE, &endpoint, stop.to_str().unwrap()])
+        .args(["-c", script, endpoint, stop.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = std::time::Instant::now();
-    while child.try_wait().unwrap().is_none() && start.elapsed() < 5 * MIN {
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let o = wait_output(child, MIN);
+    let o = wait_output(child, 5 * MIN);
     std::fs::write(&stop, "").unwrap();
     let r = rogue.wait_with_output().unwrap();
-    let said = String::from_utf8_lossy(&r.stdout).into_owned();
-    assert!(said.contains("connected"), "the rogue peer did not run: {said} {}", String::from_utf8_lossy(&r.stderr));
+    (o, format!("{}{}", String::from_utf8_lossy(&r.stdout), String::from_utf8_lossy(&r.stderr)))
+}
+
+#[test]
+fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaffected() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let child =
+        spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "8", "--tcp", "127.0.0.1", "--out", &out]);
+    let endpoint = worker_endpoint(child.id(), "tcp://");
+    // A rogue peer that announces a 2^62-byte frame: its connection is dropped, nothing else happens.
+    let stop = tmp.path().join("stop-huge");
+    let huge = std::process::Command::new(python()).args(["-c", HUGE_FRAME, &endpoint, stop.to_str().unwrap()]).output().unwrap();
+    let said = String::from_utf8_lossy(&huge.stdout).into_owned();
+    assert!(said.contains("sent 2"), "the huge-frame peer did not run: {said} {}", String::from_utf8_lossy(&huge.stderr));
+    // A rogue peer: connects, claims to be the worker (without its secret), and counts what it is sent.
+    let (o, said) = rogue_beside(child, ROGUE, &endpoint, &tmp);
+    assert!(said.contains("connected"), "the rogue peer did not run: {said}");
     assert!(said.trim_end().ends_with("received 0"), "requests reached another process: {said}");
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(episodes(out.as_ref()).len(), 2, "{}", text(&o));
 }
+
+#[test]
+fn a_peer_announcing_a_huge_frame_on_an_ipc_worker_endpoint_is_disconnected_and_the_run_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let child = spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "8", "--out", &out]);
+    let endpoint = worker_endpoint(child.id(), "ipc://");
+    let stop = tmp.path().join("stop");
+    let huge = std::process::Command::new(python()).args(["-c", HUGE_FRAME, &endpoint, stop.to_str().unwrap()]).output().unwrap();
+    let said = String::from_utf8_lossy(&huge.stdout).into_owned();
+    assert!(said.contains("sent 2"), "the huge-frame peer did not run: {said} {}", String::from_utf8_lossy(&huge.stderr));
+    // With the frame length trusted, the orchestrator aborted here (SIGABRT, a failed allocation).
+    let o = wait_output(child, 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(episodes(out.as_ref()).len(), 1, "{}", text(&o));
+}
+
+/// Two raw connections that each complete a valid ZMTP 3.0 greeting (NULL mechanism) and then
+/// announce a frame of 2^62 bytes: one as a command (before the handshake's READY), one as a message
+/// after a valid READY. Each then waits for the orchestrator to close it.
+const HUGE_FRAME: &str = r#"
+import socket, struct, sys
+endpoint = sys.argv[1]
+def connect():
+    if endpoint.startswith("tcp://"):
+        host, port = endpoint[6:].rsplit(":", 1)
+        return socket.create_connection((host, int(port)), timeout=30)
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(30)
+    s.connect(endpoint[6:])
+    return s
+greeting = b"\xff" + b"\x00" * 8 + b"\x7f" + b"\x03\x00" + b"NULL".ljust(20, b"\x00") + b"\x00" + b"\x00" * 31
+prop = lambda k, v: bytes([len(k)]) + k + struct.pack(">I", len(v)) + v
+ready = b"\x05READY" + prop(b"Socket-Type", b"DEALER")
+huge = struct.pack(">Q", 1 << 62)
+sent = 0
+for after_ready in (False, True):
+    s = connect()
+    s.sendall(greeting)
+    got = b""
+    while len(got) < 64:
+        chunk = s.recv(64 - len(got))
+        if not chunk:
+            break
+        got += chunk
+    if after_ready:
+        s.sendall(bytes([0x04, len(ready)]) + ready)
+        s.sendall(b"\x02" + huge)
+    else:
+        s.sendall(b"\x06" + huge)
+    sent += 1
+    try:
+        while s.recv(4096):
+            pass
+    except OSError:
+        pass
+    s.close()
+print(f"sent {sent}", flush=True)
+"#;
 
 /// A peer that is not the worker: it sends a `ready` with a guessed secret and counts the messages
 /// it receives until the stop file appears.

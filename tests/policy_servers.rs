@@ -93,14 +93,21 @@ fn openpi_server_restart_and_hang_are_survived() {
     assert!((2..=3).contains(&n), "{n} requests");
     drop(server);
 
-    // A request that is never answered times out; that episode errors, the next one runs.
-    let server = Server::start("openpi_server.py", &["--hang-on", "1", "--hang-seconds", "60"], tmp.path());
+    // A request that is never answered times out; that episode errors, the next one runs. So does one
+    // answered only with websocket pings (each of which the client answers), or with fragments of a
+    // reply that never ends in time: one deadline per request, which no frame extends.
+    let faults = ["--hang-on", "1", "--ping-on", "2", "--fragment-on", "3", "--hang-seconds", "60"];
+    let server = Server::start("openpi_server.py", &faults, tmp.path());
     let out = tmp.path().join("hang").to_string_lossy().into_owned();
-    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "2", "--max-steps", "5", "--request-timeout", "3"], &out);
+    let started = std::time::Instant::now();
+    let o = eval(&format!("openpi+ws://127.0.0.1:{}", server.port), &["--trials", "4", "--max-steps", "5", "--request-timeout", "3"], &out);
     assert_eq!(o.status.code(), Some(3), "{}", text(&o));
-    assert_eq!(outcomes(&out), ["error", "failure"]);
+    assert_eq!(outcomes(&out), ["error", "error", "error", "failure"]);
     let eps = episodes(out.as_ref());
-    assert!(eps.iter().any(|e| e["error"].as_str().unwrap_or("").contains("did not answer within 3s")), "{eps:#?}");
+    let timed_out = eps.iter().filter(|e| e["error"].as_str().unwrap_or("").contains("did not answer within 3s")).count();
+    assert_eq!(timed_out, 3, "{eps:#?}");
+    // Far less than one stall (60 s) per fault: each ended at its request's deadline.
+    assert!(started.elapsed() < std::time::Duration::from_secs(60), "{:?}", started.elapsed());
 }
 
 #[test]

@@ -21,6 +21,8 @@ def fault_args(description: str) -> argparse.ArgumentParser:
     p.add_argument("--bad-shape-on", type=int, default=0, help="answer a wrongly shaped chunk on request N")
     p.add_argument("--hang-on", type=int, default=0, help="do not answer request N for --hang-seconds")
     p.add_argument("--hang-seconds", type=float, default=30.0)
+    p.add_argument("--ping-on", type=int, default=0, help="answer request N only with websocket pings, every 0.5 s for --hang-seconds")
+    p.add_argument("--fragment-on", type=int, default=0, help="answer request N in fragments, one every 0.5 s, never the last")
     p.add_argument("--restart-after", type=int, default=0, help="drop every connection and the listener after N replies, then listen again")
     return p
 
@@ -35,10 +37,11 @@ class Faults:
         self.count = 0
 
     def next(self) -> str:
-        """Counts a request and says what to do with it: ok | fail | nan | bad_shape | hang."""
+        """Counts a request and says what to do with it: ok | fail | nan | bad_shape | hang | ping | fragment."""
         self.count += 1
         a = self.args
-        for name, n in (("fail", a.fail_on), ("nan", a.nan_on), ("bad_shape", a.bad_shape_on), ("hang", a.hang_on)):
+        websocket = (("ping", getattr(a, "ping_on", 0)), ("fragment", getattr(a, "fragment_on", 0)))
+        for name, n in (("fail", a.fail_on), ("nan", a.nan_on), ("bad_shape", a.bad_shape_on), ("hang", a.hang_on), *websocket):
             if n and self.count == n:
                 return name
         return "ok"

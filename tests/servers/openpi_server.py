@@ -38,6 +38,24 @@ def policy(obs: dict, mode: str) -> dict:
     return {"actions": actions}
 
 
+async def stall(ws, mode: str, seconds: float) -> None:
+    """Keeps the connection busy without ever answering: pings (each answered by the client's pong)
+    or the fragments of a reply whose final fragment comes only after `seconds`."""
+    if mode == "ping":
+        for _ in range(int(seconds / 0.5)):
+            await ws.ping()
+            await asyncio.sleep(0.5)
+        return
+
+    async def fragments():
+        for _ in range(int(seconds / 0.5)):
+            yield b"\x00" * 16
+            await asyncio.sleep(0.5)
+        await asyncio.sleep(seconds)  # the final fragment only after the whole stall
+
+    await ws.send(fragments())
+
+
 async def main(args) -> None:
     faults = Faults(args)
     stop_serving = asyncio.Event()
@@ -52,6 +70,9 @@ async def main(args) -> None:
                 log_request(args.log, {k: describe_array(v) if isinstance(v, np.ndarray) else v for k, v in obs.items()})
                 if mode == "hang":
                     await asyncio.sleep(args.hang_seconds)
+                if mode in ("ping", "fragment"):
+                    await stall(ws, mode, args.hang_seconds)
+                    break
                 start = time.monotonic()
                 action = policy(obs, mode)
                 action["server_timing"] = {"infer_ms": 1000 * (time.monotonic() - start)}

@@ -11,7 +11,7 @@ use zeromq::{RouterSocket, Socket, SocketRecv, SocketSend, ZmqMessage};
 use super::wire::{Message, WireError};
 use crate::paths::Paths;
 
-pub const PROTOCOL_VERSION: u64 = 8;
+pub const PROTOCOL_VERSION: u64 = 9;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
@@ -71,6 +71,19 @@ pub struct WorkerLaunch {
     pub render_threads: usize,
 }
 
+/// The largest frame a peer of the worker endpoint may announce: a worker's largest message is an
+/// observation, one frame per camera image (64 MiB holds a 4096x4096 RGB render). Anyone who can
+/// reach the endpoint (the same user on ipc, any local user with `--tcp`) can send a frame header
+/// before authenticating; the length it announces is checked before anything is allocated
+/// (harness/vendor/README.md), and a longer one disconnects that peer only.
+pub const MAX_FRAME_BYTES: usize = 64 << 20;
+
+fn socket_options() -> zeromq::SocketOptions {
+    let mut options = zeromq::SocketOptions::default();
+    options.max_frame_size(Some(MAX_FRAME_BYTES));
+    options
+}
+
 pub struct WorkerHandle {
     pub id: String,
     child: Child,
@@ -99,7 +112,7 @@ impl WorkerHandle {
             Some(host) => format!("tcp://{host}:0"),
             None => format!("ipc://{}/w{index}-g{generation}.sock", launch.sock_dir.display()),
         };
-        let mut socket = RouterSocket::new();
+        let mut socket = RouterSocket::with_options(socket_options());
         let bound = socket.bind(&endpoint).await.map_err(|e| spawn_err(format!("bind {endpoint}: {e}")))?;
         let bound = bound.to_string();
 

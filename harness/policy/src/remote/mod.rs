@@ -76,7 +76,8 @@ fn kind(protocol: Protocol) -> Kind {
 }
 
 enum Conn {
-    Ws(Ws),
+    // Boxed: a websocket is several times the size of the others.
+    Ws(Box<Ws>),
     Zmq(ZmqReq),
     Http(Http),
 }
@@ -95,7 +96,7 @@ impl Link {
     fn open(&self) -> Result<Conn, CallError> {
         let t = &self.timeouts;
         Ok(match self.transport {
-            Transport::Ws => Conn::Ws(Ws::connect(&self.url, self.api_key.as_deref(), t)?),
+            Transport::Ws => Conn::Ws(Box::new(Ws::connect(&self.url, self.api_key.as_deref(), t)?)),
             Transport::Zmq => Conn::Zmq(ZmqReq::connect(&self.url, t)?),
             Transport::Http { .. } => Conn::Http(Http::connect(&self.url, t)?),
         })

@@ -9,6 +9,7 @@
 //! Both wait for a server that is not up yet (retrying with backoff until the connect timeout) and
 //! report each failure as a [`CallError`] that says whether a retry on a fresh connection can help.
 
+use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
@@ -66,15 +67,69 @@ fn with_backoff<T>(addr: &str, limit: Duration, mut attempt: impl FnMut() -> Res
     }
 }
 
+/// A TCP stream whose reads and writes all end by one deadline, however the peer paces its bytes:
+/// a websocket server that sends pings (which `read` answers and reads past), a reply in many
+/// fragments or byte by byte, cannot stretch a request past its timeout. Each read or write gets
+/// what is left of the deadline as its socket timeout, and none starts after it.
+pub struct DeadlineStream {
+    tcp: TcpStream,
+    deadline: Instant,
+}
+
+impl DeadlineStream {
+    fn new(tcp: TcpStream, timeout: Duration) -> Self {
+        DeadlineStream { tcp, deadline: Instant::now() + timeout }
+    }
+
+    /// Starts a request: everything until the next call must be done within `timeout`.
+    pub fn set_deadline(&mut self, timeout: Duration) {
+        self.deadline = Instant::now() + timeout;
+    }
+
+    fn left(&self) -> std::io::Result<Duration> {
+        let left = self.deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "the request's deadline has passed"));
+        }
+        Ok(left)
+    }
+}
+
+impl Read for DeadlineStream {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.tcp.set_read_timeout(Some(self.left()?))?;
+        self.tcp.read(buf)
+    }
+}
+
+impl Write for DeadlineStream {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.tcp.set_write_timeout(Some(self.left()?))?;
+        self.tcp.write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.tcp.flush()
+    }
+}
+
+/// A websocket on a [`DeadlineStream`]: set its deadline before each request.
+pub type Socket = WebSocket<DeadlineStream>;
+
+/// Starts a request on `socket`: its send and every read up to its reply end within `timeout`.
+pub fn start_request(socket: &mut Socket, timeout: Duration) {
+    socket.get_mut().set_deadline(timeout);
+}
+
 pub struct Ws {
-    socket: WebSocket<TcpStream>,
+    socket: Socket,
     /// The server's metadata frame, decoded.
     pub metadata: rmpv::Value,
 }
 
 /// A websocket handshake with `url`, retried with backoff up to the connect timeout; nothing is read
 /// after it (vla-eval's protocol: the client speaks first).
-pub fn open_websocket(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, CallError> {
+pub fn open_websocket(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Socket, CallError> {
     with_backoff(url, t.connect, || handshake(url, api_key, t))
 }
 
@@ -90,10 +145,11 @@ fn tcp_connect(hostport: &str) -> Result<TcpStream, String> {
     Ok(stream)
 }
 
-fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<WebSocket<TcpStream>, String> {
-    let stream = tcp_connect(url.trim_start_matches("ws://").split('/').next().unwrap_or_default())?;
-    stream.set_read_timeout(Some(t.request)).map_err(|e| e.to_string())?;
-    stream.set_write_timeout(Some(t.request)).map_err(|e| e.to_string())?;
+/// The handshake (and, for openpi's protocol, the metadata frame after it) must be done within one
+/// request timeout.
+fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Socket, String> {
+    let tcp = tcp_connect(url.trim_start_matches("ws://").split('/').next().unwrap_or_default())?;
+    let stream = DeadlineStream::new(tcp, t.request);
     let mut request = url.into_client_request().map_err(|e| e.to_string())?;
     if let Some(key) = api_key {
         let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
@@ -119,6 +175,7 @@ impl Ws {
     }
 
     pub fn call(&mut self, payload: Vec<u8>, timeout: Duration) -> Result<Vec<u8>, CallError> {
+        start_request(&mut self.socket, timeout);
         self.socket.send(Message::Binary(payload.into())).map_err(|e| io_error(e, timeout))?;
         loop {
             match self.socket.read().map_err(|e| io_error(e, timeout))? {
@@ -167,7 +224,10 @@ impl ZmqReq {
             tokio::runtime::Handle::try_current().map_err(|_| CallError::Connection("the GR00T client needs the tokio runtime".into()))?;
         with_backoff(endpoint, t.connect, || {
             handle.block_on(async {
-                let mut socket = zeromq::ReqSocket::new();
+                // A server's frame header is not trusted further than the websocket one is.
+                let mut options = zeromq::SocketOptions::default();
+                options.max_frame_size(Some(256 << 20));
+                let mut socket = zeromq::ReqSocket::with_options(options);
                 match tokio::time::timeout(Duration::from_secs(2), socket.connect(endpoint)).await {
                     Ok(Ok(())) => Ok(ZmqReq { socket, handle: handle.clone() }),
                     Ok(Err(e)) => Err(e.to_string()),
@@ -380,5 +440,61 @@ mod tests {
         assert!(matches!(r, Err(CallError::Unreachable { .. })));
         assert!(waited >= Duration::from_millis(1700) && waited < Duration::from_millis(2000), "{waited:?}");
         assert!(tries >= 6, "{tries}");
+    }
+
+    /// A websocket server on a free port that sends a metadata frame, answers its first request, and
+    /// then keeps every later one busy with `stall` for 5 s without answering.
+    fn stalling_server(stall: fn(&mut WebSocket<TcpStream>)) -> String {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let url = format!("ws://{}", listener.local_addr().unwrap());
+        std::thread::spawn(move || {
+            let (tcp, _) = listener.accept().unwrap();
+            let mut ws = tungstenite::accept(tcp).unwrap();
+            let meta = super::super::codec::encode(&rmpv::Value::Map(vec![]));
+            ws.send(Message::Binary(meta.into())).unwrap();
+            let _ = ws.read();
+            ws.send(Message::Binary(vec![0xc0].into())).unwrap();
+            let _ = ws.read();
+            stall(&mut ws);
+        });
+        url
+    }
+
+    fn second_request_times_out(stall: fn(&mut WebSocket<TcpStream>)) {
+        let t = Timeouts { connect: Duration::from_secs(5), request: Duration::from_millis(600) };
+        let mut ws = Ws::connect(&stalling_server(stall), None, &t).unwrap();
+        assert_eq!(ws.call(vec![1], t.request).unwrap(), vec![0xc0]);
+        let start = Instant::now();
+        let r = ws.call(vec![2], t.request);
+        assert!(matches!(r, Err(CallError::Timeout(_))), "{r:?}");
+        // Ends at the request's deadline, not after the 5 s the server keeps sending.
+        assert!(start.elapsed() < Duration::from_millis(1500), "{:?}", start.elapsed());
+    }
+
+    #[test]
+    fn pings_do_not_extend_a_request_past_its_timeout() {
+        second_request_times_out(|ws| {
+            for _ in 0..50 {
+                if ws.send(Message::Ping(vec![1].into())).is_err() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        });
+    }
+
+    #[test]
+    fn a_reply_in_slow_fragments_does_not_extend_a_request_past_its_timeout() {
+        use tungstenite::protocol::frame::coding::{Data, OpCode};
+        use tungstenite::protocol::frame::Frame;
+        second_request_times_out(|ws| {
+            for i in 0..50 {
+                let op = if i == 0 { OpCode::Data(Data::Binary) } else { OpCode::Data(Data::Continue) };
+                if ws.send(Message::Frame(Frame::message(vec![0u8; 4], op, false))).is_err() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        });
     }
 }

@@ -24,14 +24,13 @@
 //! session). Up to `--workers` sessions run side by side; [`Policy::episode_end`] frees one.
 
 use std::collections::{BTreeMap, HashMap};
-use std::net::TcpStream;
 use std::sync::Mutex;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Result};
 use rmpv::Value;
 use serde::Serialize;
-use tungstenite::{Message, WebSocket};
+use tungstenite::Message;
 
 use super::codec::{self, get, str_map, NdArray};
 use super::transport::{self, CallError, Timeouts};
@@ -280,7 +279,9 @@ struct Reply {
 
 /// One websocket session, HELLO done.
 struct Session {
-    socket: WebSocket<TcpStream>,
+    socket: transport::Socket,
+    /// `--request-timeout`: each message sent starts a request that its reply must end within it.
+    request_timeout: Duration,
     seq: u64,
     /// The episode this session serves (EPISODE_START sent, EPISODE_END not yet).
     episode: Option<EpisodeKey>,
@@ -289,7 +290,7 @@ struct Session {
 impl Session {
     fn open(url: &str, t: &Timeouts) -> Result<(Session, Value), CallError> {
         let socket = transport::open_websocket(url, None, t)?;
-        let mut s = Session { socket, seq: 0, episode: None };
+        let mut s = Session { socket, request_timeout: t.request, seq: 0, episode: None };
         let hello = str_map(vec![
             ("harness_version", Value::from(concat!("fomo-eval ", env!("CARGO_PKG_VERSION")))),
             ("protocol_version", Value::from(PROTOCOL_VERSION)),
@@ -305,7 +306,8 @@ impl Session {
     fn send(&mut self, kind: &str, payload: Value) -> Result<u64, CallError> {
         self.seq += 1;
         let bytes = codec::encode(&envelope(kind, payload, self.seq, now()));
-        self.socket.send(Message::Binary(bytes.into())).map_err(|e| transport::io_error(e, Duration::ZERO))?;
+        transport::start_request(&mut self.socket, self.request_timeout);
+        self.socket.send(Message::Binary(bytes.into())).map_err(|e| transport::io_error(e, self.request_timeout))?;
         Ok(self.seq)
     }
 
