@@ -110,7 +110,13 @@ impl Link {
 
     /// One request on pool slot `slot`; a broken connection is reopened and the request sent once more.
     fn call_raw(&self, slot: usize, payload: &[u8]) -> Result<Vec<u8>, CallError> {
-        let mut guard = self.pool[slot].lock().unwrap();
+        // A request that panicked left its connection in an unknown state: start afresh rather
+        // than fail every later request on the poisoned lock.
+        let mut guard = self.pool[slot].lock().unwrap_or_else(|poisoned| {
+            let mut g = poisoned.into_inner();
+            *g = None;
+            g
+        });
         for attempt in 0..2 {
             if guard.is_none() {
                 *guard = Some(self.open()?);

@@ -395,8 +395,10 @@ impl Http {
             let line = String::from_utf8_lossy(&buf[..line_end]).to_string();
             let size = usize::from_str_radix(line.split(';').next().unwrap_or("").trim(), 16)
                 .map_err(|_| CallError::Connection(format!("bad chunk size line {line:?}")))?;
-            if body.len() + size > MAX_HTTP_REPLY {
-                return Err(CallError::Connection(format!("the reply exceeds {MAX_HTTP_REPLY} bytes")));
+            // Checked before any sum with `size`, which the server chose: a size near usize::MAX
+            // would wrap the sums below (and panic the client's thread on the slice).
+            if size > MAX_HTTP_REPLY - body.len() {
+                return Err(CallError::Connection(format!("the reply exceeds {MAX_HTTP_REPLY} bytes (a chunk of {size})")));
             }
             while buf.len() < line_end + 2 + size + 2 {
                 self.fill(&mut buf, deadline, timeout)?;
@@ -469,6 +471,33 @@ mod tests {
         assert!(matches!(r, Err(CallError::Timeout(_))), "{r:?}");
         // Ends at the request's deadline, not after the 5 s the server keeps sending.
         assert!(start.elapsed() < Duration::from_millis(1500), "{:?}", start.elapsed());
+    }
+
+    /// An HTTP server on a free port that answers one request with `reply`, then closes.
+    fn http_server(reply: &'static [u8]) -> String {
+        use std::io::Read;
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        std::thread::spawn(move || {
+            let (mut tcp, _) = listener.accept().unwrap();
+            let mut buf = [0u8; 65536];
+            let _ = tcp.read(&mut buf);
+            let _ = tcp.write_all(reply);
+        });
+        url
+    }
+
+    #[test]
+    fn a_chunk_size_that_would_wrap_is_a_connection_error_not_a_panic() {
+        let t = Timeouts { connect: Duration::from_secs(5), request: Duration::from_secs(5) };
+        for reply in [
+            &b"HTTP/1.1 200 OK\r\nTransfer-Encoding: chunked\r\n\r\nffffffffffffffff\r\nx\r\n"[..],
+            &b"HTTP/1.1 200 OK\r\nTransfer-Encoding: chunked\r\n\r\n2\r\nab\r\nfffffffffffffffe\r\nx\r\n"[..],
+        ] {
+            let mut http = Http::connect(&http_server(reply), &t).unwrap();
+            let r = http.post_json("/act", b"{}", t.request);
+            assert!(matches!(&r, Err(CallError::Connection(m)) if m.contains("exceeds")), "{:?}", r.map(|r| r.status));
+        }
     }
 
     #[test]
