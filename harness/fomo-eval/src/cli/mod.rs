@@ -243,9 +243,9 @@ pub enum PolicyCommand {
         batch: u64,
         #[arg(long, value_name = "TOML")]
         policy_config: Option<PathBuf>,
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
         connect_timeout: f64,
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
         request_timeout: f64,
         /// Device of an in-process model: cpu | cuda | cuda:N | auto
         #[arg(long)]
@@ -316,10 +316,10 @@ pub struct RunArgs {
     #[arg(long, value_delimiter = ',', value_name = "SUITES")]
     pub members: Option<Vec<String>>,
     /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's, 50]
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub trials: Option<u32>,
     /// Override every step budget (smoke runs only: recorded as a protocol deviation)
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub max_steps: Option<u32>,
     /// Parallel simulator workers (each holds one env, ~2-2.6 GB of memory)
     /// [default: 1; on --resume, the count the run was started with]
@@ -340,10 +340,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub dtype: Option<String>,
     /// Seconds to wait for a policy server to come up (and to come back after a restart)
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
     pub connect_timeout: f64,
     /// Seconds a policy server may take to answer one request
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
     pub request_timeout: f64,
     /// Environment seed, set before env construction and before every reset; 0..=4294967295, the
     /// range NumPy's and MuJoCo's seeding accept [default: the suite's]
@@ -409,10 +409,10 @@ pub struct RunArgs {
     #[arg(long, requires = "tcp")]
     pub tcp_allow_remote: bool,
     /// Seconds a worker may take per simulator step (plus 30 s per request) before it counts as hung
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = parse_seconds)]
     pub step_timeout: f64,
     /// Seconds a worker may take to load a task or build and reset its env before it counts as hung
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, value_parser = parse_seconds)]
     pub reset_timeout: f64,
     /// Record rollouts: mcap (Foxglove-readable), mcap:jpeg (same, JPEG frames), rerun (.rrd), video (MP4, H.264); see docs/recording.md
     #[arg(long, value_delimiter = ',', value_name = "FORMATS")]
@@ -529,7 +529,32 @@ pub fn one_line(e: &clap::Error) -> String {
 }
 
 fn parse_shard(s: &str) -> Result<fomo_core::shard::Shard, String> {
-    s.parse()
+    let shard: fomo_core::shard::Shard = s.parse()?;
+    if shard.count > MAX_SHARDS {
+        return Err(format!("at most {MAX_SHARDS} shards (a Slurm array of one task per shard), got {s:?}"));
+    }
+    Ok(shard)
+}
+
+/// More shards than any plan has episodes is a typo (and each shard costs memory up front).
+const MAX_SHARDS: usize = 100_000;
+
+/// The longest timeout a flag takes: a week. Longer is a typo, and `Instant + Duration` must not
+/// overflow anywhere a deadline is computed.
+pub const MAX_TIMEOUT_S: f64 = 7.0 * 24.0 * 3600.0;
+
+/// A timeout flag's value: a finite, positive number of seconds, at most [`MAX_TIMEOUT_S`].
+pub fn check_seconds(v: f64) -> Result<std::time::Duration, String> {
+    if v.is_finite() && v > 0.0 && v <= MAX_TIMEOUT_S {
+        Ok(std::time::Duration::from_secs_f64(v))
+    } else {
+        Err(format!("expected a positive number of seconds up to {MAX_TIMEOUT_S} (a week), got {v}"))
+    }
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("expected a number of seconds, got {s:?}"))?;
+    check_seconds(v).map(|_| v)
 }
 
 pub fn parse_size(s: &str) -> Result<[u32; 2], String> {
@@ -544,6 +569,29 @@ pub fn parse_size(s: &str) -> Result<[u32; 2], String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn out_of_range_values_are_refused_where_they_become_typed_values() {
+        use clap::Parser;
+        let refused = |argv: &[&str]| {
+            let e = Cli::try_parse_from([&["fomo-eval"], argv].concat()).err().unwrap_or_else(|| panic!("{argv:?} was accepted"));
+            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{argv:?}: {e}");
+        };
+        for flag in ["--connect-timeout", "--request-timeout", "--step-timeout", "--reset-timeout"] {
+            for v in ["1e20", "1e18", "inf", "nan", "0", "604801", "ten"] {
+                refused(&["run", "libero-goal", flag, v]);
+            }
+        }
+        for v in ["1e20", "inf"] {
+            refused(&["policy", "probe", "zero", "--connect-timeout", v]);
+        }
+        refused(&["run", "libero-goal", "--shard", "0/99999999999"]);
+        refused(&["run", "libero-goal", "--shard", "0/9223372036854775807"]);
+        refused(&["run", "libero-goal", "--trials", "4294967295"]);
+        refused(&["run", "libero-goal", "--max-steps", "4294967295"]);
+        assert!(Cli::try_parse_from(["fomo-eval", "run", "libero-goal", "--step-timeout", "604800", "--shard", "3/100000"]).is_ok());
+        assert_eq!(check_seconds(2.5), Ok(std::time::Duration::from_millis(2500)));
+    }
 
     #[test]
     fn completion_scripts_know_every_command_and_the_flags_of_run() {

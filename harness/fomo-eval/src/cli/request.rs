@@ -199,12 +199,10 @@ fn flag_of(key: &str) -> &str {
     }
 }
 
+/// The flag's value as a duration; also checks values that did not come through the flag's parser
+/// (a resumed run's stored session).
 fn seconds(name: &str, v: f64) -> Result<Duration, BadInput> {
-    if v.is_finite() && v > 0.0 {
-        Ok(Duration::from_secs_f64(v))
-    } else {
-        Err(BadInput(anyhow!("{name} must be a positive number of seconds, got {v}")))
-    }
+    super::check_seconds(v).map_err(|e| BadInput(anyhow!("{name}: {e}")))
 }
 
 /// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
