@@ -336,11 +336,20 @@ impl Session {
     /// server's error for this request).
     fn act(&mut self, payload: Value, timeout: Duration) -> Result<ActionChunk, CallError> {
         let seq = self.send("observation", payload)?;
-        let reply = self.recv(timeout)?;
-        match reply.kind.as_str() {
-            "error" => Err(CallError::Server(get(&reply.payload, "error").and_then(Value::as_str).unwrap_or("(no message)").to_string())),
-            "action" if reply.seq == seq => reply_actions(&reply.payload).map_err(|e| CallError::Server(format!("{e:#}"))),
-            other => Err(CallError::Server(format!("expected the ACTION for observation {seq}, got {other} {}", reply.seq))),
+        loop {
+            let reply = self.recv(timeout)?;
+            return match reply.kind.as_str() {
+                "error" => {
+                    Err(CallError::Server(get(&reply.payload, "error").and_then(Value::as_str).unwrap_or("(no message)").to_string()))
+                }
+                "action" if reply.seq == seq => reply_actions(&reply.payload).map_err(|e| CallError::Server(format!("{e:#}"))),
+                // A second ACTION for an earlier observation (a duplicated reply) is stale: skipped,
+                // within this request's deadline.
+                "action" if reply.seq < seq => continue,
+                // Anything else means the session is out of step with the server: not an answer to
+                // this request, and no later one can trust it either, so it is dropped.
+                other => Err(CallError::Connection(format!("expected the ACTION for observation {seq}, got {other} {}", reply.seq))),
+            };
         }
     }
 }
@@ -572,6 +581,37 @@ mod tests {
         let obs = observation();
         assert_eq!(state(&obs, false).unwrap(), want("states"));
         assert_eq!(state(&obs, true).unwrap(), want("states_quat_no_antipodal"));
+    }
+
+    #[test]
+    fn a_duplicated_action_reply_is_skipped_and_the_next_request_gets_its_own() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let url = format!("ws://{}", listener.local_addr().unwrap());
+        std::thread::spawn(move || {
+            let (tcp, _) = listener.accept().unwrap();
+            let mut ws = tungstenite::accept(tcp).unwrap();
+            let mut answered = 0;
+            while let Ok(Message::Binary(b)) = ws.read() {
+                let m = codec::decode(&b).unwrap();
+                let (kind, seq) = (get(&m, "type").unwrap().as_str().unwrap().to_string(), get(&m, "seq").unwrap().as_u64().unwrap());
+                let reply = match kind.as_str() {
+                    "hello" => envelope("hello", str_map(vec![("protocol_version", Value::from(PROTOCOL_VERSION))]), seq, 0.0),
+                    _ => envelope("action", str_map(vec![("actions", Value::Array(vec![Value::F64(seq as f64); 7]))]), seq, 0.0),
+                };
+                let bytes = codec::encode(&reply);
+                ws.send(Message::Binary(bytes.clone().into())).unwrap();
+                answered += 1;
+                if answered == 2 {
+                    ws.send(Message::Binary(bytes.into())).unwrap(); // the first ACTION, twice
+                }
+            }
+        });
+        let t = Timeouts { connect: Duration::from_secs(5), request: Duration::from_secs(5) };
+        let (mut session, _) = Session::open(&url, &t).unwrap();
+        let payload = || str_map(vec![]);
+        let first = session.act(payload(), t.request).unwrap();
+        let second = session.act(payload(), t.request).unwrap();
+        assert_eq!((first[0][0], second[0][0]), (2.0, 3.0), "each observation gets the ACTION of its own seq");
     }
 
     #[test]
