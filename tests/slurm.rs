@@ -282,6 +282,24 @@ fn bad_shard_and_merge_input_get_one_clear_line_and_exit_2() {
         assert!(printed.contains(want), "{want} not in:\n{printed}");
     }
     assert!(!dry.exists(), "--dry-run wrote {}", dry.display());
+    // Without sbatch on PATH: refused with exit 2, nothing left behind, so the same command can be
+    // run again (and is refused for the same reason, not as "already holds a submission").
+    let nosb = tmp.path().join("no-sbatch");
+    for _ in 0..2 {
+        let o = fomo(&["slurm", "libero-goal", "--tasks", "0", "--shards", "2", "--out", nosb.to_str().unwrap()])
+            .env("PATH", "/nonexistent")
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("sbatch is not on PATH"), "{}", text(&o));
+        assert!(!nosb.join("slurm").exists() && !nosb.join("shards").exists(), "{}", text(&o));
+    }
+    // A newline in a value that becomes an #SBATCH line would be a shell line of the script.
+    let o = fomo(&["slurm", "libero-goal", "--shards", "2", "--sbatch-arg", "x\necho INJECTED", "--out", nosb.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("control character"), "{}", text(&o));
     // A bad run option is refused before anything is submitted.
     let o = fomo(&["slurm", "no-such-suite", "--shards", "2", "--out", dry.to_str().unwrap()]).output().unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));

@@ -115,6 +115,7 @@ pub struct SuiteDir {
 impl SuiteDir {
     pub fn load(dir: &Path) -> Result<Self> {
         let mut suites = BTreeMap::new();
+        let mut files: BTreeMap<String, PathBuf> = BTreeMap::new();
         let entries = std::fs::read_dir(dir).with_context(|| format!("cannot read the suites directory {}", dir.display()))?;
         let mut paths: Vec<PathBuf> =
             entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
@@ -123,6 +124,11 @@ impl SuiteDir {
             let text = std::fs::read_to_string(&path)?;
             let def: SuiteDef = toml::from_str(&text).with_context(|| format!("invalid suite file {}", path.display()))?;
             def.validate().with_context(|| format!("invalid suite file {}", path.display()))?;
+            // A second definition of a name would silently replace the first (an official suite
+            // with another step budget, say): refused, naming both files.
+            if let Some(first) = files.insert(def.name.clone(), path.clone()) {
+                bail!("suite {:?} is defined twice: in {} and in {}; rename one", def.name, first.display(), path.display());
+            }
             suites.insert(def.name.clone(), def);
         }
         Ok(Self { dir: dir.to_path_buf(), suites })
@@ -142,6 +148,20 @@ mod tests {
 
     fn repo_suites() -> SuiteDir {
         SuiteDir::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../suites")).unwrap()
+    }
+
+    #[test]
+    fn a_suite_defined_twice_is_refused_naming_both_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let official = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../suites/libero-spatial.toml");
+        let text = std::fs::read_to_string(official).unwrap();
+        std::fs::write(tmp.path().join("libero-spatial.toml"), &text).unwrap();
+        std::fs::write(tmp.path().join("my-copy.toml"), text.replace("max_steps = 220", "max_steps = 5")).unwrap();
+        let e = format!("{:#}", SuiteDir::load(tmp.path()).err().expect("a duplicate name is refused"));
+        assert!(
+            e.contains("\"libero-spatial\" is defined twice") && e.contains("my-copy.toml") && e.contains("libero-spatial.toml"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -154,6 +154,50 @@ fn scripts(args: &SlurmArgs, run_args: &[String], exe: &Path, out: &Path, cwd: &
     Scripts { array, merge }
 }
 
+/// The values that become `#SBATCH` lines: one line each (a newline in one would add a shell line
+/// to the script), and `--time` in one of Slurm's formats.
+fn check_sbatch_values(args: &SlurmArgs) -> Result<(), anyhow::Error> {
+    let named = [
+        ("--partition", &args.partition),
+        ("--account", &args.account),
+        ("--qos", &args.qos),
+        ("--time", &args.time),
+        ("--mem", &args.mem),
+        ("--gres", &args.gres),
+    ];
+    let values = named
+        .iter()
+        .filter_map(|(n, v)| v.as_deref().map(|v| (*n, v)))
+        .chain(args.sbatch_args.iter().map(|v| ("--sbatch-arg", v.as_str())));
+    for (name, v) in values {
+        if let Some(c) = v.chars().find(|c| c.is_control()) {
+            bail!("{name} {v:?} holds a control character ({c:?}); each value becomes one #SBATCH line");
+        }
+    }
+    if let Some(t) = &args.time {
+        if !is_slurm_time(t) {
+            bail!("--time {t:?} is not a Slurm time limit: MINUTES, MM:SS, HH:MM:SS, D-HH, D-HH:MM, D-HH:MM:SS or UNLIMITED");
+        }
+    }
+    Ok(())
+}
+
+/// Slurm's `--time` formats (sbatch(1)).
+fn is_slurm_time(t: &str) -> bool {
+    let digits = |s: &str| !s.is_empty() && s.len() <= 6 && s.chars().all(|c| c.is_ascii_digit());
+    let colons = |s: &str, most: usize| {
+        let parts: Vec<&str> = s.split(':').collect();
+        parts.len() <= most && parts.iter().all(|p| digits(p))
+    };
+    if matches!(t, "UNLIMITED" | "INFINITE" | "unlimited" | "infinite") {
+        return true;
+    }
+    match t.split_once('-') {
+        Some((days, rest)) => digits(days) && colons(rest, 3),
+        None => colons(t, 3),
+    }
+}
+
 /// Runs `sbatch --parsable ARGS` and returns the job id it printed.
 fn sbatch(args: &[String]) -> Result<String> {
     let output = std::process::Command::new("sbatch").arg("--parsable").args(args).output().map_err(|e| {
@@ -193,6 +237,7 @@ pub fn submit(args: SlurmArgs, argv: &[String], suite_dir: &crate::suite::SuiteD
             out.join("slurm/array.sbatch").display()
         )));
     }
+    check_sbatch_values(&args).map_err(BadInput)?;
     let n = args.shards as usize;
     // The arguments are checked as the first shard will read them, before anything is submitted.
     let mut first_shard = clone_run_args(argv)?;
@@ -219,7 +264,16 @@ pub fn submit(args: SlurmArgs, argv: &[String], suite_dir: &crate::suite::SuiteD
     std::fs::create_dir_all(out.join("shards"))?;
     std::fs::write(&array_path, &s.array)?;
     std::fs::write(&merge_path, &s.merge)?;
-    let array_job = sbatch(&[format!("--array={range}"), array_path.display().to_string()])?;
+    let array_job = match sbatch(&[format!("--array={range}"), array_path.display().to_string()]) {
+        Ok(id) => id,
+        Err(e) => {
+            // Nothing was submitted: the folders written for it go, so the same command can be
+            // run again (they would otherwise read as a submission).
+            let _ = std::fs::remove_dir_all(out.join("slurm"));
+            let _ = std::fs::remove_dir(out.join("shards"));
+            return Err(e);
+        }
+    };
     let mut submission = Submission {
         shards: n,
         array_job: Some(array_job.clone()),
@@ -259,6 +313,33 @@ pub fn array_script_near(dir: &Path) -> Option<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_newline_in_a_value_that_becomes_an_sbatch_line_is_refused() {
+        use clap::Parser;
+        let parse = |extra: &[&str]| {
+            let argv = [&["fomo-eval", "slurm", "libero-goal", "--shards", "2", "--out", "/tmp/x"], extra].concat();
+            match crate::cli::Cli::try_parse_from(argv).unwrap().command {
+                crate::cli::Command::Slurm(a) => a,
+                _ => unreachable!(),
+            }
+        };
+        for extra in [["--sbatch-arg", "x\necho INJECTED"], ["--partition", "cpu\necho INJECTED"], ["--time", "forever"]] {
+            let e = check_sbatch_values(&parse(&extra)).expect_err(extra[1]);
+            assert!(format!("{e}").starts_with(extra[0]), "{e}");
+        }
+        assert!(check_sbatch_values(&parse(&["--time", "04:00:00", "--partition", "cpu", "--sbatch-arg=--exclusive"])).is_ok());
+    }
+
+    #[test]
+    fn slurm_time_limits_in_slurms_formats_only() {
+        for ok in ["30", "30:00", "04:00:00", "2-12", "2-12:30", "2-12:30:00", "UNLIMITED"] {
+            assert!(is_slurm_time(ok), "{ok}");
+        }
+        for bad in ["forever", "", "1:2:3:4", "2-", "-3", "4h", "1e9", "04:00:00\necho x"] {
+            assert!(!is_slurm_time(bad), "{bad}");
+        }
+    }
 
     fn argv(s: &str) -> Vec<String> {
         s.split_whitespace().map(String::from).collect()
