@@ -10,8 +10,9 @@ set_init_state(the instance's init state 0), 10 no-ops [0,0,0,0,0,0,-1], then st
 and the sim state must be identical.
 
 - Robot: three variants of different magnitudes (0.1, 0.3, 0.5 rad) in libero_spatial, and one in
-  libero_goal (fixtures that every reset re-places) under OFT's seed 0. The variant's arm is built by the package; the loop's order keeps the controller's
-  goals at the variant's pose (docs/liberoplus.md, "Robot instances").
+  libero_goal (fixtures that every reset re-places) under OFT's seed 0. The variant's arm is built
+  by the package; the loop's order keeps the controller's goals at the variant's pose
+  (docs/liberoplus.md, "Robot instances").
 - Language, Layout, Background: their own BDDL (Layout: its own single init state).
 - Noise: up to the corruption's input. Upstream corrupts the agentview observation inside its
   wrapper's step(); a spy on the wrapper's corruption function records what it was given, which is
