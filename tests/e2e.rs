@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::Stdio;
 use std::time::Duration;
 
@@ -516,6 +517,23 @@ fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
     let o = run(&["--python", "/nonexistent/python", "run", "libero-goal", "--out", &out_dir(&tmp, "y")], MIN);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("make setup"), "{}", text(&o));
+
+    // A finished run whose run.json config, or whose journal's seed, was edited before a resume:
+    // refused, never one journal of two configurations.
+    let done = out_dir(&tmp, "done");
+    let o = run(&["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "1", "--policy", "zero", "--out", &done], 2 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let manifest = std::fs::read_to_string(Path::new(&done).join("run.json")).unwrap();
+    std::fs::write(Path::new(&done).join("run.json"), manifest.replace("\"seed\": 7,", "\"seed\": 8,")).unwrap();
+    let o = run(&["run", "--resume", &done], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("was edited since fomo-eval wrote it"), "{}", text(&o));
+    std::fs::write(Path::new(&done).join("run.json"), &manifest).unwrap();
+    let journal = std::fs::read_to_string(Path::new(&done).join("episodes.jsonl")).unwrap();
+    std::fs::write(Path::new(&done).join("episodes.jsonl"), journal.replace("\"seed\":7,", "\"seed\":9,")).unwrap();
+    let o = run(&["run", "--resume", &done], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("ran with seed 9, this run's plan has seed 7"), "{}", text(&o));
 }
 
 #[test]

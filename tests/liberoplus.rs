@@ -227,6 +227,7 @@ fn sensor_noise_corrupts_the_policys_agentview_copy_only_and_is_seeded() {
     // episodes still to run are refused on --resume, never mixed into it.
     let mut manifest = json(&again.join("run.json"));
     manifest["config"].as_object_mut().unwrap().remove("sensor_noise");
+    manifest.as_object_mut().unwrap().remove("config_sha256"); // nor did such a run.json hold a digest
     std::fs::write(again.join("run.json"), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
     std::fs::write(again.join("episodes.jsonl"), "").unwrap();
     let o = run(&["run", "--resume", again.to_str().unwrap()], 2 * MIN);

@@ -49,6 +49,11 @@ pub struct Manifest {
     /// `fomo-eval merge`: the shards this run directory was put together from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub merged: Option<crate::shard::Merged>,
+    /// SHA-256 of `config` as fomo-eval last wrote it ([`Manifest::save`]): a resume refuses a
+    /// run.json whose config was edited since ([`Manifest::load_for_resume`]). Absent from run.json
+    /// files written before it existed (those are not checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config_sha256: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -123,10 +128,37 @@ impl Manifest {
         serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval run manifest", path.display()))
     }
 
-    /// Written to a temporary file and renamed, so run.json is never half-written.
+    /// Written to a temporary file and renamed, so run.json is never half-written; with the digest
+    /// of its config.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        write_json_atomic(&dir.join("run.json"), self)
+        let mut m = self.clone();
+        m.config_sha256 = Some(config_digest(&self.config));
+        write_json_atomic(&dir.join("run.json"), &m)
     }
+
+    /// The run.json of a run to resume: refused when its config is not the one fomo-eval wrote
+    /// (an edit of `seed`, `policy` or `max_steps` between an interruption and the resume would
+    /// otherwise give one journal of two configurations).
+    pub fn load_for_resume(dir: &Path) -> Result<Self> {
+        let m = Self::load(dir)?;
+        if let Some(written) = &m.config_sha256 {
+            let now = config_digest(&m.config);
+            if &now != written {
+                anyhow::bail!(
+                    "{}/run.json was edited since fomo-eval wrote it: its `config` no longer has the digest recorded with it \
+                     (config_sha256 {written}, now {now}); put the file back as it was, or start a new run",
+                    dir.display()
+                );
+            }
+        }
+        Ok(m)
+    }
+}
+
+/// SHA-256 of a config's JSON (its fields in declaration order, as fomo-eval writes them).
+fn config_digest(config: &RunConfig) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(serde_json::to_vec(config).unwrap_or_default()))
 }
 
 /// Replaces `path` with `value` as pretty JSON, atomically and durably: written to a temporary
@@ -178,5 +210,36 @@ mod tests {
         let e = write_json_atomic(&blocked, &1).unwrap_err();
         assert!(format!("{e:#}").contains("blocked.json"), "{e:#}");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
+}
+
+#[cfg(test)]
+mod resume_tests {
+    use super::*;
+
+    #[test]
+    fn a_config_edited_since_it_was_written_is_refused_on_resume() {
+        let tmp = tempfile::tempdir().unwrap();
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/run_manifest.json");
+        let m: Manifest = serde_json::from_str(&std::fs::read_to_string(fixture).unwrap()).unwrap();
+        m.save(tmp.path()).unwrap();
+        assert!(Manifest::load_for_resume(tmp.path()).is_ok(), "as written");
+        let path = tmp.path().join("run.json");
+        let written: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        for (key, value) in [("seed", Value::from(8)), ("policy", Value::from("random:9")), ("max_steps", Value::from(5))] {
+            let mut edited = written.clone();
+            edited["config"][key] = value;
+            std::fs::write(&path, serde_json::to_string_pretty(&edited).unwrap()).unwrap();
+            let e = format!("{:#}", Manifest::load_for_resume(tmp.path()).unwrap_err());
+            assert!(e.contains("was edited since fomo-eval wrote it"), "{key}: {e}");
+        }
+        // Reformatted but the same config: accepted. A run.json without a digest: not checked.
+        std::fs::write(&path, serde_json::to_string(&written).unwrap()).unwrap();
+        assert!(Manifest::load_for_resume(tmp.path()).is_ok());
+        let mut old = written.clone();
+        old.as_object_mut().unwrap().remove("config_sha256");
+        old["config"]["seed"] = Value::from(8);
+        std::fs::write(&path, old.to_string()).unwrap();
+        assert!(Manifest::load_for_resume(tmp.path()).is_ok());
     }
 }

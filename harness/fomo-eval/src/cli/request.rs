@@ -27,7 +27,7 @@ pub struct RunRequest {
 impl RunRequest {
     pub fn from_args(args: RunArgs, suite_dir: &SuiteDir, paths: paths::Paths) -> Result<Self, BadInput> {
         let stored = match &args.resume {
-            Some(dir) => Some(Manifest::load(dir)?),
+            Some(dir) => Some(Manifest::load_for_resume(dir)?),
             None => None,
         };
         let protocol = protocol(&args, suite_dir, stored.as_ref().map(|m| &m.config))?;

@@ -158,9 +158,19 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     } else {
         0
     };
-    let planned_ids: BTreeMap<String, ()> = plan.iter().map(|p| (p.id(), ())).collect();
-    if let Some(stray) = done.keys().find(|k| !planned_ids.contains_key(*k)) {
+    // Each planned episode's seed, by id: a journal record must be of one of them, with its seed.
+    let planned_seed: BTreeMap<String, u64> = plan.iter().map(|p| (p.id(), p.key.seed)).collect();
+    if let Some(stray) = done.keys().find(|k| !planned_seed.contains_key(*k)) {
         bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
+    }
+    // A journal record of another seed (a journal copied from another run, say) is not this run's.
+    if let Some((id, r)) = done.iter().find(|(id, r)| planned_seed.get(*id).is_some_and(|s| *s != r.seed)) {
+        bail!(BadInput(anyhow!(
+            "{}: episode {id} in the journal ran with seed {}, this run's plan has seed {}: the journal is not this run's",
+            opts.out.display(),
+            r.seed,
+            planned_seed[id]
+        )));
     }
     let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
     refuse_what_is_no_longer_computed(config, &remaining, &opts.out)?;
@@ -223,6 +233,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             inputs,
             plan: Some(plan_digest(config, &full_plan, plan.len())),
             merged: None,
+            config_sha256: None,
         }
     };
     manifest::write_atomic(&opts.out.join(crate::shard::PLAN_FILE), full_plan.as_bytes())?;
