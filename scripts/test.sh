@@ -35,13 +35,15 @@ for t in tests/*.rs; do
 done
 stage ruff .venv-lint/bin/ruff check --quiet . || status=1
 # pytest in two processes side by side: its tests are single-threaded Python and physics (a pytest
-# process keeps ~0.9 of the two cores busy); the reference-loop trials and the LIBERO-Plus loop
-# tests (test_liberoplus_loop.py) are about half of its time.
+# process keeps ~0.9 of the two cores busy); the reference-loop trials and most of the LIBERO-Plus
+# loop tests (test_liberoplus_loop.py) are about half of its time (measured: 270 s / 345 s halves
+# before the noise and env-group tests moved to the first, 318 s / 303 s after).
 pytest_halves() {
   local a b rc=0 log_a log_b
   log_a=$(mktemp) log_b=$(mktemp)
-  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "not test_trials_sit and not test_liberoplus_loop" > "$log_a" 2>&1 & a=$!
-  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "test_trials_sit or test_liberoplus_loop" > "$log_b" 2>&1 & b=$!
+  local slow="test_trials_sit or test_robot_instances or test_language_layout_and_background"
+  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "not ($slow)" > "$log_a" 2>&1 & a=$!
+  .venv/bin/python -m pytest -q -p no:cacheprovider bridge_py/tests -k "$slow" > "$log_b" 2>&1 & b=$!
   wait $a || rc=1
   wait $b || rc=1
   cat "$log_a" "$log_b"
