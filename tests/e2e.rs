@@ -265,10 +265,7 @@ fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaff
         spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "8", "--tcp", "127.0.0.1", "--out", &out]);
     let endpoint = worker_endpoint(child.id(), "tcp://");
     // A rogue peer that announces a 2^62-byte frame: its connection is dropped, nothing else happens.
-    let stop = tmp.path().join("stop-huge");
-    let huge = std::process::Command::new(python()).args(["-c", HUGE_FRAME, &endpoint, stop.to_str().unwrap()]).output().unwrap();
-    let said = String::from_utf8_lossy(&huge.stdout).into_owned();
-    assert!(said.contains("sent 2"), "the huge-frame peer did not run: {said} {}", String::from_utf8_lossy(&huge.stderr));
+    send_huge_frames(&endpoint);
     // A rogue peer: connects, claims to be the worker (without its secret), and counts what it is sent.
     let (o, said) = rogue_beside(child, ROGUE, &endpoint, &tmp);
     assert!(said.contains("connected"), "the rogue peer did not run: {said}");
@@ -283,14 +280,18 @@ fn a_peer_announcing_a_huge_frame_on_an_ipc_worker_endpoint_is_disconnected_and_
     let out = out_dir(&tmp, "run");
     let child = spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "8", "--out", &out]);
     let endpoint = worker_endpoint(child.id(), "ipc://");
-    let stop = tmp.path().join("stop");
-    let huge = std::process::Command::new(python()).args(["-c", HUGE_FRAME, &endpoint, stop.to_str().unwrap()]).output().unwrap();
-    let said = String::from_utf8_lossy(&huge.stdout).into_owned();
-    assert!(said.contains("sent 2"), "the huge-frame peer did not run: {said} {}", String::from_utf8_lossy(&huge.stderr));
+    send_huge_frames(&endpoint);
     // With the frame length trusted, the orchestrator aborted here (SIGABRT, a failed allocation).
     let o = wait_output(child, 5 * MIN);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(episodes(out.as_ref()).len(), 1, "{}", text(&o));
+}
+
+/// Runs [`HUGE_FRAME`] against `endpoint` and checks it sent both frames.
+fn send_huge_frames(endpoint: &str) {
+    let huge = std::process::Command::new(python()).args(["-c", HUGE_FRAME, endpoint]).output().unwrap();
+    let said = String::from_utf8_lossy(&huge.stdout).into_owned();
+    assert!(said.contains("sent 2"), "the huge-frame peer did not run: {said} {}", String::from_utf8_lossy(&huge.stderr));
 }
 
 /// Two raw connections that each complete a valid ZMTP 3.0 greeting (NULL mechanism) and then

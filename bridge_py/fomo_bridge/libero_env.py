@@ -179,9 +179,8 @@ class LiberoTask:
         clock observable samples: the moment robosuite's camera observables would have rendered."""
         assert self.env is not None
         inner = self.env.env
-        original = inner._update_observables
-
-        original = getattr(original, "unhooked", original)  # an adopted env's hook was another task's
+        # An adopted env's hook was another task's: hook the original update, not that one.
+        original = getattr(inner._update_observables, "unhooked", inner._update_observables)
 
         def update(force: bool = False) -> None:
             clock = inner._observables[CLOCK_OBSERVABLE]
@@ -270,7 +269,7 @@ class LiberoTask:
             with open(scene, "w", encoding="utf-8") as f:
                 f.write(text)
         key = (self._env_group_key() if scene == self.info.bddl_file else scene, text, seed)
-        self._reach_scene(key, trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
+        self._reach_scene(key, scene, trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
         assert self.env is not None
         if init_state is None:
             init_state = self.init_states[init_state_index]
@@ -295,17 +294,17 @@ class LiberoTask:
         self.obs = self._regenerate_obs()
         return applied.details
 
-    def _reach_scene(self, key: tuple[str, str, int], trial: int, fresh: bool) -> None:
+    def _reach_scene(self, key: tuple[str, str, int], scene: str, trial: int, fresh: bool) -> None:
         """Leaves the env just reset for the (trial+1)-th time since it was built for `key` and
         seeded: the reference loop's scene for that trial. Reuses the env when it was built for the
-        same scene and seed and is not past that count; `fresh` always builds anew (the rebuild
-        schedule)."""
+        same key (scene or env group, text, seed) and is not past that count; `fresh` always builds
+        anew (the rebuild schedule). A new env is built from the file `scene`."""
         _, _, seed = key
         self.rebuilt = False
         if self.adopted and not fresh and self.env_key == key:
             self._reseed_adopted(seed)
         if fresh or self.env is None or self.env_key != key or self.resets > trial:
-            self._build(seed, self._scene_file(key))
+            self._build(seed, scene)
             assert self.env is not None
             self.env.seed(seed)
             self.env_key, self.resets, self.adopted = key, 0, False
@@ -314,11 +313,6 @@ class LiberoTask:
         while self.resets <= trial:
             self.resetter.reset()
             self.resets += 1
-
-    def _scene_file(self, key: tuple[str, str, int]) -> str:
-        """The file a fresh env for `key` is built from: the instance's own (its robot variant and
-        noise are in its name), or the scratch scene with distractors."""
-        return self.info.bddl_file if key[0] == self._env_group_key() else key[0]
 
     def step(self, actions: np.ndarray, capture: bool = False) -> StepResult:
         """`capture`: the observation after the chunk will be rendered, so its last step takes the

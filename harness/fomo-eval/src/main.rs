@@ -340,8 +340,8 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
         PolicyCommand::Probe { spec, requests, batch, policy_config, connect_timeout, request_timeout, device, dtype } => {
             let args = probe::ProbeArgs {
                 options_config: policy_config,
-                connect_timeout: cli::check_seconds(connect_timeout).map_err(|e| BadInput(anyhow::anyhow!("--connect-timeout: {e}")))?,
-                request_timeout: cli::check_seconds(request_timeout).map_err(|e| BadInput(anyhow::anyhow!("--request-timeout: {e}")))?,
+                connect_timeout: cli::seconds("--connect-timeout", connect_timeout)?,
+                request_timeout: cli::seconds("--request-timeout", request_timeout)?,
                 ..probe_args(spec, requests, batch, device, dtype)
             };
             probe::run(&args)

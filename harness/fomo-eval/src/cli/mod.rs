@@ -552,6 +552,12 @@ pub fn check_seconds(v: f64) -> Result<std::time::Duration, String> {
     }
 }
 
+/// A timeout flag's value as a duration, the error naming the flag: also for values that did not
+/// come through the flag's parser (a resumed run's stored session).
+pub fn seconds(flag: &str, v: f64) -> Result<std::time::Duration, crate::BadInput> {
+    check_seconds(v).map_err(|e| crate::BadInput(anyhow::anyhow!("{flag}: {e}")))
+}
+
 fn parse_seconds(s: &str) -> Result<f64, String> {
     let v: f64 = s.trim().parse().map_err(|_| format!("expected a number of seconds, got {s:?}"))?;
     check_seconds(v).map(|_| v)

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::anyhow;
 
-use super::RunArgs;
+use super::{seconds, RunArgs};
 use crate::manifest::Manifest;
 use crate::plan::{ResetSchedule, RunConfig};
 use crate::suite::SuiteDir;
@@ -197,12 +197,6 @@ fn flag_of(key: &str) -> &str {
         "classification" => "--classification",
         other => other,
     }
-}
-
-/// The flag's value as a duration; also checks values that did not come through the flag's parser
-/// (a resumed run's stored session).
-fn seconds(name: &str, v: f64) -> Result<Duration, BadInput> {
-    super::check_seconds(v).map_err(|e| BadInput(anyhow!("{name}: {e}")))
 }
 
 /// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
