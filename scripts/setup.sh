@@ -49,8 +49,9 @@ apt_install() {
 # python3-dev: Python.h, for the one locked package that comes as source only (evdev, via robosuite);
 # build-essential + pkg-config: the C/C++ code several crates compile (SQLite, zstd, lz4, aws-lc);
 # git: the revision every run.json records; curl + ca-certificates: pip's and cargo's downloads.
+# libhdf5-dev: `policy train` reads LIBERO-layout HDF5 demonstrations (the hdf5-metno crate links it).
 command -v dpkg-query >/dev/null || { log "this script sets up Debian (12); on another system see docs/setup.md"; exit 1; }
-apt_install python3 python3-venv python3-dev build-essential pkg-config git ca-certificates curl
+apt_install python3 python3-venv python3-dev build-essential pkg-config git ca-certificates curl libhdf5-dev
 # The worker lock holds CPython 3.11 wheels (Debian 12's python3). PYTHON names another interpreter.
 PY=${PYTHON:-python3}
 pyver=$("$PY" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null || echo none)

@@ -57,6 +57,15 @@ impl Image {
         Image { height: self.height, width: self.width, data: out }
     }
 
+    /// What a policy sees of a rendered frame: rotated by 180° when the suite says so (LIBERO's
+    /// renders are upside down), then resized to the policy's input size with its filter. The one
+    /// definition for evaluation (episode.rs) and training (`policy train`), so both see the same
+    /// pixels of the same render.
+    pub fn policy_view(&self, rotate_180: bool, height: usize, width: usize, method: ResizeMethod) -> Image {
+        let img = if rotate_180 { self.rotate_180() } else { self.clone() };
+        img.resize(height, width, method)
+    }
+
     /// Separable resampling with the filter widened by the scale factor when shrinking (antialiased),
     /// horizontal pass first with its result rounded to 8 bits, then vertical: the order and rounding
     /// of Pillow's `Image.resize`, which the field's LIBERO clients use (checked against Pillow in

@@ -365,8 +365,8 @@ fn to_policy_observation(
     let images: BTreeMap<String, Image> = images
         .into_iter()
         .map(|(cam, img)| {
-            let img = if s.rotate_180 { img.rotate_180() } else { img };
-            (cam, img.resize(size[0] as usize, size[1] as usize, s.resize))
+            let view = img.policy_view(s.rotate_180, size[0] as usize, size[1] as usize, s.resize);
+            (cam, view)
         })
         .collect();
     Observation { episode: plan.key.clone(), step, instruction: plan.prompt.clone(), images, proprio: obs.proprio.clone() }

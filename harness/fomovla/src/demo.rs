@@ -52,12 +52,6 @@ pub fn demo_statistics(c: &FomoVlaConfig) -> ActionStats {
     }
 }
 
-fn statistics_json(s: &ActionStats) -> serde_json::Value {
-    serde_json::json!({ s.dataset.clone(): { "action": {
-        "min": s.min, "max": s.max, "q01": s.q01, "q99": s.q99, "mean": s.mean, "std": s.std, "mask": s.mask,
-    }}})
-}
-
 /// One variable's deterministic random value: it depends only on the seed and the variable's name.
 fn init_value(name: &str, shape: &[i64], seed: u64) -> Tensor {
     let n: i64 = shape.iter().product();
@@ -92,7 +86,20 @@ pub fn random_model(config: FomoVlaConfig, device: tch::Device, seed: u64) -> Re
     let stats = demo_statistics(&config);
     let prompt = demo_prompt(&config)?;
     let heads: &[&str] = if config.heads.is_some() { &super::heads::RUNNABLE } else { &[] };
-    let model = FomoVla::build(config, prompt, &stats, device, heads)?;
+    random_model_with(config, prompt, &stats, device, seed, heads)
+}
+
+/// [`random_model`] with a given tokenizer, statistics and optional heads (`policy train`
+/// starts from it).
+pub fn random_model_with(
+    config: FomoVlaConfig,
+    prompt: PromptBuilder,
+    stats: &ActionStats,
+    device: tch::Device,
+    seed: u64,
+    heads: &[&str],
+) -> Result<FomoVla> {
+    let model = FomoVla::build(config, prompt, stats, device, heads)?;
     tch::no_grad(|| {
         for (name, mut var) in model.vs.variables() {
             var.copy_(&init_value(&name, &var.size(), seed).to_device(device));
@@ -116,7 +123,7 @@ pub fn init_demo(dir: &Path, seed: u64) -> Result<()> {
     std::fs::rename(&tmp, dir.join("model.safetensors"))?;
     std::fs::write(dir.join("config.json"), DEMO_CONFIG)?;
     std::fs::write(dir.join("tokenizer.json"), DEMO_TOKENIZER)?;
-    std::fs::write(dir.join("dataset_statistics.json"), serde_json::to_string_pretty(&statistics_json(&stats))?)?;
+    std::fs::write(dir.join("dataset_statistics.json"), serde_json::to_string_pretty(&stats.to_json())?)?;
     std::fs::write(dir.join("README.txt"), README)?;
     Ok(())
 }

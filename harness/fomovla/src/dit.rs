@@ -258,6 +258,38 @@ impl FlowMatchingHead {
         x
     }
 
+    /// The sequence the DiT reads, [state?, future tokens, action tokens], run once: the
+    /// predicted velocity of `actions` ([B, T, action_dim]) at discretized time `t` ([B]).
+    fn velocity(
+        &self,
+        context_kv: &[Option<(Tensor, Tensor)>],
+        vl_mask: Option<&Tensor>,
+        state_tokens: Option<&Tensor>,
+        actions: &Tensor,
+        t: &Tensor,
+    ) -> Tensor {
+        let b = actions.size()[0];
+        let future = self.future_tokens.unsqueeze(0).expand([b, -1, -1], false);
+        let action_tokens = self.encode_actions(actions, t);
+        let mut seq: Vec<&Tensor> = Vec::new();
+        if let Some(s) = state_tokens {
+            seq.push(s);
+        }
+        seq.push(&future);
+        seq.push(&action_tokens);
+        let out = self.decoder.forward(&self.dit.forward(&Tensor::cat(&seq, 1), context_kv, vl_mask, t));
+        let horizon = self.config.action_horizon as i64;
+        let n = out.size()[1];
+        out.narrow(1, n - horizon, horizon)
+    }
+
+    fn state_tokens(&self, state: Option<&Tensor>) -> Option<Tensor> {
+        match (&self.state_encoder, state) {
+            (Some(enc), Some(s)) => Some(enc.forward(s)),
+            _ => None,
+        }
+    }
+
     /// Euler integration from `noise` ([B, T, action_dim]) at t = 0 to t = 1 in
     /// `num_inference_timesteps` steps, time buckets t·num_timestep_buckets, conditioned on the VLM
     /// states `vl_embs` ([B, S, C]; `vl_mask` [B, S] marks real tokens so a left-padded batch gives
@@ -267,33 +299,41 @@ impl FlowMatchingHead {
             let b = vl_embs.size()[0];
             let steps = self.config.num_inference_timesteps;
             let dt = 1.0 / steps as f64;
-            let state_tokens = match (&self.state_encoder, state) {
-                (Some(enc), Some(s)) => Some(enc.forward(s)),
-                _ => None,
-            };
-            let future = self.future_tokens.unsqueeze(0).expand([b, -1, -1], false);
+            let state_tokens = self.state_tokens(state);
             let context_kv = self.dit.context_kv(vl_embs);
             let mut actions = noise.shallow_clone();
             let mut velocities = Vec::with_capacity(steps);
             for k in 0..steps {
                 let bucket = ((k as f64 / steps as f64) * self.config.num_timestep_buckets as f64) as i64;
                 let t = Tensor::full([b], bucket, (Kind::Int64, vl_embs.device()));
-                let action_tokens = self.encode_actions(&actions, &t);
-                let mut seq: Vec<&Tensor> = Vec::new();
-                if let Some(s) = &state_tokens {
-                    seq.push(s);
-                }
-                seq.push(&future);
-                seq.push(&action_tokens);
-                let tokens = Tensor::cat(&seq, 1);
-                let out = self.decoder.forward(&self.dit.forward(&tokens, &context_kv, vl_mask, &t));
-                let horizon = self.config.action_horizon as i64;
-                let n = out.size()[1];
-                let velocity = out.narrow(1, n - horizon, horizon);
+                let velocity = self.velocity(&context_kv, vl_mask, state_tokens.as_ref(), &actions, &t);
                 actions = &actions + &velocity * dt;
                 velocities.push(velocity);
             }
             Denoised { actions, velocities }
         })
+    }
+
+    /// GR00T's flow-matching objective (`FlowmatchingActionHead.forward`, as StarVLA trains it):
+    /// the point `(1 - t)·noise + t·actions` on the straight path from noise to the normalized
+    /// `actions` ([B, T, action_dim]), its time discretized to `floor(t·num_timestep_buckets)`, and
+    /// the mean squared error between the predicted velocity and `actions - noise`. `t` ([B],
+    /// float in [0, 1)) and `noise` come from the caller, so a fixed draw gives a fixed loss.
+    pub fn flow_matching_loss(
+        &self,
+        vl_embs: &Tensor,
+        vl_mask: Option<&Tensor>,
+        actions: &Tensor,
+        noise: &Tensor,
+        t: &Tensor,
+        state: Option<&Tensor>,
+    ) -> Tensor {
+        let tt = t.to_kind(Kind::Float).view([-1, 1, 1]);
+        let noisy = noise * (1.0 - &tt) + actions * &tt;
+        let target = actions - noise;
+        let buckets = (t.to_kind(Kind::Float) * self.config.num_timestep_buckets as f64).floor().to_kind(Kind::Int64);
+        let context_kv = self.dit.context_kv(vl_embs);
+        let pred = self.velocity(&context_kv, vl_mask, self.state_tokens(state).as_ref(), &noisy, &buckets);
+        (pred - target).square().mean(Kind::Float)
     }
 }

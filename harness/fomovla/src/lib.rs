@@ -15,6 +15,7 @@ pub mod policy;
 pub mod processor;
 pub mod prompt;
 pub mod text;
+pub mod train;
 pub mod vision;
 pub mod weights;
 

@@ -64,6 +64,17 @@ impl StageTimes {
     }
 }
 
+/// One batch's inputs on the model's device ([`FomoVla::inputs`]).
+pub struct Inputs {
+    pub batch: Batch,
+    /// [images, patches, channels·patch²]: every sample's cameras in order.
+    pixels: Tensor,
+    /// (rows, cols) of each image's patch grid, before the merger.
+    patches: (usize, usize),
+    /// (rows, cols) of each image's token grid.
+    pub grid: (usize, usize),
+}
+
 /// Every stage's output of one batch; the intermediates exist for the parity tests.
 #[cfg_attr(not(test), allow(dead_code))]
 pub struct Forward {
@@ -168,23 +179,17 @@ impl FomoVla {
         !self.heads.is_empty()
     }
 
-    /// `images[b]`: the sample's camera images in `config.cameras` order; `noise`: [B, T, D].
-    /// `with_heads`: also run the optional heads, if any.
-    pub fn forward(&self, images: &[Vec<&Image>], instructions: &[&str], noise: &Tensor, with_heads: bool) -> Result<Forward> {
+    /// One batch's model inputs, built on the CPU: each sample's camera images (in `config.cameras`
+    /// order) through the processor, each instruction through the prompt and the layout.
+    pub fn inputs(&self, images: &[Vec<&Image>], instructions: &[&str]) -> Result<Inputs> {
         let b = images.len();
-        if instructions.len() != b || noise.size()[0] != b as i64 {
-            bail!("{b} image sets, {} instructions, noise for {}", instructions.len(), noise.size()[0]);
+        if instructions.len() != b {
+            bail!("{b} image sets, {} instructions", instructions.len());
         }
         let cams = self.config.cameras.len();
         if let Some(set) = images.iter().find(|s| s.len() != cams) {
             bail!("{} images for {} cameras", set.len(), cams);
         }
-        let lap = |since: &mut std::time::Instant| {
-            let ms = since.elapsed().as_secs_f64() * 1000.0;
-            *since = std::time::Instant::now();
-            ms
-        };
-        let mut since = std::time::Instant::now();
         let flat: Vec<&Image> = images.iter().flatten().copied().collect();
         let mut pixels = Vec::with_capacity(flat.len());
         let mut grid = None;
@@ -199,6 +204,62 @@ impl FomoVla {
         let per_image = (gh / m) * (gw / m);
         let seqs = instructions.iter().map(|i| self.prompt.encode(i, cams, per_image)).collect::<Result<Vec<_>>>()?;
         let batch = layout::build(&seqs, self.prompt.ids, (gh / m, gw / m), self.config.layout.attention).to_device(self.device);
+        Ok(Inputs { batch, pixels: Tensor::stack(&pixels, 0).to_device(self.device), patches: (gh, gw), grid: (gh / m, gw / m) })
+    }
+
+    /// The vision tower on the inputs' pixels. Gradients flow unless the caller turned them off.
+    pub fn vision(&self, inputs: &Inputs) -> VisionOutput {
+        self.vision.forward(&inputs.pixels, inputs.patches.0, inputs.patches.1)
+    }
+
+    /// The decoder: token embeddings with the image features and foresight tokens placed in them,
+    /// under the layout's mask, with DeepStack.
+    pub fn decode(&self, inputs: &Inputs, vision: &VisionOutput) -> TextOutput {
+        let batch = &inputs.batch;
+        let b = batch.input_ids.size()[0];
+        let hidden = self.config.text.hidden_size as i64;
+        let mut embeds = self.text.embed(&batch.input_ids);
+        let visual = batch.visual.unsqueeze(-1);
+        embeds = embeds.masked_scatter(&visual, &vision.merged.reshape([-1, hidden]).to_kind(embeds.kind()));
+        if let Some(fs) = &self.foresight {
+            let rows = fs.repeat([b, 1]);
+            embeds = embeds.masked_scatter(&batch.foresight.unsqueeze(-1), &rows);
+        }
+        let deepstack: Vec<Tensor> = vision.deepstack.iter().map(|d| d.reshape([-1, hidden])).collect();
+        self.text.forward(&embeds, &batch.position_ids, &batch.mask, &batch.visual, &deepstack)
+    }
+
+    /// The action objective on one batch (docs/fomovla.md, "Training"): the flow-matching loss of
+    /// the head on the decoder's last states. `actions`: normalized, [B, T, D]; `noise` like it;
+    /// `t`: [B] flow times in [0, 1). Differentiable in every variable of the model.
+    pub fn action_loss(&self, inputs: &Inputs, actions: &Tensor, noise: &Tensor, t: &Tensor) -> Tensor {
+        let vision = self.vision(inputs);
+        let states = self.decode(inputs, &vision).last_hidden.to_kind(Kind::Float);
+        let d = self.device;
+        self.head.flow_matching_loss(
+            &states,
+            Some(&inputs.batch.attention),
+            &actions.to_device(d),
+            &noise.to_device(d),
+            &t.to_device(d),
+            None,
+        )
+    }
+
+    /// `images[b]`: the sample's camera images in `config.cameras` order; `noise`: [B, T, D].
+    /// `with_heads`: also run the optional heads, if any.
+    pub fn forward(&self, images: &[Vec<&Image>], instructions: &[&str], noise: &Tensor, with_heads: bool) -> Result<Forward> {
+        let b = images.len();
+        if noise.size()[0] != b as i64 {
+            bail!("{b} image sets, noise for {}", noise.size()[0]);
+        }
+        let lap = |since: &mut std::time::Instant| {
+            let ms = since.elapsed().as_secs_f64() * 1000.0;
+            *since = std::time::Instant::now();
+            ms
+        };
+        let mut since = std::time::Instant::now();
+        let inputs = self.inputs(images, instructions)?;
         let mut stages = StageTimes { inputs: lap(&mut since), ..Default::default() };
         // Device work is asynchronous on CUDA: stage times are only meaningful when synchronized.
         let sync = |t: &Tensor| {
@@ -207,34 +268,25 @@ impl FomoVla {
             }
         };
         tch::no_grad(|| {
-            let pixel_values = Tensor::stack(&pixels, 0).to_device(self.device);
-            let vision = self.vision.forward(&pixel_values, gh, gw);
+            let vision = self.vision(&inputs);
             sync(&vision.merged);
             stages.vision = lap(&mut since);
-            let hidden = self.config.text.hidden_size as i64;
-            let mut embeds = self.text.embed(&batch.input_ids);
-            let visual = batch.visual.unsqueeze(-1);
-            embeds = embeds.masked_scatter(&visual, &vision.merged.reshape([-1, hidden]).to_kind(embeds.kind()));
-            if let Some(fs) = &self.foresight {
-                let rows = fs.repeat([b as i64, 1]);
-                embeds = embeds.masked_scatter(&batch.foresight.unsqueeze(-1), &rows);
-            }
-            let deepstack: Vec<Tensor> = vision.deepstack.iter().map(|d| d.reshape([-1, hidden])).collect();
-            let text = self.text.forward(&embeds, &batch.position_ids, &batch.mask, &batch.visual, &deepstack);
+            let text = self.decode(&inputs, &vision);
             let states = text.last_hidden.to_kind(Kind::Float);
             sync(&states);
             stages.decoder = lap(&mut since);
-            let denoised = self.head.denoise(&states, Some(&batch.attention), &noise.to_device(self.device).to_kind(Kind::Float), None);
+            let denoised =
+                self.head.denoise(&states, Some(&inputs.batch.attention), &noise.to_device(self.device).to_kind(Kind::Float), None);
             sync(&denoised.actions);
             stages.action_head = lap(&mut since);
             if let Some(log) = &self.stage_log {
                 log.lock().expect("stage log").push(stages);
             }
             let heads = (with_heads && !self.heads.is_empty()).then(|| {
-                let current = vision.merged.reshape([b as i64, -1, hidden]);
-                self.heads.forward(&states, &batch.visual, &batch.foresight, &current)
+                let current = vision.merged.reshape([b as i64, -1, self.config.text.hidden_size as i64]);
+                self.heads.forward(&states, &inputs.batch.visual, &inputs.batch.foresight, &current)
             });
-            Ok(Forward { batch, vision, text, denoised, grid: (gh / m, gw / m), heads })
+            Ok(Forward { batch: inputs.batch, vision, text, denoised, grid: inputs.grid, heads })
         })
     }
 

@@ -51,6 +51,19 @@ pub enum Gripper {
 }
 
 impl Gripper {
+    /// The model-side value that `to_env` maps to the env's `env` (-1 open, +1 close): what a
+    /// policy trained in this convention is taught to predict. `None` for the sign rules, whose
+    /// model side is not a fixed pair of values.
+    pub fn from_env(self, env: f64) -> Option<f64> {
+        let open = env < 0.0;
+        match self {
+            Gripper::AsIs => Some(env),
+            Gripper::Open01ToEnv | Gripper::Open01SignToEnv => Some(if open { 1.0 } else { 0.0 }),
+            Gripper::Close01ToEnv => Some(if open { 0.0 } else { 1.0 }),
+            Gripper::SignToEnv | Gripper::NegatedSignToEnv => None,
+        }
+    }
+
     pub fn to_env(self, v: f64) -> f64 {
         match self {
             Gripper::AsIs => v,
@@ -137,8 +150,65 @@ impl ActionStats {
         Ok(ActionStats { dataset: key, min, max, q01, q99, mean, std, mask })
     }
 
+    /// Statistics of a dataset's actions (each row one action), computed as StarVLA's data
+    /// pipeline writes them: per dimension min, max, mean, population std, and the 1st and 99th
+    /// percentiles with numpy's default (linear) interpolation. `normalized`: the dimensions that
+    /// are normalized (`mask`).
+    pub fn from_actions(dataset: &str, rows: &[Vec<f64>], normalized: &[bool]) -> Result<Self> {
+        let dim = normalized.len();
+        if rows.is_empty() {
+            bail!("{dataset}: no actions to compute statistics from");
+        }
+        if let Some(r) = rows.iter().find(|r| r.len() != dim) {
+            bail!("{dataset}: a {}-d action among {dim}-d ones", r.len());
+        }
+        let n = rows.len() as f64;
+        let mut s = ActionStats {
+            dataset: dataset.into(),
+            min: vec![],
+            max: vec![],
+            q01: vec![],
+            q99: vec![],
+            mean: vec![],
+            std: vec![],
+            mask: normalized.to_vec(),
+        };
+        for d in 0..dim {
+            let mut v: Vec<f64> = rows.iter().map(|r| r[d]).collect();
+            if let Some(bad) = v.iter().find(|x| !x.is_finite()) {
+                bail!("{dataset}: a non-finite action value {bad} in dimension {d}");
+            }
+            v.sort_by(f64::total_cmp);
+            let mean = v.iter().sum::<f64>() / n;
+            s.min.push(v[0]);
+            s.max.push(v[v.len() - 1]);
+            s.q01.push(quantile(&v, 0.01));
+            s.q99.push(quantile(&v, 0.99));
+            s.mean.push(mean);
+            s.std.push((v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt());
+        }
+        Ok(s)
+    }
+
+    /// StarVLA's `dataset_statistics.json` holding this one dataset.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({ self.dataset.clone(): { "action": {
+            "min": self.min, "max": self.max, "q01": self.q01, "q99": self.q99, "mean": self.mean, "std": self.std, "mask": self.mask,
+        }}})
+    }
+
     fn field(&self, name: &str, v: &[f64], d: usize) -> Result<f64> {
         v.get(d).copied().ok_or_else(|| anyhow!("{}: statistics lack {name}[{d}]", self.dataset))
+    }
+}
+
+/// numpy's `quantile(v, q)` (linear interpolation) of sorted, non-empty `v`.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, frac) = (pos.floor() as usize, pos - pos.floor());
+    match sorted.get(lo + 1) {
+        Some(hi) => sorted[lo] + (hi - sorted[lo]) * frac,
+        None => sorted[lo],
     }
 }
 
@@ -211,6 +281,34 @@ impl Unnormalizer {
     }
 }
 
+impl Unnormalizer {
+    /// The training direction: an env action (the gripper at -1 open / +1 close) to what the
+    /// model is taught to predict, so that [`Unnormalizer::apply`] and [`gripper_to_env`] give it
+    /// back. StarVLA's rule for a range: `2·(x - low)/(high - low + 1e-8) - 1`, clipped to [-1, 1].
+    pub fn normalize(&self, env: &[f64], gripper: Option<(usize, Gripper)>) -> Result<Vec<f64>> {
+        if env.len() != self.rules.len() {
+            bail!("{}-d action, the statistics have {} dimensions", env.len(), self.rules.len());
+        }
+        env.iter()
+            .zip(&self.rules)
+            .enumerate()
+            .map(|(d, (&x, rule))| {
+                let x = match gripper {
+                    Some((g, conv)) if g == d => conv
+                        .from_env(x)
+                        .ok_or_else(|| anyhow!("the gripper convention {conv:?} cannot be trained (its model side is not two values)"))?,
+                    _ => x,
+                };
+                Ok(match *rule {
+                    Rule::Range { low, high } => (2.0 * (x - low) / (high - low + 1e-8) - 1.0).clamp(-1.0, 1.0),
+                    Rule::Affine { mean, std } => (x - mean) / (std + 1e-8),
+                    Rule::Identity => x,
+                })
+            })
+            .collect()
+    }
+}
+
 /// Converts dimension `index` of every action to the env's gripper convention.
 pub fn gripper_to_env(chunk: &mut ActionChunk, index: usize, gripper: Gripper) {
     for a in chunk {
@@ -250,6 +348,25 @@ mod tests {
         let out = u.apply(vec![vec![1.0, 0.5, 0.25]]).unwrap();
         assert_eq!(out, vec![vec![0.5, 1.25, 0.25]]);
         assert!(u.apply(vec![vec![0.0]]).is_err());
+    }
+
+    #[test]
+    fn normalize_is_the_inverse_of_unnormalize_and_the_gripper_rule() {
+        let s = ActionStats::from_actions("t", &[vec![-0.5, 0.2, 0.0], vec![0.5, 0.4, 1.0], vec![0.0, 0.3, 1.0]], &[true, true, false])
+            .unwrap();
+        assert_eq!((s.min.clone(), s.max.clone()), (vec![-0.5, 0.2, 0.0], vec![0.5, 0.4, 1.0]));
+        assert!((s.q99[0] - 0.49).abs() < 1e-12 && (s.q01[1] - 0.202).abs() < 1e-12, "numpy's linear quantiles: {s:?}");
+        assert!((s.std[0] - (1.0f64 / 6.0).sqrt()).abs() < 1e-12, "population std");
+        let u = Unnormalizer::per_dimension(&s, &[NormMode::MinMax, NormMode::Q99, NormMode::None], Some(2)).unwrap();
+        for env in [vec![0.25, 0.3, -1.0], vec![-0.5, 0.35, 1.0]] {
+            let model = u.normalize(&env, Some((2, Gripper::Open01ToEnv))).unwrap();
+            assert_eq!(model[2], if env[2] < 0.0 { 1.0 } else { 0.0 }, "1 = open");
+            let mut back = u.apply(vec![model]).unwrap();
+            gripper_to_env(&mut back, 2, Gripper::Open01ToEnv);
+            assert!(back[0].iter().zip(&env).all(|(a, b)| (a - b).abs() < 1e-6), "{back:?} vs {env:?}");
+        }
+        assert!(u.normalize(&[0.0, 0.3, 1.0], Some((2, Gripper::SignToEnv))).is_err());
+        assert!(ActionStats::from_actions("t", &[vec![f64::NAN, 0.0, 0.0]], &[true; 3]).is_err());
     }
 
     #[test]
