@@ -9,6 +9,7 @@ mod probe;
 mod reporter;
 mod run;
 mod slurm;
+mod train_command;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
 use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, shard, solvability, suite};
@@ -351,6 +352,33 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             println!("wrote a demo FoMoVLA checkpoint (random weights) to {}", dir.display());
             println!("try: fomo-eval run libero-spatial --policy fomovla:{} --tasks 0 --trials 1", dir.display());
             Ok(())
+        }
+        PolicyCommand::Train {
+            data,
+            init,
+            out,
+            steps,
+            batch,
+            lr,
+            warmup,
+            weight_decay,
+            clip_grad_norm,
+            seed,
+            save_every,
+            resume,
+            no_rotate,
+            device,
+        } => {
+            let options = fomovla::train::TrainOptions {
+                steps,
+                batch: batch as usize,
+                warmup,
+                optimizer: fomovla::train::optim::AdamWConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay },
+                clip_grad_norm,
+                seed,
+                rotate_180: !no_rotate,
+            };
+            train_command::run(&data, &init, &out, options, save_every, resume, &device)
         }
         PolicyCommand::Info { dir, config } => fomovla::info::run(dir.as_deref(), config.as_deref()).map_err(|e| BadInput(e).into()),
         PolicyCommand::Bench { target, batch, calls, warmup, device, dtype, visuals, stages } => {

@@ -267,6 +267,67 @@ pub enum PolicyCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Train a FoMoVLA checkpoint natively (tch) on LIBERO-layout HDF5 demonstrations (`fomo-eval
+    /// demos` writes them; LIBERO's released datasets have the same keys) with the action objective
+    #[command(after_help = "What it optimizes: GR00T's flow-matching loss of the DiT action head on the VLM's states, every\n\
+        module trained (AdamW, linear warm-up then cosine decay, global gradient clipping). The paper's foresight\n\
+        and point-track objectives are not built yet (docs/fomovla.md, \"Training\"). Frames are turned into\n\
+        model inputs as evaluation turns renders into them (rotated 180 degrees, the checkpoint's client resize),\n\
+        actions with the inverse of evaluation's un-normalization; dataset_statistics.json is computed from the\n\
+        training actions and config.json's training_data names the files.\n\n\
+        OUT is an ordinary checkpoint (`--policy fomovla:OUT`), rewritten every --save-every steps, with\n\
+        OUT/train/{state.json, optimizer.safetensors, log.jsonl, loss.svg} beside it. The same seed, data and\n\
+        options compute the same steps on CPU; an interrupted run goes on from its last save with --resume\n\
+        (refused when the options or the data changed).\n\n\
+        Examples:\n  fomo-eval demos libero-object --episodes 10 --image-size 256x256 --out datasets/libero-object-expert\n  \
+        fomo-eval policy train --data datasets/libero-object-expert --init harness/fomovla/presets/demo.json --out runs/trained\n  \
+        fomo-eval run libero-object --policy fomovla:runs/trained --trials 10\n\n\
+        Exit codes: 0 trained, 2 bad input (data, init, options, a resume that would not continue the same run), 1 otherwise.")]
+    Train {
+        /// LIBERO-layout .hdf5 files, or directories searched for them (comma-separated or repeated)
+        #[arg(long, required = true, value_delimiter = ',')]
+        data: Vec<PathBuf>,
+        /// A config .json to start from random weights (e.g. harness/fomovla/presets/demo.json), or a
+        /// fomovla checkpoint directory to fine-tune
+        #[arg(long)]
+        init: PathBuf,
+        /// Output checkpoint directory (new, or the one to --resume)
+        #[arg(long)]
+        out: PathBuf,
+        /// Optimizer steps in all (the cosine schedule ends at this step)
+        #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+        steps: u64,
+        /// Samples (one frame and its action chunk each) per step
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=4096))]
+        batch: u64,
+        /// Peak learning rate
+        #[arg(long, default_value_t = 3e-4)]
+        lr: f64,
+        /// Steps of linear warm-up from 0 to --lr
+        #[arg(long, default_value_t = 100)]
+        warmup: u64,
+        #[arg(long, default_value_t = 0.01)]
+        weight_decay: f64,
+        /// Largest global gradient norm; larger gradients are scaled down to it
+        #[arg(long, default_value_t = 1.0)]
+        clip_grad_norm: f64,
+        /// Seed of the random initialisation and of every draw (samples, noise, flow times)
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the checkpoint and the training state every this many steps, and at the end
+        #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+        save_every: u64,
+        /// Continue the training run in --out from its last save
+        #[arg(long)]
+        resume: bool,
+        /// Do not rotate frames by 180 degrees (only for data whose frames are already upright, to be
+        /// evaluated on a suite with rotate_180 = false)
+        #[arg(long)]
+        no_rotate: bool,
+        /// cpu | cuda | cuda:N | auto
+        #[arg(long, default_value = "cpu")]
+        device: String,
+    },
     /// Describe a FoMoVLA / StarVLA-GR00T checkpoint without loading it: config, layout, parameters
     /// per module (checkpoint vs config), dtypes, optional training-only heads
     #[command(after_help = "Examples:\n  fomo-eval policy info runs/demo-fomovla\n  \

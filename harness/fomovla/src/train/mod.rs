@@ -439,8 +439,8 @@ mod tests {
     use hdf5_metno as hdf5;
 
     /// A LIBERO-layout file written with the HDF5 library itself: `demos` demonstrations of
-    /// `len` steps, 32x32 frames in which a bright square moves with the step, actions that
-    /// depend on the step (the arm moving right then left, the gripper closing half-way).
+    /// `len` steps, 32x32 frames whose lit half shows the phase (left, then right), actions of
+    /// the phase (the arm moving one way then the other, the gripper closing half-way).
     pub(crate) fn write_demo_file(path: &Path, instruction: &str, demos: usize, len: usize) {
         let f = hdf5::File::create(path).unwrap();
         let data = f.create_group("data").unwrap();
@@ -457,7 +457,8 @@ mod tests {
                 actions.extend([if phase < 0.5 { 0.6 } else { -0.6 }, 0.1 * d as f64, 0.0, 0.0, 0.0, 0.05, grip]);
                 for y in 0..32 {
                     for x in 0..32 {
-                        let lit = (x / 8) == (t % 4) && y < 16;
+                        // The half of the picture that is lit tells the phase apart.
+                        let lit = (x < 16) == (phase < 0.5) && y / 8 == t % 4;
                         frames.extend([if lit { 250u8 } else { 20 }, (4 * y) as u8, (4 * x) as u8]);
                     }
                 }
@@ -477,7 +478,7 @@ mod tests {
                 steps,
                 batch: 4,
                 warmup: 2,
-                optimizer: AdamWConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 },
+                optimizer: AdamWConfig { lr: 3e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 },
                 clip_grad_norm: 1.0,
                 seed: 5,
                 rotate_180: true,
@@ -503,9 +504,9 @@ mod tests {
         let data = vec![tmp.path().to_path_buf()];
 
         let long = tmp.path().join("long");
-        let log = train(&request(&data, &long, 60, false), &mut quiet).unwrap();
+        let log = train(&request(&data, &long, 120, false), &mut quiet).unwrap();
         let mean = |s: &[StepLog]| s.iter().map(|l| l.loss_action).sum::<f64>() / s.len() as f64;
-        let (first, last) = (mean(&log[..10]), mean(&log[50..]));
+        let (first, last) = (mean(&log[..10]), mean(&log[log.len() - 10..]));
         eprintln!("action loss: first 10 steps {first:.4}, last 10 {last:.4}");
         assert!(last < 0.75 * first, "the action loss did not fall: {first} -> {last}");
         let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(long.join("config.json")).unwrap()).unwrap();
@@ -518,7 +519,24 @@ mod tests {
         assert_eq!(logged.len(), log.len());
         assert!(logged.iter().zip(&log).all(|(a, b)| a.step == b.step && (a.loss - b.loss).abs() < 1e-12 && (a.lr - b.lr).abs() < 1e-15));
         assert!(std::fs::read_to_string(long.join("train/loss.svg")).unwrap().contains("<polyline"));
-        FomoVla::load(&long, Device::Cpu, Kind::Float).expect("the trained checkpoint loads as a fomovla-v1 checkpoint");
+        let trained = FomoVla::load(&long, Device::Cpu, Kind::Float).expect("the trained checkpoint loads as a fomovla-v1 checkpoint");
+
+        // Closed over evaluation's own conversions: the first frame as a policy sees it, the chunk
+        // un-normalized and its gripper converted; the trained model's first actions are nearer
+        // the demonstrated ones than the same model's at initialisation.
+        let demo = &data::read_file(&file, &["agentview".to_string()]).unwrap()[0];
+        let req = request(&data, &long, 120, false);
+        let stats = statistics(&config_of(&req.init).unwrap(), std::slice::from_ref(demo), "t").unwrap();
+        let initial = load_init(&req.init, &stats, Device::Cpu, req.options.seed).unwrap().model;
+        let view = demo.frames[0][0].policy_view(true, 224, 224, trained.config.processor.client_resize);
+        let noise = Tensor::zeros([1, 8, 7], (Kind::Float, Device::Cpu));
+        let error = |m: &FomoVla| {
+            let chunk = m.act(&[vec![&view]], &[demo.instruction.as_str()], &noise).unwrap().remove(0).unwrap();
+            chunk.iter().zip(demo.chunk(0, 8)).map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>()).sum::<f64>() / 8.0
+        };
+        let (before, after) = (error(&initial), error(&trained));
+        eprintln!("first chunk's mean L1 error to the demonstration: initial {before:.3}, trained {after:.3}");
+        assert!(after < 0.7 * before, "training did not move the first actions toward the demonstration: {before} -> {after}");
 
         let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
         train(&request(&data, &a, 6, false), &mut quiet).unwrap();
