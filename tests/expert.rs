@@ -1,7 +1,8 @@
 //! The privileged scripted expert end to end: a real libero_object episode that succeeds through
 //! the whole pipeline (worker, expert_step, journal, tables, recorder, solvability table, report
 //! with the oracle column), the same episode again under `run --policy expert` with identical
-//! results, and the refusals.
+//! results, and the refusals; demonstrations recorded, replayed, trained on and the trained
+//! checkpoint evaluated.
 
 mod common;
 
@@ -110,4 +111,73 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     // LIBERO's own validity check: the stored actions, replayed from the stored init state, solve the task.
     assert_eq!(s["replay_success"], true, "{s}");
     assert_eq!(s["replay_done_at"].as_u64().unwrap(), steps, "{s}");
+
+    // The demonstrations train a FoMoVLA (`policy train`, the real file through libhdf5), and the
+    // trained checkpoint runs as any checkpoint does.
+    let trained = tmp.path().join("trained");
+    let preset = repo().join("harness/fomovla/presets/demo.json");
+    let train_args = |steps: &str| {
+        vec![
+            "policy".to_string(),
+            "train".into(),
+            "--data".into(),
+            out.to_str().unwrap().into(),
+            "--init".into(),
+            preset.to_str().unwrap().into(),
+            "--out".into(),
+            trained.to_str().unwrap().into(),
+            "--steps".into(),
+            steps.into(),
+            "--batch".into(),
+            "4".into(),
+            "--warmup".into(),
+            "2".into(),
+            "--lr".into(),
+            "3e-3".into(),
+            "--save-every".into(),
+            "10".into(),
+        ]
+    };
+    let args = train_args("20");
+    let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>(), 5 * MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("training on 1 demonstrations") && text(&o).contains("step 20: loss"), "{}", text(&o));
+    let log: Vec<serde_json::Value> =
+        std::fs::read_to_string(trained.join("train/log.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(log.len(), 20);
+    assert!(log.iter().all(|l| l["loss_action"].as_f64().unwrap().is_finite()), "{log:?}");
+    let cfg = json(&trained.join("config.json"));
+    assert_eq!(cfg["training_data"], serde_json::json!(["libero_object/pick_up_the_cream_cheese_and_place_it_in_the_basket_demo"]));
+    let stats = json(&trained.join("dataset_statistics.json"));
+    let action = &stats.as_object().unwrap().values().next().unwrap()["action"];
+    assert!(action["min"][6] == 0.0 && action["max"][6] == 1.0, "the expert opens and closes, in the model's 0/1 form: {stats}");
+    let again = run(&args.iter().map(String::as_str).collect::<Vec<_>>(), MIN);
+    assert_eq!(again.status.code(), Some(2), "a second run into a trained directory is refused: {}", text(&again));
+    let mut longer = train_args("30");
+    longer.push("--resume".into());
+    let refused = run(&longer.iter().map(String::as_str).collect::<Vec<_>>(), MIN);
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused));
+    assert!(text(&refused).contains("would not continue the same run"), "{}", text(&refused));
+    let policy = format!("fomovla:{}", trained.display());
+    let evaluated = tmp.path().join("eval");
+    let o = run(
+        &[
+            "run",
+            "libero-object",
+            "--tasks",
+            "1",
+            "--trials",
+            "1",
+            "--max-steps",
+            "16",
+            "--policy",
+            &policy,
+            "--out",
+            evaluated.to_str().unwrap(),
+        ],
+        5 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let e = &episodes(&evaluated)[0];
+    assert!(e["outcome"] != "error" && e["steps"].as_u64().unwrap() > 0, "the trained checkpoint acts in the simulator: {e}");
 }

@@ -67,6 +67,8 @@ pub fn run(
             .expect("valid template")
             .progress_chars("=> "),
     );
+    // A hidden bar prints nothing, not even its println: logs get plain lines.
+    let say = |line: String| if tty { bar.println(line) } else { eprintln!("{line}") };
     let mut started = false;
     let mut last_loss = f64::NAN;
     let mut on_event = |e: Event| {
@@ -75,7 +77,7 @@ pub fn run(
                 started = true;
                 bar.set_position(from_step);
                 let from = if from_step > 0 { format!(", resuming at step {from_step}") } else { String::new() };
-                bar.println(format!("training on {demos} demonstrations ({samples} samples) for {steps} steps{from}"));
+                say(format!("training on {demos} demonstrations ({samples} samples) for {steps} steps{from}"));
             }
             Event::Step(l) => {
                 last_loss = l.loss;
@@ -83,12 +85,7 @@ pub fn run(
                 bar.set_message(format!("loss {:.4}  lr {:.2e}", l.loss, l.lr));
             }
             Event::Saved { step } => {
-                let line = format!("step {step}: loss {last_loss:.4}; saved {}", out.display());
-                if tty {
-                    bar.println(line);
-                } else {
-                    eprintln!("{line}");
-                }
+                say(format!("step {step}: loss {last_loss:.4}; saved {}", out.display()));
             }
         }
         ControlFlow::Continue(())
