@@ -1,7 +1,7 @@
 # The two commands of the README: `make run` (set up everything, then the main job) and `make test`.
 BIN := target/release/fomo-eval
 
-.PHONY: setup run test bench try-cuda-install
+.PHONY: setup run test bench train-cpu try-cuda-install
 
 setup:
 	bash scripts/setup.sh
@@ -26,6 +26,12 @@ test:
 
 bench: setup
 	.venv/bin/python scripts/bench_overhead.py
+
+# Issue #33's CPU recipe (hours): held-out expert demonstrations, `policy train` of the CPU preset,
+# evaluation on the official init states; resumable, logs under runs/train-cpu/logs. Run it in the
+# background: `nohup make train-cpu >/dev/null 2>&1 &` (scripts/train_cpu.sh lists its knobs).
+train-cpu: setup
+	bash scripts/train_cpu.sh
 
 # The CUDA libtorch's install path, forced on any machine (GPU or not), with the test suite on it;
 # then back to the machine's own variant (scripts/try_cuda_install.sh; QUICK=1 for the FoMoVLA tests).

@@ -74,12 +74,17 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demos");
     let o = run(
-        &["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--out", out.to_str().unwrap()],
+        &["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--scenes", "drawn", "--out", out.to_str().unwrap()],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
     let index = json(&out.join("demos.json"));
     assert_eq!(index[0]["saved"], 1, "{index}");
+    // A held-out scene: the env's own draw with the drawn-scene seed, not an official init state.
+    assert_eq!((index[0]["scenes"].as_str(), index[0]["seed"].as_u64()), (Some("drawn"), Some(1000)), "{index}");
+    assert!(index[0]["nearest_official"][0].as_f64().unwrap() > 1e-3, "{index}");
+    let drawn = &episodes(&out.join("run"))[0]["drawn_scene"];
+    assert_eq!(drawn["nearest_official"], index[0]["nearest_official"][0], "the journal records the same distance: {drawn}");
     let file = out.join("libero_object/pick_up_the_cream_cheese_and_place_it_in_the_basket_demo.hdf5");
     assert_eq!(index[0]["file"], file.to_str().unwrap());
     assert!(!out.join(".parts").exists(), "part files are removed once merged");
@@ -158,6 +163,13 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     let refused = run(&longer.iter().map(String::as_str).collect::<Vec<_>>(), MIN);
     assert_eq!(refused.status.code(), Some(2), "{}", text(&refused));
     assert!(text(&refused).contains("would not continue the same run"), "{}", text(&refused));
+    // The checkpoint knows the scenes it was trained on (from demos.json): the drawn one.
+    let scenes = &cfg["training_scenes"][0];
+    assert_eq!((scenes["scenes"].as_str(), scenes["seed"].as_u64(), &scenes["trials"]), (Some("drawn"), Some(1000), &serde_json::json!([0])), "{cfg}");
+    // Had it been trained on official init state 0, evaluating that state is a recorded deviation.
+    let mut official = cfg.clone();
+    official["training_scenes"][0]["scenes"] = "official".into();
+    std::fs::write(trained.join("config.json"), serde_json::to_string_pretty(&official).unwrap()).unwrap();
     let policy = format!("fomovla:{}", trained.display());
     let evaluated = tmp.path().join("eval");
     let o = run(
@@ -180,4 +192,9 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     assert!(o.status.success(), "{}", text(&o));
     let e = &episodes(&evaluated)[0];
     assert!(e["outcome"] != "error" && e["steps"].as_u64().unwrap() > 0, "the trained checkpoint acts in the simulator: {e}");
+    let deviations = json(&evaluated.join("run.json"))["deviations"].clone();
+    assert!(
+        deviations.as_array().unwrap().iter().any(|d| d.as_str().unwrap().starts_with("1 of 1 episodes start from official init states the policy was trained on")),
+        "{deviations}"
+    );
 }

@@ -121,6 +121,8 @@ class LiberoTask:
         self.env_key: tuple[str, str, int] | None = None
         self.resets = 0
         self.rebuilt = False
+        # `reset(drawn=True)`: the nearest official init state to the drawn scene (for the reply).
+        self.drawn_scene: dict | None = None
         # An env taken over from another instance of its env group: seeded anew before its first reset.
         self.adopted = False
         self.obs: dict[str, np.ndarray] = {}
@@ -250,11 +252,20 @@ class LiberoTask:
         demo: bool = False,
         trial: int = 0,
         schedule: str = "reference",
+        drawn: bool = False,
     ) -> dict:
         """Official order: seed, reset, then set the fixed init state; then the harness's own
-        perturbation, if any (perturb.py). Returns what the perturbation did."""
+        perturbation, if any (perturb.py). Returns what the perturbation did.
+
+        `drawn`: keep the scene this reset drew from the BDDL's placement regions (objects and
+        fixtures, from the env's seed and its reset count) instead of setting a fixed init state:
+        a scene no official init state holds (`demos --scenes drawn`). `self.drawn_scene` then says
+        how far it is from the nearest official one."""
         if schedule not in RESET_SCHEDULES:
             raise ValueError(f"unknown reset schedule {schedule!r}; known: {', '.join(RESET_SCHEDULES)}")
+        self.drawn_scene = None
+        if drawn and (init_state is not None or perturbation):
+            raise ValueError("a drawn scene takes no init state and no perturbation")
         if init_state is None and not 0 <= init_state_index < len(self.init_states):
             raise IndexError(f"task has init states 0..{len(self.init_states) - 1}, not {init_state_index}")
         layout = (perturbation or {}).get("layout") or {}
@@ -271,6 +282,15 @@ class LiberoTask:
         key = (self._env_group_key() if scene == self.info.bddl_file else scene, text, seed)
         self._reach_scene(key, scene, trial if schedule == "reference" else 0, fresh=schedule == "rebuild")
         assert self.env is not None
+        if drawn:
+            self.drawn_scene = self._nearest_official(self.sim_state())
+            # The reset's own observation, regenerated without moving the observables' clocks.
+            self.obs = self._regenerate_obs()
+            self.pending_textures = {}
+            self.captured, self.capture_armed = {}, False
+            self.expert = None
+            self.demo = DemoBuffer() if demo else None
+            return {}
         if init_state is None:
             init_state = self.init_states[init_state_index]
         if distractors:
@@ -293,6 +313,16 @@ class LiberoTask:
         self.pending_textures = applied.textures
         self.obs = self._regenerate_obs()
         return applied.details
+
+    def _nearest_official(self, state: np.ndarray) -> dict:
+        """The official init state nearest to `state` (largest absolute difference over every
+        entry but the time), and that difference: 0 would mean the drawn scene is an official one."""
+        official = np.asarray(self.init_states, dtype=np.float64)
+        if official.ndim != 2 or official.shape[1] != state.shape[0]:
+            return {"nearest_official": None, "nearest_index": None}
+        gaps = np.abs(official[:, 1:] - state[None, 1:]).max(axis=1)
+        k = int(np.argmin(gaps))
+        return {"nearest_official": float(gaps[k]), "nearest_index": k}
 
     def _reach_scene(self, key: tuple[str, str, int], scene: str, trial: int, fresh: bool) -> None:
         """Leaves the env just reset for the (trial+1)-th time since it was built for `key` and

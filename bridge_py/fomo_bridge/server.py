@@ -129,12 +129,15 @@ class Worker:
             demo=bool(msg.header.get("demo", False)),
             trial=int(msg.header["trial"]),
             schedule=str(msg.header["reset_schedule"]),
+            drawn=bool(msg.header.get("drawn_scene", False)),
         )
         reply = self._observation(msg, executed=0, done=False, reward=0.0)
         reply.header["env_rebuilt"] = task.rebuilt
         reply.header["resets"] = task.resets
         if applied:
             reply.header["perturbation_applied"] = applied
+        if task.drawn_scene is not None:
+            reply.header["drawn_scene"] = task.drawn_scene
         return reply
 
     def step(self, msg: Message) -> Message:

@@ -120,6 +120,19 @@ pub struct EpisodeRecord {
     /// same scene; the outcome is the same either way, this only explains the wall time).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub env_built: Option<bool>,
+    /// `demos --scenes drawn`: the episode started from the scene its reset drew, this far from
+    /// the nearest official init state.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drawn_scene: Option<DrawnScene>,
+}
+
+/// A scene drawn by the env's own reset (the BDDL's placement regions) instead of a fixed init
+/// state, and the official init state nearest to it (largest absolute difference over the
+/// flattened sim state, time excluded). `nearest_official` is None for a task without init states.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct DrawnScene {
+    pub nearest_official: Option<f64>,
+    pub nearest_index: Option<usize>,
 }
 
 impl EpisodeRecord {
@@ -341,6 +354,7 @@ pub(crate) mod tests {
             perturbation: None,
             expert_phase: None,
             env_built: None,
+            drawn_scene: None,
         }
     }
 

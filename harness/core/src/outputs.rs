@@ -49,6 +49,23 @@ pub struct DemosConfig {
     pub dir: PathBuf,
     /// Camera renders (height, width); LIBERO's released datasets use 128 x 128.
     pub image_size: [u32; 2],
+    /// Which scenes the demonstrations start from (older recordings: the official init states).
+    #[serde(default)]
+    pub scenes: Scenes,
+}
+
+/// Where demonstrations start: LIBERO's fixed init states, or scenes the env's own reset draws
+/// from the BDDL's placement regions, which no official init state holds (held out from every
+/// evaluation on the official states).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Scenes {
+    /// Trial k starts from official init state k (LIBERO's way of recording).
+    #[default]
+    Official,
+    /// Trial k starts from the scene of the env's (k+1)-th reset after it was built with the
+    /// run's seed (`--scene-seed`), no init state set.
+    Drawn,
 }
 
 impl DemosConfig {

@@ -153,6 +153,7 @@ impl EpisodePlan {
             perturbation: self.task.perturbation.clone(),
             expert_phase: None,
             env_built: None,
+            drawn_scene: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,

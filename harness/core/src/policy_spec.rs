@@ -28,8 +28,54 @@ pub struct PolicySpec {
     /// `--zero-shot` refuses a policy trained on LIBERO-Plus.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub training_data: Vec<String>,
+    /// The scenes of each task the policy was trained on, where it knows them (a checkpoint of
+    /// `policy train` on `fomo-eval demos` data); `run` records a deviation for every episode
+    /// that starts from one of them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub training_scenes: Vec<TrainingScenes>,
     /// The privileged expert: it runs inside the worker next to the simulator (it reads state no
     /// observation carries), so episodes ask the worker for its actions instead of calling `act`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub runs_in_worker: bool,
+}
+
+/// The scenes of one task a policy was trained on (`demos.json` of its data, copied into the
+/// checkpoint by `policy train`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrainingScenes {
+    /// Member suite and task name, as `fomo-eval list tasks` names them.
+    pub suite: String,
+    pub task_name: String,
+    pub scenes: crate::outputs::Scenes,
+    /// The env seed the scenes were reached with (None: not recorded).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Official scenes: the init-state indices; drawn scenes: the trials (the env's resets).
+    pub trials: Vec<u32>,
+}
+
+impl TrainingScenes {
+    /// Whether an episode of `suite`/`task_name` starting from official init state `init_state`
+    /// starts from a scene of this training data.
+    pub fn holds(&self, suite: &str, task_name: &str, init_state: usize) -> bool {
+        self.scenes == crate::outputs::Scenes::Official
+            && self.suite == suite
+            && self.task_name == task_name
+            && self.trials.iter().any(|&k| k as usize == init_state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_official_training_scenes_of_the_same_task_and_state_are_held() {
+        let official = TrainingScenes { suite: "libero_object".into(), task_name: "t".into(), scenes: crate::outputs::Scenes::Official, seed: Some(7), trials: vec![0, 3] };
+        assert!(official.holds("libero_object", "t", 3));
+        assert!(!official.holds("libero_object", "t", 1), "another init state");
+        assert!(!official.holds("libero_object", "u", 3) && !official.holds("libero_goal", "t", 3), "another task");
+        let drawn = TrainingScenes { scenes: crate::outputs::Scenes::Drawn, ..official };
+        assert!(!drawn.holds("libero_object", "t", 3), "drawn scenes are no official init state");
+    }
 }

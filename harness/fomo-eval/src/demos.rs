@@ -14,7 +14,7 @@ use tokio::io::AsyncWriteExt;
 use crate::journal::{EpisodeRecord, Outcome};
 use crate::paths::Paths;
 
-pub use fomo_core::outputs::{part_key, part_path, DemosConfig};
+pub use fomo_core::outputs::{part_key, part_path, DemosConfig, Scenes};
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct TaskDemos {
@@ -23,10 +23,19 @@ pub struct TaskDemos {
     pub task_name: String,
     pub attempted: u64,
     pub saved: u64,
-    /// Trials (init states) whose demonstrations are in the file, in order: demo_i = trials[i].
+    /// Trials whose demonstrations are in the file, in order: demo_i = trials[i]. Official
+    /// scenes: trial k = official init state k. Drawn scenes: the env's (k+1)-th reset after it
+    /// was built with `seed`.
     pub trials: Vec<u32>,
     pub file: Option<PathBuf>,
     pub samples: u64,
+    pub scenes: Scenes,
+    /// The env seed the scenes were reached with.
+    pub seed: u64,
+    /// Drawn scenes: per saved demonstration (in `trials` order), the distance to the nearest
+    /// official init state (largest absolute difference of the flattened sim state).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub nearest_official: Vec<Option<f64>>,
 }
 
 #[derive(Deserialize)]
@@ -54,6 +63,9 @@ pub async fn finish(paths: &Paths, cfg: &DemosConfig, records: &[EpisodeRecord])
             trials: Vec::new(),
             file: None,
             samples: 0,
+            scenes: cfg.scenes,
+            seed: r.seed,
+            nearest_official: Vec::new(),
         });
         if r.outcome != Outcome::Error {
             t.attempted += 1;
@@ -65,6 +77,10 @@ pub async fn finish(paths: &Paths, cfg: &DemosConfig, records: &[EpisodeRecord])
     let mut files = Vec::new();
     for t in tasks.values_mut() {
         t.trials.sort_unstable();
+        if t.scenes == Scenes::Drawn {
+            let of = |k: u32| records.iter().rfind(|r| r.suite == t.suite && r.task_index == t.task_index && r.trial == k);
+            t.nearest_official = t.trials.iter().map(|&k| of(k).and_then(|r| r.drawn_scene.as_ref()).and_then(|d| d.nearest_official)).collect();
+        }
         if t.trials.is_empty() {
             continue;
         }

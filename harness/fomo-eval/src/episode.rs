@@ -35,6 +35,8 @@ pub struct EpisodeSettings {
     pub policy_name: String,
     /// `fomo-eval demos`: where successful expert episodes are written as part files.
     pub demos: Option<std::path::PathBuf>,
+    /// `demos --scenes drawn`: episodes start from the scene their reset draws, no init state set.
+    pub drawn_scenes: bool,
     pub reset_schedule: crate::plan::ResetSchedule,
 }
 
@@ -79,9 +81,9 @@ pub async fn run(
             None
         }
     };
-    let mut so_far = SoFar { frames: Sha256::new(), steps: 0, recorder, applied: None, phase: None, env_built: None };
+    let mut so_far = SoFar { frames: Sha256::new(), steps: 0, recorder, applied: None, phase: None, env_built: None, drawn_scene: None };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
-    let SoFar { frames, steps, recorder, applied, phase, env_built } = so_far;
+    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene } = so_far;
     // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
     if !policy.spec.runs_in_worker {
         let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
@@ -108,6 +110,7 @@ pub async fn run(
             (Outcome::Error, Some(ErrorClass::SimulatorError.message(&text)), String::new())
         }
         Err(EpisodeError::Policy(e)) => (Outcome::Error, Some(ErrorClass::PolicyError.message(&e)), String::new()),
+        Err(EpisodeError::Simulator(e)) => (Outcome::Error, Some(ErrorClass::SimulatorError.message(&e)), String::new()),
     };
     let mut base = plan.record(outcome, attempts, slot.handle.id.clone());
     if let (Some(p), Some(a)) = (base.perturbation.as_mut(), applied) {
@@ -121,6 +124,7 @@ pub async fn run(
         final_state_sha256: final_state,
         expert_phase: phase,
         env_built,
+        drawn_scene,
         ..base
     };
     if let Some(r) = recorder {
@@ -174,11 +178,14 @@ struct SoFar {
     /// The expert's last phase.
     phase: Option<String>,
     env_built: Option<bool>,
+    drawn_scene: Option<fomo_core::journal::DrawnScene>,
 }
 
 enum EpisodeError {
     Worker(WorkerError),
     Policy(String),
+    /// The simulator's reply was well-formed but unusable for this episode.
+    Simulator(String),
 }
 
 impl From<WorkerError> for EpisodeError {
@@ -241,6 +248,7 @@ async fn drive(
             seed: plan.key.seed,
             render: s.warmup_steps == 0 && renders,
             demo: s.demos.is_some() && policy.spec.runs_in_worker,
+            drawn_scene: s.drawn_scenes,
             trial: plan.key.trial,
             reset_schedule: s.reset_schedule,
         },
@@ -250,6 +258,15 @@ async fn drive(
     .await?;
     e.applied = obs.perturbation_applied.take();
     e.env_built = obs.env_rebuilt;
+    if s.drawn_scenes {
+        let scene = obs.drawn_scene.take().ok_or_else(|| EpisodeError::Simulator("the worker did not report the drawn scene".into()))?;
+        // A drawn scene that is an official init state would put a training scene into every
+        // official evaluation: refused, never recorded.
+        if scene.nearest_official.is_some_and(|d| d < 1e-6) {
+            return Err(EpisodeError::Simulator(format!("the drawn scene equals official init state {:?}", scene.nearest_index)));
+        }
+        e.drawn_scene = Some(scene);
+    }
     if s.warmup_steps > 0 {
         let noop = vec![s.warmup_action.clone(); s.warmup_steps as usize];
         obs = protocol::step(&mut slot.handle, &noop, renders, step_timeout(s, noop.len())).await?;

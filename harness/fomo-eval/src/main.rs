@@ -53,8 +53,9 @@ fn main() -> ExitCode {
         match cli.command {
             Command::Run(args) => run_command(args, paths).await,
             Command::Validate(args) => validate_command(args, paths).await,
-            Command::Demos { suite, episodes, out, tasks, workers, image_size } => {
-                demos_command(&suite, episodes, &out, tasks, workers, image_size, paths).await
+            Command::Demos { suite, episodes, out, tasks, workers, image_size, scenes, scene_seed } => {
+                let seed = scene_seed.or((scenes == fomo_core::outputs::Scenes::Drawn).then_some(DRAWN_SCENE_SEED));
+                demos_command(&suite, episodes, &out, tasks, workers, (image_size, scenes, seed), paths).await
             }
             Command::List { what, suite, json } => list_command(&what, suite.as_deref(), json, &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, render_backend).await,
@@ -274,13 +275,17 @@ async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Res
     Ok(exit)
 }
 
+/// `demos --scenes drawn` without `--scene-seed`: an env seed no suite evaluates with.
+const DRAWN_SCENE_SEED: u64 = 1000;
+
+/// `recording`: the camera size, which scenes, and the env seed (None: the suite's).
 async fn demos_command(
     suite: &str,
     episodes: u32,
     out: &std::path::Path,
     tasks: Option<Vec<usize>>,
     workers: u64,
-    image_size: [u32; 2],
+    (image_size, scenes, seed): ([u32; 2], fomo_core::outputs::Scenes, Option<u64>),
     paths: paths::Paths,
 ) -> anyhow::Result<ExitCode> {
     let run_dir = out.join("run");
@@ -300,10 +305,11 @@ async fn demos_command(
         args.policy = Some("expert".into());
         args.trials = Some(episodes);
         args.tasks = tasks;
+        args.seed = seed;
         args.out = Some(run_dir.clone());
     }
     let dir = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
-    let cfg = demos::DemosConfig { dir, image_size };
+    let cfg = demos::DemosConfig { dir, image_size, scenes };
     args.demos = Some(cfg.clone());
     let python = paths.clone();
     let exit = run_command(args, paths).await?;

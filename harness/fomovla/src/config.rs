@@ -247,6 +247,10 @@ pub struct FomoVlaConfig {
     /// `--zero-shot` refuses LIBERO-Plus data).
     #[serde(default)]
     pub training_data: Vec<String>,
+    /// Which scenes of each task the training data started from (`policy train` copies them from
+    /// the data's `demos.json`); `run` records a deviation for episodes on those scenes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub training_scenes: Vec<fomo_core::policy_spec::TrainingScenes>,
     /// FoMoVLA's optional visualization heads (docs/fomovla.md, "Optional heads"). Each is built
     /// only when the checkpoint carries its tensors and runs only when something records.
     #[serde(default)]

@@ -186,6 +186,7 @@ impl FomoVlaPolicy {
             max_batch: opts.max_batch.max(1),
             resize: Some(c.processor.client_resize),
             training_data: c.training_data.clone(),
+            training_scenes: c.training_scenes.clone(),
             runs_in_worker: false,
         };
         FomoVlaPolicy { model: std::sync::Mutex::new(model), spec, dir: dir.to_path_buf(), opts }

@@ -38,6 +38,7 @@ impl ZeroPolicy {
                 max_batch: 64,
                 resize: None,
                 training_data: Vec::new(),
+                training_scenes: Vec::new(),
                 runs_in_worker: false,
             },
         }

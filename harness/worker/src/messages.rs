@@ -143,6 +143,12 @@ pub struct Reset {
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     #[schemars(default)]
     pub demo: bool,
+    /// Keep the scene the reset drew from the BDDL's placement regions instead of setting the
+    /// fixed init state (`demos --scenes drawn`; protocol 10). The reply says how far it is from the
+    /// nearest official init state (`drawn_scene`).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    #[schemars(default)]
+    pub drawn_scene: bool,
 }
 
 /// Execute a `float64 [k, action_dim]` blob `actions`, stopping when the env reports done.
@@ -273,6 +279,9 @@ pub struct ObservationHeader {
     pub env_rebuilt: Option<bool>,
     #[serde(default)]
     pub resets: Option<u64>,
+    /// `reset` with `drawn_scene`: the official init state nearest to the drawn scene.
+    #[serde(default)]
+    pub drawn_scene: Option<fomo_core::journal::DrawnScene>,
 }
 
 #[derive(Debug, Deserialize, JsonSchema)]

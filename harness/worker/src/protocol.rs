@@ -27,6 +27,8 @@ pub struct RawObservation {
     pub expert_phase: Option<String>,
     /// `reset`: whether the worker built a new env for this episode (else it reset the one it had).
     pub env_rebuilt: Option<bool>,
+    /// `reset` with `drawn_scene`: how far the drawn scene is from the nearest official init state.
+    pub drawn_scene: Option<fomo_core::journal::DrawnScene>,
 }
 
 pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
@@ -146,6 +148,7 @@ fn observation(worker: &str, reply: Message) -> Result<RawObservation, WorkerErr
         perturbation_applied: h.perturbation_applied.filter(|v| !v.is_null()),
         expert_phase: h.expert_phase,
         env_rebuilt: h.env_rebuilt,
+        drawn_scene: h.drawn_scene,
     })
 }
 

@@ -111,7 +111,8 @@ pub enum Command {
         OUT/demos.json lists per task: attempted, saved, the init states saved, the file. The run itself is\n\
         OUT/run (journal, results, solvability table); an interrupted recording continues where it stopped\n\
         when run again with the same --out. See docs/expert.md.\n\n\
-        Example:\n  fomo-eval demos libero-object --episodes 10 --workers 2 --out datasets/libero-object-expert")]
+        Examples:\n  fomo-eval demos libero-object --episodes 10 --workers 2 --out datasets/libero-object-expert\n  \
+        fomo-eval demos libero-object --scenes drawn --episodes 10 --image-size 256x256 --out datasets/libero-object-heldout")]
     Demos {
         /// Suite to record (see `fomo-eval list suites`)
         suite: String,
@@ -126,9 +127,20 @@ pub enum Command {
         tasks: Option<Vec<usize>>,
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
         workers: u64,
-        /// Camera image size, HxW (LIBERO's datasets: 128x128)
+        /// Camera image size, HxW (LIBERO's datasets: 128x128; the suites render 256x256, so a policy
+        /// trained on 256x256 demonstrations sees the pixels evaluation gives it)
         #[arg(long, default_value = "128x128", value_parser = parse_size)]
         image_size: [u32; 2],
+        /// official: trial k starts from official init state k (LIBERO's datasets). drawn: from the
+        /// scene the env's own reset draws from the BDDL's placement regions (objects and fixtures),
+        /// which no official init state holds, so a policy trained on it is evaluated on scenes it
+        /// never saw; each drawn scene's distance to the nearest official one is journaled
+        #[arg(long, value_enum, default_value = "official")]
+        scenes: fomo_core::outputs::Scenes,
+        /// The env seed of drawn scenes (trial k: the env's (k+1)-th reset after it was built with
+        /// this seed) [default: the suite's seed for official scenes, 1000 for drawn ones]
+        #[arg(long)]
+        scene_seed: Option<u64>,
     },
     /// List suites, or the tasks of a suite
     #[command(
@@ -279,8 +291,8 @@ pub enum PolicyCommand {
         OUT/train/{state.json, optimizer.safetensors, log.jsonl, loss.svg} beside it. The same seed, data and\n\
         options compute the same steps on CPU; an interrupted run goes on from its last save with --resume\n\
         (refused when the options or the data changed).\n\n\
-        Examples:\n  fomo-eval demos libero-object --episodes 10 --image-size 256x256 --out datasets/libero-object-expert\n  \
-        fomo-eval policy train --data datasets/libero-object-expert --init harness/fomovla/presets/demo.json --out runs/trained\n  \
+        Examples:\n  fomo-eval demos libero-object --scenes drawn --episodes 10 --image-size 256x256 --out datasets/libero-object-heldout\n  \
+        fomo-eval policy train --data datasets/libero-object-heldout --init harness/fomovla/presets/demo.json --out runs/trained\n  \
         fomo-eval run libero-object --policy fomovla:runs/trained --trials 10\n\n\
         Exit codes: 0 trained, 2 bad input (data, init, options, a resume that would not continue the same run), 1 otherwise.")]
     Train {

@@ -216,7 +216,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         Manifest {
             fomo_eval_version: crate::VERSION.into(),
             git_revision: crate::GIT_REVISION.into(),
-            deviations: config.deviations(spec.chunk_len),
+            deviations: config.deviations(spec.chunk_len).into_iter().chain(on_training_scenes(&plan, spec)).collect(),
             policy: spec.clone(),
             policy_details,
             resize,
@@ -294,6 +294,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             .map(|c| crate::recording::Recording::new(c, &opts.out, config.replan_every.unwrap_or(spec.chunk_len))),
         policy_name: spec.name.clone(),
         demos: config.demos.as_ref().map(|d| d.parts_dir()),
+        drawn_scenes: config.demos.as_ref().is_some_and(|d| d.scenes == fomo_core::outputs::Scenes::Drawn),
         reset_schedule: config.reset_schedule,
     });
     if let Some(r) = &settings.recording {
@@ -597,6 +598,16 @@ fn remove_stale_socket_dirs(base: &Path) {
             let _ = std::fs::remove_dir_all(e.path());
         }
     }
+}
+
+/// A deviation when episodes start from scenes the policy was trained on (its `training_scenes`):
+/// their success measures memory of those scenes, not the policy on the protocol's.
+fn on_training_scenes(plan: &[EpisodePlan], spec: &fomo_core::policy_spec::PolicySpec) -> Option<String> {
+    let seen = |p: &&EpisodePlan| spec.training_scenes.iter().any(|s| s.holds(&p.key.suite, &p.task.name, p.key.init_state_index));
+    let n = plan.iter().filter(seen).count();
+    (n > 0).then(|| {
+        format!("{n} of {} episodes start from official init states the policy was trained on (its training_scenes)", plan.len())
+    })
 }
 
 fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {

@@ -29,6 +29,7 @@ use super::model::FomoVla;
 use super::prompt::PromptBuilder;
 use super::weights::Checkpoint;
 use crate::image::Image;
+use fomo_core::policy_spec::TrainingScenes;
 use fomo_core::rng::SplitMix64;
 use fomo_policy::actions::{ActionStats, NormMode, Unnormalizer};
 
@@ -184,6 +185,36 @@ fn data_names(files: &[PathBuf]) -> Vec<String> {
         .collect()
 }
 
+/// One task's entry of the `demos.json` that `fomo-eval demos` writes (the fields read here).
+#[derive(Deserialize)]
+struct DemosEntry {
+    suite: String,
+    task_name: String,
+    trials: Vec<u32>,
+    file: Option<PathBuf>,
+    #[serde(default)]
+    scenes: fomo_core::outputs::Scenes,
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+/// The scenes each file's demonstrations start from, read from the `demos.json` beside its suite
+/// folder (`OUT/demos.json` for `OUT/SUITE/TASK_demo.hdf5`). A file without one (LIBERO's released
+/// datasets) adds nothing: where its scenes came from is not known here.
+fn training_scenes(files: &[PathBuf]) -> Result<Vec<TrainingScenes>> {
+    let mut out = Vec::new();
+    for f in files {
+        let Some(index) = f.parent().and_then(Path::parent).map(|d| d.join("demos.json")).filter(|p| p.is_file()) else { continue };
+        let text = std::fs::read_to_string(&index).with_context(|| format!("cannot read {}", index.display()))?;
+        let entries: Vec<DemosEntry> = serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval demos.json", index.display()))?;
+        let same = |e: &DemosEntry| e.file.as_ref().is_some_and(|p| p.file_name() == f.file_name()) && f.parent().and_then(Path::file_name) == Some(e.suite.as_ref());
+        if let Some(e) = entries.into_iter().find(same) {
+            out.push(TrainingScenes { suite: e.suite, task_name: e.task_name, scenes: e.scenes, seed: e.seed, trials: e.trials });
+        }
+    }
+    Ok(out)
+}
+
 /// One step's inputs, drawn from the step's own stream.
 struct Sample {
     images: Vec<Vec<Image>>,
@@ -305,6 +336,7 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
     let stats = statistics(&config_of(&req.init)?, &demos, &dataset_name)?;
     let Loaded { mut config, tokenizer, mut model } = load_init(&req.init, &stats, req.device, opts.seed)?;
     config.training_data = names;
+    config.training_scenes = training_scenes(&files)?;
     let normalizer = Unnormalizer::per_dimension(&stats, &config.actions.normalization, config.actions.gripper_index)?;
     let index: Vec<(usize, usize)> = demos.iter().enumerate().flat_map(|(d, demo)| (0..demo.len()).map(move |t| (d, t))).collect();
     let dataset = Dataset { demos: &demos, index, normalizer };

@@ -243,6 +243,7 @@ impl RemotePolicy {
             max_batch: opts.workers.max(1),
             resize: Some(preset.resize),
             training_data: preset.training_data.clone(),
+            training_scenes: Vec::new(),
             runs_in_worker: false,
         };
         Ok(RemotePolicy { spec, preset, link, client, server_metadata })

@@ -388,6 +388,7 @@ impl VlaEvalPolicy {
             max_batch: n,
             resize: None,
             training_data: Vec::new(),
+            training_scenes: Vec::new(),
             runs_in_worker: false,
         };
         let slots = Slots { by_episode: HashMap::new(), free: (0..n).rev().collect() };
