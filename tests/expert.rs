@@ -74,7 +74,20 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demos");
     let o = run(
-        &["demos", "libero-object", "--tasks", "1", "--episodes", "1", "--image-size", "64x64", "--scenes", "drawn", "--out", out.to_str().unwrap()],
+        &[
+            "demos",
+            "libero-object",
+            "--tasks",
+            "1",
+            "--episodes",
+            "1",
+            "--image-size",
+            "64x64",
+            "--scenes",
+            "drawn",
+            "--out",
+            out.to_str().unwrap(),
+        ],
         5 * MIN,
     );
     assert!(o.status.success(), "{}", text(&o));
@@ -165,7 +178,11 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     assert!(text(&refused).contains("would not continue the same run"), "{}", text(&refused));
     // The checkpoint knows the scenes it was trained on (from demos.json): the drawn one.
     let scenes = &cfg["training_scenes"][0];
-    assert_eq!((scenes["scenes"].as_str(), scenes["seed"].as_u64(), &scenes["trials"]), (Some("drawn"), Some(1000), &serde_json::json!([0])), "{cfg}");
+    assert_eq!(
+        (scenes["scenes"].as_str(), scenes["seed"].as_u64(), &scenes["trials"]),
+        (Some("drawn"), Some(1000), &serde_json::json!([0])),
+        "{cfg}"
+    );
     // Had it been trained on official init state 0, evaluating that state is a recorded deviation.
     let mut official = cfg.clone();
     official["training_scenes"][0]["scenes"] = "official".into();
@@ -194,7 +211,11 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
     assert!(e["outcome"] != "error" && e["steps"].as_u64().unwrap() > 0, "the trained checkpoint acts in the simulator: {e}");
     let deviations = json(&evaluated.join("run.json"))["deviations"].clone();
     assert!(
-        deviations.as_array().unwrap().iter().any(|d| d.as_str().unwrap().starts_with("1 of 1 episodes start from official init states the policy was trained on")),
+        deviations
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|d| d.as_str().unwrap().starts_with("1 of 1 episodes start from official init states the policy was trained on")),
         "{deviations}"
     );
 }

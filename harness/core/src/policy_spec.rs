@@ -71,7 +71,13 @@ mod tests {
 
     #[test]
     fn only_official_training_scenes_of_the_same_task_and_state_are_held() {
-        let official = TrainingScenes { suite: "libero_object".into(), task_name: "t".into(), scenes: crate::outputs::Scenes::Official, seed: Some(7), trials: vec![0, 3] };
+        let official = TrainingScenes {
+            suite: "libero_object".into(),
+            task_name: "t".into(),
+            scenes: crate::outputs::Scenes::Official,
+            seed: Some(7),
+            trials: vec![0, 3],
+        };
         assert!(official.holds("libero_object", "t", 3));
         assert!(!official.holds("libero_object", "t", 1), "another init state");
         assert!(!official.holds("libero_object", "u", 3) && !official.holds("libero_goal", "t", 3), "another task");

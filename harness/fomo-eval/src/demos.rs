@@ -79,7 +79,8 @@ pub async fn finish(paths: &Paths, cfg: &DemosConfig, records: &[EpisodeRecord])
         t.trials.sort_unstable();
         if t.scenes == Scenes::Drawn {
             let of = |k: u32| records.iter().rfind(|r| r.suite == t.suite && r.task_index == t.task_index && r.trial == k);
-            t.nearest_official = t.trials.iter().map(|&k| of(k).and_then(|r| r.drawn_scene.as_ref()).and_then(|d| d.nearest_official)).collect();
+            t.nearest_official =
+                t.trials.iter().map(|&k| of(k).and_then(|r| r.drawn_scene.as_ref()).and_then(|d| d.nearest_official)).collect();
         }
         if t.trials.is_empty() {
             continue;

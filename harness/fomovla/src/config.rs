@@ -249,7 +249,7 @@ pub struct FomoVlaConfig {
     pub training_data: Vec<String>,
     /// Which scenes of each task the training data started from (`policy train` copies them from
     /// the data's `demos.json`); `run` records a deviation for episodes on those scenes.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[serde(default)]
     pub training_scenes: Vec<fomo_core::policy_spec::TrainingScenes>,
     /// FoMoVLA's optional visualization heads (docs/fomovla.md, "Optional heads"). Each is built
     /// only when the checkpoint carries its tensors and runs only when something records.

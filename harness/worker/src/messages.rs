@@ -396,6 +396,7 @@ fn examples() -> Value {
         reset_schedule: ResetSchedule::Reference,
         perturbation: None,
         demo: false,
+        drawn_scene: false,
     };
     let header = |m: Message| Value::Object(m.header);
     serde_json::json!([
@@ -437,6 +438,7 @@ mod tests {
             reset_schedule: ResetSchedule::Rebuild,
             perturbation: None,
             demo: false,
+            drawn_scene: false,
         }
         .message();
         assert_eq!(m.kind(), "reset");

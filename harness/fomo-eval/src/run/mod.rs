@@ -216,7 +216,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         Manifest {
             fomo_eval_version: crate::VERSION.into(),
             git_revision: crate::GIT_REVISION.into(),
-            deviations: config.deviations(spec.chunk_len).into_iter().chain(on_training_scenes(&plan, spec)).collect(),
+            deviations: config.deviations(spec.chunk_len).into_iter().chain(on_training_scenes(&plan, &spec)).collect(),
             policy: spec.clone(),
             policy_details,
             resize,
@@ -605,9 +605,8 @@ fn remove_stale_socket_dirs(base: &Path) {
 fn on_training_scenes(plan: &[EpisodePlan], spec: &fomo_core::policy_spec::PolicySpec) -> Option<String> {
     let seen = |p: &&EpisodePlan| spec.training_scenes.iter().any(|s| s.holds(&p.key.suite, &p.task.name, p.key.init_state_index));
     let n = plan.iter().filter(seen).count();
-    (n > 0).then(|| {
-        format!("{n} of {} episodes start from official init states the policy was trained on (its training_scenes)", plan.len())
-    })
+    (n > 0)
+        .then(|| format!("{n} of {} episodes start from official init states the policy was trained on (its training_scenes)", plan.len()))
 }
 
 fn read_init_states(path: &Path) -> Result<Vec<Vec<f64>>> {

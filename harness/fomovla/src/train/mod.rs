@@ -206,8 +206,12 @@ fn training_scenes(files: &[PathBuf]) -> Result<Vec<TrainingScenes>> {
     for f in files {
         let Some(index) = f.parent().and_then(Path::parent).map(|d| d.join("demos.json")).filter(|p| p.is_file()) else { continue };
         let text = std::fs::read_to_string(&index).with_context(|| format!("cannot read {}", index.display()))?;
-        let entries: Vec<DemosEntry> = serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval demos.json", index.display()))?;
-        let same = |e: &DemosEntry| e.file.as_ref().is_some_and(|p| p.file_name() == f.file_name()) && f.parent().and_then(Path::file_name) == Some(e.suite.as_ref());
+        let entries: Vec<DemosEntry> =
+            serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval demos.json", index.display()))?;
+        let same = |e: &DemosEntry| {
+            e.file.as_ref().is_some_and(|p| p.file_name() == f.file_name())
+                && f.parent().and_then(Path::file_name) == Some(e.suite.as_ref())
+        };
         if let Some(e) = entries.into_iter().find(same) {
             out.push(TrainingScenes { suite: e.suite, task_name: e.task_name, scenes: e.scenes, seed: e.seed, trials: e.trials });
         }

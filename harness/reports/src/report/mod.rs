@@ -389,7 +389,7 @@ pub(crate) mod tests {
                     perturbation: None,
                     expert_phase: None,
                     env_built: None,
-            drawn_scene: None,
+                    drawn_scene: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');
