@@ -5,34 +5,38 @@
 #   2. `policy train` of the CPU preset (harness/fomovla/presets/cpu.json) on them,
 #   3. the trained checkpoint on the official init states (`run`, held out from training).
 # Long: run it in the background (`make train-cpu`); logs under $OUT/logs. Never part of CI.
-# Knobs (environment): OUT, SUITE, EPISODES (demonstrations per task), STEPS, BATCH, LR, TRIALS, WORKERS.
+# Knobs (environment): OUT, SUITE, EPISODES (demonstrations per task), STEPS, BATCH, LR, TRIALS, WORKERS,
+# UNTIL (demos | train | eval: the last stage to run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/fomo-eval
 OUT=${OUT:-runs/train-cpu}
 SUITE=${SUITE:-libero-object}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-20000}
+STEPS=${STEPS:-40000}
 BATCH=${BATCH:-8}
 LR=${LR:-3e-4}
 TRIALS=${TRIALS:-10}
 WORKERS=${WORKERS:-2}
+UNTIL=${UNTIL:-eval}
 mkdir -p "$OUT/logs"
 log() { printf '[train-cpu %s] %s\n' "$(date +%H:%M:%S)" "$*" | tee -a "$OUT/logs/recipe.log"; }
 [ -x "$BIN" ] || bash scripts/setup.sh
 
 log "1/3 demonstrations: $SUITE, $EPISODES drawn scenes per task -> $OUT/demos"
 /usr/bin/time -v "$BIN" demos "$SUITE" --scenes drawn --episodes "$EPISODES" --image-size 256x256 --workers "$WORKERS" \
-  --out "$OUT/demos" >>"$OUT/logs/demos.log" 2>&1
-log "   $(tail -n 1 "$OUT/logs/demos.log")"
+  --out "$OUT/demos" >>"$OUT/logs/demos.log" 2>&1 || log "   demos exited with $? (3: some episodes ended in an error; see logs/demos.log)"
+log "   $(grep -m1 'expert episodes saved' "$OUT/logs/demos.log" || tail -n 1 "$OUT/logs/demos.log")"
+[ "$UNTIL" = demos ] && exit 0
 
 resume=()
 [ -f "$OUT/ckpt/train/state.json" ] && resume=(--resume)
 log "2/3 training the CPU preset: $STEPS steps of $BATCH ${resume[*]} -> $OUT/ckpt"
-# One thread: faster than libtorch's default on this 2-core machine (docs/benchmarks.md).
-OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} /usr/bin/time -v "$BIN" policy train --data "$OUT/demos" --init harness/fomovla/presets/cpu.json \
+# Two threads: 0.15 s a step at batch 8 against 0.18 s with one (docs/benchmarks.md, "Training").
+OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} /usr/bin/time -v "$BIN" policy train --data "$OUT/demos" --init harness/fomovla/presets/cpu.json \
   --out "$OUT/ckpt" --steps "$STEPS" --batch "$BATCH" --lr "$LR" --save-every 500 --seed 0 "${resume[@]}" >>"$OUT/logs/train.log" 2>&1
 log "   $(grep -m1 '^trained' "$OUT/logs/train.log" || tail -n 1 "$OUT/logs/train.log")"
+[ "$UNTIL" = train ] && exit 0
 
 eval_dir="$OUT/eval-$SUITE"
 log "3/3 evaluating on the official init states: $TRIALS trials per task -> $eval_dir"

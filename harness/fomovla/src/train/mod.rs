@@ -525,6 +525,22 @@ mod tests {
         }
     }
 
+    /// The CPU preset of `make train-cpu` is a valid config that builds and trains.
+    #[test]
+    fn the_cpu_preset_builds() {
+        let preset = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/presets/cpu.json")).to_path_buf();
+        let config = config_of(&Init::Config(preset.clone())).unwrap();
+        assert_eq!((config.processor.input_size, config.processor.min_pixels), ([128, 128], 128 * 128), "16 image tokens per frame");
+        let stats = ActionStats::from_actions("t", &[vec![0.0; 7], vec![1.0; 7]], &[true, true, true, true, true, true, false]).unwrap();
+        let model = load_init(&Init::Config(preset), &stats, Device::Cpu, 0).unwrap().model;
+        let img = Image::from_bytes(128, 128, vec![90; 128 * 128 * 3]);
+        let inputs = model.inputs(&[vec![&img]], &["pick up the ketchup"]).unwrap();
+        assert_eq!(inputs.grid, (4, 4));
+        let zeros = Tensor::zeros([1, 8, 7], (Kind::Float, Device::Cpu));
+        let loss = model.action_loss(&inputs, &zeros, &zeros.ones_like(), &Tensor::from_slice(&[0.5f32]));
+        assert!(loss.double_value(&[]).is_finite());
+    }
+
     fn quiet(_: Event) -> ControlFlow<()> {
         ControlFlow::Continue(())
     }
