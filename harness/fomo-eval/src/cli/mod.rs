@@ -440,6 +440,11 @@ pub struct RunArgs {
     /// episode counts, the error lines stay in the journal
     #[arg(long, requires = "resume")]
     pub retry_errors: bool,
+    /// Refuse to start a run that deviates from the suite's official protocol: every deviation
+    /// run.json would record (budgets or trial counts overridden, a task or member subset, replaced
+    /// init states, episodes on scenes the policy was trained on, ...), listed, exit 2
+    #[arg(long)]
+    pub strict: bool,
     /// Retries of an episode whose worker crashed or hung, each on a fresh worker
     #[arg(long, default_value_t = 2)]
     pub max_retries: u32,

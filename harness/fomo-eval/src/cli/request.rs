@@ -87,6 +87,7 @@ impl RunRequest {
             out: out.clone(),
             message_format: args.message_format,
             retry_errors: args.retry_errors,
+            strict: args.strict,
         };
         let history = args.history.unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("history.sqlite"));
         Ok(RunRequest { protocol, runtime, history })

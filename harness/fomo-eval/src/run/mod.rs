@@ -59,6 +59,8 @@ pub struct RunOptions {
     pub message_format: MessageFormat,
     /// `--retry-errors`: `error` episodes of the journal run again.
     pub retry_errors: bool,
+    /// `--strict`: a new run with any deviation from the official protocol is refused.
+    pub strict: bool,
 }
 
 #[derive(Debug, PartialEq, Eq)]
@@ -148,6 +150,10 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let full_plan = crate::shard::plan_text(&config.full_plan(&catalogs).map_err(BadInput::from)?, config.shard.map_or(1, |s| s.count));
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
 
+    let deviations: Vec<String> = config.deviations(spec.chunk_len).into_iter().chain(on_training_scenes(&plan, &spec)).collect();
+    if opts.strict && !opts.resume && !deviations.is_empty() {
+        bail!(BadInput(anyhow!("--strict: this run deviates from the official protocol:\n  {}", deviations.join("\n  "))));
+    }
     let socket_base = socket_base()?;
     let lock = prepare_out_dir(&opts.out, opts.resume)?;
     let (journal, mut done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
@@ -216,7 +222,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         Manifest {
             fomo_eval_version: crate::VERSION.into(),
             git_revision: crate::GIT_REVISION.into(),
-            deviations: config.deviations(spec.chunk_len).into_iter().chain(on_training_scenes(&plan, &spec)).collect(),
+            deviations,
             policy: spec.clone(),
             policy_details,
             resize,
