@@ -48,11 +48,16 @@ impl Demo {
 }
 
 /// The `.hdf5` files named: a file as it is, a directory searched recursively, sorted by path so
-/// a dataset's order never depends on the file system.
+/// a dataset's order never depends on the file system. Hidden directories are skipped: an
+/// unfinished `fomo-eval demos` keeps its per-episode part files in `OUT/.parts`, which the merged
+/// task files will hold again.
 pub fn find_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
     fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         for entry in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
             let p = entry?.path();
+            if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+                continue;
+            }
             if p.is_dir() {
                 walk(&p, out)?;
             } else if p.extension().is_some_and(|e| e == "hdf5") {
@@ -137,4 +142,21 @@ pub fn read_file(path: &Path, cameras: &[String]) -> Result<Vec<Demo>> {
         bail!("{} has no data/demo_i groups", what());
     }
     Ok(demos)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn files_are_found_in_order_and_part_files_are_not() {
+        let tmp = tempfile::tempdir().unwrap();
+        for f in ["b/y_demo.hdf5", "a/x_demo.hdf5", ".parts/a/x/trial000.hdf5", "a/notes.txt"] {
+            let p = tmp.path().join(f);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(p, b"").unwrap();
+        }
+        let found = super::find_files(&[tmp.path().to_path_buf()]).unwrap();
+        assert_eq!(found, vec![tmp.path().join("a/x_demo.hdf5"), tmp.path().join("b/y_demo.hdf5")]);
+        assert!(super::find_files(&[tmp.path().join("missing")]).unwrap_err().to_string().contains("does not exist"));
+        assert!(super::find_files(&[tmp.path().join(".parts/a/x")]).is_ok(), "a part file named directly is read");
+    }
 }
