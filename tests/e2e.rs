@@ -518,11 +518,16 @@ fn bad_input_is_refused_with_exit_code_2_and_a_clear_message() {
     // --strict: a run that deviates from the official protocol is refused, each deviation named,
     // before its directory exists.
     let strict = out_dir(&tmp, "strict");
-    let o = run(&["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "1", "--policy", "zero", "--strict", "--out", &strict], 2 * MIN);
+    let o = run(
+        &["run", "libero-goal", "--tasks", "0", "--trials", "1", "--max-steps", "1", "--policy", "zero", "--strict", "--out", &strict],
+        2 * MIN,
+    );
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
-        stderr.contains("--strict: this run deviates") && stderr.contains("max_steps overridden to 1") && stderr.contains("1 trials per task"),
+        stderr.contains("--strict: this run deviates")
+            && stderr.contains("max_steps overridden to 1")
+            && stderr.contains("1 trials per task"),
         "{stderr}"
     );
     assert!(!Path::new(&strict).exists(), "nothing is written for a refused run");
