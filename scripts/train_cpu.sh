@@ -22,9 +22,11 @@ UNTIL=${UNTIL:-eval}
 mkdir -p "$OUT/logs"
 log() { printf '[train-cpu %s] %s\n' "$(date +%H:%M:%S)" "$*" | tee -a "$OUT/logs/recipe.log"; }
 [ -x "$BIN" ] || bash scripts/setup.sh
+# GNU time's report (wall time, peak memory) in each stage's log, where Debian's `time` is installed.
+timed() { if [ -x /usr/bin/time ]; then /usr/bin/time -v "$@"; else "$@"; fi; }
 
 log "1/3 demonstrations: $SUITE, $EPISODES drawn scenes per task -> $OUT/demos"
-/usr/bin/time -v "$BIN" demos "$SUITE" --scenes drawn --episodes "$EPISODES" --image-size 256x256 --workers "$WORKERS" \
+timed "$BIN" demos "$SUITE" --scenes drawn --episodes "$EPISODES" --image-size 256x256 --workers "$WORKERS" \
   --out "$OUT/demos" >>"$OUT/logs/demos.log" 2>&1 || log "   demos exited with $? (3: some episodes ended in an error; see logs/demos.log)"
 log "   $(grep -m1 'expert episodes saved' "$OUT/logs/demos.log" || tail -n 1 "$OUT/logs/demos.log")"
 [ "$UNTIL" = demos ] && exit 0
@@ -33,7 +35,7 @@ resume=()
 [ -f "$OUT/ckpt/train/state.json" ] && resume=(--resume)
 log "2/3 training the CPU preset: $STEPS steps of $BATCH ${resume[*]} -> $OUT/ckpt"
 # Two threads: 0.15 s a step at batch 8 against 0.18 s with one (docs/benchmarks.md, "Training").
-OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} /usr/bin/time -v "$BIN" policy train --data "$OUT/demos" --init harness/fomovla/presets/cpu.json \
+OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} timed "$BIN" policy train --data "$OUT/demos" --init harness/fomovla/presets/cpu.json \
   --out "$OUT/ckpt" --steps "$STEPS" --batch "$BATCH" --lr "$LR" --save-every 500 --seed 0 "${resume[@]}" >>"$OUT/logs/train.log" 2>&1
 log "   $(grep -m1 '^trained' "$OUT/logs/train.log" || tail -n 1 "$OUT/logs/train.log")"
 [ "$UNTIL" = train ] && exit 0

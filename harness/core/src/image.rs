@@ -62,8 +62,11 @@ impl Image {
     /// definition for evaluation (episode.rs) and training (`policy train`), so both see the same
     /// pixels of the same render.
     pub fn policy_view(&self, rotate_180: bool, height: usize, width: usize, method: ResizeMethod) -> Image {
-        let img = if rotate_180 { self.rotate_180() } else { self.clone() };
-        img.resize(height, width, method)
+        if rotate_180 {
+            self.rotate_180().resize(height, width, method)
+        } else {
+            self.resize(height, width, method)
+        }
     }
 
     /// Separable resampling with the filter widened by the scale factor when shrinking (antialiased),

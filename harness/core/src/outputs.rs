@@ -68,6 +68,33 @@ pub enum Scenes {
     Drawn,
 }
 
+/// One task's entry of `OUT/demos.json` (`fomo-eval demos` writes it; `policy train` reads which
+/// scenes a file's demonstrations started from).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TaskDemos {
+    pub suite: String,
+    pub task_index: usize,
+    pub task_name: String,
+    pub attempted: u64,
+    pub saved: u64,
+    /// Trials whose demonstrations are in the file, in order: demo_i = trials[i]. Official
+    /// scenes: trial k = official init state k. Drawn scenes: the env's (k+1)-th reset after it
+    /// was built with `seed`.
+    pub trials: Vec<u32>,
+    pub file: Option<PathBuf>,
+    pub samples: u64,
+    /// Absent from files written before drawn scenes existed: those are official.
+    #[serde(default)]
+    pub scenes: Scenes,
+    /// The env seed the scenes were reached with (None in files written before it was recorded).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Drawn scenes: per saved demonstration (in `trials` order), the distance to the nearest
+    /// official init state (largest absolute difference of the flattened sim state).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nearest_official: Vec<Option<f64>>,
+}
+
 impl DemosConfig {
     pub fn parts_dir(&self) -> PathBuf {
         self.dir.join(".parts")

@@ -8,35 +8,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use tokio::io::AsyncWriteExt;
 
 use crate::journal::{EpisodeRecord, Outcome};
 use crate::paths::Paths;
 
-pub use fomo_core::outputs::{part_key, part_path, DemosConfig, Scenes};
-
-#[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct TaskDemos {
-    pub suite: String,
-    pub task_index: usize,
-    pub task_name: String,
-    pub attempted: u64,
-    pub saved: u64,
-    /// Trials whose demonstrations are in the file, in order: demo_i = trials[i]. Official
-    /// scenes: trial k = official init state k. Drawn scenes: the env's (k+1)-th reset after it
-    /// was built with `seed`.
-    pub trials: Vec<u32>,
-    pub file: Option<PathBuf>,
-    pub samples: u64,
-    pub scenes: Scenes,
-    /// The env seed the scenes were reached with.
-    pub seed: u64,
-    /// Drawn scenes: per saved demonstration (in `trials` order), the distance to the nearest
-    /// official init state (largest absolute difference of the flattened sim state).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub nearest_official: Vec<Option<f64>>,
-}
+pub use fomo_core::outputs::{part_key, part_path, DemosConfig, Scenes, TaskDemos};
 
 #[derive(Deserialize)]
 struct Merged {
@@ -64,7 +42,7 @@ pub async fn finish(paths: &Paths, cfg: &DemosConfig, records: &[EpisodeRecord])
             file: None,
             samples: 0,
             scenes: cfg.scenes,
-            seed: r.seed,
+            seed: Some(r.seed),
             nearest_official: Vec::new(),
         });
         if r.outcome != Outcome::Error {

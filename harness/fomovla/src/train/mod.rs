@@ -29,6 +29,7 @@ use super::model::FomoVla;
 use super::prompt::PromptBuilder;
 use super::weights::Checkpoint;
 use crate::image::Image;
+use fomo_core::outputs::TaskDemos;
 use fomo_core::policy_spec::TrainingScenes;
 use fomo_core::rng::SplitMix64;
 use fomo_policy::actions::{ActionStats, NormMode, Unnormalizer};
@@ -117,20 +118,14 @@ struct Loaded {
     model: FomoVla,
 }
 
-/// The model to train, without the optional heads (nothing trains them yet, and a checkpoint
-/// must not carry heads that were never trained).
-fn load_init(init: &Init, stats: &ActionStats, device: Device, seed: u64) -> Result<Loaded> {
-    let read = |p: &Path| std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()));
-    let (mut config, tokenizer, weights) = match init {
-        Init::Config(file) => (
-            FomoVlaConfig::from_json(&read(file)?).with_context(|| file.display().to_string())?,
-            super::demo::DEMO_TOKENIZER.to_string(),
-            None,
-        ),
+/// The model to train from `init` and its `config` ([`config_of`]), without the optional heads
+/// (nothing trains them yet, and a checkpoint must not carry heads that were never trained).
+fn load_init(init: &Init, mut config: FomoVlaConfig, stats: &ActionStats, device: Device, seed: u64) -> Result<Loaded> {
+    let (tokenizer, weights) = match init {
+        Init::Config(_) => (super::demo::DEMO_TOKENIZER.to_string(), None),
         Init::Checkpoint(dir) => {
-            let c = FomoVlaConfig::from_json(&read(&dir.join("config.json"))?)
-                .with_context(|| dir.join("config.json").display().to_string())?;
-            (c, read(&dir.join("tokenizer.json"))?, Some(dir))
+            let file = dir.join("tokenizer.json");
+            (std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?, Some(dir))
         }
     };
     config.heads = None;
@@ -185,19 +180,6 @@ fn data_names(files: &[PathBuf]) -> Vec<String> {
         .collect()
 }
 
-/// One task's entry of the `demos.json` that `fomo-eval demos` writes (the fields read here).
-#[derive(Deserialize)]
-struct DemosEntry {
-    suite: String,
-    task_name: String,
-    trials: Vec<u32>,
-    file: Option<PathBuf>,
-    #[serde(default)]
-    scenes: fomo_core::outputs::Scenes,
-    #[serde(default)]
-    seed: Option<u64>,
-}
-
 /// The scenes each file's demonstrations start from, read from the `demos.json` beside its suite
 /// folder (`OUT/demos.json` for `OUT/SUITE/TASK_demo.hdf5`). A file without one (LIBERO's released
 /// datasets) adds nothing: where its scenes came from is not known here.
@@ -206,9 +188,9 @@ fn training_scenes(files: &[PathBuf]) -> Result<Vec<TrainingScenes>> {
     for f in files {
         let Some(index) = f.parent().and_then(Path::parent).map(|d| d.join("demos.json")).filter(|p| p.is_file()) else { continue };
         let text = std::fs::read_to_string(&index).with_context(|| format!("cannot read {}", index.display()))?;
-        let entries: Vec<DemosEntry> =
+        let entries: Vec<TaskDemos> =
             serde_json::from_str(&text).with_context(|| format!("{} is not a fomo-eval demos.json", index.display()))?;
-        let same = |e: &DemosEntry| {
+        let same = |e: &TaskDemos| {
             e.file.as_ref().is_some_and(|p| p.file_name() == f.file_name())
                 && f.parent().and_then(Path::file_name) == Some(e.suite.as_ref())
         };
@@ -308,22 +290,11 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
         None
     };
     let files = data::find_files(req.data)?;
-    let cameras = match &req.init {
-        Init::Config(f) => {
-            FomoVlaConfig::from_json(&std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?)?.cameras
-        }
-        Init::Checkpoint(d) => {
-            FomoVlaConfig::from_json(
-                &std::fs::read_to_string(d.join("config.json"))
-                    .with_context(|| format!("cannot read {}", d.join("config.json").display()))?,
-            )?
-            .cameras
-        }
-    };
+    let base = config_of(&req.init)?;
     let mut demos = Vec::new();
     let mut described = Vec::new();
     for f in &files {
-        let these = data::read_file(f, &cameras)?;
+        let these = data::read_file(f, &base.cameras)?;
         described.push(DataFile {
             path: f.clone(),
             bytes: std::fs::metadata(f)?.len(),
@@ -337,8 +308,8 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
     }
     let names = data_names(&files);
     let dataset_name = if names.len() == 1 { names[0].clone() } else { format!("{} files ({} ...)", names.len(), names[0]) };
-    let stats = statistics(&config_of(&req.init)?, &demos, &dataset_name)?;
-    let Loaded { mut config, tokenizer, mut model } = load_init(&req.init, &stats, req.device, opts.seed)?;
+    let stats = statistics(&base, &demos, &dataset_name)?;
+    let Loaded { mut config, tokenizer, mut model } = load_init(&req.init, base, &stats, req.device, opts.seed)?;
     config.training_data = names;
     config.training_scenes = training_scenes(&files)?;
     let normalizer = Unnormalizer::per_dimension(&stats, &config.actions.normalization, config.actions.gripper_index)?;
@@ -401,12 +372,14 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
     Ok(this_call)
 }
 
+/// The config `init` names: the file itself, or the checkpoint's config.json.
 fn config_of(init: &Init) -> Result<FomoVlaConfig> {
     let file = match init {
         Init::Config(f) => f.clone(),
         Init::Checkpoint(d) => d.join("config.json"),
     };
     FomoVlaConfig::from_json(&std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?)
+        .with_context(|| file.display().to_string())
 }
 
 /// A resume continues the same computation or nothing: every difference is named.
@@ -532,7 +505,7 @@ mod tests {
         let config = config_of(&Init::Config(preset.clone())).unwrap();
         assert_eq!((config.processor.input_size, config.processor.min_pixels), ([128, 128], 128 * 128), "16 image tokens per frame");
         let stats = ActionStats::from_actions("t", &[vec![0.0; 7], vec![1.0; 7]], &[true, true, true, true, true, true, false]).unwrap();
-        let model = load_init(&Init::Config(preset), &stats, Device::Cpu, 0).unwrap().model;
+        let model = load_init(&Init::Config(preset), config, &stats, Device::Cpu, 0).unwrap().model;
         let img = Image::from_bytes(128, 128, vec![90; 128 * 128 * 3]);
         let inputs = model.inputs(&[vec![&img]], &["pick up the ketchup"]).unwrap();
         assert_eq!(inputs.grid, (4, 4));
@@ -578,8 +551,9 @@ mod tests {
         // the demonstrated ones than the same model's at initialisation.
         let demo = &data::read_file(&file, &["agentview".to_string()]).unwrap()[0];
         let req = request(&data, &long, 120, false);
-        let stats = statistics(&config_of(&req.init).unwrap(), std::slice::from_ref(demo), "t").unwrap();
-        let initial = load_init(&req.init, &stats, Device::Cpu, req.options.seed).unwrap().model;
+        let base = config_of(&req.init).unwrap();
+        let stats = statistics(&base, std::slice::from_ref(demo), "t").unwrap();
+        let initial = load_init(&req.init, base, &stats, Device::Cpu, req.options.seed).unwrap().model;
         let view = demo.frames[0][0].policy_view(true, 224, 224, trained.config.processor.client_resize);
         let noise = Tensor::zeros([1, 8, 7], (Kind::Float, Device::Cpu));
         let error = |m: &FomoVla| {
