@@ -60,6 +60,7 @@ fn main() -> ExitCode {
             Command::List { what, suite, json } => list_command(&what, suite.as_deref(), json, &paths).await.map(|_| ExitCode::SUCCESS),
             Command::Doctor { render_backend } => doctor::run(&paths, render_backend).await,
             Command::Report { runs, format, labels, out, oracle } => {
+                refuse_repeated_runs(&runs)?;
                 let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("report") } else { PathBuf::from("report") });
                 let files = report::write(&runs, &labels, &format, &out, oracle.as_deref()).map_err(BadInput::from)?;
                 for f in files {
@@ -72,6 +73,7 @@ fn main() -> ExitCode {
                 if !alpha_ok || !(0.0..=1.0).contains(&min_effect) {
                     return Err(BadInput(anyhow::anyhow!("--alpha must be in (0, 1) and --min-effect in [0, 1]")).into());
                 }
+                refuse_repeated_runs(&[baseline.clone(), candidate.clone()])?;
                 let o = compare::Options { alpha, min_effect, allow_mixed_renderers };
                 let rows = compare::run(&baseline, &candidate, o)?;
                 print!("{}", compare::render(&rows, o));
@@ -81,12 +83,13 @@ fn main() -> ExitCode {
                 Ok(if rows.iter().any(|r| r.verdict == compare::Verdict::Regressed) { ExitCode::from(1) } else { ExitCode::SUCCESS })
             }
             Command::History { db, suite, register, html, json } => {
-                let mut h = history::History::open(&db)?;
+                // Every directory read before the database is opened (or created): a bad one changes nothing.
+                let runs = register.iter().map(|dir| report::RunData::load(dir).map_err(BadInput::from)).collect::<Result<Vec<_>, _>>()?;
+                let mut h = history::History::open(&db).map_err(BadInput::from)?;
                 // With --json, stdout holds the JSON alone.
                 let say = |line: String| if json { eprintln!("{line}") } else { println!("{line}") };
-                for dir in &register {
-                    let run = report::RunData::load(dir).map_err(BadInput::from)?;
-                    h.register(&run)?;
+                for (run, dir) in runs.iter().zip(&register) {
+                    h.register(run)?;
                     say(format!("registered {}", dir.display()));
                 }
                 if json {
@@ -112,7 +115,7 @@ fn main() -> ExitCode {
             }
             Command::Repair { dir, dry_run } => repair_command(&dir, dry_run),
             Command::Merge { dirs, out, allow_missing, expect_shards, history } => {
-                merge_command(&dirs, &out, allow_missing, expect_shards, history)
+                merge_command(&dirs, &out, allow_missing, expect_shards.map(|n| n as usize), history)
             }
             Command::Status { dir } => {
                 let expected = slurm::Submission::load(&dir).map(|s| s.shards);
@@ -172,6 +175,26 @@ async fn run_command(args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitC
     })
 }
 
+/// `report` and `compare` of one run directory twice (under any spelling) is a mistake: a
+/// comparison with itself shows no difference by construction.
+fn refuse_repeated_runs(runs: &[PathBuf]) -> anyhow::Result<()> {
+    let mut seen: Vec<(PathBuf, &PathBuf)> = Vec::new();
+    for r in runs {
+        let Ok(real) = std::fs::canonicalize(r) else { continue };
+        if let Some((_, first)) = seen.iter().find(|(p, _)| *p == real) {
+            return Err(BadInput(anyhow::anyhow!(
+                "{} is given twice ({} and {}): give each run directory once",
+                real.display(),
+                first.display(),
+                r.display()
+            ))
+            .into());
+        }
+        seen.push((real, r));
+    }
+    Ok(())
+}
+
 fn merge_command(
     inputs: &[PathBuf],
     out: &std::path::Path,
@@ -192,12 +215,7 @@ fn merge_command(
         }
         Err(e) => return Err(e.into()),
     };
-    let report = fomo_core::merge::merge(&dirs, out, allow_missing)?;
-    if let Some(n) = expect {
-        if n != report.merged.shard_count {
-            return Err(BadInput(anyhow::anyhow!("--expect-shards {n}, but the shards were made for {}", report.merged.shard_count)).into());
-        }
-    }
+    let report = fomo_core::merge::merge(&dirs, out, allow_missing, expect)?;
     let m = &report.merged;
     let finished = m.planned_episodes - m.missing_episodes.len();
     if !m.missing_shards.is_empty() || !m.missing_episodes.is_empty() {
@@ -373,6 +391,8 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             save_every,
             resume,
             no_rotate,
+            foresight,
+            foresight_momentum,
             device,
         } => {
             let options = fomovla::train::TrainOptions {
@@ -383,6 +403,7 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
                 clip_grad_norm,
                 seed,
                 rotate_180: !no_rotate,
+                foresight: foresight.map(|weight| fomovla::train::ForesightOptions { weight, momentum: foresight_momentum }),
             };
             train_command::run(&data, &init, &out, options, save_every, resume, &device)
         }

@@ -22,6 +22,14 @@ fn check(options: &TrainOptions) -> anyhow::Result<()> {
     if !(options.clip_grad_norm.is_finite() && options.clip_grad_norm > 0.0) {
         bail!("--clip-grad-norm must be positive, got {}", options.clip_grad_norm);
     }
+    if let Some(f) = &options.foresight {
+        if !(f.weight.is_finite() && f.weight > 0.0) {
+            bail!("--foresight takes a positive weight (the paper's: 0.1), got {}", f.weight);
+        }
+        if !(0.0..1.0).contains(&f.momentum) {
+            bail!("--foresight-momentum must be in [0, 1), got {}", f.momentum);
+        }
+    }
     if options.warmup >= options.steps {
         bail!("--warmup ({}) must be below --steps ({})", options.warmup, options.steps);
     }
@@ -82,7 +90,8 @@ pub fn run(
             Event::Step(l) => {
                 last_loss = l.loss;
                 bar.set_position(l.step);
-                bar.set_message(format!("loss {:.4}  lr {:.2e}", l.loss, l.lr));
+                let foresight = l.loss_foresight.map_or(String::new(), |f| format!(" (foresight {f:.4})"));
+                bar.set_message(format!("loss {:.4}{foresight}  lr {:.2e}", l.loss, l.lr));
             }
             Event::Saved { step } => {
                 say(format!("step {step}: loss {last_loss:.4}; saved {}", out.display()));

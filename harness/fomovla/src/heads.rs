@@ -144,13 +144,23 @@ impl Heads {
         HeadOutput {
             displacements: self.track.as_ref().zip(image).map(|(m, x)| m.forward(x).view([b, -1, self.horizon, 2])),
             visibility: self.visibility.as_ref().zip(image).map(|(m, x)| m.forward(x).sigmoid()),
-            change: self.decoder.as_ref().map(|m| {
-                let predicted = m.forward(&gather(foresight));
-                let current = current.to_kind(Kind::Float);
-                let dot = (&predicted * &current).sum_dim_intlist(-1, false, Kind::Float);
-                let norms = predicted.norm_scalaropt_dim(2.0, [-1], false) * current.norm_scalaropt_dim(2.0, [-1], false);
-                1.0 - dot / norms.clamp_min(1e-8)
-            }),
+            change: self.predict_future(last_hidden, foresight).map(|predicted| cosine_distance(&predicted, current)),
         }
     }
+
+    /// The foresight decoder's predicted future features [B, N, D] from the states at the
+    /// foresight positions (`foresight`: [B, L] mask); None without a decoder. The foresight
+    /// objective of training and the change heatmap of evaluation both read it.
+    pub fn predict_future(&self, last_hidden: &Tensor, foresight: &Tensor) -> Option<Tensor> {
+        let (b, _, d) = last_hidden.size3().expect("[B, L, D]");
+        self.decoder.as_ref().map(|m| m.forward(&last_hidden.masked_select(&foresight.unsqueeze(-1)).view([b, -1, d])))
+    }
+}
+
+/// 1 - cos(a, b) along the last axis ([B, N, D] -> [B, N]), in float32.
+pub fn cosine_distance(a: &Tensor, b: &Tensor) -> Tensor {
+    let (a, b) = (a.to_kind(Kind::Float), b.to_kind(Kind::Float));
+    let dot = (&a * &b).sum_dim_intlist(-1, false, Kind::Float);
+    let norms = a.norm_scalaropt_dim(2.0, [-1], false) * b.norm_scalaropt_dim(2.0, [-1], false);
+    1.0 - dot / norms.clamp_min(1e-8)
 }

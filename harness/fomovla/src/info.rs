@@ -21,6 +21,27 @@ fn millions(n: u64) -> String {
     format!("{:>10.3} M", n as f64 / 1e6)
 }
 
+/// What the checkpoint says it was trained on (`training_data`, `training_scenes`): what
+/// `--zero-shot` and the training-scene deviation of `run` read.
+pub fn describe_training(c: &FomoVlaConfig) -> String {
+    let data = match c.training_data.as_slice() {
+        [] => "none recorded".to_string(),
+        [one] => one.clone(),
+        [first, ..] => format!("{} files ({first}, ...)", c.training_data.len()),
+    };
+    let mut scenes: BTreeMap<String, usize> = BTreeMap::new();
+    for s in &c.training_scenes {
+        let how = match (s.scenes, s.seed) {
+            (fomo_core::outputs::Scenes::Drawn, Some(seed)) => format!("drawn scenes (seed {seed})"),
+            (fomo_core::outputs::Scenes::Drawn, None) => "drawn scenes".to_string(),
+            (fomo_core::outputs::Scenes::Official, _) => "official init states".to_string(),
+        };
+        *scenes.entry(format!("{} {how}", s.suite)).or_default() += 1;
+    }
+    let scenes: Vec<String> = scenes.into_iter().map(|(what, tasks)| format!("{tasks} tasks of {what}")).collect();
+    format!("training data: {data}{}", if scenes.is_empty() { String::new() } else { format!("; {}", scenes.join(", ")) })
+}
+
 pub fn describe_config(c: &FomoVlaConfig) -> Result<String> {
     let (v, t, a) = (&c.vision, &c.text, &c.action_model);
     let [h, w] = c.processor.input_size;
@@ -120,6 +141,7 @@ pub fn run(dir: Option<&Path>, config_file: Option<&Path>) -> Result<()> {
         println!("checkpoint: {}", d.display());
     }
     println!("{}", describe_config(&config)?);
+    println!("{}", describe_training(&config));
     let expected = params::by_module(&config);
     match dir {
         None => print_counts(&expected, None),
@@ -154,4 +176,32 @@ pub fn run(dir: Option<&Path>, config_file: Option<&Path>) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fomo_core::outputs::Scenes;
+    use fomo_core::policy_spec::TrainingScenes;
+
+    #[test]
+    fn training_is_described_from_the_config() {
+        let mut c = FomoVlaConfig::from_json(include_str!("../presets/demo.json")).unwrap();
+        assert_eq!(describe_training(&c), "training data: none recorded");
+        c.training_data = vec!["libero_object/a_demo".into(), "libero_object/b_demo".into()];
+        let scenes = |task: &str, scenes, seed| TrainingScenes {
+            suite: "libero_object".into(),
+            task_name: task.into(),
+            scenes,
+            seed,
+            trials: vec![0, 1],
+        };
+        c.training_scenes = vec![scenes("a", Scenes::Drawn, Some(1000)), scenes("b", Scenes::Drawn, Some(1000))];
+        assert_eq!(
+            describe_training(&c),
+            "training data: 2 files (libero_object/a_demo, ...); 2 tasks of libero_object drawn scenes (seed 1000)"
+        );
+        c.training_scenes.push(scenes("c", Scenes::Official, None));
+        assert!(describe_training(&c).ends_with(", 1 tasks of libero_object official init states"), "{}", describe_training(&c));
+    }
 }

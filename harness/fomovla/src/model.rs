@@ -75,6 +75,20 @@ pub struct Inputs {
     pub grid: (usize, usize),
 }
 
+/// Processed images of one batch ([`FomoVla::pixels`]).
+pub struct Pixels {
+    /// [images, patches, channels·patch²]: every sample's cameras in order.
+    values: Tensor,
+    /// (rows, cols) of each image's patch grid, before the merger.
+    patches: (usize, usize),
+}
+
+/// The training objectives' values on one batch ([`FomoVla::losses`]): scalars with gradients.
+pub struct Losses {
+    pub action: Tensor,
+    pub foresight: Option<Tensor>,
+}
+
 /// Every stage's output of one batch; the intermediates exist for the parity tests.
 #[cfg_attr(not(test), allow(dead_code))]
 pub struct Forward {
@@ -186,6 +200,18 @@ impl FomoVla {
         if instructions.len() != b {
             bail!("{b} image sets, {} instructions", instructions.len());
         }
+        let Pixels { values, patches: (gh, gw) } = self.pixels(images)?;
+        let m = self.config.vision.spatial_merge_size;
+        let per_image = (gh / m) * (gw / m);
+        let cams = self.config.cameras.len();
+        let seqs = instructions.iter().map(|i| self.prompt.encode(i, cams, per_image)).collect::<Result<Vec<_>>>()?;
+        let batch = layout::build(&seqs, self.prompt.ids, (gh / m, gw / m), self.config.layout.attention).to_device(self.device);
+        Ok(Inputs { batch, pixels: values, patches: (gh, gw), grid: (gh / m, gw / m) })
+    }
+
+    /// Every sample's camera images through the processor, on the model's device: the vision
+    /// tower's input without the text (what the foresight teacher needs of the future frames).
+    pub fn pixels(&self, images: &[Vec<&Image>]) -> Result<Pixels> {
         let cams = self.config.cameras.len();
         if let Some(set) = images.iter().find(|s| s.len() != cams) {
             bail!("{} images for {} cameras", set.len(), cams);
@@ -199,12 +225,8 @@ impl FomoVla {
             }
             pixels.push(p.pixel_values);
         }
-        let (gh, gw) = grid.ok_or_else(|| anyhow!("empty batch"))?;
-        let m = self.config.vision.spatial_merge_size;
-        let per_image = (gh / m) * (gw / m);
-        let seqs = instructions.iter().map(|i| self.prompt.encode(i, cams, per_image)).collect::<Result<Vec<_>>>()?;
-        let batch = layout::build(&seqs, self.prompt.ids, (gh / m, gw / m), self.config.layout.attention).to_device(self.device);
-        Ok(Inputs { batch, pixels: Tensor::stack(&pixels, 0).to_device(self.device), patches: (gh, gw), grid: (gh / m, gw / m) })
+        let patches = grid.ok_or_else(|| anyhow!("empty batch"))?;
+        Ok(Pixels { values: Tensor::stack(&pixels, 0).to_device(self.device), patches })
     }
 
     /// The vision tower on the inputs' pixels. Gradients flow unless the caller turned them off.
@@ -229,21 +251,42 @@ impl FomoVla {
         self.text.forward(&embeds, &batch.position_ids, &batch.mask, &batch.visual, &deepstack)
     }
 
-    /// The action objective on one batch (docs/fomovla.md, "Training"): the flow-matching loss of
-    /// the head on the decoder's last states. `actions`: normalized, [B, T, D]; `noise` like it;
-    /// `t`: [B] flow times in [0, 1). Differentiable in every variable of the model.
-    pub fn action_loss(&self, inputs: &Inputs, actions: &Tensor, noise: &Tensor, t: &Tensor) -> Tensor {
+    /// The training objectives on one batch (docs/fomovla.md, "Training"), from one forward pass:
+    /// the flow-matching loss of the action head on the decoder's last states (`actions`:
+    /// normalized, [B, T, D]; `noise` like it; `t`: [B] flow times in [0, 1)), and, given the
+    /// teacher's features of the future frame (`future`: [B, N, D]), the foresight loss: the mean
+    /// cosine distance of the foresight decoder's prediction to them. Differentiable in every
+    /// variable of the model.
+    pub fn losses(&self, inputs: &Inputs, actions: &Tensor, noise: &Tensor, t: &Tensor, future: Option<&Tensor>) -> Result<Losses> {
         let vision = self.vision(inputs);
         let states = self.decode(inputs, &vision).last_hidden.to_kind(Kind::Float);
         let d = self.device;
-        self.head.flow_matching_loss(
+        let action = self.head.flow_matching_loss(
             &states,
             Some(&inputs.batch.attention),
             &actions.to_device(d),
             &noise.to_device(d),
             &t.to_device(d),
             None,
-        )
+        );
+        let foresight = match future {
+            None => None,
+            Some(target) => {
+                let predicted = self
+                    .heads
+                    .predict_future(&states, &inputs.batch.foresight)
+                    .ok_or_else(|| anyhow!("the foresight objective needs the model built with its {}", heads::DECODER))?;
+                Some(heads::cosine_distance(&predicted, &target.to_device(d)).mean(Kind::Float))
+            }
+        };
+        Ok(Losses { action, foresight })
+    }
+
+    /// A vision tower's merged features of `pixels` ([`FomoVla::pixels`] of B samples), [B, N, D]
+    /// with N the image tokens of all cameras: what the decoder places at the image positions.
+    pub fn image_features(&self, tower: &VisionTower, pixels: &Pixels) -> Tensor {
+        let samples = pixels.values.size()[0] / self.config.cameras.len() as i64;
+        tower.forward(&pixels.values, pixels.patches.0, pixels.patches.1).merged.reshape([samples, -1, self.config.text.hidden_size as i64])
     }
 
     /// `images[b]`: the sample's camera images in `config.cameras` order; `noise`: [B, T, D].

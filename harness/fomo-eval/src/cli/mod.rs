@@ -75,8 +75,8 @@ pub enum Command {
         allow_missing: bool,
         /// How many shards the run has, so that a shard that never wrote a directory is still
         /// listed as missing [default: the count the shards record]
-        #[arg(long, value_name = "N")]
-        expect_shards: Option<usize>,
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=MAX_SHARDS as u64))]
+        expect_shards: Option<u64>,
         /// Run history to register a complete merge in [default: history.sqlite beside --out]
         #[arg(long, env = "FOMO_EVAL_HISTORY")]
         history: Option<PathBuf>,
@@ -280,10 +280,12 @@ pub enum PolicyCommand {
         seed: u64,
     },
     /// Train a FoMoVLA checkpoint natively (tch) on LIBERO-layout HDF5 demonstrations (`fomo-eval
-    /// demos` writes them; LIBERO's released datasets have the same keys) with the action objective
+    /// demos` writes them; LIBERO's released datasets have the same keys): the action objective, and
+    /// the foresight objective with --foresight
     #[command(after_help = "What it optimizes: GR00T's flow-matching loss of the DiT action head on the VLM's states, every\n\
-        module trained (AdamW, linear warm-up then cosine decay, global gradient clipping). The paper's foresight\n\
-        and point-track objectives are not built yet (docs/fomovla.md, \"Training\"). Frames are turned into\n\
+        module trained (AdamW, linear warm-up then cosine decay, global gradient clipping); with --foresight W,\n\
+        plus W times the foresight decoder's cosine distance to an EMA teacher's features of the frame one chunk\n\
+        ahead. The point-track objective is not built yet (docs/fomovla.md, \"Training\"). Frames are turned into\n\
         model inputs as evaluation turns renders into them (rotated 180 degrees, the checkpoint's client resize),\n\
         actions with the inverse of evaluation's un-normalization; dataset_statistics.json is computed from the\n\
         training actions and config.json's training_data names the files.\n\n\
@@ -336,6 +338,14 @@ pub enum PolicyCommand {
         /// evaluated on a suite with rotate_180 = false)
         #[arg(long)]
         no_rotate: bool,
+        /// Add the paper's foresight objective with this weight (the paper's: 0.1): the foresight
+        /// decoder predicts the frame one action chunk ahead, against an EMA teacher of the vision
+        /// tower; the init config needs a `heads` section, and the checkpoint keeps the decoder
+        #[arg(long, value_name = "WEIGHT")]
+        foresight: Option<f64>,
+        /// The foresight teacher's EMA momentum
+        #[arg(long, default_value_t = 0.999, requires = "foresight")]
+        foresight_momentum: f64,
         /// cpu | cuda | cuda:N | auto
         #[arg(long, default_value = "cpu")]
         device: String,
@@ -477,7 +487,7 @@ pub struct RunArgs {
     /// several GPUs, e.g. 0,1,2,3). Indices of EGL's device list (MUJOCO_EGL_DEVICE_ID); egl only
     #[arg(long, value_name = "N,...", value_delimiter = ',')]
     pub render_devices: Vec<u32>,
-    /// Use tcp on this address instead of ipc sockets (e.g. 127.0.0.1). Each worker is authenticated
+    /// Use tcp on this IPv4 address instead of ipc sockets (e.g. 127.0.0.1). Each worker is authenticated
     /// (a per-worker secret) but the traffic is not encrypted: a loopback address is required unless
     /// --tcp-allow-remote is given
     #[arg(long, value_name = "HOST")]

@@ -1,8 +1,10 @@
 //! `fomo-eval policy train`: FoMoVLA trained natively in tch on LIBERO-layout demonstrations,
 //! written as an ordinary `fomovla-v1` checkpoint that `--policy fomovla:DIR` loads.
 //!
-//! What it optimizes today is the action objective (GR00T's flow matching, `dit.rs`); the paper's
-//! foresight and point-track branches are not built yet (docs/fomovla.md, "Training", says so).
+//! What it optimizes: the action objective (GR00T's flow matching, `dit.rs`), and with
+//! `foresight` the paper's foresight objective (the foresight decoder's prediction of the frame T
+//! steps ahead against an EMA teacher of the vision tower, `foresight.rs`). The point-track branch
+//! is not built yet (docs/fomovla.md, "Training", says so).
 //! Every random draw (which samples, their noise, their flow times) comes from a stream seeded by
 //! (seed, step), so a run and a resumed run compute the same steps.
 //!
@@ -12,6 +14,7 @@
 //! `loss.svg`.
 
 pub mod data;
+pub mod foresight;
 pub mod optim;
 mod plot;
 
@@ -23,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use self::data::Demo;
+use self::foresight::Teacher;
 use self::optim::{AdamW, AdamWConfig};
 use super::config::FomoVlaConfig;
 use super::model::FomoVla;
@@ -35,6 +39,8 @@ use fomo_core::rng::SplitMix64;
 use fomo_policy::actions::{ActionStats, NormMode, Unnormalizer};
 
 pub const STATE_FORMAT: &str = "fomo-eval/fomovla-train-v1";
+/// The foresight teacher's weights, beside the optimizer's moments.
+const TEACHER_FILE: &str = "teacher.safetensors";
 
 /// Everything that decides what a training run computes; a resume must be given the same.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,6 +55,17 @@ pub struct TrainOptions {
     /// Rotate frames by 180° before the resize, as the LIBERO suites do at evaluation
     /// (`rotate_180` in their suite defaults): LIBERO's datasets store frames as rendered.
     pub rotate_180: bool,
+    /// The foresight objective, when on (absent from the state of a run without it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub foresight: Option<ForesightOptions>,
+}
+
+/// The foresight branch: `weight * L_foresight` joins the loss (the paper's weight is 0.1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ForesightOptions {
+    pub weight: f64,
+    /// The EMA teacher's momentum (the paper's 0.999).
+    pub momentum: f64,
 }
 
 /// What the weights start from.
@@ -86,9 +103,11 @@ pub struct StepLog {
     /// 1-based: the number of updates taken after this step.
     pub step: u64,
     pub lr: f64,
-    /// The total objective (today: the action loss alone).
+    /// The total objective: `loss_action + weight * loss_foresight`.
     pub loss: f64,
     pub loss_action: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss_foresight: Option<f64>,
     /// The global gradient norm before clipping.
     pub grad_norm: f64,
     pub seconds: f64,
@@ -118,9 +137,10 @@ struct Loaded {
     model: FomoVla,
 }
 
-/// The model to train from `init` and its `config` ([`config_of`]), without the optional heads
-/// (nothing trains them yet, and a checkpoint must not carry heads that were never trained).
-fn load_init(init: &Init, mut config: FomoVlaConfig, stats: &ActionStats, device: Device, seed: u64) -> Result<Loaded> {
+/// The model to train from `init` and its `config` ([`config_of`]), with the foresight decoder
+/// when the foresight objective trains it, without any other optional head (a checkpoint must not
+/// carry heads that were never trained).
+fn load_init(init: &Init, mut config: FomoVlaConfig, stats: &ActionStats, device: Device, seed: u64, foresight: bool) -> Result<Loaded> {
     let (tokenizer, weights) = match init {
         Init::Config(_) => (super::demo::DEMO_TOKENIZER.to_string(), None),
         Init::Checkpoint(dir) => {
@@ -128,14 +148,25 @@ fn load_init(init: &Init, mut config: FomoVlaConfig, stats: &ActionStats, device
             (std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?, Some(dir))
         }
     };
-    config.heads = None;
+    let heads: &[&str] = if foresight {
+        if config.heads.is_none() {
+            bail!("the foresight objective trains the foresight decoder: its config needs a `heads` section (as presets/demo.json has)");
+        }
+        if config.layout.num_foresight_tokens == 0 {
+            bail!("the foresight objective needs foresight tokens (layout.num_foresight_tokens > 0)");
+        }
+        &[super::heads::DECODER]
+    } else {
+        config.heads = None;
+        &[]
+    };
     config.actions.dataset = stats.dataset.clone();
     let tok: tokenizers::Tokenizer = tokenizer.parse().map_err(|e| anyhow!("tokenizer: {e}"))?;
     let prompt = PromptBuilder::new(tok, &config.prompt, &config.layout)?;
     let model = match weights {
-        None => super::demo::random_model_with(config.clone(), prompt, stats, device, seed, &[])?,
+        None => super::demo::random_model_with(config.clone(), prompt, stats, device, seed, heads)?,
         Some(dir) => {
-            let mut m = FomoVla::build(config.clone(), prompt, stats, device, &[])?;
+            let mut m = FomoVla::build(config.clone(), prompt, stats, device, heads)?;
             Checkpoint::open_dir(dir)?.load_strict(&mut m.vs).with_context(|| format!("loading {}", dir.display()))?;
             m
         }
@@ -204,6 +235,9 @@ fn training_scenes(files: &[PathBuf]) -> Result<Vec<TrainingScenes>> {
 /// One step's inputs, drawn from the step's own stream.
 struct Sample {
     images: Vec<Vec<Image>>,
+    /// The frames one action chunk (T steps) ahead, the last frame near a demonstration's end:
+    /// the foresight objective's inputs to the teacher.
+    future: Option<Vec<Vec<Image>>>,
     instructions: Vec<String>,
     actions: Tensor,
     noise: Tensor,
@@ -225,11 +259,17 @@ impl Dataset<'_> {
         let dim = config.action_model.action_dim;
         let gripper = config.actions.gripper_index.map(|g| (g, config.actions.gripper));
         let (mut images, mut instructions, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+        let mut future = options.foresight.map(|_| Vec::new());
         for _ in 0..options.batch {
             let (d, t) = self.index[(rng.next_u64() % self.index.len() as u64) as usize];
             let demo = &self.demos[d];
-            images
-                .push(demo.frames.iter().map(|cam| cam[t].policy_view(options.rotate_180, h, w, config.processor.client_resize)).collect());
+            let view = |k: usize| -> Vec<Image> {
+                demo.frames.iter().map(|cam| cam[k].policy_view(options.rotate_180, h, w, config.processor.client_resize)).collect()
+            };
+            images.push(view(t));
+            if let Some(f) = future.as_mut() {
+                f.push(view((t + horizon).min(demo.len() - 1)));
+            }
             instructions.push(demo.instruction.clone());
             for a in demo.chunk(t, horizon) {
                 actions.extend(self.normalizer.normalize(a, gripper).with_context(|| demo.source.clone())?.into_iter().map(|v| v as f32));
@@ -242,6 +282,7 @@ impl Dataset<'_> {
         let shape = [b, horizon as i64, dim as i64];
         Ok(Sample {
             images,
+            future,
             instructions,
             actions: Tensor::from_slice(&actions).view(shape),
             noise: Tensor::from_slice(&noise).view(shape),
@@ -309,7 +350,7 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
     let names = data_names(&files);
     let dataset_name = if names.len() == 1 { names[0].clone() } else { format!("{} files ({} ...)", names.len(), names[0]) };
     let stats = statistics(&base, &demos, &dataset_name)?;
-    let Loaded { mut config, tokenizer, mut model } = load_init(&req.init, base, &stats, req.device, opts.seed)?;
+    let Loaded { mut config, tokenizer, mut model } = load_init(&req.init, base, &stats, req.device, opts.seed, opts.foresight.is_some())?;
     config.training_data = names;
     config.training_scenes = training_scenes(&files)?;
     let normalizer = Unnormalizer::per_dimension(&stats, &config.actions.normalization, config.actions.gripper_index)?;
@@ -317,11 +358,15 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
     let dataset = Dataset { demos: &demos, index, normalizer };
     let vars = sorted_vars(&model);
     let mut opt = AdamW::new(opts.optimizer, &vars);
+    let mut teacher = opts.foresight.map(|f| Teacher::from_student(&model, f.momentum)).transpose()?;
     let mut from = 0;
     if let Some(p) = &previous {
         Checkpoint::open_dir(req.out)?.load_strict(&mut model.vs).with_context(|| format!("--resume: loading {}", req.out.display()))?;
         let saved = Tensor::read_safetensors(state_dir.join("optimizer.safetensors"))?;
         opt.load_state(&saved, p.step)?;
+        if let Some(t) = teacher.as_mut() {
+            t.load_state(&Tensor::read_safetensors(state_dir.join(TEACHER_FILE))?).context("--resume: the foresight teacher")?;
+        }
         from = p.step;
     }
     std::fs::create_dir_all(&state_dir).with_context(|| format!("cannot create {}", state_dir.display()))?;
@@ -343,13 +388,24 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
         let images: Vec<Vec<&Image>> = s.images.iter().map(|set| set.iter().collect()).collect();
         let instructions: Vec<&str> = s.instructions.iter().map(String::as_str).collect();
         let inputs = model.inputs(&images, &instructions)?;
+        let targets = match (&teacher, &s.future) {
+            (Some(teacher), Some(future)) => {
+                let future: Vec<Vec<&Image>> = future.iter().map(|set| set.iter().collect()).collect();
+                Some(teacher.targets(&model, &model.pixels(&future)?))
+            }
+            _ => None,
+        };
         for (_, v) in &vars {
             let mut g = v.grad();
             if g.defined() {
                 let _ = g.zero_();
             }
         }
-        let loss = model.action_loss(&inputs, &s.actions, &s.noise, &s.t);
+        let losses = model.losses(&inputs, &s.actions, &s.noise, &s.t, targets.as_ref())?;
+        let loss = match (&losses.foresight, opts.foresight) {
+            (Some(f), Some(o)) => &losses.action + f * o.weight,
+            _ => losses.action.shallow_clone(),
+        };
         let value = loss.double_value(&[]);
         if !value.is_finite() {
             bail!("the loss became {value} at step {}; lower --lr or raise --warmup", step + 1);
@@ -358,12 +414,23 @@ pub fn train(req: &TrainRequest, on_event: &mut dyn FnMut(Event) -> ControlFlow<
         let grad_norm = AdamW::clip_grad_norm(&vars, opts.clip_grad_norm);
         let lr = opts.optimizer.lr * optim::lr_factor(step, opts.warmup, opts.steps);
         opt.step(&vars, lr)?;
-        let entry = StepLog { step: step + 1, lr, loss: value, loss_action: value, grad_norm, seconds: started.elapsed().as_secs_f64() };
+        if let Some(t) = teacher.as_mut() {
+            t.update(&model)?;
+        }
+        let entry = StepLog {
+            step: step + 1,
+            lr,
+            loss: value,
+            loss_action: losses.action.double_value(&[]),
+            loss_foresight: losses.foresight.as_ref().map(|f| f.double_value(&[])),
+            grad_norm,
+            seconds: started.elapsed().as_secs_f64(),
+        };
         let _ = on_event(Event::Step(&entry));
         log.push(entry.clone());
         this_call.push(entry);
         if (step + 1) % req.save_every == 0 || step + 1 == opts.steps {
-            save(req.out, &config, &tokenizer, &stats, &model, &opt, &state(step + 1), &log)?;
+            save(req.out, &config, &tokenizer, &stats, &model, &opt, teacher.as_ref(), &state(step + 1), &log)?;
             if on_event(Event::Saved { step: step + 1 }).is_break() {
                 break;
             }
@@ -422,12 +489,16 @@ fn save(
     stats: &ActionStats,
     model: &FomoVla,
     opt: &AdamW,
+    teacher: Option<&Teacher>,
     state: &TrainState,
     log: &[StepLog],
 ) -> Result<()> {
     let dir = out.join("train");
     save_tensors(&out.join("model.safetensors"), &sorted_vars(model))?;
     save_tensors(&dir.join("optimizer.safetensors"), &opt.state())?;
+    if let Some(t) = teacher {
+        save_tensors(&dir.join(TEACHER_FILE), &t.state())?;
+    }
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())?;
     write_atomic(&out.join("tokenizer.json"), tokenizer.as_bytes())?;
     write_atomic(&out.join("dataset_statistics.json"), serde_json::to_string_pretty(&stats.to_json())?.as_bytes())?;
@@ -491,6 +562,7 @@ mod tests {
                 clip_grad_norm: 1.0,
                 seed: 5,
                 rotate_180: true,
+                foresight: None,
             },
             save_every: 3,
             resume,
@@ -505,17 +577,93 @@ mod tests {
         let config = config_of(&Init::Config(preset.clone())).unwrap();
         assert_eq!((config.processor.input_size, config.processor.min_pixels), ([128, 128], 128 * 128), "16 image tokens per frame");
         let stats = ActionStats::from_actions("t", &[vec![0.0; 7], vec![1.0; 7]], &[true, true, true, true, true, true, false]).unwrap();
-        let model = load_init(&Init::Config(preset), config, &stats, Device::Cpu, 0).unwrap().model;
+        let model = load_init(&Init::Config(preset), config, &stats, Device::Cpu, 0, false).unwrap().model;
         let img = Image::from_bytes(128, 128, vec![90; 128 * 128 * 3]);
         let inputs = model.inputs(&[vec![&img]], &["pick up the ketchup"]).unwrap();
         assert_eq!(inputs.grid, (4, 4));
         let zeros = Tensor::zeros([1, 8, 7], (Kind::Float, Device::Cpu));
-        let loss = model.action_loss(&inputs, &zeros, &zeros.ones_like(), &Tensor::from_slice(&[0.5f32]));
-        assert!(loss.double_value(&[]).is_finite());
+        let losses = model.losses(&inputs, &zeros, &zeros.ones_like(), &Tensor::from_slice(&[0.5f32]), None).unwrap();
+        assert!(losses.action.double_value(&[]).is_finite());
+    }
+
+    /// One synthetic file (2 demonstrations of 12 steps) under `dir/libero_test/`; the data is `dir`.
+    fn demo_data(dir: &Path) -> (PathBuf, Vec<PathBuf>) {
+        let file = dir.join("libero_test").join("put_the_bowl_on_the_plate_demo.hdf5");
+        std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+        write_demo_file(&file, "put the bowl on the plate", 2, 12);
+        (file, vec![dir.to_path_buf()])
     }
 
     fn quiet(_: Event) -> ControlFlow<()> {
         ControlFlow::Continue(())
+    }
+
+    /// With the foresight objective: both terms are logged and fall, the checkpoint keeps the
+    /// trained foresight decoder (and no other head) and loads with it, the teacher follows the
+    /// student by its momentum, and a run interrupted and resumed ends with the same weights and
+    /// the same teacher.
+    #[test]
+    fn foresight_objective_trains_the_decoder_and_resumes_exactly() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (_, data) = demo_data(tmp.path());
+        // The demo preset at 64x64 (16 image tokens): the objective's arithmetic, a quarter the time.
+        let mut small: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/presets/demo.json")).unwrap()).unwrap();
+        small["processor"]["input_size"] = serde_json::json!([64, 64]);
+        small["processor"]["min_pixels"] = serde_json::json!(64 * 64);
+        let preset = tmp.path().join("small.json");
+        std::fs::write(&preset, small.to_string()).unwrap();
+        fn with_foresight<'a>(mut r: TrainRequest<'a>, preset: &Path) -> TrainRequest<'a> {
+            r.init = Init::Config(preset.to_path_buf());
+            r.options.foresight = Some(ForesightOptions { weight: 0.1, momentum: 0.9 });
+            r
+        }
+
+        let long = tmp.path().join("long");
+        let log = train(&with_foresight(request(&data, &long, 50, false), &preset), &mut quiet).unwrap();
+        let mean = |s: &[StepLog], f: fn(&StepLog) -> f64| s.iter().map(f).sum::<f64>() / s.len() as f64;
+        let term = |l: &StepLog| l.loss_foresight.expect("the foresight term is logged");
+        let (first, last) = (mean(&log[..10], term), mean(&log[log.len() - 10..], term));
+        eprintln!("foresight loss: first 10 steps {first:.4}, last 10 {last:.4}");
+        assert!(last < 0.75 * first, "the foresight loss did not fall: {first} -> {last}");
+        let action = |l: &StepLog| l.loss_action;
+        assert!(mean(&log[log.len() - 10..], action) < 0.75 * mean(&log[..10], action), "the action loss did not fall");
+        assert!(log.iter().all(|l| (l.loss - (l.loss_action + 0.1 * term(l))).abs() < 1e-5 * l.loss.max(1.0)));
+        let trained = FomoVla::load(&long, Device::Cpu, Kind::Float).expect("a checkpoint with its foresight decoder loads");
+        assert!(trained.has_heads());
+        let names = Checkpoint::open_dir(&long).unwrap().tensors.into_keys().collect::<Vec<_>>();
+        assert!(names.iter().any(|n| n.starts_with("foresight_decoder.")));
+        assert!(
+            !names.iter().any(|n| n.starts_with("track_projector.") || n.starts_with("visibility_head.")),
+            "untrained heads are not saved"
+        );
+
+        // The teacher (its state shares storage with it: copies): a copy at the start, then m * teacher + (1 - m) * student after each step.
+        let mut teacher = Teacher::from_student(&trained, 0.9).unwrap();
+        let name = format!("{}.visual.patch_embed.proj.bias", crate::model::VLM_PREFIX);
+        let value = |vs: &tch::nn::VarStore| vs.variables()[&name].copy();
+        let (student, start) = (value(&trained.vs), teacher.state().into_iter().find(|(n, _)| *n == name).unwrap().1.copy());
+        assert!(student.equal(&start), "the teacher starts as the student's tower");
+        tch::no_grad(|| {
+            let _ = trained.vs.variables()[&name].shallow_clone().g_add_scalar_(1.0);
+        });
+        teacher.update(&trained).unwrap();
+        let followed = teacher.state().into_iter().find(|(n, _)| *n == name).unwrap().1;
+        assert!((followed - (&start + 0.1)).abs().max().double_value(&[]) < 1e-6);
+
+        let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+        train(&with_foresight(request(&data, &a, 6, false), &preset), &mut quiet).unwrap();
+        let stop_at_3 =
+            &mut |e: Event| if matches!(e, Event::Saved { step: 3 }) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) };
+        assert_eq!(train(&with_foresight(request(&data, &b, 6, false), &preset), stop_at_3).unwrap().len(), 3);
+        assert!(
+            train(&request(&data, &b, 6, true), &mut quiet).unwrap_err().to_string().contains("options"),
+            "a resume without the foresight objective is refused"
+        );
+        assert_eq!(train(&with_foresight(request(&data, &b, 6, true), &preset), &mut quiet).unwrap().len(), 3);
+        for f in ["model.safetensors", "train/optimizer.safetensors", "train/teacher.safetensors"] {
+            assert!(std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(), "{f} differs after a resume");
+        }
     }
 
     /// The loss falls on a handful of samples, the same seed writes the same bytes, and a run
@@ -523,10 +671,7 @@ mod tests {
     #[test]
     fn training_lowers_the_loss_is_deterministic_and_resumes_exactly() {
         let tmp = tempfile::tempdir().unwrap();
-        let file = tmp.path().join("libero_test").join("put_the_bowl_on_the_plate_demo.hdf5");
-        std::fs::create_dir_all(file.parent().unwrap()).unwrap();
-        write_demo_file(&file, "put the bowl on the plate", 2, 12);
-        let data = vec![tmp.path().to_path_buf()];
+        let (file, data) = demo_data(tmp.path());
 
         let long = tmp.path().join("long");
         let log = train(&request(&data, &long, 120, false), &mut quiet).unwrap();
@@ -553,7 +698,7 @@ mod tests {
         let req = request(&data, &long, 120, false);
         let base = config_of(&req.init).unwrap();
         let stats = statistics(&base, std::slice::from_ref(demo), "t").unwrap();
-        let initial = load_init(&req.init, base, &stats, Device::Cpu, req.options.seed).unwrap().model;
+        let initial = load_init(&req.init, base, &stats, Device::Cpu, req.options.seed, false).unwrap().model;
         let view = demo.frames[0][0].policy_view(true, 224, 224, trained.config.processor.client_resize);
         let noise = Tensor::zeros([1, 8, 7], (Kind::Float, Device::Cpu));
         let error = |m: &FomoVla| {
