@@ -63,6 +63,14 @@ fn compare_exits_1_on_a_regression_0_otherwise_2_when_incomparable() {
 
     let o = run(&["compare", &arg(&base), &arg(&tmp.path().join("missing"))], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+
+    // One run directory twice, under two spellings: a mistake, named (it used to pass silently).
+    let again = format!("{}/../base", arg(&base));
+    for args in [vec!["compare", &arg(&base), &again], vec!["report", &arg(&base), &again]] {
+        let o = run(&args, MIN);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("given twice"), "{args:?}: {}", text(&o));
+    }
 }
 
 #[test]
@@ -170,6 +178,16 @@ fn nightly_job_runs_registers_and_gates() {
 fn the_history_survives_a_killed_registration() {
     let tmp = tempfile::tempdir().unwrap();
     let db = tmp.path().join("history.sqlite");
+    // Bad input names the file and leaves nothing behind: a text file as the database, a directory
+    // that holds no run (the database is not even created).
+    let text_file = tmp.path().join("notes.txt");
+    std::fs::write(&text_file, "not a database\n").unwrap();
+    let o = run(&["history", "--db", text_file.to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("notes.txt is not a fomo-eval run history"), "{}", text(&o));
+    let o = run(&["history", "--db", db.to_str().unwrap(), "--register", tmp.path().to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(!db.exists(), "registering a non-run created {}", db.display());
     let dirs: Vec<String> = (0..30)
         .map(|i| {
             let d = tmp.path().join(format!("run{i}"));

@@ -256,6 +256,19 @@ fn bad_shard_and_merge_input_get_one_clear_line_and_exit_2() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(err.contains("not shards of one run") && err.contains("configuration `seed`"), "{err}");
     assert!(!tmp.path().join("m").exists());
+    // --expect-shards: 0 is no shard count (it used to print the range 0..18446744073709551615), and
+    // a count other than the shards' own is refused before a merged run is written.
+    let o = fomo(&["merge", empty.to_str().unwrap(), "--expect-shards", "0", "--out", tmp.path().join("m").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("18446744073709551615"), "{}", text(&o));
+    let m5 = tmp.path().join("m5");
+    let o =
+        fomo(&["merge", a.to_str().unwrap(), "--expect-shards", "5", "--allow-missing", "--out", m5.to_str().unwrap()]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--expect-shards 5, but the shards were made for 3"), "{}", text(&o));
+    assert!(!m5.exists(), "a refused merge wrote {}", m5.display());
     // --dry-run prints both scripts and the sbatch commands, and writes and submits nothing.
     let dry = tmp.path().join("dry");
     let o = fomo(&[

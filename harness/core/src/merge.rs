@@ -92,7 +92,9 @@ fn differences(a: &ShardRun, b: &ShardRun) -> Vec<String> {
 }
 
 /// Merges the shard directories `dirs` into `out` (written only when complete or `allow_missing`).
-pub fn merge(dirs: &[PathBuf], out: &Path, allow_missing: bool) -> Result<MergeReport> {
+/// `expect`: the shard count the caller was told (`--expect-shards`); a different one is refused
+/// before anything is written.
+pub fn merge(dirs: &[PathBuf], out: &Path, allow_missing: bool, expect: Option<usize>) -> Result<MergeReport> {
     let mut shards: Vec<ShardRun> = dirs.iter().map(|d| read_shard(d)).collect::<Result<_, _>>()?;
     shards.sort_by(|a, b| (a.shard.index, &a.dir).cmp(&(b.shard.index, &b.dir)));
     let Some(first) = shards.first() else { bail!(BadInput(anyhow!("no shard directories given"))) };
@@ -104,6 +106,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path, allow_missing: bool) -> Result<MergeR
         bail!(BadInput(anyhow!("--out {} is one of the shards", s.dir.display())));
     }
     let count = first.shard.count;
+    if let Some(n) = expect.filter(|&n| n != count) {
+        bail!(BadInput(anyhow!("--expect-shards {n}, but the shards were made for {count}")));
+    }
     let plan: Vec<PlannedEpisode> = shard::read_plan(&first.dir, &first.digest).map_err(BadInput::from)?;
     let owner: BTreeMap<&str, usize> = plan.iter().map(|e| (e.id.as_str(), e.shard)).collect();
 

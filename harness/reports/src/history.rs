@@ -70,10 +70,14 @@ impl History {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         }
         let conn = Connection::open(path).with_context(|| format!("cannot open the run history {}", path.display()))?;
-        conn.busy_timeout(Duration::from_secs(30))?;
-        conn.pragma_update(None, "journal_mode", "WAL")?;
-        conn.pragma_update(None, "foreign_keys", "ON")?;
-        conn.execute_batch(SCHEMA).with_context(|| format!("{} is not a fomo-eval run history", path.display()))?;
+        // A file that is not SQLite fails at the first statement: name it there.
+        let setup = |conn: &Connection| -> rusqlite::Result<()> {
+            conn.busy_timeout(Duration::from_secs(30))?;
+            conn.pragma_update(None, "journal_mode", "WAL")?;
+            conn.pragma_update(None, "foreign_keys", "ON")?;
+            conn.execute_batch(SCHEMA)
+        };
+        setup(&conn).with_context(|| format!("{} is not a fomo-eval run history", path.display()))?;
         Ok(History { conn })
     }
 

@@ -45,8 +45,16 @@ impl RunRequest {
             }
         }
         if let Some(host) = &args.tcp {
-            let loopback =
-                host == "localhost" || host.trim_matches(['[', ']']).parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+            let ip = host.trim_matches(['[', ']']).parse::<std::net::IpAddr>().ok();
+            // The workers' sockets are IPv4 only: an IPv6 endpoint is bound but never connected
+            // to, and every worker start would wait out --connect-timeout.
+            if ip.is_some_and(|ip| ip.is_ipv6()) {
+                return Err(BadInput(anyhow!(
+                    "--tcp {host} is an IPv6 address: the worker transport is IPv4 only; use 127.0.0.1 (or an IPv4 address \
+                     with --tcp-allow-remote)"
+                )));
+            }
+            let loopback = host == "localhost" || ip.is_some_and(|ip| ip.is_loopback());
             if !loopback && !args.tcp_allow_remote {
                 return Err(BadInput(anyhow!(
                     "--tcp {host} is not a loopback address: the worker traffic is not encrypted, so anyone on the path \
@@ -263,10 +271,15 @@ mod tests {
     }
 
     #[test]
-    fn tcp_needs_a_loopback_address_unless_remote_is_allowed() {
+    fn tcp_needs_a_loopback_ipv4_address_unless_remote_is_allowed() {
         let p = || paths::Paths::resolve(None, None);
-        for host in ["127.0.0.1", "localhost", "::1", "127.0.0.2"] {
+        for host in ["127.0.0.1", "localhost", "127.0.0.2"] {
             assert!(RunRequest::from_args(args(&["libero-goal", "--tcp", host]), &suite_dir(), p()).is_ok(), "{host}");
+        }
+        // IPv6 is refused at once (it used to wait out every worker's connect timeout).
+        for host in ["::1", "[::1]", "fe80::1"] {
+            let e = RunRequest::from_args(args(&["libero-goal", "--tcp", host, "--tcp-allow-remote"]), &suite_dir(), p()).err().unwrap();
+            assert!(e.to_string().contains("IPv6") && e.to_string().contains("127.0.0.1"), "{e}");
         }
         let e = RunRequest::from_args(args(&["libero-goal", "--tcp", "0.0.0.0"]), &suite_dir(), p()).err().unwrap();
         assert!(e.to_string().contains("not a loopback address"), "{e}");
