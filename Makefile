@@ -6,18 +6,19 @@ BIN := target/release/fomo-eval
 setup:
 	bash scripts/setup.sh
 
-DEMO := runs/demo-fomovla
+# The main job's policy: the FoMoVLA checkpoint committed in the repo, the CPU preset trained by
+# `make train-cpu` on expert demonstrations of held-out libero-object scenes (docs/fomovla.md,
+# "The committed checkpoint"; its success per suite in docs/benchmarks.md).
+CKPT := checkpoints/fomovla-cpu-libero-object
 # Upstream's instance -> difficulty table, where the workspace provides one (never required).
 CLASSIFICATION := $(wildcard ../shared/data/liberoplus_task_classification.json)
 
-# Main job: LIBERO-Plus zero-shot (docs/liberoplus.md) on a stratified sample of 14 instances (two per
-# family; the Light ones and most Background ones are reported unavailable: their assets are not on a
-# registry), official budgets, two workers, with the native FoMoVLA policy loaded from a DEMO
-# checkpoint whose weights are RANDOM (written by `fomo-eval policy init-demo`; expect 0% success)
-# until a trained one exists.
+# Main job: LIBERO-Plus zero-shot (docs/liberoplus.md) on a stratified sample of 14 of its libero_object
+# instances (CKPT was trained on that suite alone; two per family, the Light ones and most Background
+# ones reported unavailable: their assets are not on a registry), official budgets, two workers, with
+# the native FoMoVLA policy loaded from CKPT.
 run: setup
-	test -f $(DEMO)/model.safetensors || $(BIN) policy init-demo $(DEMO)
-	$(BIN) run libero-plus --zero-shot --sample 14 --policy fomovla:$(DEMO) --workers 2 \
+	$(BIN) run libero-plus --zero-shot --members libero_object --sample 14 --policy fomovla:$(CKPT) --workers 2 \
 	  $(if $(CLASSIFICATION),--classification $(CLASSIFICATION)) --out runs/main-$$(date +%Y%m%d-%H%M%S)
 
 # Every test stage timed, with a summary at the end (scripts/test.sh runs the set-up first).

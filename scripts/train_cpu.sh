@@ -6,19 +6,23 @@
 #   3. the trained checkpoint on the official init states (`run`, held out from training).
 # Long: run it in the background (`make train-cpu`); logs under $OUT/logs. Never part of CI.
 # Knobs (environment): OUT, SUITE, EPISODES (demonstrations per task), STEPS, BATCH, LR, TRIALS, WORKERS,
-# UNTIL (demos | train | eval: the last stage to run).
+# UNTIL (demos | train | eval: the last stage to run), FORESIGHT (the foresight objective's weight, the
+# paper's 0.1; unset: the action objective alone, as the committed checkpoint was trained). Another OUT
+# whose demos/ links to this one's trains a variant on the same demonstrations (docs/benchmarks.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/fomo-eval
 OUT=${OUT:-runs/train-cpu}
 SUITE=${SUITE:-libero-object}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-40000}
+STEPS=${STEPS:-15000}
 BATCH=${BATCH:-8}
 LR=${LR:-3e-4}
 TRIALS=${TRIALS:-10}
 WORKERS=${WORKERS:-2}
 UNTIL=${UNTIL:-eval}
+objective=()
+[ -n "${FORESIGHT:-}" ] && objective=(--foresight "$FORESIGHT")
 mkdir -p "$OUT/logs"
 log() { printf '[train-cpu %s] %s\n' "$(date +%H:%M:%S)" "$*" | tee -a "$OUT/logs/recipe.log"; }
 [ -x "$BIN" ] || bash scripts/setup.sh
@@ -33,10 +37,10 @@ log "   $(grep -m1 'expert episodes saved' "$OUT/logs/demos.log" || tail -n 1 "$
 
 resume=()
 [ -f "$OUT/ckpt/train/state.json" ] && resume=(--resume)
-log "2/3 training the CPU preset: $STEPS steps of $BATCH ${resume[*]} -> $OUT/ckpt"
+log "2/3 training the CPU preset: $STEPS steps of $BATCH ${objective[*]} ${resume[*]} -> $OUT/ckpt"
 # Two threads: 0.15 s a step at batch 8 against 0.18 s with one (docs/benchmarks.md, "Training").
 OMP_NUM_THREADS=${OMP_NUM_THREADS:-2} timed "$BIN" policy train --data "$OUT/demos" --init harness/fomovla/presets/cpu.json \
-  --out "$OUT/ckpt" --steps "$STEPS" --batch "$BATCH" --lr "$LR" --save-every 500 --seed 0 "${resume[@]}" >>"$OUT/logs/train.log" 2>&1
+  --out "$OUT/ckpt" --steps "$STEPS" --batch "$BATCH" --lr "$LR" --save-every 500 --seed 0 "${objective[@]}" "${resume[@]}" >>"$OUT/logs/train.log" 2>&1
 log "   $(grep -m1 '^trained' "$OUT/logs/train.log" || tail -n 1 "$OUT/logs/train.log")"
 [ "$UNTIL" = train ] && exit 0
 

@@ -246,3 +246,42 @@ fn starvla_checkpoints_convert_byte_for_byte() {
     let bench = run(&["policy", "bench", back.to_str().unwrap(), "--batch", "1", "--calls", "1", "--warmup", "0"], MIN);
     assert!(bench.status.success(), "the converted checkpoint loads strictly and acts: {}", text(&bench));
 }
+
+/// The committed checkpoint (the main job's policy; docs/fomovla.md, "The committed checkpoint")
+/// through `run` on libero-object task 0 from official init states it was never trained on (10 of
+/// 10 in the documented evaluation): the closed loop over every convention that training and
+/// evaluation share (rotation, resize, gripper sign, normalization). Its file is the one whose
+/// digest the docs state, and `run` records no training-scene overlap for it.
+#[test]
+fn the_committed_checkpoint_succeeds_in_closed_loop() {
+    let ckpt = repo().join("checkpoints/fomovla-cpu-libero-object");
+    let sum = std::process::Command::new("sha256sum").arg(ckpt.join("model.safetensors")).output().unwrap();
+    let digest = String::from_utf8_lossy(&sum.stdout).split_whitespace().next().unwrap_or_default().to_string();
+    let doc = std::fs::read_to_string(repo().join("docs/fomovla.md")).unwrap();
+    assert!(digest.len() == 64 && doc.contains(&digest), "docs/fomovla.md does not state the checkpoint's sha256 {digest}");
+
+    let info = run(&["policy", "info", ckpt.to_str().unwrap()], MIN);
+    let shown = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        info.status.success()
+            && shown.contains("training data: 10 files (libero_object/")
+            && shown.contains("10 tasks of libero_object drawn scenes"),
+        "{}",
+        text(&info)
+    );
+
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let policy = format!("fomovla:{}", ckpt.display());
+    let o = run(
+        &["run", "libero-object", "--tasks", "0", "--trials", "2", "--workers", "2", "--policy", &policy, "--out", out.to_str().unwrap()],
+        8 * MIN,
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let eps = episodes(&out);
+    assert_eq!(eps.len(), 2, "{}", text(&o));
+    let solved = eps.iter().filter(|e| e["success"] == true).count();
+    assert!(solved >= 1, "the trained checkpoint solved none of 2 episodes of a task it solves 10 of 10 times: {eps:?}");
+    let deviations = json(&out.join("run.json"))["deviations"].to_string();
+    assert!(!deviations.contains("trained on"), "drawn-scene training data is no overlap: {deviations}");
+}
