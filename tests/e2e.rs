@@ -123,7 +123,14 @@ fn outcomes_and_frames_do_not_depend_on_worker_count_or_order() {
     // The hashes are not trivially equal: other init states and other tasks render other frames.
     let hashes: std::collections::BTreeSet<&str> = ka.values().map(|v| v["frames_sha256"].as_str().unwrap()).collect();
     assert_eq!(hashes.len(), 4, "{ka:#?}");
+    let starts: std::collections::BTreeSet<&str> = ka.values().map(|v| v["start_state_sha256"].as_str().unwrap()).collect();
+    assert_eq!(starts.len(), 4, "every episode records its own starting scene: {ka:#?}");
     assert_eq!(json(format!("{a}/results.json").as_ref()), json(format!("{b}/results.json").as_ref()));
+    // The same scenes under another schedule: compare pairs every episode (McNemar's test).
+    let o = run(&["compare", &a, &b], MIN);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("4 of 4 cells paired"), "{out}");
 }
 
 #[test]

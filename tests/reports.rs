@@ -13,6 +13,12 @@ const MIN: Duration = Duration::from_secs(60);
 
 /// `cells`: (task, successes, failures) on libero_spatial.
 fn run_dir(dir: &Path, seed: u64, cells: &[(usize, u32, u32)]) {
+    run_dir_scenes(dir, seed, cells, false)
+}
+
+/// As [`run_dir`]; with `scenes`, each record carries the digest of its starting scene (the same
+/// for the same episode in every run, as a real run records it).
+fn run_dir_scenes(dir: &Path, seed: u64, cells: &[(usize, u32, u32)], scenes: bool) {
     std::fs::create_dir_all(dir).unwrap();
     let mut m = json(&repo().join("tests/fixtures/run_manifest.json"));
     m["config"]["seed"] = seed.into();
@@ -28,6 +34,10 @@ fn run_dir(dir: &Path, seed: u64, cells: &[(usize, u32, u32)]) {
                 "steps": if success { 120 } else { 220 }, "max_steps": 220, "wall_s": 30.0,
                 "frames_sha256": "00", "final_state_sha256": "00", "attempts": 1, "worker": "w0",
             });
+            let mut rec = rec;
+            if scenes {
+                rec["start_state_sha256"] = format!("scene {task}/{trial}").into();
+            }
             lines.push_str(&rec.to_string());
             lines.push('\n');
         }
@@ -55,6 +65,21 @@ fn compare_exits_1_on_a_regression_0_otherwise_2_when_incomparable() {
 
     let o = run(&["compare", &arg(&base), &arg(&same)], MIN);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 of 4 cells paired"), "journals without scene digests: {}", text(&o));
+
+    // The same counts on identical scenes: paired, McNemar's test, the discordant pairs shown and in the JSON.
+    let (pa, pb) = (tmp.path().join("paired-a"), tmp.path().join("paired-b"));
+    run_dir_scenes(&pa, 7, &[(0, 45, 5), (1, 20, 30)], true);
+    run_dir_scenes(&pb, 7, &[(0, 30, 20), (1, 21, 29)], true);
+    let o = run(&["compare", &arg(&pa), &arg(&pb), "--json", &arg(&tmp.path().join("paired.json"))], MIN);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("4 of 4 cells paired"), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("libero_spatial/0: task_0") && l.contains(" 15/0 ") && l.ends_with("REGRESSED")), "{out}");
+    let cmp = json(&tmp.path().join("paired.json"));
+    let t0 = cmp.as_array().unwrap().iter().find(|c| c["scope"] == "libero_spatial/0: task_0").unwrap();
+    assert_eq!(t0["test"], serde_json::json!({"name": "mcnemar_exact", "pairs": 50, "baseline_only": 15, "candidate_only": 0}));
+    assert!(t0["p_adjusted"].as_f64().unwrap() >= t0["p_value"].as_f64().unwrap());
 
     let o = run(&["compare", &arg(&base), &arg(&other)], MIN);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));

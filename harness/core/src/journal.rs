@@ -124,6 +124,12 @@ pub struct EpisodeRecord {
     /// the nearest official init state.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub drawn_scene: Option<DrawnScene>,
+    /// SHA-256 of the simulator state the policy's first observation was rendered from (after the
+    /// init state and the warm-up, before any policy action): two runs' episodes with equal
+    /// digests started from the same scene, so `compare` can pair them. None for episodes that
+    /// ended before it (errors) and for journals written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_state_sha256: Option<String>,
 }
 
 /// A scene drawn by the env's own reset (the BDDL's placement regions) instead of a fixed init
@@ -355,6 +361,7 @@ pub(crate) mod tests {
             expert_phase: None,
             env_built: None,
             drawn_scene: None,
+            start_state_sha256: None,
         }
     }
 

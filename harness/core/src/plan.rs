@@ -154,6 +154,7 @@ impl EpisodePlan {
             expert_phase: None,
             env_built: None,
             drawn_scene: None,
+            start_state_sha256: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,

@@ -17,13 +17,42 @@ pub struct Cell {
     pub errors: u64,
     pub success_rate: f64,
     pub ci95: [f64; 2],
+    /// The success rate with errors counted as failures, over every finished episode (the
+    /// convention of the field's reference scripts, which have no error outcome): equal to
+    /// `success_rate` when there was no error. `success_rate` keeps a flaky server from looking
+    /// like a weak policy; this one is what a paper's table that counts every trial compares with.
+    pub errors_as_failures: Rate,
+    /// The share of finished episodes that ended in an error, with its own interval.
+    pub error_rate: Rate,
+}
+
+/// A proportion with its Wilson 95% interval.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Rate {
+    pub rate: f64,
+    pub ci95: [f64; 2],
+}
+
+impl Rate {
+    fn of(k: u64, n: u64) -> Self {
+        let (lo, hi) = wilson(k, n, Z95);
+        Rate { rate: if n == 0 { 0.0 } else { k as f64 / n as f64 }, ci95: [lo, hi] }
+    }
 }
 
 impl Cell {
     fn from_counts(successes: u64, failures: u64, errors: u64) -> Self {
         let n = successes + failures;
-        let (lo, hi) = wilson(successes, n, Z95);
-        Cell { n, successes, errors, success_rate: if n == 0 { 0.0 } else { successes as f64 / n as f64 }, ci95: [lo, hi] }
+        let evaluated = Rate::of(successes, n);
+        Cell {
+            n,
+            successes,
+            errors,
+            success_rate: evaluated.rate,
+            ci95: evaluated.ci95,
+            errors_as_failures: Rate::of(successes, n + errors),
+            error_rate: Rate::of(errors, n + errors),
+        }
     }
 }
 
@@ -301,7 +330,18 @@ fn pct(x: f64) -> String {
 }
 
 fn row(label: &str, c: &Cell) -> String {
-    let errors = if c.errors > 0 { format!("  ({} errors not counted)", c.errors) } else { String::new() };
+    let errors = if c.errors > 0 {
+        let f = &c.errors_as_failures;
+        format!(
+            "  ({} errors not counted; {}% [{}, {}] as failures)",
+            c.errors,
+            pct(f.rate).trim(),
+            pct(f.ci95[0]).trim(),
+            pct(f.ci95[1]).trim()
+        )
+    } else {
+        String::new()
+    };
     if c.n == 0 {
         return format!("{label:<58} {:>4}/{:<4} {:>6}{errors}", 0, 0, "-");
     }
@@ -455,8 +495,18 @@ mod tests {
         assert_eq!(r.suites[0].tasks[1].cell.n, 0);
         assert_eq!(r.overall.successes, 2);
         assert_eq!(r.overall.n, 3);
+        // Both ways: 1/2 over evaluated episodes of libero_goal, 1/3 with its error as a failure.
+        let goal = &r.suites[0].cell;
+        assert_eq!(goal.errors_as_failures.rate, 1.0 / 3.0);
+        assert_eq!(goal.errors_as_failures.ci95, {
+            let (lo, hi) = wilson(1, 3, Z95);
+            [lo, hi]
+        });
+        assert_eq!((goal.error_rate.rate, r.suites[0].tasks[1].cell.error_rate.rate), (1.0 / 3.0, 1.0));
+        assert_eq!(r.suites[1].cell.errors_as_failures.rate, r.suites[1].cell.success_rate, "no error: the same rate");
+        assert_eq!(r.overall.errors_as_failures.rate, 0.5);
         let table = render_table(&r);
-        assert!(table.contains("1 errors not counted"), "{table}");
+        assert!(table.contains("1 errors not counted; 33.3% [6.1, 79.2] as failures"), "{table}");
         assert!(table.contains("incomplete: 4 of 5"), "{table}");
     }
 }

@@ -52,9 +52,87 @@ pub fn fisher_min_p(n1: u64, n2: u64) -> f64 {
     fisher_exact(n1, 0, 0, n2).min(fisher_exact(0, n1, n2, 0))
 }
 
+/// McNemar's exact test of paired outcomes: the two-sided sign test of the discordant pairs, `b`
+/// won by one side and `c` by the other, against even odds (twice the smaller binomial tail, at
+/// most 1). Concordant pairs carry no information about a difference and do not enter it. For
+/// p = 1/2 this is R's `binom.test(min(b, c), b + c)` and `mcnemar.test`'s exact counterpart.
+pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let mut ln_fact = vec![0.0f64; n as usize + 1];
+    for i in 1..=n as usize {
+        ln_fact[i] = ln_fact[i - 1] + (i as f64).ln();
+    }
+    let ln_half_n = n as f64 * std::f64::consts::LN_2;
+    let tail: f64 = (0..=b.min(c)).map(|x| (ln_choose(&ln_fact, n, x) - ln_half_n).exp()).sum();
+    (2.0 * tail).min(1.0)
+}
+
+/// The smallest p-value [`mcnemar_exact`] could reach with `pairs` pairs (every one discordant,
+/// all the same way): above alpha, no outcome of so few pairs can be significant.
+pub fn mcnemar_min_p(pairs: u64) -> f64 {
+    mcnemar_exact(pairs, 0)
+}
+
+/// Holm's step-down adjustment of a family of p-values (R's `p.adjust(p, "holm")`), in the input
+/// order: the i-th smallest is multiplied by (m - i + 1), made monotone, capped at 1. Rejecting
+/// where the adjusted value is below alpha keeps the family-wise error rate at alpha under any
+/// dependence between the tests.
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
+    let mut out = vec![0.0; m];
+    let mut running = 0.0f64;
+    for (rank, &i) in order.iter().enumerate() {
+        running = running.max(((m - rank) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mcnemar_matches_exact_binomial_sums() {
+        // Reference: exact rational arithmetic (Python's fractions and math.comb) of twice the
+        // smaller Binomial(b + c, 1/2) tail, which is what R's binom.test computes for p = 1/2.
+        // (150, 86) is the discordant pair count of Agresti's presidential-approval table
+        // (An Introduction to Categorical Data Analysis, 2nd ed., Table 8.1: 794, 150, 86, 570).
+        for ((b, c), want) in [
+            ((150, 86), 3.715936139571442e-05),
+            ((2, 10), 0.03857421875),
+            ((1, 9), 0.021484375),
+            ((0, 5), 0.0625),
+            ((0, 6), 0.03125),
+            ((7, 2), 0.1796875),
+            ((12, 4), 0.076812744140625),
+        ] {
+            let got = mcnemar_exact(b, c);
+            assert!((got - want).abs() <= 1e-9 * want, "({b}, {c}): {got} vs {want}");
+            assert_eq!(got, mcnemar_exact(c, b), "symmetric");
+        }
+        assert_eq!(mcnemar_exact(3, 3), 1.0);
+        assert_eq!(mcnemar_exact(0, 0), 1.0, "no discordant pair: no evidence either way");
+        assert!(mcnemar_min_p(5) >= 0.05 && mcnemar_min_p(6) < 0.05, "six pairs are the fewest that can reach 0.05");
+    }
+
+    #[test]
+    fn holm_matches_r_p_adjust() {
+        // R: p.adjust(c(0.01, 0.04, 0.03, 0.005), "holm") is 0.03 0.06 0.06 0.02 (sorted
+        // 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04, then monotone).
+        let got = holm(&[0.01, 0.04, 0.03, 0.005]);
+        for (g, w) in got.iter().zip([0.03, 0.06, 0.06, 0.02]) {
+            assert!((g - w).abs() < 1e-12, "{got:?}");
+        }
+        assert_eq!(holm(&[0.5, 0.9]), vec![1.0, 1.0], "capped at 1");
+        assert_eq!(holm(&[0.02]), vec![0.02], "one test is not adjusted");
+        assert!(holm(&[]).is_empty());
+    }
 
     #[test]
     fn fisher_matches_exact_reference_values() {

@@ -81,9 +81,18 @@ pub async fn run(
             None
         }
     };
-    let mut so_far = SoFar { frames: Sha256::new(), steps: 0, recorder, applied: None, phase: None, env_built: None, drawn_scene: None };
+    let mut so_far = SoFar {
+        frames: Sha256::new(),
+        steps: 0,
+        recorder,
+        applied: None,
+        phase: None,
+        env_built: None,
+        drawn_scene: None,
+        start_state: None,
+    };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
-    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene } = so_far;
+    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state } = so_far;
     // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
     if !policy.spec.runs_in_worker {
         let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
@@ -125,6 +134,7 @@ pub async fn run(
         expert_phase: phase,
         env_built,
         drawn_scene,
+        start_state_sha256: start_state,
         ..base
     };
     if let Some(r) = recorder {
@@ -179,6 +189,8 @@ struct SoFar {
     phase: Option<String>,
     env_built: Option<bool>,
     drawn_scene: Option<fomo_core::journal::DrawnScene>,
+    /// The state digest of the policy's first observation (the episode's starting scene).
+    start_state: Option<String>,
 }
 
 enum EpisodeError {
@@ -273,6 +285,7 @@ async fn drive(
         // Official loop: success during warm-up is not counted; the budget starts after it.
     }
     hash_frames(&mut e.frames, &obs);
+    e.start_state = Some(obs.state_sha256.clone());
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
     let in_worker = policy.spec.runs_in_worker;

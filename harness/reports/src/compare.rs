@@ -1,19 +1,29 @@
 //! `fomo-eval compare BASELINE CANDIDATE`: the regression gate. Two runs of the same protocol on the
-//! same instances are compared cell by cell (overall, per suite, per task) with Fisher's exact test.
+//! same instances are compared cell by cell (overall, per family, per suite, per task).
+//!
+//! fomo-eval's scenes are byte-identical for a (suite, task, trial, seed) across runs, so two runs'
+//! episodes of one instance are a matched pair when their starting scenes' digests agree
+//! (`EpisodeRecord::start_state_sha256`). A cell whose evaluated episodes are all matched pairs
+//! gets McNemar's exact test (the sign test of the discordant pairs); any other cell gets Fisher's
+//! exact test of the two samples, and the row says why it was not paired. Pooled cells (overall,
+//! family, suite) pool the pairs of their tasks: with each pair its own stratum, the exact
+//! conditional test over strata is the sign test of all discordant pairs, whatever each task's rate.
 //!
 //! Verdicts per cell: REGRESSED / IMPROVED when p < alpha and the rate moved by at least
 //! `min_effect` in that direction; UNDERPOWERED when the cell has so few episodes that no outcome
-//! could reach p < alpha; UNCHANGED otherwise. Each cell is tested at `alpha` on its own (no
-//! correction for the number of cells: a gate errs on the side of flagging).
+//! could reach p < alpha; UNCHANGED otherwise. Task cells are tested with Holm's adjustment over
+//! the task cells (their family-wise error rate is alpha); each pooled cell is tested at alpha
+//! on its own (a gate errs on the side of flagging).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 use anyhow::Result;
+use fomo_core::journal::{EpisodeRecord, Outcome};
 use serde::Serialize;
 
 use crate::report::RunData;
 use crate::results::Cell;
-use crate::stats::{fisher_exact, fisher_min_p};
+use crate::stats::{fisher_exact, fisher_min_p, holm, mcnemar_exact, mcnemar_min_p};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
@@ -32,8 +42,88 @@ pub struct CellComparison {
     pub candidate: Cell,
     /// Candidate rate minus baseline rate.
     pub difference: f64,
+    pub test: Test,
     pub p_value: f64,
+    /// Task cells: the p-value after Holm's adjustment over every task cell (what the verdict
+    /// uses). None for pooled cells, tested at alpha on their own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p_adjusted: Option<f64>,
     pub verdict: Verdict,
+}
+
+/// The test a cell used.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "name", rename_all = "snake_case")]
+pub enum Test {
+    /// Every evaluated episode had a partner in the other run that started from the same scene.
+    /// `baseline_only` pairs succeeded in the baseline alone, `candidate_only` in the candidate
+    /// alone: the discordant pairs, all the test looks at.
+    McnemarExact { pairs: u64, baseline_only: u64, candidate_only: u64 },
+    /// The episodes could not be paired, for the reason given.
+    FisherExact { unpaired_because: String },
+}
+
+impl Test {
+    fn label(&self) -> String {
+        match self {
+            Test::McnemarExact { pairs, baseline_only, candidate_only } => {
+                format!("McNemar, {pairs} pairs, {baseline_only} vs {candidate_only} discordant")
+            }
+            Test::FisherExact { unpaired_because } => format!("Fisher: {unpaired_because}"),
+        }
+    }
+}
+
+/// Both runs' records of an instance, by episode key.
+struct Episodes<'a> {
+    baseline: Vec<&'a EpisodeRecord>,
+    candidate: BTreeMap<String, &'a EpisodeRecord>,
+}
+
+impl<'a> Episodes<'a> {
+    fn of(a: &'a RunData, b: &'a RunData) -> Self {
+        Episodes { baseline: a.records.iter().collect(), candidate: b.records.iter().map(|r| (r.key(), r)).collect() }
+    }
+
+    /// The test for the episodes `in_scope` selects: McNemar's when every evaluated episode of
+    /// the scope is matched, by key and starting scene, with an evaluated one of the other run.
+    /// A pair with an error on either side is no evaluated pair: it is left out, as the cells
+    /// leave errors out of n.
+    fn test(&self, in_scope: impl Fn(&EpisodeRecord) -> bool) -> Test {
+        let evaluated = |r: &EpisodeRecord| r.outcome != Outcome::Error;
+        let (mut pairs, mut baseline_only, mut candidate_only, mut unrecorded, mut moved, mut alone) = (0, 0, 0, 0, 0, 0);
+        for a in self.baseline.iter().copied().filter(|r| in_scope(r) && evaluated(r)) {
+            let Some(b) = self.candidate.get(&a.key()).copied() else {
+                alone += 1;
+                continue;
+            };
+            if !evaluated(b) {
+                continue;
+            }
+            match (&a.start_state_sha256, &b.start_state_sha256) {
+                (Some(x), Some(y)) if x == y => {
+                    pairs += 1;
+                    baseline_only += u64::from(a.success && !b.success);
+                    candidate_only += u64::from(b.success && !a.success);
+                }
+                (Some(_), Some(_)) => moved += 1,
+                _ => unrecorded += 1,
+            }
+        }
+        let why = if moved > 0 {
+            Some(format!("{moved} episode pairs started from different scenes"))
+        } else if unrecorded > 0 {
+            Some(format!("{unrecorded} episodes have no starting-scene digest (journals before it was recorded)"))
+        } else if alone > 0 {
+            Some(format!("{alone} episodes have no partner"))
+        } else {
+            (pairs == 0).then(|| "no evaluated pair".to_string())
+        };
+        match why {
+            Some(unpaired_because) => Test::FisherExact { unpaired_because },
+            None => Test::McnemarExact { pairs, baseline_only, candidate_only },
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -137,67 +227,115 @@ fn renderer_difference(a: &RunData, b: &RunData) -> Option<String> {
     (x != y).then(|| format!("{RENDERER}: baseline {x}, candidate {y} (--allow-mixed-renderers compares them anyway)"))
 }
 
-fn compare_cell(scope: String, a: &Cell, b: &Cell, o: Options) -> CellComparison {
-    let p = fisher_exact(a.successes, a.n - a.successes, b.successes, b.n - b.successes);
-    let diff = b.success_rate - a.success_rate;
-    let verdict = if a.n == 0 || b.n == 0 || fisher_min_p(a.n, b.n) >= o.alpha {
-        Verdict::Underpowered
-    } else if p < o.alpha && diff <= -o.min_effect && diff < 0.0 {
+fn compare_cell(scope: String, a: &Cell, b: &Cell, test: Test, o: Options) -> CellComparison {
+    let (p_value, min_p) = match &test {
+        Test::McnemarExact { pairs, baseline_only, candidate_only } => {
+            (mcnemar_exact(*baseline_only, *candidate_only), mcnemar_min_p(*pairs))
+        }
+        Test::FisherExact { .. } => (fisher_exact(a.successes, a.n - a.successes, b.successes, b.n - b.successes), fisher_min_p(a.n, b.n)),
+    };
+    let underpowered = a.n == 0 || b.n == 0 || min_p >= o.alpha;
+    CellComparison {
+        scope,
+        baseline: a.clone(),
+        candidate: b.clone(),
+        difference: b.success_rate - a.success_rate,
+        test,
+        p_value,
+        p_adjusted: None,
+        verdict: if underpowered { Verdict::Underpowered } else { Verdict::Unchanged },
+    }
+}
+
+/// The verdict from the p-value the cell is judged by (adjusted where it has one).
+fn decide(c: &mut CellComparison, o: Options) {
+    if c.verdict == Verdict::Underpowered {
+        return;
+    }
+    let (p, diff) = (c.p_adjusted.unwrap_or(c.p_value), c.difference);
+    c.verdict = if p < o.alpha && diff <= -o.min_effect && diff < 0.0 {
         Verdict::Regressed
     } else if p < o.alpha && diff >= o.min_effect && diff > 0.0 {
         Verdict::Improved
     } else {
         Verdict::Unchanged
     };
-    CellComparison { scope, baseline: a.clone(), candidate: b.clone(), difference: diff, p_value: p, verdict }
 }
 
 /// Every cell, overall first. Call only for runs without [`differences`].
 pub fn compare(a: &RunData, b: &RunData, o: Options) -> Vec<CellComparison> {
-    let mut out = vec![compare_cell("overall".into(), &a.results.overall, &b.results.overall, o)];
+    let episodes = Episodes::of(a, b);
+    let mut out = vec![compare_cell("overall".into(), &a.results.overall, &b.results.overall, episodes.test(|_| true), o)];
     if let (Some(fa), Some(fb)) = (&a.results.families, &b.results.families) {
         for ra in &fa.rows {
             if let Some(rb) = fb.rows.iter().find(|r| r.family == ra.family) {
-                out.push(compare_cell(format!("family {}", ra.family.label()), &ra.cell, &rb.cell, o));
+                let test = episodes.test(|r| r.family == Some(ra.family));
+                out.push(compare_cell(format!("family {}", ra.family.label()), &ra.cell, &rb.cell, test, o));
             }
         }
         for sa in &fa.by_suite {
             let Some(sb) = fb.by_suite.iter().find(|s| s.suite == sa.suite) else { continue };
             for ra in &sa.rows {
                 if let Some(rb) = sb.rows.iter().find(|r| r.family == ra.family) {
-                    out.push(compare_cell(format!("{} / family {}", sa.suite, ra.family.label()), &ra.cell, &rb.cell, o));
+                    let test = episodes.test(|r| r.suite == sa.suite && r.family == Some(ra.family));
+                    out.push(compare_cell(format!("{} / family {}", sa.suite, ra.family.label()), &ra.cell, &rb.cell, test, o));
                 }
             }
         }
     }
+    let mut tasks = Vec::new();
     for sa in &a.results.suites {
         let Some(sb) = b.suite(&sa.suite) else { continue };
-        out.push(compare_cell(sa.suite.clone(), &sa.cell, &sb.cell, o));
+        out.push(compare_cell(sa.suite.clone(), &sa.cell, &sb.cell, episodes.test(|r| r.suite == sa.suite), o));
         for ta in &sa.tasks {
             if let Some(tb) = b.task(&sa.suite, ta.task_index) {
-                out.push(compare_cell(format!("{}/{}: {}", sa.suite, ta.task_index, ta.task_name), &ta.cell, &tb.cell, o));
+                let test = episodes.test(|r| r.suite == sa.suite && r.task_index == ta.task_index);
+                tasks.push(out.len());
+                out.push(compare_cell(format!("{}/{}: {}", sa.suite, ta.task_index, ta.task_name), &ta.cell, &tb.cell, test, o));
             }
         }
     }
+    // Holm over the task cells that can reach significance at all: an underpowered cell is no test.
+    let gated: Vec<usize> = tasks.into_iter().filter(|&i| out[i].verdict != Verdict::Underpowered).collect();
+    let adjusted = holm(&gated.iter().map(|&i| out[i].p_value).collect::<Vec<_>>());
+    for (&i, p) in gated.iter().zip(adjusted) {
+        out[i].p_adjusted = Some(p);
+    }
+    out.iter_mut().for_each(|c| decide(c, o));
     out
 }
 
 pub fn render(rows: &[CellComparison], o: Options) -> String {
-    let mut s = format!("{:<64} {:>9} {:>9} {:>8} {:>9}  verdict\n", "cell", "baseline", "candidate", "change", "p");
+    let mut s = format!(
+        "{:<56} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}  {:<8}  verdict\n",
+        "cell", "baseline", "candidate", "change", "p", "p (Holm)", "disc b/c", "test"
+    );
     for r in rows {
+        let (discordant, test) = match &r.test {
+            Test::McnemarExact { baseline_only, candidate_only, .. } => (format!("{baseline_only}/{candidate_only}"), "paired"),
+            Test::FisherExact { .. } => ("-".to_string(), "unpaired"),
+        };
         s.push_str(&format!(
-            "{:<64} {:>9} {:>9} {:>+7.1}% {:>9.2e}  {}\n",
-            r.scope.chars().take(64).collect::<String>(),
+            "{:<56} {:>9} {:>9} {:>+7.1}% {:>9.2e} {:>9} {:>9}  {:<8}  {}\n",
+            r.scope.chars().take(56).collect::<String>(),
             format!("{}/{}", r.baseline.successes, r.baseline.n),
             format!("{}/{}", r.candidate.successes, r.candidate.n),
             100.0 * r.difference,
             r.p_value,
+            r.p_adjusted.map_or("-".to_string(), |p| format!("{p:.2e}")),
+            discordant,
+            test,
             serde_json::to_value(r.verdict).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
         ));
     }
     let count = |v: Verdict| rows.iter().filter(|r| r.verdict == v).count();
+    let paired = rows.iter().filter(|r| matches!(r.test, Test::McnemarExact { .. })).count();
     s.push_str(&format!(
-        "\nFisher's exact test per cell, alpha {}, min effect {:.1} points: {} regressed, {} improved, {} unchanged, {} underpowered\n",
+        "\n{paired} of {} cells paired (McNemar's exact test; disc b/c: pairs won by the baseline alone / the candidate alone), \
+         the rest unpaired (Fisher's exact test); task cells Holm-adjusted over {} tasks; alpha {}, min effect {:.1} points: \
+         {} regressed, {} improved, {} unchanged, {} underpowered\n",
+        rows.len(),
+        rows.iter().filter(|r| r.p_adjusted.is_some()).count(),
         o.alpha,
         100.0 * o.min_effect,
         count(Verdict::Regressed),
@@ -205,6 +343,17 @@ pub fn render(rows: &[CellComparison], o: Options) -> String {
         count(Verdict::Unchanged),
         count(Verdict::Underpowered)
     ));
+    let reasons: BTreeSet<String> = rows
+        .iter()
+        .filter_map(|r| match &r.test {
+            Test::FisherExact { unpaired_because } => Some(format!("{}: {unpaired_because}", r.scope)),
+            _ => None,
+        })
+        .take(5)
+        .collect();
+    for why in &reasons {
+        s.push_str(&format!("unpaired {why}\n"));
+    }
     s
 }
 
@@ -266,6 +415,73 @@ mod tests {
         // A minimum effect larger than the change turns a significant regression into UNCHANGED.
         let strict = compare(&base, &cand, Options { min_effect: 0.5, ..O });
         assert_eq!(verdict(&strict, "libero_spatial/0"), Verdict::Unchanged);
+    }
+
+    fn cell<'a>(rows: &'a [CellComparison], scope: &str) -> &'a CellComparison {
+        rows.iter().find(|r| r.scope.starts_with(scope)).unwrap_or_else(|| panic!("no cell {scope}"))
+    }
+
+    #[test]
+    fn episodes_that_started_from_the_same_scenes_are_compared_as_pairs() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Successes come first in each task (trials 0..s), so 45/50 -> 30/50 is 15 pairs won by
+        // the baseline alone and none by the candidate.
+        let counts = |c: [(u32, u32); 4]| -> Vec<(&str, usize, u32, u32, u32)> {
+            c.iter().enumerate().map(|(t, &(s, f))| ("libero_spatial", t, s, f, 0)).collect()
+        };
+        let mut base = constructed_run(&tmp.path().join("a"), "a", &counts([(45, 5), (10, 40), (25, 25), (2, 1)]));
+        let mut cand = constructed_run(&tmp.path().join("b"), "b", &counts([(30, 20), (30, 20), (27, 23), (0, 3)]));
+        for r in base.records.iter_mut().chain(cand.records.iter_mut()) {
+            r.start_state_sha256 = Some(format!("scene {}", r.key()));
+        }
+        let rows = compare(&base, &cand, O);
+        let t0 = cell(&rows, "libero_spatial/0");
+        assert_eq!(t0.test, Test::McnemarExact { pairs: 50, baseline_only: 15, candidate_only: 0 });
+        assert!((t0.p_value - 2.0 * 0.5f64.powi(15)).abs() < 1e-15, "the sign test of 15 discordant pairs, all one way: {}", t0.p_value);
+        assert!(t0.p_value < 0.0009668432030628979 / 10.0, "pairing is far stronger than Fisher's 9.7e-4 here");
+        assert_eq!(t0.verdict, Verdict::Regressed);
+        assert_eq!(cell(&rows, "libero_spatial/1").test, Test::McnemarExact { pairs: 50, baseline_only: 0, candidate_only: 20 });
+        assert_eq!(verdict(&rows, "libero_spatial/1"), Verdict::Improved);
+        assert_eq!(verdict(&rows, "libero_spatial/3"), Verdict::Underpowered, "3 pairs can never reach 0.05 (min p 0.25)");
+        // Holm over the three task cells that can reach significance; pooled cells are not adjusted.
+        let gated: Vec<f64> = ["libero_spatial/0", "libero_spatial/1", "libero_spatial/2"].iter().map(|s| cell(&rows, s).p_value).collect();
+        let want = crate::stats::holm(&gated);
+        for (scope, w) in ["libero_spatial/0", "libero_spatial/1", "libero_spatial/2"].iter().zip(want) {
+            assert_eq!(cell(&rows, scope).p_adjusted, Some(w), "{scope}");
+        }
+        assert_eq!(cell(&rows, "libero_spatial/3").p_adjusted, None);
+        assert_eq!(cell(&rows, "overall").p_adjusted, None);
+        // The pooled cells pool every task's pairs: 15 + 0 + 0 + 2 won by the baseline, 0 + 20 + 2 + 0 by the candidate.
+        assert_eq!(cell(&rows, "overall").test, Test::McnemarExact { pairs: 153, baseline_only: 17, candidate_only: 22 });
+
+        // One pair of task 2 started from other scenes: task 2 and every cell holding it are unpaired, saying why.
+        let moved = cand.records.iter_mut().find(|r| r.task_index == 2 && r.trial == 4).unwrap();
+        moved.start_state_sha256 = Some("elsewhere".into());
+        let rows = compare(&base, &cand, O);
+        for scope in ["libero_spatial/2", "libero_spatial", "overall"] {
+            let Test::FisherExact { unpaired_because } = &cell(&rows, scope).test else { panic!("{scope} is paired") };
+            assert_eq!(unpaired_because, "1 episode pairs started from different scenes", "{scope}");
+        }
+        assert!(matches!(cell(&rows, "libero_spatial/0").test, Test::McnemarExact { .. }), "the other tasks stay paired");
+        let text = render(&rows, O);
+        assert!(text.contains("unpaired libero_spatial/2: task_2: 1 episode pairs started from different scenes"), "{text}");
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("libero_spatial/0") && l.contains(" 15/0 ") && l.contains("paired") && l.ends_with("REGRESSED")),
+            "{text}"
+        );
+
+        // An episode that errored on either side is no evaluated pair; journals without digests are unpaired.
+        let errored = cand.records.iter_mut().find(|r| r.task_index == 0 && r.trial == 30).unwrap();
+        errored.outcome = Outcome::Error;
+        errored.success = false;
+        assert_eq!(
+            Episodes::of(&base, &cand).test(|r| r.task_index == 0),
+            Test::McnemarExact { pairs: 49, baseline_only: 14, candidate_only: 0 }
+        );
+        base.records.iter_mut().for_each(|r| r.start_state_sha256 = None);
+        let Test::FisherExact { unpaired_because } = Episodes::of(&base, &cand).test(|r| r.task_index == 1) else { panic!() };
+        assert!(unpaired_because.contains("no starting-scene digest"), "{unpaired_because}");
     }
 
     #[test]

@@ -11,17 +11,25 @@ fn field(s: &str) -> String {
     }
 }
 
-/// `evaluated,successes,errors,success_rate,ci95_low,ci95_high` of a cell.
+/// The columns of a cell ([`COUNTS`]).
 fn counts(c: &Cell) -> String {
-    format!("{},{},{},{:.6},{:.6},{:.6}", c.n, c.successes, c.errors, c.success_rate, c.ci95[0], c.ci95[1])
+    let f = &c.errors_as_failures;
+    format!(
+        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+        c.n, c.successes, c.errors, c.success_rate, c.ci95[0], c.ci95[1], f.rate, f.ci95[0], f.ci95[1], c.error_rate.rate
+    )
 }
+
+/// A cell's columns: the rate over evaluated episodes, then with errors counted as failures, then the error rate.
+const COUNTS: &str =
+    "evaluated,successes,errors,success_rate,ci95_low,ci95_high,rate_errors_as_failures,errors_as_failures_ci95_low,errors_as_failures_ci95_high,error_rate";
 
 fn row(label: &str, suite: &str, task: &str, name: &str, c: &Cell) -> String {
     format!("{},{},{task},{},{}\n", field(label), field(suite), field(name), counts(c))
 }
 
 pub fn render(runs: &[RunData]) -> String {
-    let mut s = String::from("method,suite,task_index,task_name,evaluated,successes,errors,success_rate,ci95_low,ci95_high\n");
+    let mut s = format!("method,suite,task_index,task_name,{COUNTS}\n");
     for (suite, tasks) in layout(runs) {
         for r in runs {
             if let Some(row_) = r.suite(&suite) {
@@ -40,7 +48,7 @@ pub fn render(runs: &[RunData]) -> String {
 /// `families.csv`: one row per method x family, suite x family and difficulty level, with the
 /// unavailable counts; plus the macro Total.
 pub fn render_families(runs: &[RunData]) -> String {
-    let mut s = String::from("method,group,key,evaluated,successes,errors,success_rate,ci95_low,ci95_high,unavailable\n");
+    let mut s = format!("method,group,key,{COUNTS},unavailable\n");
     for (group, lines) in
         [("family", family_lines(runs)), ("suite_family", suite_family_lines(runs)), ("difficulty", difficulty_lines(runs))]
     {
@@ -54,14 +62,14 @@ pub fn render_families(runs: &[RunData]) -> String {
     }
     for r in runs {
         if let Some(m) = super::family_macro(r) {
-            s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,\n", field(&r.label)));
+            s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,,,,,\n", field(&r.label)));
         }
     }
     // LIBERO-PRO: its leaderboard Total, and the clean suites' cells that give its "Ori" column.
     for g in super::pro_grids(runs) {
         let label = field(&g.run.label);
         if let Some(t) = g.table.total {
-            s.push_str(&format!("{label},liberopro_total,Total (mean of {} cells),,,,{t:.6},,,\n", g.table.total_cells));
+            s.push_str(&format!("{label},liberopro_total,Total (mean of {} cells),,,,{t:.6},,,,,,,\n", g.table.total_cells));
         }
         for row in &g.table.suites {
             if let Some(c) = g.original(&row.suite) {

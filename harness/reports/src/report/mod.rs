@@ -185,7 +185,7 @@ pub fn family_cell_text(c: &Option<(Cell, u64)>) -> String {
 
 /// "80.0 [49.0, 94.3] (8/10)", with errors when there were any.
 pub fn cell_text(c: &Cell) -> String {
-    let errors = if c.errors > 0 { format!(", {} err", c.errors) } else { String::new() };
+    let errors = if c.errors > 0 { format!(", {} err; {} as failures", c.errors, pct(c.errors_as_failures.rate)) } else { String::new() };
     format!("{} [{}, {}] ({}/{}{errors})", pct(c.success_rate), pct(c.ci95[0]), pct(c.ci95[1]), c.successes, c.n)
 }
 
@@ -390,6 +390,7 @@ pub(crate) mod tests {
                     expert_phase: None,
                     env_built: None,
                     drawn_scene: None,
+                    start_state_sha256: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');
@@ -408,14 +409,28 @@ pub(crate) mod tests {
         let runs = vec![a, b];
         let md = markdown::render(&runs);
         assert!(md.contains("80.0 [49.0, 94.3] (8/10)"), "{md}");
-        assert!(md.contains("0.0 [0.0, 27.8] (0/10, 1 err)"), "{md}");
-        assert!(md.contains("40.0 [21.9, 61.3] (8/20, 1 err)"), "{md}");
+        assert!(md.contains("0.0 [0.0, 27.8] (0/10, 1 err; 0.0 as failures)"), "{md}");
+        assert!(md.contains("40.0 [21.9, 61.3] (8/20, 1 err; 38.1 as failures)"), "{md}");
         let tex = latex::render(&runs);
         assert!(tex.contains("\\toprule") && tex.contains("method-a & 40.0 & 40.0 \\\\"), "{tex}");
         assert!(tex.contains("method-b & 75.0 & 75.0 \\\\"), "{tex}");
         let csv = csv::render(&runs);
-        assert!(csv.lines().any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318"), "{csv}");
-        assert!(csv.lines().any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138"), "{csv}");
+        // Task 1 of method-a: 0/10 and 1 error, so 0/11 with it as a failure and 1/11 errors.
+        assert!(
+            csv.lines()
+                .any(|l| l == "method-a,libero_spatial,1,task_1,10,0,1,0.000000,0.000000,0.277533,0.000000,0.000000,0.258833,0.090909"),
+            "{csv}"
+        );
+        assert!(
+            csv.lines()
+                .any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000"),
+            "{csv}"
+        );
+        assert!(
+            csv.lines()
+                .any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138,0.750000,0.531299,0.888138,0.000000"),
+            "{csv}"
+        );
         let html = html::render(&runs, None);
         assert!(
             html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"),
@@ -461,9 +476,9 @@ pub(crate) mod tests {
         let runs = vec![run];
         let md = markdown::render(&runs);
         assert!(md.contains("| Camera | 80.0 [49.0, 94.3] (8/10) |"), "{md}");
-        assert!(md.contains("| Noise | 75.0 [30.1, 95.4] (3/4, 1 err) |"), "{md}");
+        assert!(md.contains("| Noise | 75.0 [30.1, 95.4] (3/4, 1 err; 60.0 as failures) |"), "{md}");
         assert!(md.contains("| Light | - (0/0) +2 unavailable |"), "{md}");
-        assert!(md.contains("| Total (micro, official) | 78.6 [52.4, 92.4] (11/14, 1 err) +2 unavailable |"), "{md}");
+        assert!(md.contains("| Total (micro, official) | 78.6 [52.4, 92.4] (11/14, 1 err; 73.3 as failures) +2 unavailable |"), "{md}");
         assert!(md.contains("| Total (macro, mean of families) | 77.5 |"), "{md}");
         assert!(md.contains("| libero_goal / Light | - (0/0) +2 unavailable |"), "{md}");
         assert!(md.contains("| difficulty 5 | - (0/0) +2 unavailable |"), "{md}");
@@ -472,9 +487,14 @@ pub(crate) mod tests {
         assert!(tex.contains("Method & Camera & Light & Noise & Total \\\\"), "{tex}");
         assert!(tex.contains("m & 80.0 & -- & 75.0 & 78.6 \\\\"), "{tex}");
         let fcsv = csv::render_families(&runs);
-        assert!(fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0"), "{fcsv}");
+        assert!(
+            fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000,0"),
+            "{fcsv}"
+        );
         assert!(fcsv.lines().any(|l| l.starts_with("m,family,Light,0,0,0,") && l.ends_with(",2")), "{fcsv}");
-        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,"), "{fcsv}");
+        let header_fields = fcsv.lines().next().unwrap().split(',').count();
+        assert!(fcsv.lines().all(|l| l.matches(',').count() + 1 >= header_fields), "every row has every column: {fcsv}");
+        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,,,,,"), "{fcsv}");
         let html = html::render(&runs, None);
         assert!(html.contains("Per perturbation family") && html.contains("Light (+2 unavailable)"), "{html}");
     }
