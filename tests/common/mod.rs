@@ -111,6 +111,7 @@ pub fn deterministic_view(rec: &Value) -> Value {
         "max_steps",
         "frames_sha256",
         "final_state_sha256",
+        "start_state_sha256",
     ] {
         v.insert(k.into(), rec[k].clone());
     }

@@ -63,17 +63,6 @@ pub enum Test {
     FisherExact { unpaired_because: String },
 }
 
-impl Test {
-    fn label(&self) -> String {
-        match self {
-            Test::McnemarExact { pairs, baseline_only, candidate_only } => {
-                format!("McNemar, {pairs} pairs, {baseline_only} vs {candidate_only} discordant")
-            }
-            Test::FisherExact { unpaired_because } => format!("Fisher: {unpaired_because}"),
-        }
-    }
-}
-
 /// Both runs' records of an instance, by episode key.
 struct Episodes<'a> {
     baseline: Vec<&'a EpisodeRecord>,
