@@ -54,8 +54,16 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
         assert_eq!(e["init_state_index"], 0);
         assert_eq!(e["seed"], 7);
         assert_eq!(e["frames_sha256"].as_str().unwrap().len(), 64);
-        assert!(e["wall_s"].as_f64().unwrap() > 0.0);
+        let wall = e["wall_s"].as_f64().unwrap();
+        assert!(wall > 0.0);
+        // What the episode cost: the worker's CPU from its reset (physics and 16 renders at
+        // least), and the time waiting for the policy, which is part of the wall time.
+        let (cpu, policy) = (e["worker_cpu_s"].as_f64().unwrap(), e["policy_s"].as_f64().unwrap());
+        assert!(cpu > 0.0 && policy > 0.0 && policy < wall, "{e}");
     }
+    let results = json(&dir.join("results.json"));
+    assert_eq!(results["cost"]["episodes"], 2, "{results}");
+    assert!(results["suites"][0]["cost"]["worker_cpu_s_per_episode"].as_f64().unwrap() > 0.0, "{results}");
     let names: Vec<&str> = eps.iter().map(|e| e["task_name"].as_str().unwrap()).collect();
     assert!(names.contains(&"open_the_middle_drawer_of_the_cabinet") && names.contains(&"put_the_bowl_on_the_stove"), "{names:?}");
 

@@ -6,5 +6,5 @@ and scoring are decided in Rust; the worker only builds, resets, steps and rende
 See docs/protocol.md for the wire format.
 """
 
-PROTOCOL_VERSION = 10
+PROTOCOL_VERSION = 11
 WORKER_VERSION = "0.1.0"

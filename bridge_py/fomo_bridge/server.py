@@ -57,6 +57,7 @@ class Worker:
             "close": self.close,
         }
         self.closing = False
+        self.episode_cpu0 = time.process_time()
 
     def _gl(self) -> dict[str, str]:
         try:
@@ -121,6 +122,8 @@ class Worker:
 
     def reset(self, msg: Message) -> Message:
         task = self._task()
+        # An episode's CPU cost starts with its reset (which may build the env).
+        self.episode_cpu0 = time.process_time()
         applied = task.reset(
             int(msg.header["init_state_index"]),
             int(msg.header["seed"]),
@@ -210,6 +213,9 @@ class Worker:
                 "image_sha256": digests,
                 "state_sha256": hashlib.sha256(state.tobytes()).hexdigest(),
                 "render_s": render_s,
+                # Every thread of this process (physics, the renderer's, the expert) since the
+                # episode's reset: its CPU-core-seconds so far.
+                "episode_cpu_s": time.process_time() - self.episode_cpu0,
             },
             blobs,
         )

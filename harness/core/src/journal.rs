@@ -130,6 +130,14 @@ pub struct EpisodeRecord {
     /// ended before it (errors) and for journals written before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_state_sha256: Option<String>,
+    /// CPU seconds of the worker process (all its threads: physics, rendering, the expert) from
+    /// the episode's reset to its last observation. None before protocol 11.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker_cpu_s: Option<f64>,
+    /// Wall seconds the orchestrator waited for the policy's actions (inference, transport);
+    /// None for the expert, which acts inside the worker.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_s: Option<f64>,
 }
 
 /// A scene drawn by the env's own reset (the BDDL's placement regions) instead of a fixed init
@@ -362,6 +370,8 @@ pub(crate) mod tests {
             env_built: None,
             drawn_scene: None,
             start_state_sha256: None,
+            worker_cpu_s: None,
+            policy_s: None,
         }
     }
 

@@ -155,6 +155,8 @@ impl EpisodePlan {
             env_built: None,
             drawn_scene: None,
             start_state_sha256: None,
+            worker_cpu_s: None,
+            policy_s: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,

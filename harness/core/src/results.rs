@@ -70,6 +70,50 @@ pub struct SuiteRow {
     #[serde(flatten)]
     pub cell: Cell,
     pub tasks: Vec<TaskRow>,
+    pub cost: Cost,
+}
+
+/// What a group of finished episodes cost, errors included (they cost too). Means per episode;
+/// the CPU and policy means are over the episodes that recorded them (None: none did).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Cost {
+    pub episodes: u64,
+    /// Wall seconds per episode, in its worker, from its start to its record.
+    pub wall_s_per_episode: f64,
+    /// 3600 / `wall_s_per_episode`: what one worker finishes in an hour (a run with W workers
+    /// and enough CPU cores for them finishes about W times as many).
+    pub episodes_per_worker_hour: f64,
+    /// CPU-core-seconds of the worker process per episode (every thread: physics, rendering,
+    /// the expert): what an episode costs the machine's cores, beside its wall time.
+    pub worker_cpu_s_per_episode: Option<f64>,
+    /// Seconds per episode spent waiting for the policy's actions (inference and transport).
+    pub policy_s_per_episode: Option<f64>,
+}
+
+impl Cost {
+    fn of(records: &[&EpisodeRecord]) -> Cost {
+        let mean = |xs: Vec<f64>| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
+        let wall = mean(records.iter().map(|r| r.wall_s).collect()).unwrap_or(0.0);
+        Cost {
+            episodes: records.len() as u64,
+            wall_s_per_episode: wall,
+            episodes_per_worker_hour: if wall > 0.0 { 3600.0 / wall } else { 0.0 },
+            worker_cpu_s_per_episode: mean(records.iter().filter_map(|r| r.worker_cpu_s).collect()),
+            policy_s_per_episode: mean(records.iter().filter_map(|r| r.policy_s).collect()),
+        }
+    }
+
+    /// "12.3 s/episode (293/worker-hour), worker 10.1 CPU-s, policy 1.2 s".
+    pub fn summary(&self) -> String {
+        let mut s = format!("{:.1} s/episode ({:.0}/worker-hour)", self.wall_s_per_episode, self.episodes_per_worker_hour);
+        if let Some(c) = self.worker_cpu_s_per_episode {
+            s.push_str(&format!(", worker {c:.1} CPU-s"));
+        }
+        if let Some(p) = self.policy_s_per_episode {
+            s.push_str(&format!(", policy {p:.2} s"));
+        }
+        s
+    }
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -77,6 +121,8 @@ pub struct Results {
     pub suites: Vec<SuiteRow>,
     /// Episode-weighted over all suites.
     pub overall: Cell,
+    /// Every finished episode's cost.
+    pub cost: Cost,
     pub planned_episodes: usize,
     pub finished_episodes: usize,
     /// Perturbation suites (LIBERO-Plus): the paper's table.
@@ -317,12 +363,14 @@ pub fn aggregate<'a>(
                 .filter(|((suite, _), _)| suite == s)
                 .map(|((_, idx), (name, c))| TaskRow { task_index: *idx, task_name: name.clone(), cell: c.cell() })
                 .collect();
-            Some(SuiteRow { suite: s.clone(), cell: counts.cell(), tasks })
+            let mine: Vec<&EpisodeRecord> = records.iter().copied().filter(|r| &r.suite == s).collect();
+            Some(SuiteRow { suite: s.clone(), cell: counts.cell(), tasks, cost: Cost::of(&mine) })
         })
         .collect();
     let families = family_table(&records, unavailable, suite_order);
     let liberopro = families.as_ref().and_then(ProTable::of);
-    Results { suites, overall: overall.cell(), planned_episodes: planned, finished_episodes: finished, families, liberopro }
+    let cost = Cost::of(&records);
+    Results { suites, overall: overall.cell(), cost, planned_episodes: planned, finished_episodes: finished, families, liberopro }
 }
 
 fn pct(x: f64) -> String {
@@ -458,6 +506,9 @@ pub fn render_table(r: &Results) -> String {
         out.push('\n');
         out.push_str(&render_pro_table(p));
     }
+    if r.cost.episodes > 0 {
+        out.push_str(&format!("cost: {}\n", r.cost.summary()));
+    }
     if r.finished_episodes < r.planned_episodes {
         out.push_str(&format!("incomplete: {} of {} planned episodes finished\n", r.finished_episodes, r.planned_episodes));
     }
@@ -477,6 +528,35 @@ mod tests {
             "frames_sha256": "", "final_state_sha256": "", "attempts": 1, "worker": "w0"
         });
         serde_json::from_value(json).unwrap()
+    }
+
+    #[test]
+    fn cost_is_the_mean_per_episode_errors_included() {
+        let mut recs = vec![
+            rec("libero_goal", 0, 0, Outcome::Success),
+            rec("libero_goal", 0, 1, Outcome::Error),
+            rec("libero_10", 2, 0, Outcome::Failure),
+        ];
+        for (r, (wall, cpu, policy)) in
+            recs.iter_mut().zip([(10.0, Some(14.0), Some(2.0)), (30.0, Some(40.0), None), (6.0, None, Some(1.0))])
+        {
+            (r.wall_s, r.worker_cpu_s, r.policy_s) = (wall, cpu, policy);
+        }
+        let r = aggregate(&recs, &["libero_goal".into(), "libero_10".into()], 3, &[]);
+        let goal = &r.suites[0].cost;
+        assert_eq!((goal.episodes, goal.wall_s_per_episode, goal.episodes_per_worker_hour), (2, 20.0, 180.0), "the error's 30 s count");
+        assert_eq!(
+            (goal.worker_cpu_s_per_episode, goal.policy_s_per_episode),
+            (Some(27.0), Some(2.0)),
+            "means over the episodes that recorded them"
+        );
+        assert_eq!(r.suites[1].cost.worker_cpu_s_per_episode, None, "no episode recorded it");
+        assert_eq!((r.cost.episodes, r.cost.wall_s_per_episode), (3, 46.0 / 3.0));
+        assert!(
+            render_table(&r).contains("cost: 15.3 s/episode (235/worker-hour), worker 27.0 CPU-s, policy 1.50 s"),
+            "{}",
+            render_table(&r)
+        );
     }
 
     #[test]
@@ -507,6 +587,7 @@ mod tests {
         assert_eq!(r.overall.errors_as_failures.rate, 0.5);
         let table = render_table(&r);
         assert!(table.contains("1 errors not counted; 33.3% [6.1, 79.2] as failures"), "{table}");
+        assert_eq!((r.cost.episodes, r.cost.worker_cpu_s_per_episode, r.cost.policy_s_per_episode), (4, None, None));
         assert!(table.contains("incomplete: 4 of 5"), "{table}");
     }
 }

@@ -90,9 +90,11 @@ pub async fn run(
         env_built: None,
         drawn_scene: None,
         start_state: None,
+        worker_cpu_s: None,
+        policy_s: 0.0,
     };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
-    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state } = so_far;
+    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state, worker_cpu_s, policy_s } = so_far;
     // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
     if !policy.spec.runs_in_worker {
         let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
@@ -135,6 +137,8 @@ pub async fn run(
         env_built,
         drawn_scene,
         start_state_sha256: start_state,
+        worker_cpu_s,
+        policy_s: (!policy.spec.runs_in_worker).then_some(policy_s),
         ..base
     };
     if let Some(r) = recorder {
@@ -191,6 +195,10 @@ struct SoFar {
     drawn_scene: Option<fomo_core::journal::DrawnScene>,
     /// The state digest of the policy's first observation (the episode's starting scene).
     start_state: Option<String>,
+    /// The worker's CPU seconds for this episode, as its last observation said.
+    worker_cpu_s: Option<f64>,
+    /// Wall seconds spent waiting for the policy.
+    policy_s: f64,
 }
 
 enum EpisodeError {
@@ -268,6 +276,7 @@ async fn drive(
         s.timeouts.reset,
     )
     .await?;
+    e.worker_cpu_s = obs.episode_cpu_s;
     e.applied = obs.perturbation_applied.take();
     e.env_built = obs.env_rebuilt;
     if s.drawn_scenes {
@@ -285,6 +294,7 @@ async fn drive(
         // Official loop: success during warm-up is not counted; the budget starts after it.
     }
     hash_frames(&mut e.frames, &obs);
+    e.worker_cpu_s = obs.episode_cpu_s;
     e.start_state = Some(obs.state_sha256.clone());
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
@@ -311,6 +321,7 @@ async fn drive(
             (k, actions)
         } else {
             let o = policy_obs.expect("built for model policies");
+            let asked = Instant::now();
             let chunk = if e.recorder.is_some() {
                 let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
                 if let Some(v) = visuals {
@@ -320,12 +331,14 @@ async fn drive(
             } else {
                 policy.act(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?
             };
+            e.policy_s += asked.elapsed().as_secs_f64();
             let k = s.replan_every.min(chunk.len()).min(budget - e.steps);
             obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
             (k, chunk[..obs.executed.min(k)].to_vec())
         };
         feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
+        e.worker_cpu_s = obs.episode_cpu_s;
         hash_frames(&mut e.frames, &obs);
         if obs.done {
             if let (Some(dir), true) = (&s.demos, in_worker) {

@@ -268,6 +268,9 @@ pub struct ObservationHeader {
     pub reward: Option<f64>,
     #[serde(default)]
     pub render_s: Option<f64>,
+    /// CPU seconds of the worker process (every thread) since the episode's `reset` (since 11).
+    #[serde(default)]
+    pub episode_cpu_s: Option<f64>,
     /// `reset` with a perturbation: what the worker did.
     #[serde(default)]
     pub perturbation_applied: Option<Value>,

@@ -11,7 +11,7 @@ use zeromq::{RouterSocket, Socket, SocketRecv, SocketSend, ZmqMessage};
 use super::wire::{Message, WireError};
 use crate::paths::Paths;
 
-pub const PROTOCOL_VERSION: u64 = 10;
+pub const PROTOCOL_VERSION: u64 = 11;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {

@@ -29,6 +29,8 @@ pub struct RawObservation {
     pub env_rebuilt: Option<bool>,
     /// `reset` with `drawn_scene`: how far the drawn scene is from the nearest official init state.
     pub drawn_scene: Option<fomo_core::journal::DrawnScene>,
+    /// CPU seconds the worker process spent on this episode so far (from its reset).
+    pub episode_cpu_s: Option<f64>,
 }
 
 pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
@@ -149,6 +151,7 @@ fn observation(worker: &str, reply: Message) -> Result<RawObservation, WorkerErr
         expert_phase: h.expert_phase,
         env_rebuilt: h.env_rebuilt,
         drawn_scene: h.drawn_scene,
+        episode_cpu_s: h.episode_cpu_s,
     })
 }
 

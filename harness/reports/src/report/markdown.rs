@@ -46,6 +46,7 @@ pub fn render(runs: &[RunData]) -> String {
     s.push_str(&format!("| **all episodes (micro)** | {} |\n", overall.join(" | ")));
     let means: Vec<String> = runs.iter().map(|r| suite_mean(r).map_or("-".into(), pct)).collect();
     s.push_str(&format!("| **mean of suites (macro)** | {} |\n", means.join(" | ")));
+    s.push_str(&cost_section(runs));
     if has_families(runs) {
         s.push_str("\n## Perturbation families\n\nEvaluated instances only; `+N unavailable`: selected instances whose assets are not installed (never run, never failures). Total (micro) is the official episode-weighted LIBERO-Plus Total; Total (macro) the mean of the family rates.\n\n");
         s.push_str(&header(runs));
@@ -70,6 +71,20 @@ pub fn render(runs: &[RunData]) -> String {
             s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
         }
     }
+    s
+}
+
+/// What the episodes cost, per suite: wall seconds and episodes per worker-hour, the worker's
+/// CPU-core-seconds and the time spent waiting for the policy (results.json `cost`).
+fn cost_section(runs: &[RunData]) -> String {
+    let mut s = String::from("\n## Cost\n\nPer finished episode (errors included): wall seconds in its worker (episodes one worker finishes per hour), the worker process's CPU-core-seconds, seconds waiting for the policy.\n\n");
+    s.push_str(&header(runs));
+    for (suite, _) in layout(runs) {
+        let cells: Vec<String> = runs.iter().map(|r| r.suite(&suite).map_or("-".into(), |row| row.cost.summary())).collect();
+        s.push_str(&format!("| {suite} | {} |\n", cells.join(" | ")));
+    }
+    let all: Vec<String> = runs.iter().map(|r| r.results.cost.summary()).collect();
+    s.push_str(&format!("| **all episodes** | {} |\n", all.join(" | ")));
     s
 }
 

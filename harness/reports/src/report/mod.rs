@@ -391,6 +391,8 @@ pub(crate) mod tests {
                     env_built: None,
                     drawn_scene: None,
                     start_state_sha256: None,
+                    worker_cpu_s: None,
+                    policy_s: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');
