@@ -28,6 +28,13 @@ fn the_expert_solves_a_libero_object_episode_through_the_whole_pipeline() {
     let steps = e["steps"].as_u64().unwrap();
     assert!(steps > 20 && steps < e["max_steps"].as_u64().unwrap(), "a real pick-and-place ends early on success: {e}");
     assert!(e["expert_phase"].as_str().unwrap().starts_with("in:"), "{e}");
+    // The goal facts of a success: its one predicate held at the end and not at the start, the
+    // cream cheese grasped and lifted; a success has no failure class.
+    let goal = &e["goal"];
+    assert_eq!(goal["predicates"][0]["predicate"], "(in cream_cheese_1 basket_1_contain_region)", "{goal}");
+    assert_eq!((&goal["predicates"][0]["held_at_start"], &goal["predicates"][0]["held_at_end"]), (&false.into(), &true.into()), "{goal}");
+    assert_eq!((&goal["grasped_goal_object"], &goal["lifted_goal_object"]), (&true.into(), &true.into()), "{goal}");
+    assert!(e.get("failure").is_none(), "{e}");
 
     let results = json(&val.join("results.json"));
     assert_eq!(results["overall"]["successes"], 1);
@@ -217,5 +224,51 @@ fn demos_are_libero_hdf5_files_whose_actions_replay_to_success() {
             .iter()
             .any(|d| d.as_str().unwrap().starts_with("1 of 1 episodes start from official init states the policy was trained on")),
         "{deviations}"
+    );
+}
+
+/// Failure classes on episodes whose story is known: a zero policy never reaches anything; the
+/// expert cut short while carrying the object was still progressing when its budget ran out.
+#[test]
+fn failures_are_classified_from_the_simulators_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let story = |name: &str, policy: &str, steps: &str| {
+        let out = tmp.path().join(name);
+        let args = [
+            "run",
+            "libero-object",
+            "--tasks",
+            "1",
+            "--trials",
+            "1",
+            "--max-steps",
+            steps,
+            "--policy",
+            policy,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        let o = run(&args, 5 * MIN);
+        assert!(o.status.success(), "{}", text(&o));
+        let e = episodes(&out).remove(0);
+        (out, e, text(&o))
+    };
+    let (zero, e, table) = story("zero", "zero", "30");
+    assert_eq!((&e["outcome"], &e["failure"]), (&"failure".into(), &"never_reached".into()), "{e}");
+    assert_eq!(e["goal"]["touched_goal_object"], false, "{e}");
+    assert!(table.contains("failures: 1 never_reached"), "{table}");
+    let (_, e, _) = story("cut", "expert", "90");
+    assert_eq!((&e["outcome"], &e["failure"]), (&"failure".into(), &"timed_out_while_progressing".into()), "{e}");
+    assert_eq!(e["goal"]["lifted_goal_object"], true, "carrying it when the budget ran out: {e}");
+    // Tabulated in results.json and in the report.
+    assert_eq!(json(&zero.join("results.json"))["suites"][0]["tasks"][0]["failures"], serde_json::json!({"never_reached": 1}));
+    let rep = tmp.path().join("report");
+    let o = run(&["report", zero.to_str().unwrap(), "--format", "md", "--out", rep.to_str().unwrap()], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(
+        md.contains("## Why episodes failed")
+            && md.contains("| 1: pick_up_the_cream_cheese_and_place_it_in_the_basket | 1 never_reached |"),
+        "{md}"
     );
 }

@@ -47,6 +47,7 @@ import importlib
 import os
 import random
 import re
+import sys
 import tempfile
 from dataclasses import dataclass
 from typing import Any
@@ -57,6 +58,7 @@ from . import perturb
 from .in_place_reset import InPlaceReset, record_compiles
 from .demos import DemoBuffer, task_attrs, write_part
 from .expert import Expert
+from .goal_facts import GoalWatch
 from .init_states import load_init_states
 from .libero_tasks import TaskInfo, suite_tasks
 from .liberoplus_tasks import InstanceInfo
@@ -130,6 +132,8 @@ class LiberoTask:
         # Images rendered at the last observable sampling point, valid until the next step or reset.
         self.captured: dict[str, np.ndarray] = {}
         self.capture_armed = False
+        # This episode's goal facts (goal_facts.py), from its reset on.
+        self.watch: GoalWatch | None = None
         self.expert: Expert | None = None
         self.demo: DemoBuffer | None = None
         self._scratch = os.path.join(tempfile.gettempdir(), f"fomo-bddl-{os.getpid()}")
@@ -314,6 +318,17 @@ class LiberoTask:
         self.obs = self._regenerate_obs()
         return applied.details
 
+    def watch_goal(self) -> None:
+        """Starts the episode's goal facts from the scene its reset left (after any perturbation).
+        They are a by-product: a scene they cannot read (an unusual goal or object) gets none, and
+        the episode runs as ever."""
+        assert self.env is not None, "reset before watch_goal"
+        try:
+            self.watch = GoalWatch(self.env.env)
+        except Exception as exc:  # noqa: BLE001 - any failure to observe must not cost the episode
+            self.watch = None
+            print(f"warning: no goal facts for {self.info.name}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+
     def _nearest_official(self, state: np.ndarray) -> dict:
         """The official init state nearest to `state` (largest absolute difference over every
         entry but the time), and that difference: 0 would mean the drawn scene is an official one."""
@@ -358,6 +373,12 @@ class LiberoTask:
             self.capture_armed = (capture or self.demo is not None) and i == len(actions) - 1
             self.obs, r, done, _ = self.env.step(action.tolist())
             self.capture_armed = False
+            if self.watch is not None:
+                try:
+                    self.watch.update()
+                except Exception as exc:  # noqa: BLE001 - as in watch_goal
+                    self.watch = None
+                    print(f"warning: goal facts of {self.info.name} stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
             executed += 1
             reward += float(r)
             if done:

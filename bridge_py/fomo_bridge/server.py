@@ -134,6 +134,7 @@ class Worker:
             schedule=str(msg.header["reset_schedule"]),
             drawn=bool(msg.header.get("drawn_scene", False)),
         )
+        task.watch_goal()
         reply = self._observation(msg, executed=0, done=False, reward=0.0)
         reply.header["env_rebuilt"] = task.rebuilt
         reply.header["resets"] = task.resets
@@ -203,6 +204,7 @@ class Worker:
         for key, value in task.proprio().items():
             blobs[key] = value
         state = task.sim_state()
+        header_extra = {"goal_facts": task.watch.facts()} if task.watch is not None else {}
         return Message(
             {
                 "type": "observation",
@@ -216,6 +218,7 @@ class Worker:
                 # Every thread of this process (physics, the renderer's, the expert) since the
                 # episode's reset: its CPU-core-seconds so far.
                 "episode_cpu_s": time.process_time() - self.episode_cpu0,
+                **header_extra,
             },
             blobs,
         )

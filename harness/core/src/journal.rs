@@ -138,6 +138,12 @@ pub struct EpisodeRecord {
     /// None for the expert, which acts inside the worker.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy_s: Option<f64>,
+    /// What the episode did towards its BDDL goal, from privileged state (worker protocol 11).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<crate::failure::GoalFacts>,
+    /// Why it failed (crate::failure::classify); None for successes and for failures without facts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<crate::failure::FailureClass>,
 }
 
 /// A scene drawn by the env's own reset (the BDDL's placement regions) instead of a fixed init
@@ -372,6 +378,8 @@ pub(crate) mod tests {
             start_state_sha256: None,
             worker_cpu_s: None,
             policy_s: None,
+            goal: None,
+            failure: None,
         }
     }
 

@@ -5,6 +5,7 @@
 
 pub mod catalog;
 pub mod dispatch;
+pub mod failure;
 pub mod image;
 pub mod inputs;
 pub mod journal;

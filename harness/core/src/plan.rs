@@ -157,6 +157,8 @@ impl EpisodePlan {
             start_state_sha256: None,
             worker_cpu_s: None,
             policy_s: None,
+            goal: None,
+            failure: None,
             trial: self.key.trial,
             init_state_index: self.key.init_state_index,
             seed: self.key.seed,

@@ -4,6 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use crate::failure::FailureClass;
 use crate::journal::{EpisodeRecord, Outcome};
 use crate::perturb::Family;
 use crate::plan::Unavailable;
@@ -24,6 +25,9 @@ pub struct Cell {
     pub errors_as_failures: Rate,
     /// The share of finished episodes that ended in an error, with its own interval.
     pub error_rate: Rate,
+    /// Why the episodes that were not successes failed (crate::failure), where the journal says.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub failures: BTreeMap<FailureClass, u64>,
 }
 
 /// A proportion with its Wilson 95% interval.
@@ -41,6 +45,13 @@ impl Rate {
 }
 
 impl Cell {
+    /// "12 never_reached, 3 grasp_lost" (most frequent first); empty when nothing was classified.
+    pub fn failure_summary(&self) -> String {
+        let mut v: Vec<(&FailureClass, &u64)> = self.failures.iter().collect();
+        v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+        v.iter().map(|(c, n)| format!("{n} {}", c.as_str())).collect::<Vec<_>>().join(", ")
+    }
+
     fn from_counts(successes: u64, failures: u64, errors: u64) -> Self {
         let n = successes + failures;
         let evaluated = Rate::of(successes, n);
@@ -52,6 +63,7 @@ impl Cell {
             ci95: evaluated.ci95,
             errors_as_failures: Rate::of(successes, n + errors),
             error_rate: Rate::of(errors, n + errors),
+            failures: BTreeMap::new(),
         }
     }
 }
@@ -274,10 +286,10 @@ fn family_table(records: &[&EpisodeRecord], unavailable: &[Unavailable], suite_o
     let dkey = |d: Option<u8>| (d.is_none(), d.unwrap_or(0));
     for r in records {
         let Some(f) = r.family else { continue };
-        fam.counts.entry(f).or_default().add(r.outcome);
-        suite_fam.counts.entry((rank(&r.suite), r.suite.clone(), f)).or_default().add(r.outcome);
-        diff.counts.entry(dkey(r.difficulty)).or_default().add(r.outcome);
-        total.add(r.outcome);
+        fam.counts.entry(f).or_default().add(r);
+        suite_fam.counts.entry((rank(&r.suite), r.suite.clone(), f)).or_default().add(r);
+        diff.counts.entry(dkey(r.difficulty)).or_default().add(r);
+        total.add(r);
     }
     for u in unavailable {
         let Some(f) = u.family else { continue };
@@ -320,18 +332,22 @@ struct Counts {
     s: u64,
     f: u64,
     e: u64,
+    failures: BTreeMap<FailureClass, u64>,
 }
 
 impl Counts {
-    fn add(&mut self, o: Outcome) {
-        match o {
+    fn add(&mut self, r: &EpisodeRecord) {
+        match r.outcome {
             Outcome::Success => self.s += 1,
             Outcome::Failure => self.f += 1,
             Outcome::Error => self.e += 1,
         }
+        if let Some(c) = r.failure {
+            *self.failures.entry(c).or_default() += 1;
+        }
     }
     fn cell(&self) -> Cell {
-        Cell::from_counts(self.s, self.f, self.e)
+        Cell { failures: self.failures.clone(), ..Cell::from_counts(self.s, self.f, self.e) }
     }
 }
 
@@ -350,9 +366,9 @@ pub fn aggregate<'a>(
     let mut finished = 0;
     for r in &records {
         finished += 1;
-        per_task.entry((r.suite.clone(), r.task_index)).or_insert_with(|| (r.task_name.clone(), Counts::default())).1.add(r.outcome);
-        per_suite.entry(r.suite.clone()).or_default().add(r.outcome);
-        overall.add(r.outcome);
+        per_task.entry((r.suite.clone(), r.task_index)).or_insert_with(|| (r.task_name.clone(), Counts::default())).1.add(r);
+        per_suite.entry(r.suite.clone()).or_default().add(r);
+        overall.add(r);
     }
     let suites = suite_order
         .iter()
@@ -505,6 +521,9 @@ pub fn render_table(r: &Results) -> String {
     if let Some(p) = &r.liberopro {
         out.push('\n');
         out.push_str(&render_pro_table(p));
+    }
+    if !r.overall.failures.is_empty() {
+        out.push_str(&format!("failures: {}\n", r.overall.failure_summary()));
     }
     if r.cost.episodes > 0 {
         out.push_str(&format!("cost: {}\n", r.cost.summary()));

@@ -92,9 +92,10 @@ pub async fn run(
         start_state: None,
         worker_cpu_s: None,
         policy_s: 0.0,
+        goal: None,
     };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
-    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state, worker_cpu_s, policy_s } = so_far;
+    let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state, worker_cpu_s, policy_s, goal } = so_far;
     // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
     if !policy.spec.runs_in_worker {
         let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
@@ -139,6 +140,8 @@ pub async fn run(
         start_state_sha256: start_state,
         worker_cpu_s,
         policy_s: (!policy.spec.runs_in_worker).then_some(policy_s),
+        failure: fomo_core::failure::classify(outcome, goal.as_ref()),
+        goal,
         ..base
     };
     if let Some(r) = recorder {
@@ -199,6 +202,8 @@ struct SoFar {
     worker_cpu_s: Option<f64>,
     /// Wall seconds spent waiting for the policy.
     policy_s: f64,
+    /// The goal facts of the episode's last observation.
+    goal: Option<fomo_core::failure::GoalFacts>,
 }
 
 enum EpisodeError {
@@ -277,6 +282,7 @@ async fn drive(
     )
     .await?;
     e.worker_cpu_s = obs.episode_cpu_s;
+    e.goal = obs.goal_facts.take();
     e.applied = obs.perturbation_applied.take();
     e.env_built = obs.env_rebuilt;
     if s.drawn_scenes {
@@ -295,6 +301,7 @@ async fn drive(
     }
     hash_frames(&mut e.frames, &obs);
     e.worker_cpu_s = obs.episode_cpu_s;
+    e.goal = obs.goal_facts.take();
     e.start_state = Some(obs.state_sha256.clone());
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
@@ -339,6 +346,7 @@ async fn drive(
         feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
         e.worker_cpu_s = obs.episode_cpu_s;
+        e.goal = obs.goal_facts.take();
         hash_frames(&mut e.frames, &obs);
         if obs.done {
             if let (Some(dir), true) = (&s.demos, in_worker) {

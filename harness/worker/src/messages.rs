@@ -271,6 +271,9 @@ pub struct ObservationHeader {
     /// CPU seconds of the worker process (every thread) since the episode's `reset` (since 11).
     #[serde(default)]
     pub episode_cpu_s: Option<f64>,
+    /// What the episode did towards its goal so far, from privileged state (since 11).
+    #[serde(default)]
+    pub goal_facts: Option<fomo_core::failure::GoalFacts>,
     /// `reset` with a perturbation: what the worker did.
     #[serde(default)]
     pub perturbation_applied: Option<Value>,

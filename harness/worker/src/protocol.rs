@@ -31,6 +31,8 @@ pub struct RawObservation {
     pub drawn_scene: Option<fomo_core::journal::DrawnScene>,
     /// CPU seconds the worker process spent on this episode so far (from its reset).
     pub episode_cpu_s: Option<f64>,
+    /// The episode's goal facts so far (fomo_core::failure).
+    pub goal_facts: Option<fomo_core::failure::GoalFacts>,
 }
 
 pub async fn load_task(w: &mut WorkerHandle, req: &LoadTask, timeout: Duration) -> Result<TaskLoaded, WorkerError> {
@@ -152,6 +154,7 @@ fn observation(worker: &str, reply: Message) -> Result<RawObservation, WorkerErr
         env_rebuilt: h.env_rebuilt,
         drawn_scene: h.drawn_scene,
         episode_cpu_s: h.episode_cpu_s,
+        goal_facts: h.goal_facts,
     })
 }
 

@@ -47,6 +47,7 @@ pub fn render(runs: &[RunData]) -> String {
     let means: Vec<String> = runs.iter().map(|r| suite_mean(r).map_or("-".into(), pct)).collect();
     s.push_str(&format!("| **mean of suites (macro)** | {} |\n", means.join(" | ")));
     s.push_str(&cost_section(runs));
+    s.push_str(&failure_section(runs));
     if has_families(runs) {
         s.push_str("\n## Perturbation families\n\nEvaluated instances only; `+N unavailable`: selected instances whose assets are not installed (never run, never failures). Total (micro) is the official episode-weighted LIBERO-Plus Total; Total (macro) the mean of the family rates.\n\n");
         s.push_str(&header(runs));
@@ -69,6 +70,35 @@ pub fn render(runs: &[RunData]) -> String {
         for (idx, name) in tasks {
             let cells: Vec<String> = runs.iter().map(|r| r.task(&suite, idx).map_or("-".into(), |t| cell_text(&t.cell))).collect();
             s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
+        }
+    }
+    s
+}
+
+/// Why the episodes failed, per suite and task (crate::failure; docs/reports.md): omitted when no
+/// run's journal classified any.
+fn failure_section(runs: &[RunData]) -> String {
+    if runs.iter().all(|r| r.results.overall.failures.is_empty()) {
+        return String::new();
+    }
+    let text = |c: Option<&crate::results::Cell>| c.map(|c| c.failure_summary()).filter(|t| !t.is_empty()).unwrap_or_else(|| "-".into());
+    let mut s = String::from("\n## Why episodes failed\n\nFrom the simulator's privileged state (never shown to the policy): the first class that holds of never_reached, wrong_object, never_grasped, not_lifted, grasp_lost, placed_short, goal_undone, timed_out_while_progressing, stalled; harness_error for episodes that were not evaluated (docs/reports.md).\n\n");
+    s.push_str(&header(runs));
+    for (suite, tasks) in layout(runs) {
+        let cells: Vec<String> = runs.iter().map(|r| text(r.suite(&suite).map(|x| &x.cell))).collect();
+        s.push_str(&format!("| **{suite}** | {} |\n", cells.join(" | ")));
+        if has_families(runs) {
+            continue;
+        }
+        for (idx, name) in tasks {
+            let cells: Vec<String> = runs.iter().map(|r| text(r.task(&suite, idx).map(|t| &t.cell))).collect();
+            s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
+        }
+    }
+    if has_families(runs) {
+        for l in family_lines(runs) {
+            let cells: Vec<String> = l.cells.iter().map(|c| text(c.as_ref().map(|(cell, _)| cell))).collect();
+            s.push_str(&format!("| {} | {} |\n", l.label, cells.join(" | ")));
         }
     }
     s

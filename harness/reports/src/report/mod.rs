@@ -393,6 +393,8 @@ pub(crate) mod tests {
                     start_state_sha256: None,
                     worker_cpu_s: None,
                     policy_s: None,
+                    goal: None,
+                    failure: None,
                 };
                 lines.push_str(&serde_json::to_string(&rec).unwrap());
                 lines.push('\n');
