@@ -194,9 +194,23 @@ fn recorded_episodes(runs: &[RunData]) -> String {
     )
 }
 
-/// The instances the expert could not solve, with each run's outcome on each of them.
+/// Per task, each run's rate against the expert's ceiling; then the instances the expert could
+/// not solve, with each run's outcome on each of them.
 fn oracle_section(f: &Flagged) -> String {
-    let mut s = format!(
+    let mut s = String::from("<h2>Success against the expert's ceiling</h2>\n<p>Per task: the run's success rate (%), of the expert's, and their ratio; a task the expert never solves is marked.</p>\n<table><tr><th>task</th>");
+    for c in &f.columns {
+        s.push_str(&format!("<th>{}</th>", esc(c)));
+    }
+    s.push_str("<th>expert</th></tr>\n");
+    for row in &f.ceilings {
+        s.push_str(&format!("<tr><td>{}</td>", esc(&row.task)));
+        for k in 0..f.columns.len() {
+            s.push_str(&format!("<td>{}</td>", esc(&row.text(k))));
+        }
+        s.push_str(&format!("<td>{}/{}</td></tr>\n", row.ceiling.solved, row.ceiling.attempted));
+    }
+    s.push_str("</table>\n");
+    s += &format!(
         "<h2>Instances the expert could not solve ({} of {} episodes)</h2>\n<p>{}</p>\n",
         f.rows.len(),
         f.episodes,

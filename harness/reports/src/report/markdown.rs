@@ -154,10 +154,17 @@ fn pro_sections(runs: &[RunData]) -> String {
     s
 }
 
-/// The instances the expert could not solve, with each run's outcome on each of them.
+/// The instances the expert could not solve, with each run's outcome on each of them; before them,
+/// per task, each run's rate against the expert's ceiling.
 pub fn oracle_section(f: &Flagged) -> String {
-    let mut s =
-        format!("\n## Instances the expert could not solve ({} of {} episodes)\n\n{}\n\n", f.rows.len(), f.episodes, super::FLAGGED_NOTE);
+    let mut s = String::from("\n## Success against the expert's ceiling\n\nPer task: the run's success rate (%), of the expert's (the ceiling), and their ratio; where the expert solves none of the task's episodes, the task is marked: a zero there is no evidence against the policy.\n\n");
+    s.push_str(&format!("| task | {} | expert |\n|---|{}---|\n", f.columns.join(" | "), "---|".repeat(f.columns.len())));
+    for row in &f.ceilings {
+        let cells: Vec<String> = (0..f.columns.len()).map(|k| row.text(k)).collect();
+        let c = &row.ceiling;
+        s.push_str(&format!("| {} | {} | {}/{} |\n", row.task, cells.join(" | "), c.solved, c.attempted));
+    }
+    s += &format!("\n## Instances the expert could not solve ({} of {} episodes)\n\n{}\n\n", f.rows.len(), f.episodes, super::FLAGGED_NOTE);
     if f.rows.is_empty() {
         return s;
     }

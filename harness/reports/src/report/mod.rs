@@ -221,6 +221,28 @@ pub struct Flagged {
     /// The runs' labels.
     pub columns: Vec<String>,
     pub rows: Vec<FlaggedRow>,
+    /// Per task the expert attempted: its ceiling and each run's rate against it.
+    pub ceilings: Vec<CeilingRow>,
+}
+
+/// One task under `report --oracle`: the expert's ceiling there and each run's success rate
+/// divided by it (None where the run has no evaluated episode of the task, or the ceiling is 0).
+pub struct CeilingRow {
+    pub task: String,
+    pub ceiling: crate::solvability::Ceiling,
+    pub rates: Vec<Option<(f64, Option<f64>)>>,
+}
+
+impl CeilingRow {
+    /// "54.0 of 90.0 (0.60)", "10.0 (expert 0/10: cannot solve)", or "-".
+    pub fn text(&self, k: usize) -> String {
+        let c = &self.ceiling;
+        match self.rates[k] {
+            None => "-".into(),
+            Some((rate, Some(ratio))) => format!("{} of {} ({ratio:.2})", pct(rate), pct(c.ceiling)),
+            Some((rate, None)) => format!("{} (expert {}/{}: cannot solve)", pct(rate), c.solved, c.attempted),
+        }
+    }
 }
 
 pub struct FlaggedRow {
@@ -256,10 +278,27 @@ pub fn flagged_instances(runs: &[RunData], oracle: &crate::solvability::Solvabil
                 .collect(),
         })
         .collect();
+    let ceilings = oracle
+        .tasks
+        .iter()
+        .filter(|t| t.ceiling.attempted > 0)
+        .map(|t| CeilingRow {
+            task: format!("{} {}: {}", t.suite, t.task_index, t.task_name),
+            ceiling: t.ceiling.clone(),
+            rates: runs
+                .iter()
+                .map(|r| {
+                    let cell = &r.task(&t.suite, t.task_index)?.cell;
+                    (cell.n > 0).then(|| (cell.success_rate, (t.ceiling.solved > 0).then(|| cell.success_rate / t.ceiling.ceiling)))
+                })
+                .collect(),
+        })
+        .collect();
     Flagged {
         episodes: (o.attempted + o.unsupported + o.no_grasp + o.errors) as usize,
         columns: runs.iter().map(|r| r.label.clone()).collect(),
         rows,
+        ceilings,
     }
 }
 
@@ -448,17 +487,45 @@ pub(crate) mod tests {
     #[test]
     fn instances_the_expert_failed_are_flagged_in_markdown_and_html() {
         let tmp = tempfile::tempdir().unwrap();
-        // Expert: task 0 trials 0-1 solved, trial 2 failed; task 1 trial 0 an error.
-        let oracle = constructed_run(&tmp.path().join("o"), "expert", &[("libero_spatial", 0, 2, 1, 0), ("libero_spatial", 1, 0, 0, 1)]);
-        let a = constructed_run(&tmp.path().join("a"), "method-a", &[("libero_spatial", 0, 3, 0, 0), ("libero_spatial", 1, 0, 1, 0)]);
+        // Expert: task 0 trials 0-1 solved, trial 2 failed; task 1 trial 0 an error; task 2 never solved.
+        let oracle = constructed_run(
+            &tmp.path().join("o"),
+            "expert",
+            &[("libero_spatial", 0, 2, 1, 0), ("libero_spatial", 1, 0, 0, 1), ("libero_spatial", 2, 0, 2, 0)],
+        );
+        let a = constructed_run(
+            &tmp.path().join("a"),
+            "method-a",
+            &[("libero_spatial", 0, 3, 0, 0), ("libero_spatial", 1, 0, 1, 0), ("libero_spatial", 2, 1, 1, 0)],
+        );
         let f = flagged_instances(std::slice::from_ref(&a), &crate::solvability::from_records(&oracle.records));
-        assert_eq!(f.episodes, 4);
+        assert_eq!(f.episodes, 6);
         let rows: Vec<(&str, &str)> = f.rows.iter().map(|r| (r.instance.as_str(), r.outcomes[0].as_str())).collect();
-        assert_eq!(rows, [("libero_spatial task 0 trial 2", "success"), ("libero_spatial task 1 trial 0", "failure")]);
+        assert_eq!(
+            rows,
+            [
+                ("libero_spatial task 0 trial 2", "success"),
+                ("libero_spatial task 1 trial 0", "failure"),
+                ("libero_spatial task 2 trial 0", "success"),
+                ("libero_spatial task 2 trial 1", "failure")
+            ]
+        );
+        // Against the ceiling: task 0's 3/3 of the expert's 2/3; task 1 (only an expert error) has
+        // no ceiling; task 2 the expert never solves, so it is marked instead of divided by zero.
+        let ceilings: Vec<(&str, String)> = f.ceilings.iter().map(|c| (c.task.as_str(), c.text(0))).collect();
+        assert_eq!(
+            ceilings,
+            [
+                ("libero_spatial 0: task_0", "100.0 of 66.7 (1.50)".to_string()),
+                ("libero_spatial 2: task_2", "50.0 (expert 0/2: cannot solve)".to_string())
+            ]
+        );
         let md = markdown::oracle_section(&f);
-        assert!(md.contains("(2 of 4 episodes)") && md.contains("| libero_spatial task 0 trial 2 |"), "{md}");
+        assert!(md.contains("(4 of 6 episodes)") && md.contains("| libero_spatial task 0 trial 2 |"), "{md}");
+        assert!(md.contains("| libero_spatial 2: task_2 | 50.0 (expert 0/2: cannot solve) | 0/2 |"), "{md}");
         let html = html::render(&[a], Some(&f));
-        assert!(html.contains("<h2>Instances the expert could not solve (2 of 4 episodes)</h2>"), "{html}");
+        assert!(html.contains("<h2>Instances the expert could not solve (4 of 6 episodes)</h2>"), "{html}");
+        assert!(html.contains("<h2>Success against the expert's ceiling</h2>") && html.contains("<td>100.0 of 66.7 (1.50)</td>"), "{html}");
         assert!(html.contains("<tr><td>libero_spatial task 1 trial 0</td>") && html.contains("<td>failure</td>"), "{html}");
     }
 
