@@ -61,9 +61,9 @@ fn two_tasks_two_workers_write_a_complete_run_directory() {
         let (cpu, policy) = (e["worker_cpu_s"].as_f64().unwrap(), e["policy_s"].as_f64().unwrap());
         assert!(cpu > 0.0 && policy > 0.0 && policy < wall, "{e}");
     }
-    let results = json(&dir.join("results.json"));
-    assert_eq!(results["cost"]["episodes"], 2, "{results}");
-    assert!(results["suites"][0]["cost"]["worker_cpu_s_per_episode"].as_f64().unwrap() > 0.0, "{results}");
+    let cost = json(&dir.join("cost.json"));
+    assert_eq!(cost["overall"]["episodes"], 2, "{cost}");
+    assert!(cost["suites"]["libero_goal"]["worker_cpu_s_per_episode"].as_f64().unwrap() > 0.0, "{cost}");
     let names: Vec<&str> = eps.iter().map(|e| e["task_name"].as_str().unwrap()).collect();
     assert!(names.contains(&"open_the_middle_drawer_of_the_cabinet") && names.contains(&"put_the_bowl_on_the_stove"), "{names:?}");
 

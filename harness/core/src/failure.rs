@@ -135,7 +135,7 @@ pub fn classify(outcome: Outcome, facts: Option<&GoalFacts>) -> Option<FailureCl
         GraspLost
     } else if f.dropped_after_lift {
         PlacedShort
-    } else if f.last_progress_step + (f.steps / 10).max(PROGRESS_WINDOW_STEPS) >= f.steps && f.last_progress_step > 0 {
+    } else if f.last_progress_step > 0 && f.last_progress_step + (f.steps / 10).max(PROGRESS_WINDOW_STEPS) > f.steps {
         TimedOutWhileProgressing
     } else {
         Stalled

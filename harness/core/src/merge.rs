@@ -183,6 +183,7 @@ fn write(
     let suite_order: Vec<String> = m.config.suite.members.iter().map(|x| x.suite.clone()).collect();
     let table = results::aggregate(ordered.iter().copied(), &suite_order, plan.len(), &m.unavailable);
     manifest::write_json_atomic(&out.join("results.json"), &table)?;
+    manifest::write_json_atomic(&out.join(results::CostFile::FILE), &results::CostFile::of(&table))?;
 
     let mut manifest = m.clone();
     manifest.config.shard = None;

@@ -82,6 +82,9 @@ pub struct SuiteRow {
     #[serde(flatten)]
     pub cell: Cell,
     pub tasks: Vec<TaskRow>,
+    /// Measured, not a result: it goes to cost.json ([`CostFile`]), so that results.json stays the
+    /// same for the same episodes (a merged sharded run's is byte-identical to an unsharded one's).
+    #[serde(skip)]
     pub cost: Cost,
 }
 
@@ -100,6 +103,22 @@ pub struct Cost {
     pub worker_cpu_s_per_episode: Option<f64>,
     /// Seconds per episode spent waiting for the policy's actions (inference and transport).
     pub policy_s_per_episode: Option<f64>,
+}
+
+/// cost.json: what a run's episodes cost, overall and per suite (its timings differ from run to
+/// run, so they are kept out of results.json).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CostFile {
+    pub overall: Cost,
+    pub suites: BTreeMap<String, Cost>,
+}
+
+impl CostFile {
+    pub const FILE: &'static str = "cost.json";
+
+    pub fn of(r: &Results) -> Self {
+        CostFile { overall: r.cost.clone(), suites: r.suites.iter().map(|s| (s.suite.clone(), s.cost.clone())).collect() }
+    }
 }
 
 impl Cost {
@@ -133,7 +152,8 @@ pub struct Results {
     pub suites: Vec<SuiteRow>,
     /// Episode-weighted over all suites.
     pub overall: Cell,
-    /// Every finished episode's cost.
+    /// Every finished episode's cost (cost.json, as [`SuiteRow::cost`]).
+    #[serde(skip)]
     pub cost: Cost,
     pub planned_episodes: usize,
     pub finished_episodes: usize,

@@ -367,6 +367,9 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
     if let Err(e) = manifest::write_json_atomic(&opts.out.join("results.json"), &table) {
         failure.get_or_insert(e);
     }
+    if let Err(e) = manifest::write_json_atomic(&opts.out.join(results::CostFile::FILE), &results::CostFile::of(&table)) {
+        failure.get_or_insert(e);
+    }
     if manifest.simulator.is_null() {
         if let Some(v) = dispatcher.simulator.take() {
             manifest.simulator = v;

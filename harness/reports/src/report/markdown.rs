@@ -105,7 +105,7 @@ fn failure_section(runs: &[RunData]) -> String {
 }
 
 /// What the episodes cost, per suite: wall seconds and episodes per worker-hour, the worker's
-/// CPU-core-seconds and the time spent waiting for the policy (results.json `cost`).
+/// CPU-core-seconds and the time spent waiting for the policy (cost.json).
 fn cost_section(runs: &[RunData]) -> String {
     let mut s = String::from("\n## Cost\n\nPer finished episode (errors included): wall seconds in its worker (episodes one worker finishes per hour), the worker process's CPU-core-seconds, seconds waiting for the policy.\n\n");
     s.push_str(&header(runs));
