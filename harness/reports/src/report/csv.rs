@@ -15,14 +15,24 @@ fn field(s: &str) -> String {
 fn counts(c: &Cell) -> String {
     let f = &c.errors_as_failures;
     format!(
-        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
-        c.n, c.successes, c.errors, c.success_rate, c.ci95[0], c.ci95[1], f.rate, f.ci95[0], f.ci95[1], c.error_rate.rate
+        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
+        c.n,
+        c.successes,
+        c.errors,
+        c.success_rate,
+        c.ci95[0],
+        c.ci95[1],
+        f.rate,
+        f.ci95[0],
+        f.ci95[1],
+        c.error_rate.rate,
+        c.failures.iter().map(|(class, n)| format!("{}={n}", class.as_str())).collect::<Vec<_>>().join(";")
     )
 }
 
-/// A cell's columns: the rate over evaluated episodes, then with errors counted as failures, then the error rate.
-const COUNTS: &str =
-    "evaluated,successes,errors,success_rate,ci95_low,ci95_high,rate_errors_as_failures,errors_as_failures_ci95_low,errors_as_failures_ci95_high,error_rate";
+/// A cell's columns: the rate over evaluated episodes, then with errors counted as failures, the
+/// error rate, and the failure classes (`never_reached=4;grasp_lost=1`, docs/reports.md).
+const COUNTS: &str = "evaluated,successes,errors,success_rate,ci95_low,ci95_high,rate_errors_as_failures,errors_as_failures_ci95_low,errors_as_failures_ci95_high,error_rate,failures";
 
 fn row(label: &str, suite: &str, task: &str, name: &str, c: &Cell) -> String {
     format!("{},{},{task},{},{}\n", field(label), field(suite), field(name), counts(c))
@@ -62,14 +72,14 @@ pub fn render_families(runs: &[RunData]) -> String {
     }
     for r in runs {
         if let Some(m) = super::family_macro(r) {
-            s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,,,,,\n", field(&r.label)));
+            s.push_str(&format!("{},total_macro,Total (macro),,,,{m:.6},,,,,,,,\n", field(&r.label)));
         }
     }
     // LIBERO-PRO: its leaderboard Total, and the clean suites' cells that give its "Ori" column.
     for g in super::pro_grids(runs) {
         let label = field(&g.run.label);
         if let Some(t) = g.table.total {
-            s.push_str(&format!("{label},liberopro_total,Total (mean of {} cells),,,,{t:.6},,,,,,,\n", g.table.total_cells));
+            s.push_str(&format!("{label},liberopro_total,Total (mean of {} cells),,,,{t:.6},,,,,,,,\n", g.table.total_cells));
         }
         for row in &g.table.suites {
             if let Some(c) = g.original(&row.suite) {

@@ -235,6 +235,28 @@ fn oracle_section(f: &Flagged) -> String {
     s
 }
 
+/// One row per label, one text cell per run (a `**bold**` label is a group's own row).
+fn text_table(runs: &[RunData], rows: &[(String, Vec<String>)]) -> String {
+    let mut s = String::from("<table><tr><th></th>");
+    for r in runs {
+        s.push_str(&format!("<th>{}</th>", esc(&r.label)));
+    }
+    s.push_str("</tr>\n");
+    for (label, cells) in rows {
+        let label = match label.strip_prefix("**").and_then(|l| l.strip_suffix("**")) {
+            Some(group) => format!("<b>{}</b>", esc(group)),
+            None => esc(label),
+        };
+        s.push_str(&format!("<tr><td>{label}</td>"));
+        for c in cells {
+            s.push_str(&format!("<td>{}</td>", esc(c)));
+        }
+        s.push_str("</tr>\n");
+    }
+    s.push_str("</table>\n");
+    s
+}
+
 /// `flagged`: with `report --oracle`, the instances the expert could not solve.
 pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
     let mut s = String::from(
@@ -289,6 +311,10 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
             .collect();
         s.push_str(&bars(&rows));
     }
+    if let Some(rows) = super::failure_rows(runs) {
+        s.push_str(&format!("<h2>Why episodes failed</h2>\n<p>{}</p>\n{}", esc(super::FAILURE_NOTE), text_table(runs, &rows)));
+    }
+    s.push_str(&format!("<h2>Cost</h2>\n<p>{}</p>\n{}", esc(super::COST_NOTE), text_table(runs, &super::cost_rows(runs))));
     if let Some(f) = flagged {
         s.push_str(&oracle_section(f));
     }

@@ -75,46 +75,24 @@ pub fn render(runs: &[RunData]) -> String {
     s
 }
 
-/// Why the episodes failed, per suite and task (crate::failure; docs/reports.md): omitted when no
-/// run's journal classified any.
+/// Why the episodes failed (rows: [`super::failure_rows`]); omitted when no run classified any.
 fn failure_section(runs: &[RunData]) -> String {
-    if runs.iter().all(|r| r.results.overall.failures.is_empty()) {
-        return String::new();
-    }
-    let text = |c: Option<&crate::results::Cell>| c.map(|c| c.failure_summary()).filter(|t| !t.is_empty()).unwrap_or_else(|| "-".into());
-    let mut s = String::from("\n## Why episodes failed\n\nFrom the simulator's privileged state (never shown to the policy): the first class that holds of never_reached, wrong_object, never_grasped, not_lifted, grasp_lost, placed_short, goal_undone, timed_out_while_progressing, stalled; harness_error for episodes that were not evaluated (docs/reports.md).\n\n");
+    let Some(rows) = super::failure_rows(runs) else { return String::new() };
+    let mut s = format!("\n## Why episodes failed\n\n{}\n\n", super::FAILURE_NOTE);
     s.push_str(&header(runs));
-    for (suite, tasks) in layout(runs) {
-        let cells: Vec<String> = runs.iter().map(|r| text(r.suite(&suite).map(|x| &x.cell))).collect();
-        s.push_str(&format!("| **{suite}** | {} |\n", cells.join(" | ")));
-        if has_families(runs) {
-            continue;
-        }
-        for (idx, name) in tasks {
-            let cells: Vec<String> = runs.iter().map(|r| text(r.task(&suite, idx).map(|t| &t.cell))).collect();
-            s.push_str(&format!("| {idx}: {name} | {} |\n", cells.join(" | ")));
-        }
-    }
-    if has_families(runs) {
-        for l in family_lines(runs) {
-            let cells: Vec<String> = l.cells.iter().map(|c| text(c.as_ref().map(|(cell, _)| cell))).collect();
-            s.push_str(&format!("| {} | {} |\n", l.label, cells.join(" | ")));
-        }
+    for (label, cells) in rows {
+        s.push_str(&format!("| {label} | {} |\n", cells.join(" | ")));
     }
     s
 }
 
-/// What the episodes cost, per suite: wall seconds and episodes per worker-hour, the worker's
-/// CPU-core-seconds and the time spent waiting for the policy (cost.json).
+/// What the episodes cost, per suite (rows: [`super::cost_rows`]).
 fn cost_section(runs: &[RunData]) -> String {
-    let mut s = String::from("\n## Cost\n\nPer finished episode (errors included): wall seconds in its worker (episodes one worker finishes per hour), the worker process's CPU-core-seconds, seconds waiting for the policy.\n\n");
+    let mut s = format!("\n## Cost\n\n{}\n\n", super::COST_NOTE);
     s.push_str(&header(runs));
-    for (suite, _) in layout(runs) {
-        let cells: Vec<String> = runs.iter().map(|r| r.suite(&suite).map_or("-".into(), |row| row.cost.summary())).collect();
-        s.push_str(&format!("| {suite} | {} |\n", cells.join(" | ")));
+    for (label, cells) in super::cost_rows(runs) {
+        s.push_str(&format!("| {label} | {} |\n", cells.join(" | ")));
     }
-    let all: Vec<String> = runs.iter().map(|r| r.results.cost.summary()).collect();
-    s.push_str(&format!("| **all episodes** | {} |\n", all.join(" | ")));
     s
 }
 

@@ -210,6 +210,50 @@ impl std::str::FromStr for Format {
     }
 }
 
+/// Beside the failure table of every format.
+pub const FAILURE_NOTE: &str = "From the simulator's privileged state (never shown to the policy): the first class that holds of goal_undone, never_reached, wrong_object, never_grasped, not_lifted, grasp_lost, placed_short, timed_out_while_progressing, stalled; harness_error for episodes that were not evaluated (docs/reports.md).";
+
+/// Beside the cost table of every format.
+pub const COST_NOTE: &str = "Per finished episode (errors included): wall seconds in its worker (episodes one worker finishes per hour), the worker process's CPU-core-seconds, seconds waiting for the policy (cost.json).";
+
+/// The failure classes per suite (bold label) and task, or per family for perturbation suites:
+/// one text per run ("12 never_reached, 3 grasp_lost", `-` where none). None when no run's
+/// journal classified any episode.
+pub fn failure_rows(runs: &[RunData]) -> Option<Vec<(String, Vec<String>)>> {
+    if runs.iter().all(|r| r.results.overall.failures.is_empty()) {
+        return None;
+    }
+    let text = |c: Option<&Cell>| c.map(Cell::failure_summary).filter(|t| !t.is_empty()).unwrap_or_else(|| "-".into());
+    let mut rows = Vec::new();
+    for (suite, tasks) in layout(runs) {
+        rows.push((format!("**{suite}**"), runs.iter().map(|r| text(r.suite(&suite).map(|x| &x.cell))).collect()));
+        if !has_families(runs) {
+            for (idx, name) in tasks {
+                rows.push((format!("{idx}: {name}"), runs.iter().map(|r| text(r.task(&suite, idx).map(|t| &t.cell))).collect()));
+            }
+        }
+    }
+    if has_families(runs) {
+        for l in family_lines(runs) {
+            rows.push((l.label.clone(), l.cells.iter().map(|c| text(c.as_ref().map(|(cell, _)| cell))).collect()));
+        }
+    }
+    Some(rows)
+}
+
+/// The cost per suite and over all episodes, one text per run (`Cost::summary`).
+pub fn cost_rows(runs: &[RunData]) -> Vec<(String, Vec<String>)> {
+    let mut rows: Vec<(String, Vec<String>)> = layout(runs)
+        .into_iter()
+        .map(|(suite, _)| {
+            let cells = runs.iter().map(|r| r.suite(&suite).map_or("-".into(), |row| row.cost.summary())).collect();
+            (suite, cells)
+        })
+        .collect();
+    rows.push(("**all episodes**".into(), runs.iter().map(|r| r.results.cost.summary()).collect()));
+    rows
+}
+
 /// Beside every flagged list: why a failure there is no evidence against a policy.
 pub const FLAGGED_NOTE: &str = "The oracle (expert) column is the privileged scripted expert's success rate on the same instances (fomo-eval validate, docs/expert.md): a ceiling, not a policy. A policy's failure on an instance below is not evidence against it.";
 
@@ -461,17 +505,17 @@ pub(crate) mod tests {
         // Task 1 of method-a: 0/10 and 1 error, so 0/11 with it as a failure and 1/11 errors.
         assert!(
             csv.lines()
-                .any(|l| l == "method-a,libero_spatial,1,task_1,10,0,1,0.000000,0.000000,0.277533,0.000000,0.000000,0.258833,0.090909"),
+                .any(|l| l == "method-a,libero_spatial,1,task_1,10,0,1,0.000000,0.000000,0.277533,0.000000,0.000000,0.258833,0.090909,"),
             "{csv}"
         );
         assert!(
             csv.lines()
-                .any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000"),
+                .any(|l| l == "method-a,libero_spatial,0,task_0,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000,"),
             "{csv}"
         );
         assert!(
             csv.lines()
-                .any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138,0.750000,0.531299,0.888138,0.000000"),
+                .any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138,0.750000,0.531299,0.888138,0.000000,"),
             "{csv}"
         );
         let html = html::render(&runs, None);
@@ -530,6 +574,26 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn failure_classes_and_costs_reach_every_format() {
+        use fomo_core::failure::FailureClass;
+        let tmp = tempfile::tempdir().unwrap();
+        let mut a = constructed_run(&tmp.path().join("a"), "method-a", &[("libero_spatial", 0, 1, 2, 0)]);
+        for r in a.records.iter_mut().filter(|r| !r.success) {
+            (r.failure, r.worker_cpu_s) = (Some(FailureClass::NeverReached), Some(3.0));
+        }
+        a.results = crate::results::aggregate(&a.records, &["libero_spatial".into()], 3, &[]);
+        let runs = vec![a];
+        let csv = csv::render(&runs);
+        assert!(csv.lines().any(|l| l.starts_with("method-a,libero_spatial,0,task_0,3,1,0,") && l.ends_with(",never_reached=2")), "{csv}");
+        let md = markdown::render(&runs);
+        assert!(md.contains("## Why episodes failed") && md.contains("| 0: task_0 | 2 never_reached |"), "{md}");
+        assert!(md.contains("## Cost") && md.contains("worker 3.0 CPU-s"), "{md}");
+        let html = html::render(&runs, None);
+        assert!(html.contains("<h2>Why episodes failed</h2>") && html.contains("<td>0: task_0</td><td>2 never_reached</td>"), "{html}");
+        assert!(html.contains("<h2>Cost</h2>") && html.contains("<td><b>all episodes</b></td>"), "{html}");
+    }
+
+    #[test]
     fn family_tables_carry_the_right_numbers() {
         use crate::perturb::Family;
         let tmp = tempfile::tempdir().unwrap();
@@ -559,13 +623,13 @@ pub(crate) mod tests {
         assert!(tex.contains("m & 80.0 & -- & 75.0 & 78.6 \\\\"), "{tex}");
         let fcsv = csv::render_families(&runs);
         assert!(
-            fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000,0"),
+            fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000,,0"),
             "{fcsv}"
         );
         assert!(fcsv.lines().any(|l| l.starts_with("m,family,Light,0,0,0,") && l.ends_with(",2")), "{fcsv}");
         let header_fields = fcsv.lines().next().unwrap().split(',').count();
         assert!(fcsv.lines().all(|l| l.matches(',').count() + 1 >= header_fields), "every row has every column: {fcsv}");
-        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,,,,,"), "{fcsv}");
+        assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,,,,,,"), "{fcsv}");
         let html = html::render(&runs, None);
         assert!(html.contains("Per perturbation family") && html.contains("Light (+2 unavailable)"), "{html}");
     }
