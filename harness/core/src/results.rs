@@ -211,6 +211,9 @@ impl ProTable {
             micro.s += r.cell.successes;
             micro.f += r.cell.n - r.cell.successes;
             micro.e += r.cell.errors;
+            for (class, n) in &r.cell.failures {
+                *micro.failures.entry(*class).or_default() += n;
+            }
         }
         Some(ProTable {
             total: (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64),

@@ -206,6 +206,14 @@ struct SoFar {
     goal: Option<fomo_core::failure::GoalFacts>,
 }
 
+impl SoFar {
+    /// What every observation updates: the worker's CPU seconds and the goal facts so far.
+    fn observe(&mut self, obs: &mut RawObservation) {
+        self.worker_cpu_s = obs.episode_cpu_s;
+        self.goal = obs.goal_facts.take();
+    }
+}
+
 enum EpisodeError {
     Worker(WorkerError),
     Policy(String),
@@ -281,8 +289,7 @@ async fn drive(
         s.timeouts.reset,
     )
     .await?;
-    e.worker_cpu_s = obs.episode_cpu_s;
-    e.goal = obs.goal_facts.take();
+    e.observe(&mut obs);
     e.applied = obs.perturbation_applied.take();
     e.env_built = obs.env_rebuilt;
     if s.drawn_scenes {
@@ -300,8 +307,7 @@ async fn drive(
         // Official loop: success during warm-up is not counted; the budget starts after it.
     }
     hash_frames(&mut e.frames, &obs);
-    e.worker_cpu_s = obs.episode_cpu_s;
-    e.goal = obs.goal_facts.take();
+    e.observe(&mut obs);
     e.start_state = Some(obs.state_sha256.clone());
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
@@ -345,8 +351,7 @@ async fn drive(
         };
         feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
-        e.worker_cpu_s = obs.episode_cpu_s;
-        e.goal = obs.goal_facts.take();
+        e.observe(&mut obs);
         hash_frames(&mut e.frames, &obs);
         if obs.done {
             if let (Some(dir), true) = (&s.demos, in_worker) {

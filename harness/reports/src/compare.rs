@@ -63,40 +63,56 @@ pub enum Test {
     FisherExact { unpaired_because: String },
 }
 
-/// Both runs' records of an instance, by episode key.
+/// How a baseline episode stands against the candidate's episode of the same instance.
+enum Pairing {
+    /// Both evaluated, from the same starting scene.
+    Matched { baseline_won: bool, candidate_won: bool },
+    /// The candidate's episode is an error: no evaluated pair, left out as cells leave errors out.
+    Dropped,
+    /// Both have starting-scene digests, and they differ.
+    Moved,
+    /// One of them has no digest (a journal from before it was recorded).
+    Unrecorded,
+    /// The candidate has no episode of the instance.
+    Alone,
+}
+
+/// Every evaluated baseline episode with its pairing, worked out once for all cells.
 struct Episodes<'a> {
-    baseline: Vec<&'a EpisodeRecord>,
-    candidate: BTreeMap<String, &'a EpisodeRecord>,
+    baseline: Vec<(&'a EpisodeRecord, Pairing)>,
 }
 
 impl<'a> Episodes<'a> {
     fn of(a: &'a RunData, b: &'a RunData) -> Self {
-        Episodes { baseline: a.records.iter().collect(), candidate: b.records.iter().map(|r| (r.key(), r)).collect() }
+        let evaluated = |r: &EpisodeRecord| r.outcome != Outcome::Error;
+        let candidate: BTreeMap<String, &EpisodeRecord> = b.records.iter().map(|r| (r.key(), r)).collect();
+        let pairing = |x: &EpisodeRecord| match candidate.get(&x.key()) {
+            None => Pairing::Alone,
+            Some(y) if !evaluated(y) => Pairing::Dropped,
+            Some(y) => match (&x.start_state_sha256, &y.start_state_sha256) {
+                (Some(p), Some(q)) if p == q => Pairing::Matched { baseline_won: x.success, candidate_won: y.success },
+                (Some(_), Some(_)) => Pairing::Moved,
+                _ => Pairing::Unrecorded,
+            },
+        };
+        Episodes { baseline: a.records.iter().filter(|r| evaluated(r)).map(|r| (r, pairing(r))).collect() }
     }
 
     /// The test for the episodes `in_scope` selects: McNemar's when every evaluated episode of
     /// the scope is matched, by key and starting scene, with an evaluated one of the other run.
-    /// A pair with an error on either side is no evaluated pair: it is left out, as the cells
-    /// leave errors out of n.
     fn test(&self, in_scope: impl Fn(&EpisodeRecord) -> bool) -> Test {
-        let evaluated = |r: &EpisodeRecord| r.outcome != Outcome::Error;
         let (mut pairs, mut baseline_only, mut candidate_only, mut unrecorded, mut moved, mut alone) = (0, 0, 0, 0, 0, 0);
-        for a in self.baseline.iter().copied().filter(|r| in_scope(r) && evaluated(r)) {
-            let Some(b) = self.candidate.get(&a.key()).copied() else {
-                alone += 1;
-                continue;
-            };
-            if !evaluated(b) {
-                continue;
-            }
-            match (&a.start_state_sha256, &b.start_state_sha256) {
-                (Some(x), Some(y)) if x == y => {
+        for (_, p) in self.baseline.iter().filter(|(r, _)| in_scope(r)) {
+            match p {
+                Pairing::Matched { baseline_won, candidate_won } => {
                     pairs += 1;
-                    baseline_only += u64::from(a.success && !b.success);
-                    candidate_only += u64::from(b.success && !a.success);
+                    baseline_only += u64::from(*baseline_won && !candidate_won);
+                    candidate_only += u64::from(*candidate_won && !baseline_won);
                 }
-                (Some(_), Some(_)) => moved += 1,
-                _ => unrecorded += 1,
+                Pairing::Dropped => {}
+                Pairing::Moved => moved += 1,
+                Pairing::Unrecorded => unrecorded += 1,
+                Pairing::Alone => alone += 1,
             }
         }
         let why = if moved > 0 {
