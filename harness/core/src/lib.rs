@@ -20,6 +20,7 @@ pub mod policy_spec;
 pub mod results;
 pub mod rng;
 pub mod rundir;
+pub mod sequential;
 pub mod shard;
 pub mod solvability;
 pub mod stats;
