@@ -197,6 +197,51 @@ fn nightly_job_runs_registers_and_gates() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
+/// `until_decided`: the second night pairs its episodes with the first's, looks after each round
+/// of trials, stops once the check has decided, records how, and leaves the full run the baseline.
+#[test]
+fn nightly_stops_when_the_check_has_decided() {
+    let tmp = tempfile::tempdir().unwrap();
+    let job = tmp.path().join("job.toml");
+    let runs = tmp.path().join("nightly");
+    // Zero against zero: every pair concordant. min_effect 0.5 and beta 0.2 decide after 8 pairs
+    // (fomo_core::sequential), the second of 3 rounds of 2 trials of 2 tasks.
+    std::fs::write(
+        &job,
+        format!(
+            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0, 1]\ntrials = 6\nmax_steps = 4\nruns_dir = \"{}\"\n\
+             until_decided = true\nmin_effect = 0.5\nbeta = 0.2\nlooks = 3\n",
+            runs.display()
+        ),
+    )
+    .unwrap();
+    let first = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
+    assert!(first.status.success() && text(&first).contains("first baseline"), "{}", text(&first));
+    let second = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
+    let shown = text(&second);
+    assert!(second.status.success(), "{shown}");
+    assert!(shown.contains("check 1 of 3: 4 pairs on identical scenes") && shown.contains("not decided: the next round runs"), "{shown}");
+    assert!(shown.contains("check 2 of 3: 8 pairs") && shown.contains("decided: no regression; 4 episode(s) not run"), "{shown}");
+    assert!(shown.contains("the baseline stays"), "{shown}");
+    let mut dirs: Vec<_> = std::fs::read_dir(&runs).unwrap().flatten().map(|e| e.path()).filter(|p| p.join("run.json").exists()).collect();
+    dirs.sort();
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dirs[1].join("run.json")).unwrap()).unwrap();
+    assert_eq!(manifest["status"], "decided");
+    let check = &manifest["sequential"];
+    assert_eq!(
+        (check["decision"].as_str(), check["looks"].as_u64(), check["episodes_saved"].as_u64()),
+        (Some("no_regression"), Some(2), Some(4))
+    );
+    assert_eq!(check["baseline"].as_str().map(std::path::Path::new), Some(std::path::absolute(&dirs[0]).unwrap().as_path()));
+    let journal = std::fs::read_to_string(dirs[1].join("episodes.jsonl")).unwrap();
+    assert_eq!(journal.lines().count(), 8, "the first two rounds, each episode once");
+    assert!(dirs[1].join("comparison.json").exists() && dirs[1].join("report/report.md").exists());
+    let hist = run(&["history", "--db", runs.join("history.sqlite").to_str().unwrap(), "--json"], MIN);
+    let points: serde_json::Value = serde_json::from_slice(&hist.stdout).expect("history --json prints JSON");
+    let accepted: Vec<bool> = points.as_array().unwrap().iter().map(|p| p["accepted"] == true).collect();
+    assert_eq!(accepted, [true, false], "a run stopped early does not become the baseline");
+}
+
 /// Registrations killed at random points leave a consistent history: SQLite's integrity check
 /// passes and every registered run has all its cells (a registration is one transaction).
 #[test]

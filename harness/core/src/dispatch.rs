@@ -44,22 +44,62 @@ impl Held {
 }
 
 pub struct Dispatch {
+    /// The episodes workers may take now: all of them, or those of the open round.
     pending: VecDeque<EpisodePlan>,
+    /// Later rounds' episodes, by round, held back until a check has looked at the open one
+    /// (`nightly` with `until_decided`: crate::sequential).
+    later: BTreeMap<u32, VecDeque<EpisodePlan>>,
     /// How many workers hold each task's env.
     holders: BTreeMap<TaskKey, usize>,
 }
 
 impl Dispatch {
     pub fn new(pending: VecDeque<EpisodePlan>) -> Self {
-        Dispatch { pending, holders: BTreeMap::new() }
+        Dispatch { pending, later: BTreeMap::new(), holders: BTreeMap::new() }
     }
 
+    /// Episodes handed out round by round (`round` of each), the lowest round open first.
+    pub fn in_rounds(pending: VecDeque<EpisodePlan>, round: impl Fn(&EpisodePlan) -> u32) -> Self {
+        let mut later: BTreeMap<u32, VecDeque<EpisodePlan>> = BTreeMap::new();
+        for plan in pending {
+            later.entry(round(&plan)).or_default().push_back(plan);
+        }
+        let mut d = Dispatch { pending: VecDeque::new(), later, holders: BTreeMap::new() };
+        d.open_next_round();
+        d
+    }
+
+    /// Nothing is left to run, in the open round or any later one.
     pub fn is_empty(&self) -> bool {
-        self.pending.is_empty()
+        self.pending.is_empty() && self.later.is_empty()
     }
 
     pub fn len(&self) -> usize {
-        self.pending.len()
+        self.pending.len() + self.later.values().map(VecDeque::len).sum::<usize>()
+    }
+
+    /// The open round has nothing left to hand out, and a later round waits.
+    pub fn round_drained(&self) -> bool {
+        self.pending.is_empty() && !self.later.is_empty()
+    }
+
+    /// Opens the next round; false when none is left.
+    pub fn open_next_round(&mut self) -> bool {
+        match self.later.pop_first() {
+            Some((_, plans)) => {
+                self.pending.extend(plans);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Drops every episode not handed out yet (the check has decided); how many.
+    pub fn drop_remaining(&mut self) -> usize {
+        let n = self.len();
+        self.pending.clear();
+        self.later.clear();
+        n
     }
 
     /// The next episode for a worker that last ran `held` (None: a fresh worker). On its task it
@@ -103,6 +143,24 @@ mod tests {
 
     fn ids(v: &[EpisodePlan]) -> Vec<String> {
         v.iter().map(|p| format!("{}/{}", p.key.task_index, p.key.trial)).collect()
+    }
+
+    #[test]
+    fn rounds_are_handed_out_one_after_another() {
+        let mut d = Dispatch::in_rounds(plan_of(&[0, 1], 4).into(), |p| p.key.trial / 2);
+        assert_eq!((d.len(), d.round_drained()), (8, false));
+        let mut got = Vec::new();
+        while let Some(p) = d.next(None) {
+            got.push(p);
+        }
+        let mut got = ids(&got);
+        got.sort();
+        assert_eq!(got, ["0/0", "0/1", "1/0", "1/1"], "the first round only");
+        assert!(d.round_drained() && !d.is_empty());
+        assert!(d.open_next_round());
+        assert_eq!(d.next(None).map(|p| p.key.trial / 2), Some(1), "then the second");
+        assert_eq!(d.drop_remaining(), 3);
+        assert!(d.is_empty() && !d.round_drained() && !d.open_next_round());
     }
 
     #[test]

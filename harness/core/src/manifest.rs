@@ -28,7 +28,7 @@ pub struct Manifest {
     pub machine: Machine,
     pub started_at: String,
     pub ended_at: Option<String>,
-    /// running | completed | interrupted | failed
+    /// running | completed | decided (a sequential check stopped it early) | interrupted | failed
     pub status: String,
     /// Each (re)start of the run: `--resume` appends one.
     pub sessions: Vec<Session>,
@@ -54,6 +54,10 @@ pub struct Manifest {
     /// files written before it existed (those are not checked).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config_sha256: Option<String>,
+    /// `nightly` with `until_decided`: the sequential check against the accepted baseline and
+    /// how it ended (crate::sequential).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequential: Option<crate::sequential::Check>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -31,6 +31,15 @@ impl RunData {
         Ok(RunData { dir: dir.to_path_buf(), label: manifest.policy.name.clone(), manifest, records, results })
     }
 
+    /// The same run with only the episodes `keep` accepts, its tables aggregated again (a
+    /// baseline cut to the episodes a run stopped early by its sequential check ran).
+    pub fn only(mut self, keep: impl Fn(&EpisodeRecord) -> bool) -> Self {
+        self.records.retain(|r| keep(r));
+        let order: Vec<String> = self.manifest.config.suite.members.iter().map(|m| m.suite.clone()).collect();
+        self.results = results::aggregate(&self.records, &order, self.records.len(), &self.manifest.unavailable);
+        self
+    }
+
     pub fn suite(&self, suite: &str) -> Option<&results::SuiteRow> {
         self.results.suites.iter().find(|s| s.suite == suite)
     }

@@ -46,10 +46,7 @@ impl Design {
             return Err(format!("alpha ({}) and beta ({}) must be in (0, 1)", self.alpha, self.beta));
         }
         if !(self.min_effect > 0.0 && self.min_effect <= 1.0) {
-            return Err(format!(
-                "min_effect ({}) must be in (0, 1]: stopping early needs the drop it must not miss",
-                self.min_effect
-            ));
+            return Err(format!("min_effect ({}) must be in (0, 1]: stopping early needs the drop it must not miss", self.min_effect));
         }
         Ok(())
     }
@@ -117,14 +114,7 @@ pub struct Bets {
 
 impl Bets {
     pub fn new(min_effect: f64) -> Self {
-        Bets {
-            min_effect,
-            log_regressed: [0.0; GRID],
-            log_no_regression: [0.0; GRID],
-            pairs: 0,
-            candidate_won: 0,
-            baseline_won: 0,
-        }
+        Bets { min_effect, log_regressed: [0.0; GRID], log_no_regression: [0.0; GRID], pairs: 0, candidate_won: 0, baseline_won: 0 }
     }
 
     /// One pair's difference, candidate success minus baseline success (-1, 0 or +1).
@@ -170,6 +160,15 @@ pub fn paired_difference(baseline: Option<&EpisodeRecord>, candidate: &EpisodeRe
     let same_scene = b.start_state_sha256.is_some() && b.start_state_sha256 == candidate.start_state_sha256;
     let completed = b.outcome != Outcome::Error && candidate.outcome != Outcome::Error;
     (same_scene && completed).then(|| i8::from(candidate.success) - i8::from(b.success))
+}
+
+/// What `nightly` asks of a run: pair with this accepted baseline, decide under this design,
+/// look this often.
+#[derive(Debug, Clone)]
+pub struct UntilDecided {
+    pub baseline: std::path::PathBuf,
+    pub design: Design,
+    pub looks: u32,
 }
 
 /// How a run with `until_decided` ended its check, in run.json.

@@ -12,7 +12,9 @@ mod slurm;
 mod train_command;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
-use fomo_core::{catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, shard, solvability, suite};
+use fomo_core::{
+    catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, sequential, shard, solvability, suite,
+};
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_recording as recording;
@@ -107,7 +109,9 @@ fn main() -> ExitCode {
                 let job = nightly::Job::load(&job).map_err(BadInput::from)?;
                 let stamp = manifest::now().replace(':', "-");
                 let out = job.runs_dir.join(format!("{}-{stamp}", job.name));
-                let code = run_command(RunArgs::for_nightly(&job, &out), paths).await?;
+                let mut args = RunArgs::for_nightly(&job, &out);
+                args.until_decided = job.until_decided(&out)?;
+                let code = run_command(args, paths).await?;
                 if code != ExitCode::SUCCESS {
                     return Ok(code);
                 }

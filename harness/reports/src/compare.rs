@@ -197,7 +197,9 @@ pub fn differences(a: &RunData, b: &RunData) -> Vec<String> {
     }
     let ka: BTreeSet<String> = a.records.iter().map(|r| r.key()).collect();
     let kb: BTreeSet<String> = b.records.iter().map(|r| r.key()).collect();
-    if ka != kb {
+    // A nightly run its sequential check stopped early ran a part of the baseline's episodes.
+    let stopped_early = b.manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0);
+    if if stopped_early { !kb.is_subset(&ka) } else { ka != kb } {
         let only = |x: &BTreeSet<String>, y: &BTreeSet<String>, side: &str| {
             let v: Vec<&str> = x.difference(y).map(String::as_str).collect();
             let more = if v.len() > 5 { ", ..." } else { "" };

@@ -8,6 +8,8 @@ use std::process::ExitCode;
 use anyhow::{anyhow, Context, Result};
 use serde::Deserialize;
 
+use fomo_core::sequential::{Decision, Design, UntilDecided};
+
 use crate::compare::{self, Options, Verdict};
 use crate::history::History;
 use crate::report::{self, Format, RunData};
@@ -46,6 +48,18 @@ pub struct Job {
     pub alpha: f64,
     #[serde(default)]
     pub min_effect: f64,
+    /// Stop the run as soon as a sequential check against the accepted baseline has decided
+    /// (fomo_core::sequential); needs min_effect > 0. The looks spend alpha/2, the fixed-sample
+    /// gate of a run no look decided the other half.
+    #[serde(default)]
+    pub until_decided: bool,
+    /// With until_decided: the chance of stopping with "no regression" when every task dropped
+    /// by min_effect.
+    #[serde(default = "beta")]
+    pub beta: f64,
+    /// With until_decided: how many times the check looks (after each round of trials).
+    #[serde(default = "looks")]
+    pub looks: u32,
 }
 
 fn one() -> u64 {
@@ -59,6 +73,12 @@ fn nightly() -> String {
 }
 fn alpha() -> f64 {
     0.05
+}
+fn beta() -> f64 {
+    0.1
+}
+fn looks() -> u32 {
+    5
 }
 
 impl Job {
@@ -79,13 +99,47 @@ impl Job {
         if let Some((key, _, range)) = bad.iter().find(|(_, is_bad, _)| *is_bad) {
             anyhow::bail!("{}: {key} must be {range}", path.display());
         }
+        if job.until_decided {
+            job.design().check().map_err(|e| anyhow!("{}: until_decided: {e}", path.display()))?;
+            if !(1..=100).contains(&job.looks) {
+                anyhow::bail!("{}: looks must be 1 to 100", path.display());
+            }
+        }
         Ok(job)
+    }
+
+    /// The sequential check's design: half of alpha for the looks (docs/reports.md).
+    pub fn design(&self) -> Design {
+        Design { alpha: self.alpha / 2.0, beta: self.beta, min_effect: self.min_effect }
+    }
+
+    /// The alpha of the fixed-sample gate: the other half when the looks spent one.
+    fn gate_alpha(&self) -> f64 {
+        if self.until_decided {
+            self.alpha / 2.0
+        } else {
+            self.alpha
+        }
+    }
+
+    /// With until_decided and an accepted baseline of the suite in the history: what the run is
+    /// asked to check (None: a full run; the first run of a history is the first baseline).
+    pub fn until_decided(&self, out: &Path) -> Result<Option<UntilDecided>> {
+        if !self.until_decided {
+            return Ok(None);
+        }
+        let history = History::open(&self.history_db())?;
+        Ok(history.last_accepted(&self.suite, out)?.map(|baseline| UntilDecided { baseline, design: self.design(), looks: self.looks }))
+    }
+
+    fn history_db(&self) -> PathBuf {
+        self.history.clone().unwrap_or_else(|| self.runs_dir.join("history.sqlite"))
     }
 }
 
 /// After the night's run finished: register, compare with the last accepted run, report, accept.
 pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
-    let db = job.history.clone().unwrap_or_else(|| job.runs_dir.join("history.sqlite"));
+    let db = job.history_db();
     let mut history = History::open(&db)?;
     let candidate = RunData::load(run_dir)?;
     history.register(&candidate)?;
@@ -101,7 +155,12 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
         println!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
         return Ok(ExitCode::SUCCESS);
     };
-    let baseline = RunData::load(&baseline_dir).with_context(|| format!("the accepted baseline {}", baseline_dir.display()))?;
+    let mut baseline = RunData::load(&baseline_dir).with_context(|| format!("the accepted baseline {}", baseline_dir.display()))?;
+    if candidate.manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0) {
+        // Compared on the episodes both ran: the rest of the baseline has no partner.
+        let ran: std::collections::BTreeSet<String> = candidate.records.iter().map(|r| r.key()).collect();
+        baseline = baseline.only(|r| ran.contains(&r.key()));
+    }
     let diffs = compare::differences(&baseline, &candidate);
     if !diffs.is_empty() {
         return Err(BadInput(anyhow!(
@@ -111,7 +170,7 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
         ))
         .into());
     }
-    let o = Options { alpha: job.alpha, min_effect: job.min_effect, allow_mixed_renderers: false };
+    let o = Options { alpha: job.gate_alpha(), min_effect: job.min_effect, allow_mixed_renderers: false };
     let rows = compare::compare(&baseline, &candidate, o);
     print!("{}", compare::render(&rows, o));
     crate::manifest::write_json_atomic(&run_dir.join("comparison.json"), &rows)?;
@@ -130,6 +189,31 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
         run_dir.join("report/trend.html"),
         report::html::trend_page(&history.trend_points(Some(&candidate.manifest.config.suite.name))?),
     )?;
+    if let Some(check) = candidate.manifest.sequential.as_ref().filter(|c| c.decision.is_some()) {
+        let how = format!(
+            "the sequential check decided after {} of {} look(s), {} of {} episodes ({} not run)",
+            check.looks, check.planned_looks, check.episodes_run, check.episodes_planned, check.episodes_saved
+        );
+        return Ok(match check.decision {
+            Some(Decision::Regressed) => {
+                println!("REGRESSED against {}: {how}; this run is not accepted", baseline_dir.display());
+                ExitCode::from(1)
+            }
+            _ if check.episodes_saved > 0 => {
+                // A run stopped early would leave most of the next night's episodes unpaired.
+                println!(
+                    "no regression against {}: {how}; the baseline stays (a run stopped early does not become one)",
+                    baseline_dir.display()
+                );
+                ExitCode::SUCCESS
+            }
+            _ => {
+                history.accept(run_dir)?;
+                println!("no regression against {}: {how}; this run is the new accepted baseline", baseline_dir.display());
+                ExitCode::SUCCESS
+            }
+        });
+    }
     if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
         println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());
         Ok(ExitCode::from(1))
@@ -173,6 +257,52 @@ mod tests {
         assert_eq!(accepted, vec![true, false, true]);
     }
 
+    /// A run its sequential check decided: run.json says how (as `run` writes it).
+    fn decided(dir: &Path, decision: Decision, saved: usize) {
+        let path = dir.join("run.json");
+        let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let evidence = fomo_core::sequential::Bets::new(0.1).evidence();
+        let check = fomo_core::sequential::Check {
+            baseline: "n1".into(),
+            design: Design { alpha: 0.025, beta: 0.1, min_effect: 0.1 },
+            decision: Some(decision),
+            looks: 2,
+            planned_looks: 5,
+            episodes_run: 50,
+            episodes_planned: 50 + saved,
+            episodes_saved: saved,
+            evidence,
+        };
+        m["sequential"] = serde_json::to_value(check).unwrap();
+        m["status"] = "decided".into();
+        std::fs::write(&path, serde_json::to_string(&m).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn the_gate_follows_a_decided_check_and_keeps_a_full_baseline() {
+        let tmp = tempfile::tempdir().unwrap();
+        let p = Job { until_decided: true, min_effect: 0.1, ..job(tmp.path()) };
+        let first = tmp.path().join("n1");
+        constructed_run(&first, "zero", &[("libero_spatial", 0, 45, 5, 0)]);
+        assert_eq!(gate(&p, &first).unwrap(), ExitCode::SUCCESS);
+        // Decided "regressed": exit 1 even though its episodes alone would not gate.
+        let worse = tmp.path().join("n2");
+        constructed_run(&worse, "zero", &[("libero_spatial", 0, 45, 5, 0)]);
+        decided(&worse, Decision::Regressed, 0);
+        assert_eq!(gate(&p, &worse).unwrap(), ExitCode::from(1));
+        // Decided "no regression" early: passes, and the baseline stays the full run.
+        let early = tmp.path().join("n3");
+        constructed_run(&early, "zero", &[("libero_spatial", 0, 40, 5, 0)]);
+        decided(&early, Decision::NoRegression, 5);
+        assert_eq!(gate(&p, &early).unwrap(), ExitCode::SUCCESS);
+        let h = History::open(&tmp.path().join("history.sqlite")).unwrap();
+        assert_eq!(h.last_accepted("libero-spatial", tmp.path()).unwrap(), Some(std::path::absolute(&first).unwrap()));
+        // What the next night's run is asked to check: pair with that baseline, half of alpha.
+        let asked = p.until_decided(&tmp.path().join("n4")).unwrap().unwrap();
+        assert_eq!((asked.baseline, asked.design.alpha, asked.looks), (std::path::absolute(&first).unwrap(), 0.025, 5));
+        assert!(job(tmp.path()).until_decided(&tmp.path().join("n4")).unwrap().is_none(), "not asked for");
+    }
+
     #[test]
     fn jobs_reject_unknown_keys_and_values_out_of_range() {
         assert!(toml::from_str::<Job>("suite = \"x\"\npolicy = \"zero\"\ntrails = 3\n").is_err());
@@ -186,5 +316,10 @@ mod tests {
         assert!(load("trials = 0\n").unwrap_err().ends_with("trials must be at least 1"));
         assert!(load("workers = 300\n").unwrap_err().ends_with("workers must be 1 to 256"));
         assert!(load("seed = 5000000000\n").unwrap_err().ends_with("seed must be at most 4294967295"));
+        let no_effect = load("until_decided = true\n").unwrap_err();
+        assert!(no_effect.contains("until_decided: min_effect (0) must be in (0, 1]"), "{no_effect}");
+        assert!(load("until_decided = true\nmin_effect = 0.1\nbeta = 1.5\n").unwrap_err().contains("must be in (0, 1)"));
+        assert!(load("until_decided = true\nmin_effect = 0.1\nlooks = 0\n").unwrap_err().ends_with("looks must be 1 to 100"));
+        assert!(load("until_decided = true\nmin_effect = 0.1\n").is_ok());
     }
 }

@@ -540,6 +540,9 @@ pub struct RunArgs {
     /// Set by `fomo-eval demos`, never on the command line.
     #[arg(skip)]
     pub demos: Option<demos::DemosConfig>,
+    /// Set by `fomo-eval nightly` with `until_decided`, never on the command line.
+    #[arg(skip)]
+    pub until_decided: Option<crate::run::UntilDecided>,
 }
 
 impl RunArgs {

@@ -96,6 +96,7 @@ impl RunRequest {
             message_format: args.message_format,
             retry_errors: args.retry_errors,
             strict: args.strict,
+            until_decided: args.until_decided.clone(),
         };
         let history = args.history.unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("history.sqlite"));
         Ok(RunRequest { protocol, runtime, history })

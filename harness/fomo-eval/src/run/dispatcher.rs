@@ -10,9 +10,13 @@ use serde_json::Value;
 use tokio::sync::mpsc;
 use tokio::task::JoinSet;
 
+use tokio::sync::oneshot;
+
+use super::check::Checker;
 use super::executor::ToDispatcher;
-use crate::dispatch::Dispatch;
+use crate::dispatch::{Dispatch, Held};
 use crate::journal::{EpisodeRecord, Journal};
+use crate::plan::EpisodePlan;
 use crate::reporter::{Reporter, RunEvent};
 
 pub struct Dispatcher {
@@ -27,6 +31,13 @@ pub struct Dispatcher {
     pub simulator: Option<Value>,
     /// Executors whose worker could not be started again.
     pub retired: usize,
+    /// `nightly` with `until_decided`: the check that looks after each round (the queue is then
+    /// in rounds).
+    pub check: Option<Checker>,
+    /// Episodes handed out and not finished yet.
+    pub in_flight: usize,
+    /// Executors waiting for the next round (the open one is handed out, a look is due).
+    pub parked: Vec<(Option<Held>, oneshot::Sender<Option<EpisodePlan>>)>,
 }
 
 /// How the executors' work ended.
@@ -77,11 +88,7 @@ impl Dispatcher {
 
     fn handle(&mut self, msg: ToDispatcher) -> Result<()> {
         match msg {
-            ToDispatcher::Next { held, reply } => {
-                // An executor that was aborted meanwhile no longer listens: its episode stays pending
-                // for nobody, which is fine, since the run is stopping.
-                let _ = reply.send(self.queue.next(held.as_ref()));
-            }
+            ToDispatcher::Next { held, reply } => self.next_for(held, reply),
             ToDispatcher::Hello { simulator } => self.hello(simulator),
             ToDispatcher::Retire { why } => {
                 self.retired += 1;
@@ -90,6 +97,53 @@ impl Dispatcher {
             ToDispatcher::Event(ev) => self.event(ev)?,
         }
         Ok(())
+    }
+
+    /// Answers an executor's request for work, or parks it until the open round has been looked at.
+    fn next_for(&mut self, held: Option<Held>, reply: oneshot::Sender<Option<EpisodePlan>>) {
+        match self.queue.next(held.as_ref()) {
+            Some(plan) => {
+                self.in_flight += 1;
+                // An executor that was aborted meanwhile no longer listens: its episode stays
+                // pending for nobody, which is fine, since the run is stopping.
+                let _ = reply.send(Some(plan));
+            }
+            None if self.queue.round_drained() => {
+                self.parked.push((held, reply));
+                self.look_when_due();
+            }
+            None => {
+                let _ = reply.send(None);
+            }
+        }
+    }
+
+    /// Once every episode of the open round has finished: the check looks; it either decides
+    /// (what is not handed out yet is dropped) or the next round opens. Parked executors are
+    /// answered either way.
+    fn look_when_due(&mut self) {
+        if self.in_flight > 0 || !self.queue.round_drained() {
+            return;
+        }
+        match self.check.as_mut().map(|c| c.look(&self.records)) {
+            Some((line, Some(_))) => {
+                let saved = self.queue.drop_remaining();
+                if let Some(c) = self.check.as_mut() {
+                    c.saved(saved);
+                }
+                self.reporter.note(format!("{line}; {saved} episode(s) not run"));
+            }
+            Some((line, None)) => {
+                self.reporter.note(line);
+                self.queue.open_next_round();
+            }
+            None => {
+                self.queue.open_next_round();
+            }
+        }
+        for (held, reply) in std::mem::take(&mut self.parked) {
+            self.next_for(held, reply);
+        }
     }
 
     /// Keeps the first worker's simulator; a worker that renders with another OpenGL implementation
@@ -122,6 +176,8 @@ impl Dispatcher {
         self.reporter.event(&ev);
         if let RunEvent::EpisodeFinished { record } = ev {
             self.records.entry(record.key()).or_insert(*record);
+            self.in_flight = self.in_flight.saturating_sub(1);
+            self.look_when_due();
         }
         Ok(())
     }

@@ -4,6 +4,8 @@
 //! `episode` runs one episode, `worker` owns the processes, `policy::runtime` batches inference
 //! across workers.
 
+mod check;
+pub use crate::sequential::UntilDecided;
 mod dispatcher;
 mod executor;
 
@@ -61,6 +63,8 @@ pub struct RunOptions {
     pub retry_errors: bool,
     /// `--strict`: a new run with any deviation from the official protocol is refused.
     pub strict: bool,
+    /// `nightly` with `until_decided`: stop when the check against the baseline has decided.
+    pub until_decided: Option<UntilDecided>,
 }
 
 #[derive(Debug, PartialEq, Eq)]
@@ -240,6 +244,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             plan: Some(plan_digest(config, &full_plan, plan.len())),
             merged: None,
             config_sha256: None,
+            sequential: None,
         }
     };
     manifest::write_atomic(&opts.out.join(crate::shard::PLAN_FILE), full_plan.as_bytes())?;
@@ -309,7 +314,23 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             reporter.note(format!("removed {stale} partial recording(s) of episodes that did not finish"));
         }
     }
-    let dispatcher = Dispatcher { queue: Dispatch::new(remaining), journal, reporter, records: done, simulator: None, retired: 0 };
+    // A resumed run has no check: it runs what is left, as any run.
+    let check = match (&opts.until_decided, opts.resume) {
+        (Some(asked), false) => Some(check::Checker::new(asked.clone(), config.trials, plan.len()).map_err(BadInput::from)?),
+        _ => None,
+    };
+    let queue = match &check {
+        Some(c) => {
+            reporter.note(format!(
+                "checking against the accepted baseline after each of {} rounds of trials; the run stops when the check has decided",
+                c.planned_looks()
+            ));
+            Dispatch::in_rounds(remaining, |p| c.round(p))
+        }
+        None => Dispatch::new(remaining),
+    };
+    let dispatcher =
+        Dispatcher { queue, journal, reporter, records: done, simulator: None, retired: 0, check, in_flight: 0, parked: Vec::new() };
     Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
 }
 
@@ -350,6 +371,14 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
 fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptions) -> Result<RunExit> {
     // The lock is released when this returns, after the last write.
     let Prepared { _lock, mut dispatcher, mut manifest, plan_len, unavailable, retried, .. } = p;
+    if let (Some(c), Ok(Stop::Drained)) = (dispatcher.check.as_mut(), &stop) {
+        // The last round's look, when no earlier one decided: every planned episode has run.
+        if !c.decided() {
+            let (line, _) = c.look(&dispatcher.records);
+            dispatcher.reporter.note(line);
+        }
+        manifest.sequential = Some(c.outcome(dispatcher.records.len()));
+    }
     dispatcher.reporter.finish();
     let ordered: Vec<&EpisodeRecord> = {
         let mut v: Vec<&EpisodeRecord> = dispatcher.records.values().collect();
@@ -375,8 +404,10 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
             manifest.simulator = v;
         }
     }
+    let stopped_early = manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0);
     let status = match (&failure, &stop) {
         (Some(_), _) => "failed",
+        (None, Stop::Drained) if stopped_early => "decided",
         (None, Stop::Drained) => "completed",
         (None, Stop::Interrupted) => "interrupted",
     };
