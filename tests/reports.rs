@@ -240,6 +240,18 @@ fn nightly_stops_when_the_check_has_decided() {
     let points: serde_json::Value = serde_json::from_slice(&hist.stdout).expect("history --json prints JSON");
     let accepted: Vec<bool> = points.as_array().unwrap().iter().map(|p| p["accepted"] == true).collect();
     assert_eq!(accepted, [true, false], "a run stopped early does not become the baseline");
+    // The episodes it did not run are still its plan: --resume runs them, once each.
+    let resumed = run(&["run", "--resume", dirs[1].to_str().unwrap()], 5 * MIN);
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dirs[1].join("run.json")).unwrap()).unwrap();
+    assert_eq!((manifest["status"].as_str(), manifest["sequential"]["decision"].as_str()), (Some("completed"), Some("no_regression")));
+    let journal = std::fs::read_to_string(dirs[1].join("episodes.jsonl")).unwrap();
+    let keys: std::collections::BTreeSet<String> = journal
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|r| format!("{}/{}", r["task_index"], r["trial"]))
+        .collect();
+    assert_eq!((journal.lines().count(), keys.len()), (12, 12));
 }
 
 /// Registrations killed at random points leave a consistent history: SQLite's integrity check

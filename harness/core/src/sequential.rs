@@ -270,8 +270,12 @@ mod tests {
     /// The nightly of docs/reports.md: 10 tasks of 50 trials, 5 looks, half the pairs sharing
     /// their draw.
     fn scenario(effect: f64) -> Scenario {
+        scenario_of(effect, 50)
+    }
+
+    fn scenario_of(effect: f64, trials: u32) -> Scenario {
         let baseline_rates = vec![0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5];
-        Scenario { baseline_rates, effect, trials: 50, looks: 5, shared: 0.5 }
+        Scenario { baseline_rates, effect, trials, looks: 5, shared: 0.5 }
     }
 
     const DESIGN: Design = Design { alpha: 0.025, beta: 0.1, min_effect: 0.1 };
@@ -299,12 +303,13 @@ mod tests {
     #[test]
     #[ignore]
     fn operating_table() {
-        println!("| true drop | called regressed | called no regression | undecided (full run) | episodes run |");
-        println!("|---|---|---|---|---|");
-        for (i, effect) in [-0.1, 0.0, 0.05, 0.1, 0.15, 0.2].into_iter().enumerate() {
-            let o = simulate(&DESIGN, &scenario(effect), 10_000, 100 + i as u64);
+        println!("| trials per task | true drop | called regressed | called no regression | undecided (full run) | episodes run |");
+        println!("|---|---|---|---|---|---|");
+        let cases = [50, 20].into_iter().flat_map(|t| [-0.1, 0.0, 0.05, 0.1, 0.15, 0.2].map(|e| (t, e)));
+        for (i, (trials, effect)) in cases.enumerate() {
+            let o = simulate(&DESIGN, &scenario_of(effect, trials), 10_000, 100 + i as u64);
             println!(
-                "| {:+.2} | {:.2}% | {:.2}% | {:.2}% | {:.1}% |",
+                "| {trials} | {:+.2} | {:.2}% | {:.2}% | {:.2}% | {:.1}% |",
                 effect,
                 100.0 * o.regressed,
                 100.0 * o.no_regression,

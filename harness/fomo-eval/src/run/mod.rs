@@ -404,7 +404,9 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
             manifest.simulator = v;
         }
     }
-    let stopped_early = manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0);
+    // This session's check stopped it (a resume runs the rest of the plan without one, and ends
+    // `completed`; run.json keeps the night's check).
+    let stopped_early = dispatcher.check.is_some() && manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0);
     let status = match (&failure, &stop) {
         (Some(_), _) => "failed",
         (None, Stop::Drained) if stopped_early => "decided",
