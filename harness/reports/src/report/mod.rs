@@ -591,6 +591,8 @@ pub(crate) mod tests {
         let html = html::render(&runs, None);
         assert!(html.contains("<h2>Why episodes failed</h2>") && html.contains("<td>0: task_0</td><td>2 never_reached</td>"), "{html}");
         assert!(html.contains("<h2>Cost</h2>") && html.contains("<td><b>all episodes</b></td>"), "{html}");
+        let tex = latex::render(&runs);
+        assert!(tex.contains("Method & never\\_reached \\\\") && tex.contains("method-a & 2 (100\\%) \\\\"), "{tex}");
     }
 
     #[test]
