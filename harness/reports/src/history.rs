@@ -42,7 +42,8 @@ CREATE TABLE IF NOT EXISTS cells (
     errors INTEGER NOT NULL,
     success_rate REAL NOT NULL,
     ci95_low REAL NOT NULL,
-    ci95_high REAL NOT NULL
+    ci95_high REAL NOT NULL,
+    failures TEXT
 );
 CREATE INDEX IF NOT EXISTS cells_run ON cells(run_id);
 ";
@@ -62,6 +63,11 @@ pub struct TrendPoint {
     pub successes: u64,
     pub rate: f64,
     pub ci95: [f64; 2],
+    /// The run's status (`completed`, or `decided`: a nightly its sequential check stopped early).
+    pub status: String,
+    /// Failure classes and their counts (empty for runs registered before histories kept them,
+    /// or whose journals predate protocol 11).
+    pub failures: std::collections::BTreeMap<String, u64>,
 }
 
 impl History {
@@ -75,7 +81,14 @@ impl History {
             conn.busy_timeout(Duration::from_secs(30))?;
             conn.pragma_update(None, "journal_mode", "WAL")?;
             conn.pragma_update(None, "foreign_keys", "ON")?;
-            conn.execute_batch(SCHEMA)
+            conn.execute_batch(SCHEMA)?;
+            // Histories made before failure classes were kept get the column (NULL for old rows).
+            let has_failures: bool =
+                conn.query_row("SELECT COUNT(*) FROM pragma_table_info('cells') WHERE name = 'failures'", [], |r| r.get(0))?;
+            if !has_failures {
+                conn.execute_batch("ALTER TABLE cells ADD COLUMN failures TEXT")?;
+            }
+            Ok(())
         };
         setup(&conn).with_context(|| format!("{} is not a fomo-eval run history", path.display()))?;
         Ok(History { conn })
@@ -117,7 +130,7 @@ impl History {
         let id = tx.last_insert_rowid();
         {
             let mut cell = tx.prepare(
-                "INSERT INTO cells (run_id, suite, task_index, task_name, evaluated, successes, errors, success_rate, ci95_low, ci95_high) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                "INSERT INTO cells (run_id, suite, task_index, task_name, evaluated, successes, errors, success_rate, ci95_low, ci95_high, failures) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
             )?;
             for s in &run.results.suites {
                 let c = &s.cell;
@@ -131,7 +144,8 @@ impl History {
                     c.errors as i64,
                     c.success_rate,
                     c.ci95[0],
-                    c.ci95[1]
+                    c.ci95[1],
+                    serde_json::to_string(&c.failures)?
                 ])?;
                 for t in &s.tasks {
                     let c = &t.cell;
@@ -145,7 +159,8 @@ impl History {
                         c.errors as i64,
                         c.success_rate,
                         c.ci95[0],
-                        c.ci95[1]
+                        c.ci95[1],
+                        serde_json::to_string(&c.failures)?
                     ])?;
                 }
             }
@@ -179,7 +194,8 @@ impl History {
     /// Per member suite, every registered run's suite-level cell, oldest first.
     pub fn trend_points(&self, suite: Option<&str>) -> Result<Vec<TrendPoint>> {
         let mut q = self.conn.prepare(
-            "SELECT r.started_at, r.label, r.accepted, c.suite, c.evaluated, c.successes, c.success_rate, c.ci95_low, c.ci95_high
+            "SELECT r.started_at, r.label, r.accepted, c.suite, c.evaluated, c.successes, c.success_rate, c.ci95_low, c.ci95_high,
+                    r.status, c.failures
              FROM cells c JOIN runs r ON r.id = c.run_id
              WHERE c.task_index IS NULL AND (?1 IS NULL OR r.suite = ?1 OR c.suite = ?1)
              ORDER BY c.suite, r.started_at, r.id",
@@ -194,6 +210,8 @@ impl History {
                 successes: r.get::<_, i64>(5)? as u64,
                 rate: r.get(6)?,
                 ci95: [r.get(7)?, r.get(8)?],
+                status: r.get(9)?,
+                failures: r.get::<_, Option<String>>(10)?.and_then(|j| serde_json::from_str(&j).ok()).unwrap_or_default(),
             })
         })?;
         Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
@@ -206,20 +224,25 @@ impl History {
         for p in self.trend_points(suite)? {
             if p.suite != current {
                 out.push_str(&format!(
-                    "\n{}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted\n",
+                    "\n{}\n  {:<22} {:<40} {:>9}  {:>6}  Wilson 95%   accepted  failures\n",
                     p.suite, "started", "method", "succ/n", "rate"
                 ));
                 current = p.suite.clone();
             }
             out.push_str(&format!(
-                "  {:<22} {:<40} {:>9}  {:>5}%  [{}, {}]  {}\n",
+                "  {:<22} {:<40} {:>9}  {:>5}%  [{}, {}]  {:<8}  {}\n",
                 p.started_at,
                 p.label.chars().take(40).collect::<String>(),
                 format!("{}/{}", p.successes, p.evaluated),
                 pct(p.rate),
                 pct(p.ci95[0]),
                 pct(p.ci95[1]),
-                if p.accepted { "yes" } else { "" }
+                match (p.accepted, p.status.as_str()) {
+                    (true, _) => "yes",
+                    (false, "decided") => "decided",
+                    _ => "",
+                },
+                failure_text(&p.failures)
             ));
         }
         if out.is_empty() {
@@ -227,6 +250,13 @@ impl History {
         }
         Ok(out)
     }
+}
+
+/// "12 never_reached, 3 grasp_lost": the most frequent first (as report.md's table).
+fn failure_text(failures: &std::collections::BTreeMap<String, u64>) -> String {
+    let mut v: Vec<(&String, &u64)> = failures.iter().collect();
+    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    v.iter().map(|(c, n)| format!("{n} {c}")).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]
@@ -264,6 +294,39 @@ mod tests {
         let page = crate::report::html::trend_page(&h.trend_points(None).unwrap());
         assert_eq!(page.matches("<circle").count(), 8, "one point per run");
         assert!(page.contains("<polygon"));
+    }
+
+    #[test]
+    fn failure_classes_are_kept_and_old_histories_gain_the_column() {
+        use fomo_core::failure::FailureClass;
+        let tmp = tempfile::tempdir().unwrap();
+        let db = tmp.path().join("history.sqlite");
+        // A history as fomo-eval wrote it before failure classes: no `failures` column.
+        {
+            let old = Connection::open(&db).unwrap();
+            old.execute_batch(&SCHEMA.replace(",\n    failures TEXT", "")).unwrap();
+            old.execute(
+                "INSERT INTO runs (run_dir, suite, policy, label, status, started_at, registered_at, git_revision, evaluated, successes, errors, success_rate, manifest)
+                 VALUES ('/old', 'libero-spatial', 'zero', 'old', 'completed', '2026-01-01', '2026-01-01', 'x', 2, 1, 0, 0.5, '{}')",
+                [],
+            )
+            .unwrap();
+            old.execute("INSERT INTO cells VALUES (1, 'libero_spatial', NULL, NULL, 2, 1, 0, 0.5, 0.1, 0.9)", []).unwrap();
+        }
+        let mut h = History::open(&db).unwrap();
+        let d = tmp.path().join("new");
+        let mut run = constructed_run(&d, "zero", &[("libero_spatial", 0, 1, 2, 0)]);
+        for r in run.records.iter_mut().filter(|r| !r.success) {
+            r.failure = Some(FailureClass::GraspLost);
+        }
+        run.results = crate::results::aggregate(&run.records, &["libero_spatial".into()], 3, &[]);
+        h.register(&run).unwrap();
+        let points = h.trend_points(None).unwrap();
+        assert_eq!(points.len(), 2);
+        assert!(points[0].failures.is_empty(), "an old row has none");
+        assert_eq!(points[1].failures.get("grasp_lost"), Some(&2));
+        let trend = h.trend(None).unwrap();
+        assert!(trend.contains("accepted  failures") && trend.contains("2 grasp_lost"), "{trend}");
     }
 
     #[test]
