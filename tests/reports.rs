@@ -166,7 +166,8 @@ fn nightly_job_runs_registers_and_gates() {
     std::fs::write(
         &job,
         format!(
-            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\n",
+            // One episode cannot show any drop: accepted only because the job says so.
+            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\naccept_underpowered = true\n",
             runs.display()
         ),
     )
@@ -174,6 +175,7 @@ fn nightly_job_runs_registers_and_gates() {
     let first = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(first.status.success(), "{}", text(&first));
     assert!(String::from_utf8_lossy(&first.stdout).contains("first baseline"), "{}", text(&first));
+    assert!(String::from_utf8_lossy(&first.stdout).contains("UNDERPOWERED: with 1 evaluated episodes"), "{}", text(&first));
     let second = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(second.status.success(), "{}", text(&second));
     assert!(String::from_utf8_lossy(&second.stdout).contains("new accepted baseline"), "{}", text(&second));
@@ -210,7 +212,7 @@ fn nightly_stops_when_the_check_has_decided() {
         &job,
         format!(
             "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0, 1]\ntrials = 6\nmax_steps = 4\nruns_dir = \"{}\"\n\
-             until_decided = true\nmin_effect = 0.5\nbeta = 0.2\nlooks = 3\n",
+             until_decided = true\nmin_effect = 0.5\nbeta = 0.2\nlooks = 3\naccept_underpowered = true\n",
             runs.display()
         ),
     )

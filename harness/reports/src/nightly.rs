@@ -60,6 +60,10 @@ pub struct Job {
     /// With until_decided: how many times the check looks (after each round of trials).
     #[serde(default = "looks")]
     pub looks: u32,
+    /// Accept a run as the baseline even when the job has too few episodes for any drop of
+    /// min_effect to reach significance (the gate would be blind; exit 4 otherwise).
+    #[serde(default)]
+    pub accept_underpowered: bool,
 }
 
 fn one() -> u64 {
@@ -83,7 +87,9 @@ fn looks() -> u32 {
 
 impl Job {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| {
+            format!("cannot read the job file {} (the checkout's nightly/ holds examples; docs/nightly.md)", path.display())
+        })?;
         let job: Job = toml::from_str(&text).with_context(|| format!("{} is not a nightly job file", path.display()))?;
         let alpha_ok = job.alpha > 0.0 && job.alpha < 1.0;
         if !alpha_ok || !(0.0..=1.0).contains(&job.min_effect) {
@@ -137,6 +143,40 @@ impl Job {
     }
 }
 
+/// The exit code of a gate that cannot see the effect it is configured for.
+pub const BLIND: u8 = 4;
+
+/// Whether `n` paired episodes can show a drop of `min_effect` at all: in the most favourable
+/// case every one of its ceil(min_effect * n) lost pairs is discordant the one way, and McNemar's
+/// exact p must still get below alpha (min_effect 0: any drop, so the largest, every pair lost).
+/// A job that fails this passes every night whatever happens.
+pub fn can_detect(n: u64, alpha: f64, min_effect: f64) -> bool {
+    let effect = if min_effect > 0.0 { min_effect } else { 1.0 };
+    let lost = ((effect * n as f64).ceil() as u64).clamp(1, n.max(1));
+    n > 0 && fomo_core::stats::mcnemar_exact(lost, 0) < alpha
+}
+
+/// A run the gate would accept, unless the job cannot detect its effect: then it is not
+/// accepted (exit 4) unless the job says `accept_underpowered = true`.
+fn accept(job: &Job, history: &mut History, run: &RunData, what: &str) -> Result<ExitCode> {
+    let n = run.results.overall.n;
+    if !can_detect(n, job.gate_alpha(), job.min_effect) {
+        let why = format!(
+            "UNDERPOWERED: with {n} evaluated episodes no drop of {:.1} points can reach p < {} (McNemar, every lost pair one way)",
+            100.0 * job.min_effect,
+            job.gate_alpha()
+        );
+        if !job.accept_underpowered {
+            println!("{why}; this run is not accepted as the baseline: run more trials or tasks, or set accept_underpowered = true");
+            return Ok(ExitCode::from(BLIND));
+        }
+        println!("{why}; accepted anyway (accept_underpowered = true)");
+    }
+    history.accept(&run.dir)?;
+    println!("{what}");
+    Ok(ExitCode::SUCCESS)
+}
+
 /// After the night's run finished: register, compare with the last accepted run, report, accept.
 pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
     let db = job.history_db();
@@ -144,7 +184,6 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
     let candidate = RunData::load(run_dir)?;
     history.register(&candidate)?;
     let Some(baseline_dir) = history.last_accepted(&candidate.manifest.config.suite.name, run_dir)? else {
-        history.accept(run_dir)?;
         report::write(
             &[run_dir.to_path_buf()],
             std::slice::from_ref(&job.name),
@@ -152,8 +191,9 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
             &run_dir.join("report"),
             None,
         )?;
-        println!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
-        return Ok(ExitCode::SUCCESS);
+        let first =
+            format!("no accepted {} run in {} yet: this run is the first baseline", candidate.manifest.config.suite.name, db.display());
+        return accept(job, &mut history, &candidate, &first);
     };
     let mut baseline = RunData::load(&baseline_dir).with_context(|| format!("the accepted baseline {}", baseline_dir.display()))?;
     if candidate.manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0) {
@@ -207,20 +247,24 @@ pub fn gate(job: &Job, run_dir: &Path) -> Result<ExitCode> {
                 );
                 ExitCode::SUCCESS
             }
-            _ => {
-                history.accept(run_dir)?;
-                println!("no regression against {}: {how}; this run is the new accepted baseline", baseline_dir.display());
-                ExitCode::SUCCESS
-            }
+            _ => accept(
+                job,
+                &mut history,
+                &candidate,
+                &format!("no regression against {}: {how}; this run is the new accepted baseline", baseline_dir.display()),
+            )?,
         });
     }
     if rows.iter().any(|r| r.verdict == Verdict::Regressed) {
         println!("REGRESSED against {}; this run is not accepted", baseline_dir.display());
         Ok(ExitCode::from(1))
     } else {
-        history.accept(run_dir)?;
-        println!("no regression against {}; this run is the new accepted baseline", baseline_dir.display());
-        Ok(ExitCode::SUCCESS)
+        accept(
+            job,
+            &mut history,
+            &candidate,
+            &format!("no regression against {}; this run is the new accepted baseline", baseline_dir.display()),
+        )
     }
 }
 
@@ -281,7 +325,7 @@ mod tests {
     #[test]
     fn the_gate_follows_a_decided_check_and_keeps_a_full_baseline() {
         let tmp = tempfile::tempdir().unwrap();
-        let p = Job { until_decided: true, min_effect: 0.1, ..job(tmp.path()) };
+        let p = Job { until_decided: true, min_effect: 0.1, accept_underpowered: true, ..job(tmp.path()) };
         let first = tmp.path().join("n1");
         constructed_run(&first, "zero", &[("libero_spatial", 0, 45, 5, 0)]);
         assert_eq!(gate(&p, &first).unwrap(), ExitCode::SUCCESS);
@@ -301,6 +345,37 @@ mod tests {
         let asked = p.until_decided(&tmp.path().join("n4")).unwrap().unwrap();
         assert_eq!((asked.baseline, asked.design.alpha, asked.looks), (std::path::absolute(&first).unwrap(), 0.025, 5));
         assert!(job(tmp.path()).until_decided(&tmp.path().join("n4")).unwrap().is_none(), "not asked for");
+    }
+
+    /// The job files that ship in nightly/ (README and docs/nightly.md run them) load.
+    #[test]
+    fn the_shipped_job_files_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../nightly");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+            let job = Job::load(&entry.path()).unwrap_or_else(|e| panic!("{e:#}"));
+            assert!(job.policy.starts_with("fomovla:checkpoints/"), "{}", job.policy);
+            n += 1;
+        }
+        assert!(n >= 2, "{n} job files in {}", dir.display());
+    }
+
+    #[test]
+    fn a_job_too_small_to_see_its_effect_is_not_accepted_unless_asked() {
+        // 2 * 0.5^5 = 0.0625 and 2 * 0.5^6 = 0.03125: six lost pairs reach 0.05, five do not.
+        assert!(!can_detect(50, 0.05, 0.1) && can_detect(60, 0.05, 0.1));
+        assert!(!can_detect(5, 0.05, 0.0) && can_detect(6, 0.05, 0.0) && !can_detect(0, 0.05, 0.0));
+        let tmp = tempfile::tempdir().unwrap();
+        let small = tmp.path().join("n1");
+        constructed_run(&small, "zero", &[("libero_spatial", 0, 2, 1, 0)]);
+        let p = Job { min_effect: 0.1, ..job(tmp.path()) };
+        assert_eq!(gate(&p, &small).unwrap(), ExitCode::from(BLIND));
+        let h = History::open(&tmp.path().join("history.sqlite")).unwrap();
+        assert_eq!(h.last_accepted("libero-spatial", tmp.path()).unwrap(), None, "not the baseline");
+        let p = Job { accept_underpowered: true, ..p };
+        assert_eq!(gate(&p, &small).unwrap(), ExitCode::SUCCESS);
+        let h = History::open(&tmp.path().join("history.sqlite")).unwrap();
+        assert!(h.last_accepted("libero-spatial", tmp.path()).unwrap().is_some());
     }
 
     #[test]

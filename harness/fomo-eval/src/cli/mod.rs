@@ -222,9 +222,10 @@ pub enum Command {
     },
     /// Run a fixed job (a TOML file), compare with the last accepted run, write the report, exit with the gate's code
     #[command(after_help = "See docs/nightly.md for the job file, a cron line and a CI job.\n\n\
-        Exit codes:\n  0    no regression (the run becomes the accepted baseline; the first run always does)\n  \
+        Exit codes:\n  0    no regression (the run becomes the accepted baseline; so does the first run)\n  \
         1    a cell regressed (the run is kept but not accepted)\n  2    bad job file, or tonight's run is not comparable with the baseline\n  \
-        3    some episodes ended in an error\n  130  interrupted")]
+        3    some episodes ended in an error\n  4    no regression, but the job is too small to see a drop of min_effect: not accepted (accept_underpowered = true accepts)\n  \
+        130  interrupted")]
     Nightly { job: PathBuf },
     /// Print a shell completion script
     #[command(after_help = "Examples:\n  fomo-eval completions bash > ~/.local/share/bash-completion/completions/fomo-eval\n  \
@@ -555,7 +556,7 @@ impl RunArgs {
         RunArgs::from_arg_matches(&matches).expect("a bare run has every default")
     }
 
-    /// The run of a nightly plan (its keys were range-checked when it was loaded).
+    /// The run of a nightly job (its keys were range-checked when it was loaded).
     pub fn for_nightly(job: &crate::nightly::Job, out: &std::path::Path) -> Self {
         let mut a = Self::defaults();
         a.suite = Some(job.suite.clone());
@@ -612,11 +613,14 @@ pub struct SlurmArgs {
     pub dry_run: bool,
 }
 
-/// A clap error as one line (`error: ...; see --help`): its message without the usage block.
+/// A clap error as one line (`error: ...; tip: ...; see --help`): its message and clap's
+/// suggestion ("a similar argument exists: '--trials'"), without the usage block.
 pub fn one_line(e: &clap::Error) -> String {
     let text = e.render().to_string();
-    let message: Vec<&str> = text.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
-    format!("{}; see --help", message.join(" "))
+    let message: Vec<&str> =
+        text.lines().take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information")).map(str::trim).collect();
+    let parts: Vec<&str> = message.into_iter().filter(|l| !l.is_empty()).collect();
+    format!("{}; see --help", parts.join("; "))
 }
 
 fn parse_shard(s: &str) -> Result<fomo_core::shard::Shard, String> {
@@ -688,6 +692,59 @@ mod tests {
         refused(&["run", "libero-goal", "--max-steps", "4294967295"]);
         assert!(Cli::try_parse_from(["fomo-eval", "run", "libero-goal", "--step-timeout", "604800", "--shard", "3/100000"]).is_ok());
         assert_eq!(check_seconds(2.5), Ok(std::time::Duration::from_millis(2500)));
+    }
+
+    #[test]
+    fn errors_keep_clap_suggestions_on_one_line() {
+        use clap::Parser;
+        let line = |argv: &[&str]| one_line(&Cli::try_parse_from([&["fomo-eval"], argv].concat()).err().unwrap());
+        let typo = line(&["run", "libero-goal", "--trail", "2"]);
+        assert!(typo.starts_with("error: unexpected argument '--trail' found;") && typo.contains("'--trials'"), "{typo}");
+        assert!(typo.ends_with("; see --help") && !typo.contains('\n') && !typo.contains("Usage"), "{typo}");
+        let sub = line(&["run", "libero-goal", "--reset-schedul", "rebuild"]);
+        assert!(sub.contains("'--reset-schedule'"), "{sub}");
+    }
+
+    /// Every `fomo-eval ...` line of README.md's and docs/*.md's shell blocks parses as written
+    /// (placeholders such as CKPT are values; a removed flag or a renamed command fails here).
+    #[test]
+    fn every_command_shown_in_the_docs_parses() {
+        use clap::Parser;
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let mut files = vec![root.join("README.md")];
+        let mut docs: Vec<_> = std::fs::read_dir(root.join("docs")).unwrap().flatten().map(|e| e.path()).collect();
+        docs.sort();
+        files.extend(docs.into_iter().filter(|p| p.extension().is_some_and(|e| e == "md")));
+        let mut checked = 0;
+        let mut failed = Vec::new();
+        for file in &files {
+            let text = std::fs::read_to_string(file).unwrap();
+            let mut in_shell = false;
+            for (n, line) in text.lines().enumerate() {
+                let t = line.trim();
+                if t.starts_with("```") {
+                    in_shell = !in_shell && (t == "```sh" || t == "```bash" || t == "```console");
+                    continue;
+                }
+                let Some(cmd) = t.strip_prefix("$ ").unwrap_or(t).strip_prefix("fomo-eval ").filter(|_| in_shell) else { continue };
+                // The command alone: no trailing comment, pipe, redirection or `||`. A line with a
+                // shell variable is a loop's body: its values are not known here.
+                let cmd = cmd.split(" #").next().unwrap();
+                if cmd.contains('$') {
+                    continue;
+                }
+                let cmd = cmd.split(['|', '>', ';']).next().unwrap().split(" &&").next().unwrap().trim_end_matches('\\');
+                let argv: Vec<&str> = std::iter::once("fomo-eval").chain(cmd.split_whitespace()).collect();
+                checked += 1;
+                if let Err(e) = Cli::try_parse_from(&argv) {
+                    if e.use_stderr() {
+                        failed.push(format!("{}:{}: {cmd}: {}", file.display(), n + 1, one_line(&e)));
+                    }
+                }
+            }
+        }
+        assert!(checked > 40, "only {checked} commands found");
+        assert!(failed.is_empty(), "commands shown that do not parse:\n{}", failed.join("\n"));
     }
 
     #[test]
