@@ -59,6 +59,11 @@ fn demo_checkpoint_drives_libero_and_batching_changes_nothing() {
     assert_eq!(m["policy"]["chunk_len"], 8);
     assert_eq!(m["policy_details"]["architecture"], "fomovla", "{}", m["policy_details"]);
     assert_eq!(m["policy_details"]["dtype"], "Float");
+    // Random weights are said where the numbers are shown, and the smoke run's deviations too.
+    assert_eq!(m["policy_details"]["random_weights"], true);
+    let shown = text(&ob);
+    assert!(shown.contains("WARNING: the policy's checkpoint has RANDOM weights"), "{shown}");
+    assert!(shown.contains("deviations from the official protocol: "), "{shown}");
     assert_eq!(m["resize"], "bilinear", "the policy's own resize convention is used and recorded");
 
     // Resuming: the device is runtime, so it may change; the first command again with `--resume`
@@ -284,4 +289,6 @@ fn the_committed_checkpoint_succeeds_in_closed_loop() {
     assert!(solved >= 1, "the trained checkpoint solved none of 2 episodes of a task it solves 10 of 10 times: {eps:?}");
     let deviations = json(&out.join("run.json"))["deviations"].to_string();
     assert!(!deviations.contains("trained on"), "drawn-scene training data is no overlap: {deviations}");
+    assert_eq!(json(&out.join("run.json"))["policy_details"]["random_weights"], false, "trained, not a demo checkpoint");
+    assert!(!text(&o).contains("RANDOM weights"), "{}", text(&o));
 }

@@ -126,6 +126,20 @@ pub fn now() -> String {
 }
 
 impl Manifest {
+    /// What a reader of this run's numbers must be told before any of them (the terminal under
+    /// the table, every report): a policy with random weights.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        if self.policy_details.get("random_weights") == Some(&Value::Bool(true)) {
+            w.push(
+                "the policy's checkpoint has RANDOM weights (fomo-eval policy init-demo): its success rates say nothing about \
+                 a trained model"
+                    .to_string(),
+            );
+        }
+        w
+    }
+
     pub fn load(dir: &Path) -> Result<Self> {
         let path = dir.join("run.json");
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;

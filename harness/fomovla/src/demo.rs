@@ -26,6 +26,13 @@ It runs the real inference path in real time on a CPU. Its actions are meaningle
 It also carries FoMoVLA's optional heads (random too), so `--record` shows predicted tracks and a change heatmap; they mean nothing either.\n\
 Made by `fomo-eval policy init-demo`; see docs/fomovla.md for the format.\n";
 
+/// Whether `dir` is a demo checkpoint (`policy init-demo`: random weights), by the README it
+/// writes beside the weights. A model trained from one (`policy train --init`) is written to a
+/// new directory without it.
+pub fn has_random_weights(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join("README.txt")).is_ok_and(|t| t.starts_with(&README[..README.find(':').unwrap_or(0)]))
+}
+
 pub fn demo_prompt(c: &FomoVlaConfig) -> Result<PromptBuilder> {
     let tok: tokenizers::Tokenizer = DEMO_TOKENIZER.parse().map_err(|e| anyhow!("demo tokenizer: {e}"))?;
     PromptBuilder::new(tok, &c.prompt, &c.layout)
@@ -137,6 +144,7 @@ mod tests {
         let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
         super::init_demo(&a, 3).unwrap();
         super::init_demo(&b, 3).unwrap();
+        assert!(super::has_random_weights(&a) && !super::has_random_weights(tmp.path()));
         assert_eq!(std::fs::read(a.join("model.safetensors")).unwrap(), std::fs::read(b.join("model.safetensors")).unwrap());
         assert!(super::init_demo(&a, 3).unwrap_err().to_string().contains("not empty"));
         let model = super::FomoVla::load(&a, tch::Device::Cpu, tch::Kind::Float).unwrap();

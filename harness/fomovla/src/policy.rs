@@ -266,6 +266,7 @@ impl Policy for FomoVlaPolicy {
             "statistics": c.actions.dataset,
             "parameters": model.vs.variables().values().map(|t| t.numel() as u64).sum::<u64>(),
             "visual_heads": model.has_heads(),
+            "random_weights": crate::demo::has_random_weights(&self.dir),
         })
     }
 }

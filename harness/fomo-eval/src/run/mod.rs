@@ -271,6 +271,9 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         already_finished: done.len(),
         workers,
     });
+    for w in manifest.warnings() {
+        reporter.note(format!("WARNING: {w}"));
+    }
     if !done.is_empty() {
         reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
     }
@@ -431,6 +434,7 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
     });
 
     dispatcher.reporter.print(&results::render_table(&table));
+    dispatcher.reporter.print(&under_the_table(&manifest));
     if retried > 0 {
         dispatcher.reporter.print(&format!("{retried} episode(s) that had ended in an error were run again (--retry-errors)\n"));
     }
@@ -449,6 +453,16 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
         }
         Stop::Drained => Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed }),
     }
+}
+
+/// What the table does not say: the warnings a reader must see with its numbers, and the run's
+/// deviations from the official protocol (a smoke run's table otherwise reads like an official one).
+fn under_the_table(m: &Manifest) -> String {
+    let mut s: String = m.warnings().iter().map(|w| format!("WARNING: {w}\n")).collect();
+    if !m.deviations.is_empty() {
+        s.push_str(&format!("deviations from the official protocol: {}\n", m.deviations.join("; ")));
+    }
+    s
 }
 
 /// Every member's task list, read concurrently (a LIBERO-Plus list takes a few seconds: it checks

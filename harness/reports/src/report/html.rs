@@ -287,6 +287,11 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
         ));
     }
     s.push_str("</table>\n");
+    for r in runs {
+        for w in r.manifest.warnings() {
+            s.push_str(&format!("<p style=\"color:#a00\"><b>Warning ({}):</b> {}</p>\n", esc(&r.label), esc(&w)));
+        }
+    }
     let suites = layout(runs);
     let rows: Vec<(String, Vec<Option<Cell>>)> =
         suites.iter().map(|(suite, _)| (suite.clone(), runs.iter().map(|r| r.suite(suite).map(|x| x.cell.clone())).collect())).collect();

@@ -36,6 +36,11 @@ pub fn render(runs: &[RunData]) -> String {
             dev
         ));
     }
+    for r in runs {
+        for w in r.manifest.warnings() {
+            s.push_str(&format!("\n> **Warning ({}):** {w}\n", r.label));
+        }
+    }
     s.push_str("\n## Overall\n\n");
     s.push_str(&header(runs));
     for (suite, _) in layout(runs) {

@@ -574,6 +574,23 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_random_weight_checkpoint_is_named_in_every_report() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut a = constructed_run(&tmp.path().join("a"), "demo", &[("libero_spatial", 0, 0, 3, 0)]);
+        assert!(a.manifest.warnings().is_empty());
+        a.manifest.policy_details = serde_json::json!({"checkpoint": "runs/demo-fomovla", "random_weights": true});
+        let runs = vec![a];
+        let md = markdown::render(&runs);
+        assert!(md.contains("> **Warning (demo):** the policy's checkpoint has RANDOM weights"), "{md}");
+        let html = html::render(&runs, None);
+        assert!(
+            html.contains("<b>Warning (demo):</b> the policy&#39;s checkpoint has RANDOM weights")
+                || html.contains("<b>Warning (demo):</b> the policy's checkpoint has RANDOM weights"),
+            "{html}"
+        );
+    }
+
+    #[test]
     fn failure_classes_and_costs_reach_every_format() {
         use fomo_core::failure::FailureClass;
         let tmp = tempfile::tempdir().unwrap();
