@@ -86,7 +86,10 @@ pub enum Command {
     #[command(after_help = "DIR is a run directory, a `fomo-eval slurm --out` folder, or a folder of shard directories.\n\n\
         Exit codes:\n  0  every shard (or the run) completed its whole plan\n  1  not yet (some shard is running, \
         stopped or not started)\n  2  DIR holds no run")]
-    Status { dir: PathBuf },
+    Status {
+        /// A run directory, a `fomo-eval slurm --out` folder, or a folder of shard directories
+        dir: PathBuf,
+    },
     /// Submit a run to Slurm as a job array of shards, plus a merge job that runs when they end
     #[command(after_help = "Takes every option of `run`, plus the Slurm options above. Writes OUT/slurm/array.sbatch and\n\
         OUT/slurm/merge.sbatch, submits the array (sbatch --array=0-(N-1)%K) and the merge job\n\
@@ -125,6 +128,7 @@ pub enum Command {
         /// Comma-separated task indices within each member suite [default: all]
         #[arg(long, value_delimiter = ',')]
         tasks: Option<Vec<usize>>,
+        /// Parallel simulator workers (about 2.6 GB of memory each)
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
         workers: u64,
         /// Camera image size, HxW (LIBERO's datasets: 128x128; the suites render 256x256, so a policy
@@ -147,6 +151,8 @@ pub enum Command {
         after_help = "Examples:\n  fomo-eval list suites\n  fomo-eval list tasks libero-plus --json | jq '.members[].tasks | length'"
     )]
     List {
+        /// `suites`: every suite definition with its members and step budgets; `tasks`: the tasks
+        /// (or LIBERO-Plus / LIBERO-PRO instances) of SUITE
         #[arg(value_parser = ["suites", "tasks"])]
         what: String,
         /// The suite whose tasks to list
@@ -161,6 +167,7 @@ pub enum Command {
     #[command(after_help = "Examples:\n  fomo-eval report runs/main-20261214 --out reports/main\n  \
         fomo-eval report runs/a runs/b --labels baseline,candidate --format latex,md")]
     Report {
+        /// Run directories (`fomo-eval run --out`, merged or not); several side by side
         #[arg(required = true)]
         runs: Vec<PathBuf>,
         /// Comma-separated: md, html, latex, csv
@@ -178,14 +185,18 @@ pub enum Command {
         oracle: Option<PathBuf>,
     },
     /// Regression gate: compare a candidate run with a baseline run of the same protocol and
-    /// instances, per task and suite, with Fisher's exact test
-    #[command(after_help = "Verdicts per cell: REGRESSED / IMPROVED (p < alpha and |change| >= min effect),
-        UNDERPOWERED (too few episodes for any outcome to reach p < alpha), UNCHANGED.
-
+    /// instances, per task and suite: McNemar's exact test on episodes that started from the same
+    /// scene, Fisher's exact test otherwise, task cells Holm-adjusted
+    #[command(after_help = "Verdicts per cell: REGRESSED / IMPROVED (p < alpha and |change| >= min effect),\n\
+        UNDERPOWERED (too few episodes for any outcome to reach p < alpha), UNCHANGED. See docs/reports.md.\n\n\
+        Example:\n  fomo-eval compare runs/nightly-a runs/nightly-b --min-effect 0.05 --json comparison.json\n\n\
         Exit codes:\n  0  no cell regressed\n  1  at least one cell regressed\n  2  bad input: unreadable runs, or runs that are not comparable (each difference is named)")]
     Compare {
+        /// The reference run (e.g. the last accepted one)
         baseline: PathBuf,
+        /// The run judged against it
         candidate: PathBuf,
+        /// Significance level of each cell's test (task cells after Holm's correction)
         #[arg(long, default_value_t = 0.05)]
         alpha: f64,
         /// Smallest change in success rate (0..1) that counts as a regression or improvement
@@ -205,8 +216,10 @@ pub enum Command {
         (RUN_PARENT/history.sqlite) unless --history / FOMO_EVAL_HISTORY names another.\n\nExamples:\n  \
         fomo-eval history --db runs/history.sqlite --suite libero-spatial\n  fomo-eval history --db runs/history.sqlite --register runs/old-run")]
     History {
+        /// The history database (created when missing)
         #[arg(long, env = "FOMO_EVAL_HISTORY", default_value = history::DEFAULT_DB)]
         db: PathBuf,
+        /// Only runs of this suite (the suite's name, e.g. libero-spatial, or a member's)
         #[arg(long)]
         suite: Option<String>,
         /// Register (or re-register) these run directories first
@@ -226,11 +239,17 @@ pub enum Command {
         1    a cell regressed (the run is kept but not accepted)\n  2    bad job file, or tonight's run is not comparable with the baseline\n  \
         3    some episodes ended in an error\n  4    no regression, but the job is too small to see a drop of min_effect: not accepted (accept_underpowered = true accepts)\n  \
         130  interrupted")]
-    Nightly { job: PathBuf },
+    Nightly {
+        /// The job file (TOML; nightly/ in the checkout holds examples)
+        job: PathBuf,
+    },
     /// Print a shell completion script
     #[command(after_help = "Examples:\n  fomo-eval completions bash > ~/.local/share/bash-completion/completions/fomo-eval\n  \
         fomo-eval completions zsh > \"${fpath[1]}/_fomo-eval\"\n  fomo-eval completions fish > ~/.config/fish/completions/fomo-eval.fish")]
-    Completions { shell: clap_complete::Shell },
+    Completions {
+        /// The shell to write the script for
+        shell: clap_complete::Shell,
+    },
     /// Work with policies directly (no simulator)
     #[command(subcommand)]
     Policy(PolicyCommand),
@@ -249,15 +268,19 @@ pub enum PolicyCommand {
     Probe {
         /// Policy spec, as for `run --policy`
         spec: String,
+        /// Requests to time
         #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
         requests: u64,
         /// Observations per request (connections for openpi)
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
         batch: u64,
+        /// The policy's settings file, as for `run --policy-config`
         #[arg(long, value_name = "TOML")]
         policy_config: Option<PathBuf>,
+        /// Seconds to wait for the policy to accept the connection
         #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
         connect_timeout: f64,
+        /// Seconds to wait for each answer
         #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
         request_timeout: f64,
         /// Device of an in-process model: cpu | cuda | cuda:N | auto
@@ -275,6 +298,7 @@ pub enum PolicyCommand {
         fomo-eval run libero-spatial --policy fomovla:runs/demo-fomovla --trials 1"
     )]
     InitDemo {
+        /// The new checkpoint directory (must not exist, or be empty)
         dir: PathBuf,
         /// Seed of the random weights
         #[arg(long, default_value_t = 0)]
@@ -321,6 +345,7 @@ pub enum PolicyCommand {
         /// Steps of linear warm-up from 0 to --lr
         #[arg(long, default_value_t = 100)]
         warmup: u64,
+        /// AdamW's decoupled weight decay
         #[arg(long, default_value_t = 0.01)]
         weight_decay: f64,
         /// Largest global gradient norm; larger gradients are scaled down to it
@@ -356,6 +381,7 @@ pub enum PolicyCommand {
     #[command(after_help = "Examples:\n  fomo-eval policy info runs/demo-fomovla\n  \
         fomo-eval policy info --config harness/fomovla/presets/paper.json   # paper size, no weights")]
     Info {
+        /// The checkpoint directory
         dir: Option<PathBuf>,
         /// Count a config.json alone (e.g. the paper-size preset) instead of a checkpoint
         #[arg(long, value_name = "JSON", conflicts_with = "dir")]
@@ -368,15 +394,19 @@ pub enum PolicyCommand {
         /// Checkpoint directory, a config.json (timed with random weights, e.g. the paper-size
         /// preset harness/fomovla/presets/paper.json), or any policy spec
         target: String,
+        /// Batch sizes to time (comma-separated)
         #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
         batch: Vec<usize>,
         /// Timed calls per batch size
         #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
         calls: u64,
+        /// Untimed calls first, per batch size
         #[arg(long, default_value_t = 3)]
         warmup: u64,
+        /// Device of an in-process model: cpu | cuda | cuda:N | auto
         #[arg(long)]
         device: Option<String>,
+        /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16
         #[arg(long)]
         dtype: Option<String>,
         /// Also compute the optional heads' outputs (tracks, heatmap), as a recorded episode does
@@ -399,7 +429,8 @@ pub struct RunArgs {
     /// (`fomo-eval list suites` names each suite's members) [default: all]
     #[arg(long, value_delimiter = ',', value_name = "SUITES")]
     pub members: Option<Vec<String>>,
-    /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's, 50]
+    /// Trials per task; trial k uses fixed init state k mod 50 [default: the suite's: 50 for the
+    /// LIBERO suites and LIBERO-PRO, 1 for libero-plus and fomo-plus, whose instances are the trials]
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub trials: Option<u32>,
     /// Override every step budget (smoke runs only: recorded as a protocol deviation)
@@ -409,7 +440,7 @@ pub struct RunArgs {
     /// [default: 1; on --resume, the count the run was started with]
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     pub workers: Option<u64>,
-    /// Policy: zero | random:SEED | fomovla:DIR | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT |
+    /// Policy: zero | random:SEED | expert (the privileged scripted expert) | fomovla:DIR | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT |
     /// gr00t+zmq://HOST:PORT | openvla+http://HOST:PORT | vlaeval+ws://HOST:PORT (see
     /// docs/fomovla.md, docs/policy-servers.md) [default: zero]
     #[arg(long)]
@@ -509,8 +540,9 @@ pub struct RunArgs {
     /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
     #[arg(long, value_name = "WHICH")]
     pub record_episodes: Option<recording::RecordEpisodes>,
-    /// LIBERO-Plus: the policy is evaluated without adaptation on perturbed data; recorded in the
-    /// manifest, and a policy whose metadata declares LIBERO-Plus training data is refused
+    /// LIBERO-Plus and LIBERO-PRO: the policy is evaluated without adaptation on perturbed data;
+    /// recorded in the manifest, and a policy whose metadata declares training data of the
+    /// benchmark (LIBERO-Plus or LIBERO-PRO) is refused
     #[arg(long)]
     pub zero_shot: bool,
     /// LIBERO-Plus, LIBERO-PRO, fomo-plus: a stratified, seed-deterministic subset of N instances over
@@ -692,6 +724,59 @@ mod tests {
         refused(&["run", "libero-goal", "--max-steps", "4294967295"]);
         assert!(Cli::try_parse_from(["fomo-eval", "run", "libero-goal", "--step-timeout", "604800", "--shard", "3/100000"]).is_ok());
         assert_eq!(check_seconds(2.5), Ok(std::time::Duration::from_millis(2500)));
+    }
+
+    /// `--help` answers: every argument and every command of every subcommand says what it is.
+    #[test]
+    fn every_argument_is_described() {
+        fn walk(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            let path = format!("{path} {}", cmd.get_name());
+            if cmd.get_about().is_none() && !path.ends_with("help") {
+                missing.push(format!("{path}: the command"));
+            }
+            for a in cmd.get_arguments() {
+                let id = a.get_id().as_str();
+                if a.get_help().is_none() && !["help", "version"].contains(&id) {
+                    missing.push(format!("{path}: {id}"));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &path, missing);
+            }
+        }
+        let mut missing = Vec::new();
+        walk(&<Cli as clap::CommandFactory>::command(), "", &mut missing);
+        assert!(missing.is_empty(), "undescribed in --help:\n{}", missing.join("\n"));
+    }
+
+    /// The examples of every `--help` parse as shown.
+    #[test]
+    fn every_example_in_the_help_parses() {
+        use clap::Parser;
+        fn examples(cmd: &clap::Command, out: &mut Vec<String>) {
+            let help = [cmd.get_after_help(), cmd.get_after_long_help()].into_iter().flatten().map(|h| h.to_string());
+            for text in help {
+                for line in text.lines() {
+                    // Examples are indented; prose that wraps onto "fomo-eval ..." is not.
+                    if let Some(rest) = line.strip_prefix("  ").and_then(|l| l.trim_start().strip_prefix("fomo-eval ")) {
+                        out.push(rest.split(" #").next().unwrap().split(['|', '>']).next().unwrap().trim_end_matches('\\').to_string());
+                    }
+                }
+            }
+            cmd.get_subcommands().for_each(|sub| examples(sub, out));
+        }
+        let mut found = Vec::new();
+        examples(&<Cli as clap::CommandFactory>::command(), &mut found);
+        assert!(found.len() > 20, "{found:?}");
+        let failed: Vec<String> = found
+            .iter()
+            .filter(|cmd| !cmd.ends_with(' ') && !cmd.contains('$'))
+            .filter_map(|cmd| {
+                let argv: Vec<&str> = std::iter::once("fomo-eval").chain(cmd.split_whitespace()).collect();
+                Cli::try_parse_from(&argv).err().filter(|e| e.use_stderr()).map(|e| format!("{cmd}: {}", one_line(&e)))
+            })
+            .collect();
+        assert!(failed.is_empty(), "help examples that do not parse:\n{}", failed.join("\n"));
     }
 
     #[test]
