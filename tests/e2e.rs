@@ -754,3 +754,43 @@ fn a_full_disk_stops_the_run_and_loses_nothing() {
     assert_eq!(by_key(&after).len(), 10);
     assert_eq!(json(&out.join("run.json"))["status"], "completed");
 }
+
+/// The progress display as a person sees it, under a real pseudo-terminal (util-linux `script`):
+/// the clock ticks between episodes, and after Ctrl-C (the terminal's own ^C, written to the
+/// pty) the bar stays where the run stopped instead of jumping to the end.
+#[test]
+fn the_progress_bar_ticks_under_a_terminal_and_stays_honest_on_ctrl_c() {
+    use std::io::Write;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let cmd = format!("{BIN} run libero-spatial --tasks 0 --trials 6 --max-steps 40 --out {}", out.display());
+    let mut child = std::process::Command::new("script")
+        .args(["-qefc", &cmd, "/dev/null"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("util-linux script");
+    let journal = out.join("episodes.jsonl");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&journal).map_or(0, |j| j.lines().count()) < 1 {
+        assert!(start.elapsed() < 3 * MIN, "no episode finished");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // Two more seconds for the clock to tick, then ^C from the terminal.
+    std::thread::sleep(Duration::from_secs(2));
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(b"\x03").unwrap();
+    stdin.flush().unwrap();
+    let o = wait_output(child, 2 * MIN);
+    let screen = String::from_utf8_lossy(&o.stdout).into_owned();
+    let finished = std::fs::read_to_string(&journal).unwrap().lines().count();
+    assert!(finished < 6, "the run was not interrupted: {screen}");
+    // indicatif redraws the bar line; the last drawing is what stays on the screen.
+    let bars: Vec<&str> = screen.split(['\r', '\n']).filter(|l| l.contains("episodes  eta")).collect();
+    let last = bars.last().unwrap_or_else(|| panic!("no progress bar drawn: {screen:?}"));
+    assert!(last.contains(&format!("{finished}/6 episodes")), "the bar jumped: {last:?} after {finished} episodes");
+    let clocks: std::collections::BTreeSet<&str> = bars.iter().filter_map(|l| l.find("00:00:").and_then(|i| l.get(i..i + 8))).collect();
+    assert!(clocks.len() >= 3, "the clock did not tick: {clocks:?}");
+    assert!(screen.contains("interrupted"), "{screen}");
+}

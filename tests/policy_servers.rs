@@ -104,7 +104,7 @@ fn openpi_server_restart_and_hang_are_survived() {
     assert_eq!(o.status.code(), Some(3), "{}", text(&o));
     assert_eq!(outcomes(&out), ["error", "error", "error", "failure"]);
     let eps = episodes(out.as_ref());
-    let timed_out = eps.iter().filter(|e| e["error"].as_str().unwrap_or("").contains("did not answer within 3s")).count();
+    let timed_out = eps.iter().filter(|e| e["error"].as_str().unwrap_or("").contains("did not answer within 3.0s")).count();
     assert_eq!(timed_out, 3, "{eps:#?}");
     // Far less than one stall (60 s) per fault: each ended at its request's deadline.
     assert!(started.elapsed() < std::time::Duration::from_secs(60), "{:?}", started.elapsed());
@@ -320,7 +320,7 @@ fn vlaeval_server_errors_hangs_and_a_restart_fail_only_their_episode() {
     assert_eq!(outcomes(&out), ["error", "error", "failure"]);
     let eps = episodes(out.as_ref());
     let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
-    assert!(error(0).contains("did not answer within 4s"), "{}", error(0));
+    assert!(error(0).contains("did not answer within 4.0s"), "{}", error(0));
     assert!(error(1).contains("observation_failed: RuntimeError: injected policy failure"), "{}", error(1));
     drop(server);
 
@@ -432,6 +432,6 @@ fn openvla_server_errors_and_hangs_fail_only_their_episode() {
     let eps = episodes(out.as_ref());
     let error = |trial: u64| eps.iter().find(|e| e["trial"] == trial).unwrap()["error"].as_str().unwrap().to_string();
     assert!(error(0).contains("answered \"error\""), "{}", error(0));
-    assert!(error(1).contains("did not answer within 3s"), "{}", error(1));
+    assert!(error(1).contains("did not answer within 3.0s"), "{}", error(1));
     assert!(error(3).contains("non-finite"), "{}", error(3));
 }

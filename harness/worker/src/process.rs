@@ -15,7 +15,7 @@ pub const PROTOCOL_VERSION: u64 = 11;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
-    #[error("worker {worker} did not answer {request} within {timeout:?} (log: {log})")]
+    #[error("worker {worker} did not answer {request} within {timeout:.1?} (log: {log})")]
     Timeout { worker: String, request: String, timeout: Duration, log: String },
     #[error("worker {worker} exited during {request} ({status}); last log lines:\n{tail}")]
     Crashed {

@@ -28,6 +28,12 @@ impl Progress {
                 .progress_chars("=> "),
         );
         overall.set_position(already as u64);
+        // The ETA is this invocation's: episodes of earlier sessions are not progress made now.
+        overall.reset_eta();
+        if tty {
+            // The clock and the ETA move between episodes too (an episode takes tens of seconds).
+            overall.enable_steady_tick(std::time::Duration::from_secs(1));
+        }
         let workers = (0..workers)
             .map(|i| {
                 let bar = multi.add(ProgressBar::new_spinner());
@@ -102,6 +108,8 @@ impl Progress {
         for w in &self.workers {
             w.finish_and_clear();
         }
-        self.overall.finish();
+        // Left where it is: an interrupted or decided run did not do the rest (finish() would
+        // fill the bar).
+        self.overall.abandon();
     }
 }

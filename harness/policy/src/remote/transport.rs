@@ -23,13 +23,13 @@ pub enum CallError {
     #[error("the policy server reported an error: {0}")]
     Server(String),
     /// No answer within the request timeout (not retried: the server may still be computing).
-    #[error("the policy server did not answer within {0:?}")]
+    #[error("the policy server did not answer within {0:.1?}")]
     Timeout(Duration),
     /// The connection broke (server restarted, network); a fresh connection may succeed.
     #[error("connection to the policy server lost: {0}")]
     Connection(String),
     /// Could not connect at all within the connect timeout.
-    #[error("cannot reach the policy server at {addr} within {waited:?}: {last}")]
+    #[error("cannot reach the policy server at {addr} within {waited:.1?}: {last}")]
     Unreachable { addr: String, waited: Duration, last: String },
 }
 
@@ -46,14 +46,25 @@ pub struct Timeouts {
 }
 
 /// Retries `attempt` with exponential backoff (0.1 s doubling to 2 s) until it succeeds or `limit`
-/// has passed.
+/// has passed; says on stderr every few seconds what it is waiting for (a server that is not up
+/// yet would otherwise leave the screen silent for the whole --connect-timeout).
 fn with_backoff<T>(addr: &str, limit: Duration, mut attempt: impl FnMut() -> Result<T, String>) -> Result<T, CallError> {
+    const SAY_EVERY: Duration = Duration::from_secs(5);
     let start = Instant::now();
     let mut delay = Duration::from_millis(100);
+    let mut next_word = SAY_EVERY;
     loop {
         match attempt() {
             Ok(v) => return Ok(v),
             Err(last) => {
+                if start.elapsed() >= next_word {
+                    eprintln!(
+                        "waiting for the policy server at {addr} ({:.0} s of {:.0}, --connect-timeout): {last}",
+                        start.elapsed().as_secs_f64(),
+                        limit.as_secs_f64()
+                    );
+                    next_word += SAY_EVERY;
+                }
                 // Waits out the whole limit (`--connect-timeout`): the last sleep is cut to what is
                 // left, and one more attempt follows it.
                 let left = limit.saturating_sub(start.elapsed());
