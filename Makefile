@@ -14,8 +14,8 @@ CKPT := checkpoints/fomovla-cpu-libero-object
 CLASSIFICATION := $(wildcard ../shared/data/liberoplus_task_classification.json)
 
 # Main job: LIBERO-Plus zero-shot (docs/liberoplus.md) on a stratified sample of 14 of its libero_object
-# instances (CKPT was trained on that suite alone; two per family, the Light ones and most Background
-# ones reported unavailable: their assets are not on a registry), official budgets, two workers, with
+# instances (CKPT was trained on that suite alone; two per family, the Light and Layout ones and one
+# Background one reported unavailable: their assets are not on a registry), official budgets, two workers, with
 # the native FoMoVLA policy loaded from CKPT.
 run: setup
 	$(BIN) run libero-plus --zero-shot --members libero_object --sample 14 --policy fomovla:$(CKPT) --workers 2 \

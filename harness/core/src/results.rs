@@ -478,8 +478,13 @@ pub fn render_family_table(t: &FamilyTable) -> String {
             ));
         }
     }
+    if t.by_difficulty.iter().all(|d| d.difficulty.is_none()) {
+        // No level known: a row "difficulty unknown" holding everything would only puzzle.
+        out.push_str("  difficulty levels: none known (add --classification FILE: docs/liberoplus.md, \"Families\")\n");
+        return out;
+    }
     for d in &t.by_difficulty {
-        let label = d.difficulty.map_or_else(|| "  difficulty unknown".to_string(), |l| format!("  difficulty {l}"));
+        let label = d.difficulty.map_or_else(|| "  difficulty unknown (not classified)".to_string(), |l| format!("  difficulty {l}"));
         out.push_str(&format!("{}{}\n", row(&label, &d.cell), unavailable_note(d.unavailable)));
     }
     out
@@ -599,6 +604,20 @@ mod tests {
             "{}",
             render_table(&r)
         );
+    }
+
+    #[test]
+    fn difficulty_rows_are_shown_only_when_some_level_is_known() {
+        let mut recs = vec![rec("libero_goal", 0, 0, Outcome::Success), rec("libero_goal", 1, 0, Outcome::Failure)];
+        recs.iter_mut().for_each(|r| r.family = Some(Family::Camera));
+        let table = render_table(&aggregate(&recs, &["libero_goal".into()], 2, &[]));
+        assert!(
+            table.contains("difficulty levels: none known (add --classification FILE") && !table.contains("difficulty unknown"),
+            "{table}"
+        );
+        recs[0].difficulty = Some(2);
+        let table = render_table(&aggregate(&recs, &["libero_goal".into()], 2, &[]));
+        assert!(table.contains("  difficulty 2 ") && table.contains("difficulty unknown (not classified)"), "{table}");
     }
 
     #[test]
