@@ -98,6 +98,11 @@ fn zero_shot_sample_of_seven_covers_every_family() {
     let unavailable = manifest["unavailable"].as_array().cloned().unwrap_or_default();
     assert_eq!(eps.len() + unavailable.len(), 7, "{}", text(&o));
     assert!(!unavailable.is_empty(), "Light has no registry assets, so it is unavailable here");
+    // Said before the run, and each progress line names its instance's family and parameters.
+    let shown = text(&o);
+    let announced = format!("{} selected instance(s) cannot run here", unavailable.len());
+    assert!(shown.contains(&announced) && shown.contains(" Light"), "{shown}");
+    assert!(shown.contains(" (Camera: ...") && shown.contains("_view_"), "{shown}");
 
     // every family is in the sample: evaluated or reported unavailable, never dropped
     let families: BTreeSet<String> = eps.iter().chain(unavailable.iter()).map(|e| e["family"].as_str().unwrap().to_string()).collect();

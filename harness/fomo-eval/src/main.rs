@@ -495,7 +495,13 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
                         [one] => format!("  UNAVAILABLE: {one}"),
                         [first, rest @ ..] => format!("  UNAVAILABLE: {first} (+{} more)", rest.len()),
                     };
-                    println!("  {:>2}  {family}{}  ({} init states){missing}", t.index, t.instruction, t.n_init_states);
+                    // A LIBERO-Plus instance is told apart by its name (the perturbation's parameters
+                    // are in it); its instruction is the base task's, shared by hundreds.
+                    let what = match &t.perturbation {
+                        Some(perturb::Perturbation::Liberoplus(_)) => format!("{}: {}", t.name, t.instruction),
+                        _ => t.instruction.clone(),
+                    };
+                    println!("  {:>2}  {family}{what}  ({} init states){missing}", t.index, t.n_init_states);
                 }
             }
             if json {

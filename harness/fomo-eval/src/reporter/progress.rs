@@ -81,11 +81,12 @@ impl Progress {
         self.overall.inc(1);
         self.refresh();
         let line = format!(
-            "[{}/{}] {} task {} trial {}: {:?} in {} steps, {:.1}s ({}){}",
+            "[{}/{}] {} task {}{} trial {}: {:?} in {} steps, {:.1}s ({}){}",
             self.overall.position(),
             self.overall.length().unwrap_or(0),
             r.suite,
             r.task_index,
+            instance(r),
             r.trial,
             r.outcome,
             r.steps,
@@ -112,4 +113,14 @@ impl Progress {
         // fill the bar).
         self.overall.abandon();
     }
+}
+
+/// A perturbed instance's family and what sets it apart (the end of its name, where the
+/// perturbation's parameters are), so `task 1293` says what it was.
+fn instance(r: &EpisodeRecord) -> String {
+    let Some(family) = r.family else { return String::new() };
+    let name = &r.task_name;
+    let tail: String = name.chars().rev().take(36).collect::<Vec<_>>().into_iter().rev().collect();
+    let shown = if tail.len() < name.len() { format!("...{tail}") } else { tail };
+    format!(" ({}: {shown})", family.label())
 }

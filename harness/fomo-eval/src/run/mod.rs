@@ -274,6 +274,9 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     for w in manifest.warnings() {
         reporter.note(format!("WARNING: {w}"));
     }
+    if let Some(line) = unavailable_line(&unavailable) {
+        reporter.note(line);
+    }
     if !done.is_empty() {
         reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
     }
@@ -453,6 +456,25 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
         }
         Stop::Drained => Ok(if errors > 0 { RunExit::CompletedWithErrors(errors) } else { RunExit::Completed }),
     }
+}
+
+/// The selected instances that cannot run here, announced before the run (the table shows them
+/// too, at the end): how many, by family.
+fn unavailable_line(unavailable: &[crate::plan::Unavailable]) -> Option<String> {
+    if unavailable.is_empty() {
+        return None;
+    }
+    let mut by_family: BTreeMap<&str, usize> = BTreeMap::new();
+    for u in unavailable {
+        *by_family.entry(u.family.map_or("-", |f| f.label())).or_default() += 1;
+    }
+    let parts: Vec<String> = by_family.iter().map(|(f, n)| format!("{n} {f}")).collect();
+    Some(format!(
+        "{} selected instance(s) cannot run here, their assets are not installed ({}): never run, never counted as failures; \
+         listed with the missing files in run.json `unavailable`",
+        unavailable.len(),
+        parts.join(", ")
+    ))
 }
 
 /// What the table does not say: the warnings a reader must see with its numbers, and the run's
