@@ -229,6 +229,15 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     for entity in ["/camera/agentview/tracks", "/camera/agentview/track_queries", "/camera/agentview/change"] {
         assert_eq!(rows.get(entity), Some(&2), "{entity}: {rows:?}");
     }
+    // The report links every recording of the episode relative to itself, the video inline.
+    let o = run(&["report", out.to_str().unwrap(), "--format", "html"], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
+    for ext in ["mcap", "rrd", "mp4"] {
+        assert!(html.contains(&format!("href=\"../recordings/libero_spatial/task00_trial00.{ext}\"")), "{ext}: {html}");
+    }
+    assert!(html.contains("<video controls preload=\"metadata\" width=\"256\" src=\"../recordings/libero_spatial/task00_trial00.mp4\">"));
+    assert!(!html.contains("file://"), "{html}");
 
     // The MP4: the same episode recorded from the same checkpoint without its `heads` section
     // (the head tensors are then ignored, the actions and frames are the same) differs only by

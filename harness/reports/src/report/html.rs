@@ -155,8 +155,25 @@ fn lengths(run: &RunData) -> String {
     s
 }
 
-/// Links to one successful and one failed recorded episode per task, where recordings exist.
-fn recorded_episodes(runs: &[RunData]) -> String {
+/// `target` as a link from a page in `page_dir`: relative (the report folder can be moved or
+/// served with its runs), `file://` only where no relative path exists.
+fn link_from(page_dir: &std::path::Path, target: &std::path::Path) -> String {
+    use std::path::Component;
+    let abs = |p: &std::path::Path| std::fs::canonicalize(p).or_else(|_| std::path::absolute(p)).unwrap_or_else(|_| p.to_path_buf());
+    let (base, to) = (abs(page_dir), abs(target));
+    let (b, t): (Vec<Component>, Vec<Component>) = (base.components().collect(), to.components().collect());
+    let common = b.iter().zip(&t).take_while(|(x, y)| x == y).count();
+    if common == 0 {
+        return format!("file://{}", to.display());
+    }
+    let ups = std::iter::repeat_n("..".to_string(), b.len() - common);
+    let downs = t[common..].iter().map(|c| c.as_os_str().to_string_lossy().into_owned());
+    ups.chain(downs).collect::<Vec<_>>().join("/")
+}
+
+/// One successful and one failed recorded episode per task, where recordings exist: every
+/// recording of it linked (MCAP for Foxglove, .rrd for Rerun, MP4), the video inline.
+fn recorded_episodes(runs: &[RunData], page_dir: &std::path::Path) -> String {
     let mut rows = String::new();
     for r in runs {
         let mut seen = std::collections::BTreeSet::new();
@@ -165,23 +182,31 @@ fn recorded_episodes(runs: &[RunData]) -> String {
             if seen.contains(&(rec.suite.clone(), rec.task_index, kind)) {
                 continue;
             }
-            let file =
-                fomo_core::outputs::episode_stem(&r.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial).with_extension("mcap");
-            if !file.exists() {
+            let stem = fomo_core::outputs::episode_stem(&r.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial);
+            let files: Vec<std::path::PathBuf> =
+                ["mcap", "rrd", "mp4"].iter().map(|ext| stem.with_extension(ext)).filter(|f| f.exists()).collect();
+            if files.is_empty() {
                 continue;
             }
             seen.insert((rec.suite.clone(), rec.task_index, kind));
-            let href = std::path::absolute(&file).unwrap_or(file);
+            let mut cell = String::new();
+            for f in &files {
+                let href = esc(&link_from(page_dir, f));
+                let name = esc(&f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+                if f.extension().is_some_and(|e| e == "mp4") {
+                    cell.push_str(&format!("<video controls preload=\"metadata\" width=\"256\" src=\"{href}\"></video><br>"));
+                }
+                cell.push_str(&format!("<a href=\"{href}\">{name}</a> "));
+            }
             rows.push_str(&format!(
-                "<tr><td>{}</td><td>{}/{}: {}</td><td>{kind}</td><td>trial {} ({} steps)</td><td><a href=\"file://{}\">{}</a></td></tr>\n",
+                "<tr><td>{}</td><td>{}/{}: {}</td><td>{kind}</td><td>trial {} ({} steps)</td><td>{}</td></tr>\n",
                 esc(&r.label),
                 esc(&rec.suite),
                 rec.task_index,
                 esc(&rec.task_name),
                 rec.trial,
                 rec.steps,
-                esc(&href.display().to_string()),
-                esc(&href.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+                cell.trim_end()
             ));
         }
     }
@@ -189,7 +214,7 @@ fn recorded_episodes(runs: &[RunData]) -> String {
         return String::new();
     }
     format!(
-        "<h2>Recorded episodes</h2>\n<p>One success and one failure per task where recorded (MCAP: open in Foxglove).</p>\n\
+        "<h2>Recorded episodes</h2>\n<p>One success and one failure per task where recorded (MCAP: open in Foxglove; .rrd: in Rerun; MP4 plays here). Links are relative to this page.</p>\n\
          <table><tr><th>method</th><th>task</th><th>outcome</th><th>episode</th><th>recording</th></tr>\n{rows}</table>\n"
     )
 }
@@ -258,7 +283,8 @@ fn text_table(runs: &[RunData], rows: &[(String, Vec<String>)]) -> String {
 }
 
 /// `flagged`: with `report --oracle`, the instances the expert could not solve.
-pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
+/// The page, to be written into `page_dir` (recordings are linked relative to it).
+pub fn render(runs: &[RunData], flagged: Option<&Flagged>, page_dir: &std::path::Path) -> String {
     let mut s = String::from(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval report</title><style>\
          body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}\
@@ -323,7 +349,7 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>) -> String {
     if let Some(f) = flagged {
         s.push_str(&oracle_section(f));
     }
-    s.push_str(&recorded_episodes(runs));
+    s.push_str(&recorded_episodes(runs, page_dir));
     s.push_str("<h2>Episode lengths</h2>\n<p>Policy steps per episode (green: successes, grey: failures and errors).</p>\n");
     for r in runs {
         s.push_str(&format!("<h3>{}</h3>\n{}\n", esc(&r.label), lengths(r)));

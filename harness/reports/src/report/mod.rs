@@ -391,7 +391,7 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
             Format::Markdown => {
                 ("report.md", markdown::render(&runs) + &flagged.as_ref().map(markdown::oracle_section).unwrap_or_default())
             }
-            Format::Html => ("report.html", html::render(&runs, flagged.as_ref())),
+            Format::Html => ("report.html", html::render(&runs, flagged.as_ref(), out)),
             Format::Latex => ("table.tex", latex::render(&runs)),
             Format::Csv => ("results.csv", csv::render(&runs)),
         };
@@ -518,7 +518,7 @@ pub(crate) mod tests {
                 .any(|l| l == "method-b,libero_spatial,ALL,ALL,20,15,0,0.750000,0.531299,0.888138,0.750000,0.531299,0.888138,0.000000,"),
             "{csv}"
         );
-        let html = html::render(&runs, None);
+        let html = html::render(&runs, None, tmp.path());
         assert!(
             html.starts_with("<!DOCTYPE html>") && html.contains("<svg") && !html.contains("http://") && !html.contains("https://"),
             "self-contained"
@@ -567,7 +567,7 @@ pub(crate) mod tests {
         let md = markdown::oracle_section(&f);
         assert!(md.contains("(4 of 6 episodes)") && md.contains("| libero_spatial task 0 trial 2 |"), "{md}");
         assert!(md.contains("| libero_spatial 2: task_2 | 50.0 (expert 0/2: cannot solve) | 0/2 |"), "{md}");
-        let html = html::render(&[a], Some(&f));
+        let html = html::render(&[a], Some(&f), tmp.path());
         assert!(html.contains("<h2>Instances the expert could not solve (4 of 6 episodes)</h2>"), "{html}");
         assert!(html.contains("<h2>Success against the expert's ceiling</h2>") && html.contains("<td>100.0 of 66.7 (1.50)</td>"), "{html}");
         assert!(html.contains("<tr><td>libero_spatial task 1 trial 0</td>") && html.contains("<td>failure</td>"), "{html}");
@@ -582,7 +582,7 @@ pub(crate) mod tests {
         let runs = vec![a];
         let md = markdown::render(&runs);
         assert!(md.contains("> **Warning (demo):** the policy's checkpoint has RANDOM weights"), "{md}");
-        let html = html::render(&runs, None);
+        let html = html::render(&runs, None, tmp.path());
         assert!(
             html.contains("<b>Warning (demo):</b> the policy&#39;s checkpoint has RANDOM weights")
                 || html.contains("<b>Warning (demo):</b> the policy's checkpoint has RANDOM weights"),
@@ -605,7 +605,7 @@ pub(crate) mod tests {
         let md = markdown::render(&runs);
         assert!(md.contains("## Why episodes failed") && md.contains("| 0: task_0 | 2 never_reached |"), "{md}");
         assert!(md.contains("## Cost") && md.contains("worker 3.0 CPU-s"), "{md}");
-        let html = html::render(&runs, None);
+        let html = html::render(&runs, None, tmp.path());
         assert!(html.contains("<h2>Why episodes failed</h2>") && html.contains("<td>0: task_0</td><td>2 never_reached</td>"), "{html}");
         assert!(html.contains("<h2>Cost</h2>") && html.contains("<td><b>all episodes</b></td>"), "{html}");
         let tex = latex::render(&runs);
@@ -649,7 +649,7 @@ pub(crate) mod tests {
         let header_fields = fcsv.lines().next().unwrap().split(',').count();
         assert!(fcsv.lines().all(|l| l.matches(',').count() + 1 >= header_fields), "every row has every column: {fcsv}");
         assert!(fcsv.lines().any(|l| l == "m,total_macro,Total (macro),,,,0.775000,,,,,,,,"), "{fcsv}");
-        let html = html::render(&runs, None);
+        let html = html::render(&runs, None, tmp.path());
         assert!(html.contains("Per perturbation family") && html.contains("Light (+2 unavailable)"), "{html}");
     }
 }
