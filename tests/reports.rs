@@ -110,7 +110,8 @@ fn report_writes_every_format_for_a_comparison() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| 0: task_0 | 80.0 [49.0, 94.3] (8/10) | 100.0 [72.2, 100.0] (10/10) |"), "{md}");
     let tex = std::fs::read_to_string(out.join("table.tex")).unwrap();
-    assert!(tex.contains("base & 40.0 & 40.0 \\\\") && tex.contains("cand & 75.0 & 75.0 \\\\"), "{tex}");
+    assert!(tex.contains("base & 40.0 {\\scriptsize [21.9, 61.3]} & 40.0 \\\\"), "{tex}");
+    assert!(tex.contains("cand & 75.0 {\\scriptsize [53.1, 88.8]} & 75.0 \\\\"), "{tex}");
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();

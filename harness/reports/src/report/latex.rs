@@ -17,6 +17,11 @@ fn escape(s: &str) -> String {
         .collect()
 }
 
+/// A rate with its Wilson 95% interval under it, small: "40.0 {\scriptsize [21.9, 61.3]}".
+fn rate_cell(c: &crate::results::Cell) -> String {
+    format!("{} {{\\scriptsize [{}, {}]}}", pct(c.success_rate), pct(c.ci95[0]), pct(c.ci95[1]))
+}
+
 /// LIBERO-Plus: one column per family, then Total (micro, the official formula).
 fn render_families(runs: &[RunData]) -> String {
     let lines = family_lines(runs);
@@ -29,7 +34,7 @@ fn render_families(runs: &[RunData]) -> String {
     s.push_str(&format!("Method & {} \\\\\n\\midrule\n", heads.join(" & ")));
     for (k, r) in runs.iter().enumerate() {
         let cells: Vec<String> =
-            lines.iter().map(|l| l.cells[k].as_ref().filter(|(c, _)| c.n > 0).map_or("--".into(), |(c, _)| pct(c.success_rate))).collect();
+            lines.iter().map(|l| l.cells[k].as_ref().filter(|(c, _)| c.n > 0).map_or("--".into(), |(c, _)| rate_cell(c))).collect();
         s.push_str(&format!("{} & {} \\\\\n", escape(&r.label), cells.join(" & ")));
     }
     let notes: Vec<String> = runs
@@ -46,7 +51,7 @@ fn render_families(runs: &[RunData]) -> String {
         })
         .collect();
     s.push_str(&format!(
-        "\\bottomrule\n\\end{{tabular}}\n\\caption{{Success rate (\\%) per perturbation family; Total is episode-weighted over all evaluated instances (the official formula). {}.}}\n\\end{{table}}\n",
+        "\\bottomrule\n\\end{{tabular}}\n\\caption{{Success rate (\\%) per perturbation family, with its Wilson 95\\% interval; Total is episode-weighted over all evaluated instances (the official formula). {}.}}\n\\end{{table}}\n",
         notes.join("; ")
     ));
     s
@@ -136,12 +141,12 @@ fn render_rates(runs: &[RunData]) -> String {
     s.push_str(&format!("Method & {} & Avg. \\\\\n\\midrule\n", heads.join(" & ")));
     for r in runs {
         let cells: Vec<String> =
-            suites.iter().map(|x| r.suite(x).filter(|row| row.cell.n > 0).map_or("--".into(), |row| pct(row.cell.success_rate))).collect();
+            suites.iter().map(|x| r.suite(x).filter(|row| row.cell.n > 0).map_or("--".into(), |row| rate_cell(&row.cell))).collect();
         s.push_str(&format!("{} & {} & {} \\\\\n", escape(&r.label), cells.join(" & "), suite_mean(r).map_or("--".into(), pct)));
     }
     let n: Vec<String> = runs.iter().map(|r| format!("{} {}", escape(&r.label), r.results.overall.n)).collect();
     s.push_str(&format!(
-        "\\bottomrule\n\\end{{tabular}}\n\\caption{{Success rate (\\%) per suite; Avg.\\ is the mean over suites. Evaluated episodes: {}.}}\n\\end{{table}}\n",
+        "\\bottomrule\n\\end{{tabular}}\n\\caption{{Success rate (\\%) per suite, with its Wilson 95\\% interval; Avg.\\ is the mean over suites. Evaluated episodes: {}.}}\n\\end{{table}}\n",
         n.join(", ")
     ));
     s

@@ -499,8 +499,8 @@ pub(crate) mod tests {
         assert!(md.contains("0.0 [0.0, 27.8] (0/10, 1 err; 0.0 as failures)"), "{md}");
         assert!(md.contains("40.0 [21.9, 61.3] (8/20, 1 err; 38.1 as failures)"), "{md}");
         let tex = latex::render(&runs);
-        assert!(tex.contains("\\toprule") && tex.contains("method-a & 40.0 & 40.0 \\\\"), "{tex}");
-        assert!(tex.contains("method-b & 75.0 & 75.0 \\\\"), "{tex}");
+        assert!(tex.contains("\\toprule") && tex.contains("method-a & 40.0 {\\scriptsize [21.9, 61.3]} & 40.0 \\\\"), "{tex}");
+        assert!(tex.contains("method-b & 75.0 {\\scriptsize [53.1, 88.8]} & 75.0 \\\\"), "{tex}");
         let csv = csv::render(&runs);
         // Task 1 of method-a: 0/10 and 1 error, so 0/11 with it as a failure and 1/11 errors.
         assert!(
@@ -639,7 +639,12 @@ pub(crate) mod tests {
         assert!(!md.contains(": per task"), "10,030 instances are not listed one table row each: {md}");
         let tex = latex::render(&runs);
         assert!(tex.contains("Method & Camera & Light & Noise & Total \\\\"), "{tex}");
-        assert!(tex.contains("m & 80.0 & -- & 75.0 & 78.6 \\\\"), "{tex}");
+        assert!(
+            tex.contains(
+                "m & 80.0 {\\scriptsize [49.0, 94.3]} & -- & 75.0 {\\scriptsize [30.1, 95.4]} & 78.6 {\\scriptsize [52.4, 92.4]} \\\\"
+            ),
+            "{tex}"
+        );
         let fcsv = csv::render_families(&runs);
         assert!(
             fcsv.lines().any(|l| l == "m,family,Camera,10,8,0,0.800000,0.490162,0.943318,0.800000,0.490162,0.943318,0.000000,,0"),
