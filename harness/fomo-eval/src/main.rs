@@ -43,8 +43,7 @@ fn main() -> ExitCode {
     };
     if let Command::Completions { shell } = cli.command {
         // Needs no simulator, policy or runtime: written straight from the argument definitions.
-        let mut script = Vec::new();
-        clap_complete::generate(shell, &mut <Cli as clap::CommandFactory>::command(), "fomo-eval", &mut script);
+        let script = cli::completion_script(shell);
         // Written in one go: a reader that stops early (`| head`) closes the pipe, which is no error.
         let _ = std::io::Write::write_all(&mut std::io::stdout(), &script);
         return ExitCode::SUCCESS;

@@ -645,6 +645,19 @@ pub struct SlurmArgs {
     pub dry_run: bool,
 }
 
+/// The completion script of `shell`. clap_complete's bash script names the subcommand states
+/// of a hyphenated binary two ways (`fomo__eval__subcmd__run` where it sets the state,
+/// `fomo__subcmd__eval__subcmd__run` where it matches it), so nothing after a subcommand
+/// completed; the second spelling is put back to the first.
+pub fn completion_script(shell: clap_complete::Shell) -> Vec<u8> {
+    let mut script = Vec::new();
+    clap_complete::generate(shell, &mut <Cli as clap::CommandFactory>::command(), "fomo-eval", &mut script);
+    match shell {
+        clap_complete::Shell::Bash => String::from_utf8_lossy(&script).replace("fomo__subcmd__eval", "fomo__eval").into_bytes(),
+        _ => script,
+    }
+}
+
 /// A clap error as one line (`error: ...; tip: ...; see --help`): its message and clap's
 /// suggestion ("a similar argument exists: '--trials'"), without the usage block.
 pub fn one_line(e: &clap::Error) -> String {
@@ -835,13 +848,37 @@ mod tests {
     #[test]
     fn completion_scripts_know_every_command_and_the_flags_of_run() {
         for shell in [clap_complete::Shell::Bash, clap_complete::Shell::Zsh, clap_complete::Shell::Fish] {
-            let mut script = Vec::new();
-            clap_complete::generate(shell, &mut <Cli as clap::CommandFactory>::command(), "fomo-eval", &mut script);
-            let script = String::from_utf8(script).unwrap();
+            let script = String::from_utf8(completion_script(shell)).unwrap();
             // Flags without their dashes: fish writes `-l resume`.
             for word in ["run", "merge", "slurm", "completions", "resume", "shard", "record-episodes"] {
                 assert!(script.contains(word), "{shell}: no {word}");
             }
         }
+    }
+
+    /// bash itself completes with the script: its completion function called as bash calls it
+    /// (COMP_WORDS, COMP_CWORD; arguments: command, current word, previous word).
+    #[test]
+    fn bash_completes_subcommands_and_their_flags() {
+        let dir = tempfile::tempdir().unwrap();
+        let script = dir.path().join("fomo-eval.bash");
+        std::fs::write(&script, completion_script(clap_complete::Shell::Bash)).unwrap();
+        let complete = |words: &[&str]| {
+            let line = words.join(" ");
+            let driver = format!(
+                "source {}; COMP_WORDS=({line}); COMP_CWORD={}; COMP_LINE='{line}'; COMP_POINT=${{#COMP_LINE}}; \
+                 _fomo__eval fomo-eval '{}' '{}'; printf '%s\\n' \"${{COMPREPLY[@]}}\"",
+                script.display(),
+                words.len() - 1,
+                words[words.len() - 1],
+                words[words.len() - 2]
+            );
+            let o = std::process::Command::new("bash").args(["--norc", "-c", &driver]).output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            String::from_utf8(o.stdout).unwrap().lines().map(str::to_string).collect::<Vec<_>>()
+        };
+        assert_eq!(complete(&["fomo-eval", "run", "--rec"]), ["--record", "--record-episodes"]);
+        assert!(complete(&["fomo-eval", "ni"]).contains(&"nightly".to_string()));
+        assert!(complete(&["fomo-eval", "policy", "in"]).contains(&"init-demo".to_string()));
     }
 }
