@@ -792,5 +792,8 @@ fn the_progress_bar_ticks_under_a_terminal_and_stays_honest_on_ctrl_c() {
     assert!(last.contains(&format!("{finished}/6 episodes")), "the bar jumped: {last:?} after {finished} episodes");
     let clocks: std::collections::BTreeSet<&str> = bars.iter().filter_map(|l| l.find("00:00:").and_then(|i| l.get(i..i + 8))).collect();
     assert!(clocks.len() >= 3, "the clock did not tick: {clocks:?}");
+    // Each worker's line says which episode it runs and how far it is.
+    assert!(screen.contains("libero_spatial task 0 trial ") && screen.contains("/40"), "{screen}");
+    assert!(screen.split(": step ").count() > 2, "{screen}");
     assert!(screen.contains("interrupted"), "{screen}");
 }

@@ -55,11 +55,23 @@ pub struct WorkerSlot {
     loaded: Option<(crate::suite::Benchmark, String, usize)>,
     /// Where this episode's warnings go (the run's reporter, through the dispatcher).
     notes: DispatcherLink,
+    /// The executor's index, and what its status line says about the episode it runs.
+    index: usize,
+    pub status: String,
 }
 
 impl WorkerSlot {
-    pub fn new(handle: WorkerHandle, notes: DispatcherLink) -> Self {
-        Self { handle, loaded: None, notes }
+    pub fn new(handle: WorkerHandle, notes: DispatcherLink, index: usize) -> Self {
+        Self { handle, loaded: None, notes, index, status: String::new() }
+    }
+
+    /// The status line with the episode's step, at most once a second (the JSON event stream
+    /// carries each one).
+    fn show_step(&self, steps: usize, budget: usize, last: &mut Instant) {
+        if last.elapsed() >= std::time::Duration::from_secs(1) {
+            *last = Instant::now();
+            self.notes.status(self.index, format!("{}: step {steps}/{budget}", self.status));
+        }
     }
 }
 
@@ -312,6 +324,7 @@ async fn drive(
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
     let in_worker = policy.spec.runs_in_worker;
+    let mut shown = Instant::now();
     while e.steps < budget {
         // The expert needs no observation from here; one is built only when it is recorded.
         let policy_obs = if !in_worker || e.recorder.is_some() {
@@ -351,6 +364,7 @@ async fn drive(
         };
         feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
+        slot.show_step(e.steps, budget, &mut shown);
         e.observe(&mut obs);
         hash_frames(&mut e.frames, &obs);
         if obs.done {

@@ -127,10 +127,9 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
             }
             let current = slot.as_mut().expect("worker slot is filled above");
             let pid = current.handle.pid().unwrap_or(0);
-            link.status(
-                index,
-                format!("pid {pid}: {} task {} trial {} (attempt {attempt})", plan.key.suite, plan.key.task_index, plan.key.trial),
-            );
+            current.status =
+                format!("pid {pid}: {} task {} trial {} (attempt {attempt})", plan.key.suite, plan.key.task_index, plan.key.trial);
+            link.status(index, current.status.clone());
             match episode::run(current, &plan, &s.episodes, &client, attempt).await {
                 Ok(rec) => break rec,
                 Err(fault) => {
@@ -175,7 +174,7 @@ async fn start(s: &ExecutorSettings, index: usize, generation: &mut u32, link: &
         }
     }
     link.send(ToDispatcher::Hello { simulator });
-    Ok(Some(WorkerSlot::new(handle, link.clone())))
+    Ok(Some(WorkerSlot::new(handle, link.clone(), index)))
 }
 
 fn retire(link: &DispatcherLink, index: usize) {
