@@ -157,22 +157,22 @@ fn html_report_renders_in_headless_chromium() {
     assert_eq!(r["requests"], serde_json::json!(["https://example.invalid/x.png"]), "{r}");
 }
 
+/// A nightly job of zero-policy libero-spatial episodes of 4 steps, writing under `dir`: the job
+/// file and its runs folder.
+fn nightly_job(dir: &Path, keys: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (job, runs) = (dir.join("job.toml"), dir.join("nightly"));
+    let text = format!("suite = \"libero-spatial\"\npolicy = \"zero\"\nmax_steps = 4\nruns_dir = \"{}\"\n{keys}", runs.display());
+    std::fs::write(&job, text).unwrap();
+    (job, runs)
+}
+
 /// A real nightly job (tiny: one episode of 4 steps) through the binary: the first night becomes
 /// the accepted baseline, the second is compared with it and, being identical, accepted too.
 #[test]
 fn nightly_job_runs_registers_and_gates() {
     let tmp = tempfile::tempdir().unwrap();
-    let job = tmp.path().join("job.toml");
-    let runs = tmp.path().join("nightly");
-    std::fs::write(
-        &job,
-        format!(
-            // One episode cannot show any drop: accepted only because the job says so.
-            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0]\ntrials = 1\nmax_steps = 4\nruns_dir = \"{}\"\naccept_underpowered = true\n",
-            runs.display()
-        ),
-    )
-    .unwrap();
+    // One episode cannot show any drop: accepted only because the job says so.
+    let (job, runs) = nightly_job(tmp.path(), "tasks = [0]\ntrials = 1\naccept_underpowered = true\n");
     let first = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(first.status.success(), "{}", text(&first));
     assert!(String::from_utf8_lossy(&first.stdout).contains("first baseline"), "{}", text(&first));
@@ -205,19 +205,10 @@ fn nightly_job_runs_registers_and_gates() {
 #[test]
 fn nightly_stops_when_the_check_has_decided() {
     let tmp = tempfile::tempdir().unwrap();
-    let job = tmp.path().join("job.toml");
-    let runs = tmp.path().join("nightly");
     // Zero against zero: every pair concordant. min_effect 0.5 and beta 0.2 decide after 8 pairs
     // (fomo_core::sequential), the second of 3 rounds of 2 trials of 2 tasks.
-    std::fs::write(
-        &job,
-        format!(
-            "suite = \"libero-spatial\"\npolicy = \"zero\"\ntasks = [0, 1]\ntrials = 6\nmax_steps = 4\nruns_dir = \"{}\"\n\
-             until_decided = true\nmin_effect = 0.5\nbeta = 0.2\nlooks = 3\naccept_underpowered = true\n",
-            runs.display()
-        ),
-    )
-    .unwrap();
+    let keys = "tasks = [0, 1]\ntrials = 6\nuntil_decided = true\nmin_effect = 0.5\nbeta = 0.2\nlooks = 3\naccept_underpowered = true\n";
+    let (job, runs) = nightly_job(tmp.path(), keys);
     let first = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
     assert!(first.status.success() && text(&first).contains("first baseline"), "{}", text(&first));
     let second = run(&["nightly", job.to_str().unwrap()], 5 * MIN);
