@@ -98,8 +98,14 @@ pub fn start(policy: Arc<dyn Policy>) -> PolicyClient {
     PolicyClient { tx, spec, policy: hooks }
 }
 
-/// A chunk that is empty, has the wrong width or holds NaN/inf never reaches a simulator.
-/// `who` names the source in the message ("policy", "the server").
+/// The largest action value a chunk may hold. The env's actions are in [-1, 1] and robosuite
+/// clips what is outside; a value beyond this is no action but a broken policy or server (a
+/// unit mix-up, garbage decoded as floats), so its episode fails instead of being clipped quietly.
+pub const MAX_ACTION_MAGNITUDE: f64 = 1e6;
+
+/// A chunk that is empty, has the wrong width or holds NaN/inf (or a value beyond
+/// [`MAX_ACTION_MAGNITUDE`]) never reaches a simulator. `who` names the source in the message
+/// ("policy", "the server").
 pub fn check_chunk(action_dim: usize, chunk: ActionChunk, who: &str) -> Result<ActionChunk, String> {
     if chunk.is_empty() {
         return Err(format!("{who} returned an empty action chunk"));
@@ -110,6 +116,12 @@ pub fn check_chunk(action_dim: usize, chunk: ActionChunk, who: &str) -> Result<A
         }
         if let Some(d) = a.iter().position(|v| !v.is_finite()) {
             return Err(format!("{who} returned a non-finite action (value {} at chunk index {t}, dim {d})", a[d]));
+        }
+        if let Some(d) = a.iter().position(|v| v.abs() > MAX_ACTION_MAGNITUDE) {
+            return Err(format!(
+                "{who} returned an action value {:e} at chunk index {t}, dim {d}: beyond ±{MAX_ACTION_MAGNITUDE:e} (env actions are in [-1, 1])",
+                a[d]
+            ));
         }
     }
     Ok(chunk)
@@ -126,5 +138,8 @@ mod tests {
         assert!(check_chunk(2, vec![vec![0.0]], "policy").unwrap_err().contains("dimension 1"));
         assert!(check_chunk(2, vec![], "policy").is_err());
         assert!(check_chunk(2, vec![vec![0.1, -1.0]], "policy").is_ok());
+        let huge = check_chunk(2, vec![vec![0.0, 0.5], vec![1e300, 0.0]], "the server").unwrap_err();
+        assert!(huge.contains("action value 1e300 at chunk index 1, dim 0"), "{huge}");
+        assert!(check_chunk(1, vec![vec![-1e6]], "policy").is_ok(), "large but clipped by the env: still an action");
     }
 }
