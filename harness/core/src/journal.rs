@@ -181,7 +181,27 @@ pub fn read(path: &Path) -> Result<BTreeMap<String, EpisodeRecord>> {
     if let Some(d) = &parsed.damage {
         eprintln!("warning: {}: ignoring {d}", path.display());
     }
+    if let Some(c) = conflicts_note(path, &parsed.conflicts) {
+        eprintln!("warning: {c}");
+    }
     Ok(parsed.records)
+}
+
+/// Episodes with a second evaluated record that differs from the first: the harness runs an
+/// episode once, so such a line came from an edit or a journal pasted together. The first record
+/// is the one counted; this says so, and how to move the others aside.
+fn conflicts_note(path: &Path, conflicts: &[(usize, String)]) -> Option<String> {
+    let (first, _) = conflicts.first()?;
+    let keys: Vec<&str> = conflicts.iter().take(5).map(|(_, k)| k.as_str()).collect();
+    let more = if conflicts.len() > 5 { ", ..." } else { "" };
+    Some(format!(
+        "{}: {} line(s) (the first: line {first}) record episodes already recorded with another result ({}{more}); \
+         the first record of each is counted. `fomo-eval repair {}` moves the later ones to episodes.rejected.jsonl",
+        path.display(),
+        conflicts.len(),
+        keys.join(", "),
+        path.parent().unwrap_or(Path::new(".")).display()
+    ))
 }
 
 /// The records of a journal another process may be appending to (`status`): a torn last line is
@@ -196,6 +216,8 @@ struct Parsed {
     valid_len: usize,
     /// What follows them, described (bytes, line, why), if anything.
     damage: Option<String>,
+    /// (line, episode) of every evaluated record of an episode that already had a different one.
+    conflicts: Vec<(usize, String)>,
 }
 
 fn parse(path: &Path) -> Result<Parsed> {
@@ -203,6 +225,7 @@ fn parse(path: &Path) -> Result<Parsed> {
     let mut records = BTreeMap::new();
     let mut valid_len = 0usize;
     let mut damage = None;
+    let mut conflicts = Vec::new();
     for (i, line) in text.split_inclusive(|b| *b == b'\n').enumerate() {
         let n = i + 1;
         if !line.ends_with(b"\n") {
@@ -220,6 +243,8 @@ fn parse(path: &Path) -> Result<Parsed> {
                     std::collections::btree_map::Entry::Occupied(mut o) => {
                         if o.get().outcome == Outcome::Error && rec.outcome != Outcome::Error {
                             o.insert(rec);
+                        } else if conflicting(o.get(), &rec) {
+                            conflicts.push((n, rec.key()));
                         }
                     }
                 }
@@ -237,7 +262,13 @@ fn parse(path: &Path) -> Result<Parsed> {
             ),
         }
     }
-    Ok(Parsed { records, valid_len, damage })
+    Ok(Parsed { records, valid_len, damage, conflicts })
+}
+
+/// A later evaluated record of an evaluated episode that says something else (an exact copy of
+/// the line is harmless: it counts once).
+fn conflicting(first: &EpisodeRecord, later: &EpisodeRecord) -> bool {
+    first.outcome != Outcome::Error && later.outcome != Outcome::Error && first != later
 }
 
 /// What `repair` found (and, unless a dry run, did).
@@ -257,8 +288,15 @@ pub fn repair(path: &Path, dry_run: bool) -> Result<Repair> {
     let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let (mut kept, mut rejected, mut moved) = (Vec::new(), Vec::new(), Vec::new());
     let mut n_kept = 0;
+    // The first evaluated record of each episode; a later one that differs goes aside too.
+    let mut evaluated: BTreeMap<String, EpisodeRecord> = BTreeMap::new();
     for (i, line) in text.split_inclusive(|b| *b == b'\n').enumerate() {
-        if line.ends_with(b"\n") && serde_json::from_slice::<EpisodeRecord>(line).is_ok() {
+        let rec = line.ends_with(b"\n").then(|| serde_json::from_slice::<EpisodeRecord>(line).ok()).flatten();
+        let conflict = rec.as_ref().is_some_and(|r| evaluated.get(&r.key()).is_some_and(|first| conflicting(first, r)));
+        if let (Some(r), false) = (rec, conflict) {
+            if r.outcome != Outcome::Error {
+                evaluated.entry(r.key()).or_insert(r);
+            }
             kept.extend_from_slice(line);
             n_kept += 1;
         } else {
@@ -292,6 +330,7 @@ pub struct Journal {
     path: PathBuf,
     file: File,
     cut: Option<String>,
+    conflicts: Option<String>,
 }
 
 impl Journal {
@@ -299,9 +338,10 @@ impl Journal {
     /// line from a killed process is cut off so the next append starts on a clean line.
     pub fn open(path: &Path) -> Result<(Self, BTreeMap<String, EpisodeRecord>)> {
         let mut done = BTreeMap::new();
-        let mut cut = None;
+        let (mut cut, mut conflicts) = (None, None);
         if path.exists() {
             let parsed = parse(path)?;
+            conflicts = conflicts_note(path, &parsed.conflicts);
             done = parsed.records;
             if let Some(d) = parsed.damage {
                 OpenOptions::new().write(true).open(path)?.set_len(parsed.valid_len as u64)?;
@@ -313,12 +353,17 @@ impl Journal {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open the journal {}", path.display()))?;
-        Ok((Self { path: path.to_path_buf(), file, cut }, done))
+        Ok((Self { path: path.to_path_buf(), file, cut, conflicts }, done))
     }
 
     /// What opening the journal cut from its end, if anything (for the run's log).
     pub fn cut(&self) -> Option<&str> {
         self.cut.as_deref()
+    }
+
+    /// Records of episodes already recorded with another result, if any (for the run's log).
+    pub fn conflicts(&self) -> Option<&str> {
+        self.conflicts.as_deref()
     }
 
     /// Appends one line, durably. A failed append (a full disk) is undone: the file is cut back to
@@ -412,6 +457,18 @@ pub(crate) mod tests {
         let (_, done) = Journal::open(&path).unwrap();
         assert_eq!(done.len(), 1);
         assert_eq!(done["libero_goal/1/0"].outcome, Outcome::Success);
+        // Said (the first record is counted), and repair moves the conflicting line aside.
+        let parsed = parse(&path).unwrap();
+        assert_eq!(parsed.conflicts, vec![(2, "libero_goal/1/0".to_string())]);
+        let note = conflicts_note(&path, &parsed.conflicts).unwrap();
+        assert!(note.contains("1 line(s) (the first: line 2)") && note.contains("fomo-eval repair"), "{note}");
+        let fixed = repair(&path, false).unwrap();
+        assert_eq!((fixed.kept, fixed.moved.len()), (1, 1));
+        assert!(parse(&path).unwrap().conflicts.is_empty());
+        // An exact copy of a line is no conflict.
+        let line = std::fs::read(&path).unwrap();
+        std::fs::write(&path, [&line[..], &line[..]].concat()).unwrap();
+        assert!(parse(&path).unwrap().conflicts.is_empty());
     }
 
     #[test]

@@ -33,8 +33,9 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
-    /// Move the unreadable lines of a run's journal aside (to episodes.rejected.jsonl) and keep the
-    /// rest, so a damaged journal can be resumed and reported again
+    /// Move the unreadable lines of a run's journal aside (to episodes.rejected.jsonl), and the
+    /// records of episodes already recorded with another result, and keep the rest, so a damaged
+    /// journal can be resumed and reported again
     #[command(after_help = "A run cuts a torn or unreadable *last* line itself (and says so); a damaged line\n\
         in the middle of episodes.jsonl stops resume and report until it is repaired. The episodes whose\n\
         lines are moved aside run again on --resume.")]

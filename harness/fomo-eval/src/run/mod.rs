@@ -286,6 +286,9 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     if let Some(cut) = journal.cut() {
         reporter.note(format!("warning: {cut}"));
     }
+    if let Some(conflicts) = journal.conflicts() {
+        reporter.note(format!("warning: {conflicts}"));
+    }
     if let Some(available) = Machine::memory_available_gib() {
         let need = workers as f64 * WORKER_MEMORY_GIB;
         if need > available {
