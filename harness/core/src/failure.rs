@@ -109,6 +109,14 @@ impl FailureClass {
     }
 }
 
+/// "12 never_reached, 3 grasp_lost": counts of failure classes, the most frequent first (ties
+/// in the classes' order); empty when nothing was classified.
+pub fn summary(counts: &std::collections::BTreeMap<FailureClass, u64>) -> String {
+    let mut v: Vec<(&FailureClass, &u64)> = counts.iter().collect();
+    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    v.iter().map(|(c, n)| format!("{n} {}", c.as_str())).collect::<Vec<_>>().join(", ")
+}
+
 /// The failure class of an episode; None for a success, and for a failure without facts (a
 /// journal written before they were recorded).
 pub fn classify(outcome: Outcome, facts: Option<&GoalFacts>) -> Option<FailureClass> {

@@ -47,9 +47,7 @@ impl Rate {
 impl Cell {
     /// "12 never_reached, 3 grasp_lost" (most frequent first); empty when nothing was classified.
     pub fn failure_summary(&self) -> String {
-        let mut v: Vec<(&FailureClass, &u64)> = self.failures.iter().collect();
-        v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
-        v.iter().map(|(c, n)| format!("{n} {}", c.as_str())).collect::<Vec<_>>().join(", ")
+        crate::failure::summary(&self.failures)
     }
 
     fn from_counts(successes: u64, failures: u64, errors: u64) -> Self {

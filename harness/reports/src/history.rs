@@ -67,7 +67,7 @@ pub struct TrendPoint {
     pub status: String,
     /// Failure classes and their counts (empty for runs registered before histories kept them,
     /// or whose journals predate protocol 11).
-    pub failures: std::collections::BTreeMap<String, u64>,
+    pub failures: std::collections::BTreeMap<fomo_core::failure::FailureClass, u64>,
 }
 
 impl History {
@@ -242,7 +242,7 @@ impl History {
                     (false, "decided") => "decided",
                     _ => "",
                 },
-                failure_text(&p.failures)
+                fomo_core::failure::summary(&p.failures)
             ));
         }
         if out.is_empty() {
@@ -250,13 +250,6 @@ impl History {
         }
         Ok(out)
     }
-}
-
-/// "12 never_reached, 3 grasp_lost": the most frequent first (as report.md's table).
-fn failure_text(failures: &std::collections::BTreeMap<String, u64>) -> String {
-    let mut v: Vec<(&String, &u64)> = failures.iter().collect();
-    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
-    v.iter().map(|(c, n)| format!("{n} {c}")).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]
@@ -324,7 +317,7 @@ mod tests {
         let points = h.trend_points(None).unwrap();
         assert_eq!(points.len(), 2);
         assert!(points[0].failures.is_empty(), "an old row has none");
-        assert_eq!(points[1].failures.get("grasp_lost"), Some(&2));
+        assert_eq!(points[1].failures.get(&FailureClass::GraspLost), Some(&2));
         let trend = h.trend(None).unwrap();
         assert!(trend.contains("accepted  failures") && trend.contains("2 grasp_lost"), "{trend}");
     }

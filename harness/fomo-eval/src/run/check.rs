@@ -90,7 +90,7 @@ impl Checker {
             episodes_run,
             episodes_planned: self.planned_episodes,
             episodes_saved: self.saved,
-            evidence: self.evidence.unwrap_or(Bets::new(self.asked.design.min_effect).evidence()),
+            evidence: self.evidence.unwrap_or_else(|| Bets::new(self.asked.design.min_effect).evidence()),
         }
     }
 }
