@@ -209,15 +209,18 @@ fn a_killed_worker_is_replaced_and_its_episode_retried() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("killed by signal 9"), "{}", text(&o));
 }
 
+/// A worker killed while it starts (a flaky machine: the OOM killer, a node's watchdog) is a flaky
+/// start, tried again after a back-off, and the run goes on with the others. What the executor
+/// does after that (more tries, retiring, the run failing when every worker retired) is
+/// unit-tested against fake workers (harness/fomo-eval/src/run/tests.rs).
 #[test]
-fn a_worker_that_cannot_be_started_again_retires_and_the_run_goes_on_with_the_others() {
+fn a_worker_killed_while_it_starts_is_tried_again_and_the_run_goes_on_with_the_others() {
     let tmp = tempfile::tempdir().unwrap();
     let out = out_dir(&tmp, "run");
-    let args = ["run", "libero-goal", "--tasks", "0,1,2", "--trials", "2", "--max-steps", "8", "--policy", "zero", "--workers", "2"];
+    let args = ["run", "libero-goal", "--tasks", "0,1", "--trials", "1", "--max-steps", "8", "--policy", "zero", "--workers", "2"];
     let mut child = spawn_piped(&[&args[..], &["--out", &out]].concat());
     let orchestrator = child.id();
-    // Every start of worker w1 is killed as soon as its process appears (a flaky machine: the OOM
-    // killer, a node's watchdog); w0 is left alone.
+    // Every start of worker w1 is killed as soon as its process appears; w0 is left alone.
     let is_w1 =
         |pid: &u32| std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| String::from_utf8_lossy(&c).contains("--worker-id\0w1\0"));
     let mut killed = 0;
@@ -233,11 +236,10 @@ fn a_worker_that_cannot_be_started_again_retires_and_the_run_goes_on_with_the_ot
     let o = wait_output(child, MIN);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "the run must go on without w1: {}", text(&o));
-    assert!(killed >= 2, "w1 was started {killed} time(s)");
-    assert!(err.contains("worker w1 could not be started again; the run goes on with the other workers"), "{err}");
-    assert!(err.contains("trying again in 2 s"), "a flaky start is retried after a back-off: {err}");
+    assert!(killed >= 1, "w1 was never started");
+    assert!(err.contains("worker w1 failed to start (try 1; trying again in 2 s)"), "a killed start is a flaky one: {err}");
     let eps = episodes(out.as_ref());
-    assert_eq!(eps.len(), 6, "{}", text(&o));
+    assert_eq!(eps.len(), 2, "{}", text(&o));
     assert!(eps.iter().all(|e| e["worker"] == "w0" && e["outcome"] != "error"), "{eps:#?}");
 }
 

@@ -54,14 +54,25 @@ pub enum RunEvent {
     },
 }
 
+/// Something else that sees every event as it is shown (the runner's unit tests watch with one).
+pub type Tap = Box<dyn FnMut(&RunEvent) + Send>;
+
 pub struct Reporter {
     progress: Progress,
     format: MessageFormat,
+    tap: Option<Tap>,
 }
 
 impl Reporter {
     pub fn new(format: MessageFormat, planned: usize, already: usize, workers: usize) -> Self {
-        Reporter { progress: Progress::new(planned, already, workers), format }
+        Reporter { progress: Progress::new(planned, already, workers), format, tap: None }
+    }
+
+    /// `tap` sees every event from now on, right after it is shown.
+    #[cfg(test)]
+    pub fn with_tap(mut self, tap: Tap) -> Self {
+        self.tap = Some(tap);
+        self
     }
 
     /// Counts episodes finished in earlier sessions into the running success rate.
@@ -80,6 +91,9 @@ impl Reporter {
             RunEvent::Note { text } => self.progress.note(text),
             RunEvent::EpisodeFinished { record } => self.progress.finished(record),
             RunEvent::RunStarted { .. } | RunEvent::RunFinished { .. } => {}
+        }
+        if let Some(tap) = self.tap.as_mut() {
+            tap(ev);
         }
     }
 

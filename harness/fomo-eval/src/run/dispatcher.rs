@@ -7,10 +7,8 @@ use std::collections::BTreeMap;
 
 use anyhow::{anyhow, Result};
 use serde_json::Value;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinSet;
-
-use tokio::sync::oneshot;
 
 use super::check::Checker;
 use super::executor::ToDispatcher;
@@ -35,9 +33,12 @@ pub struct Dispatcher {
     /// in rounds).
     pub check: Option<Checker>,
     /// Episodes handed out and not finished yet.
-    pub in_flight: usize,
+    in_flight: usize,
     /// Executors waiting for the next round (the open one is handed out, a look is due).
-    pub parked: Vec<(Option<Held>, oneshot::Sender<Option<EpisodePlan>>)>,
+    parked: Vec<(Option<Held>, oneshot::Sender<Option<EpisodePlan>>)>,
+    /// True once nothing is left to hand out: an executor still trying to start a worker then
+    /// stops trying instead of holding up a run whose episodes are all running or done.
+    nothing_left: watch::Sender<bool>,
 }
 
 /// How the executors' work ended.
@@ -48,9 +49,30 @@ pub enum Stop {
 }
 
 impl Dispatcher {
-    /// Serves the executors until they have all finished, one fails, or the run is interrupted.
-    pub async fn serve(&mut self, events: &mut mpsc::UnboundedReceiver<ToDispatcher>, executors: &mut JoinSet<Result<()>>) -> Result<Stop> {
-        let interrupt = interrupted();
+    /// A dispatcher of `queue`; `records` are the journal's (earlier sessions').
+    pub fn new(
+        queue: Dispatch,
+        journal: Journal,
+        reporter: Reporter,
+        records: BTreeMap<String, EpisodeRecord>,
+        check: Option<Checker>,
+    ) -> Self {
+        let nothing_left = watch::Sender::new(queue.is_empty());
+        Dispatcher { queue, journal, reporter, records, simulator: None, retired: 0, check, in_flight: 0, parked: Vec::new(), nothing_left }
+    }
+
+    /// What an executor watches to know that nothing is left to hand out.
+    pub fn nothing_left(&self) -> watch::Receiver<bool> {
+        self.nothing_left.subscribe()
+    }
+    /// Serves the executors until they have all finished, one fails, or `interrupt` fires (the
+    /// run's: Ctrl-C or SIGTERM, [`interrupted`]).
+    pub async fn serve(
+        &mut self,
+        events: &mut mpsc::UnboundedReceiver<ToDispatcher>,
+        executors: &mut JoinSet<Result<()>>,
+        interrupt: impl std::future::Future<Output = ()>,
+    ) -> Result<Stop> {
         tokio::pin!(interrupt);
         let mut open = true;
         loop {
@@ -96,6 +118,8 @@ impl Dispatcher {
             }
             ToDispatcher::Event(ev) => self.event(ev)?,
         }
+        let empty = self.queue.is_empty();
+        self.nothing_left.send_if_modified(|was| std::mem::replace(was, empty) != empty);
         Ok(())
     }
 
@@ -183,7 +207,8 @@ impl Dispatcher {
     }
 }
 
-async fn interrupted() {
+/// Ctrl-C or SIGTERM.
+pub async fn interrupted() {
     use tokio::signal::unix::{signal, SignalKind};
     let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
     tokio::select! {

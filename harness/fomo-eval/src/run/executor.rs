@@ -1,20 +1,21 @@
 //! One executor per worker: asks the dispatcher for its next episode, keeps a worker process alive
 //! for it (starting, replacing after a crash or hang), runs the episode and sends back what
-//! happened. It owns nothing of the run: every record goes to the dispatcher as a message.
+//! happened. It owns nothing of the run: every record goes to the dispatcher as a message. It
+//! reaches its worker only through [`Workers`], so its decisions are unit-tested against a fake.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
 use serde_json::Value;
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot, watch};
 
+use super::workers::Workers;
 use crate::dispatch::Held;
-use crate::episode::{self, EpisodeSettings, WorkerSlot};
 use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
 use crate::plan::EpisodePlan;
-use crate::policy::runtime::PolicyClient;
 use crate::reporter::RunEvent;
-use crate::worker::{WorkerError, WorkerHandle, WorkerLaunch};
+use crate::worker::WorkerError;
 
 /// What an executor sends the dispatcher.
 pub enum ToDispatcher {
@@ -37,17 +38,34 @@ pub enum ToDispatcher {
 
 /// An executor's side of the channel to the dispatcher.
 #[derive(Clone)]
-pub struct DispatcherLink(mpsc::UnboundedSender<ToDispatcher>);
+pub struct DispatcherLink {
+    tx: mpsc::UnboundedSender<ToDispatcher>,
+    nothing_left: watch::Receiver<bool>,
+}
 
 impl DispatcherLink {
-    pub fn new(tx: mpsc::UnboundedSender<ToDispatcher>) -> Self {
-        DispatcherLink(tx)
+    pub fn new(tx: mpsc::UnboundedSender<ToDispatcher>, nothing_left: watch::Receiver<bool>) -> Self {
+        DispatcherLink { tx, nothing_left }
     }
 
     /// A send fails only when the dispatcher has stopped (interrupt, failure): the executor is
     /// about to be aborted, so there is no one left to tell.
     fn send(&self, msg: ToDispatcher) {
-        let _ = self.0.send(msg);
+        let _ = self.tx.send(msg);
+    }
+
+    /// Every episode has been handed out (the running ones are their executors' to finish).
+    fn nothing_left(&self) -> bool {
+        *self.nothing_left.borrow()
+    }
+
+    /// Waits `wait`; false when nothing was left to hand out by then (it stops waiting at once).
+    async fn wait_unless_nothing_left(&self, wait: Duration) -> bool {
+        let mut watch = self.nothing_left.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(wait) => !self.nothing_left(),
+            _ = watch.wait_for(|empty| *empty) => false,
+        }
     }
 
     async fn next(&self, held: Option<Held>) -> Option<EpisodePlan> {
@@ -72,30 +90,42 @@ impl DispatcherLink {
 /// How every executor of a run works.
 #[derive(Clone)]
 pub struct ExecutorSettings {
-    pub launch: WorkerLaunch,
-    pub episodes: std::sync::Arc<EpisodeSettings>,
     pub max_retries: u32,
     /// Set once any worker of this run has completed its handshake: from then on the environment
     /// is known to work, and a failed start is a flaky one.
-    pub started: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    pub started: Arc<std::sync::atomic::AtomicBool>,
+    /// The waits before each new try of a flaky start; when they are spent, the worker retires.
+    pub start_waits: Vec<Duration>,
 }
 
 /// A flaky start is tried again after 2, 4, 8, 16, 30 s (then the worker retires): long enough for
 /// a briefly overloaded machine to recover, short against a run.
-const FLAKY_START_WAITS: [u64; 5] = [2, 4, 8, 16, 30];
+pub const FLAKY_START_WAITS: [u64; 5] = [2, 4, 8, 16, 30];
 
-pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, s: ExecutorSettings) -> Result<()> {
+impl ExecutorSettings {
+    pub fn new(max_retries: u32) -> Self {
+        ExecutorSettings {
+            max_retries,
+            started: Default::default(),
+            start_waits: FLAKY_START_WAITS.iter().map(|&s| Duration::from_secs(s)).collect(),
+        }
+    }
+}
+
+pub async fn executor<W: Workers>(index: usize, link: DispatcherLink, workers: Arc<W>, s: ExecutorSettings) -> Result<()> {
+    let workers = &*workers;
     let mut generation = 0u32;
-    let mut slot: Option<WorkerSlot> = None;
+    let mut slot: Option<W::Worker> = None;
     // The task whose env this worker holds (docs/evaluation.md: the next trial of it is cheapest).
     let mut held: Option<Held> = None;
     loop {
         // A worker first, then work: a worker that cannot be started retires holding no episode,
         // so no episode waits on it while the others finish.
         if slot.is_none() {
-            match start(&s, index, &mut generation, &link).await? {
-                Some(started) => slot = Some(started),
-                None => {
+            match start(workers, &s, index, &mut generation, &link, Need::ForWork).await? {
+                Spawned::Worker(started) => slot = Some(started),
+                Spawned::NotNeeded => break,
+                Spawned::Retire => {
                     retire(&link, index);
                     return Ok(());
                 }
@@ -109,9 +139,9 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
         let record = loop {
             attempt += 1;
             if slot.is_none() {
-                match start(&s, index, &mut generation, &link).await? {
-                    Some(started) => slot = Some(started),
-                    None => {
+                match start(workers, &s, index, &mut generation, &link, Need::ForEpisode).await? {
+                    Spawned::Worker(started) => slot = Some(started),
+                    Spawned::Retire | Spawned::NotNeeded => {
                         cannot_restart = true;
                         break EpisodeRecord {
                             error: Some(format!(
@@ -126,16 +156,20 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
                 }
             }
             let current = slot.as_mut().expect("worker slot is filled above");
-            let pid = current.handle.pid().unwrap_or(0);
-            current.status =
-                format!("pid {pid}: {} task {} trial {} (attempt {attempt})", plan.key.suite, plan.key.task_index, plan.key.trial);
-            link.status(index, current.status.clone());
-            match episode::run(current, &plan, &s.episodes, &client, attempt).await {
+            let status = format!(
+                "{}: {} task {} trial {} (attempt {attempt})",
+                W::name(current),
+                plan.key.suite,
+                plan.key.task_index,
+                plan.key.trial
+            );
+            link.status(index, status.clone());
+            match workers.run(current, &plan, attempt, status).await {
                 Ok(rec) => break rec,
                 Err(fault) => {
                     link.note(format!("worker w{index} failed on {} (attempt {attempt} of {}): {fault}", plan.id(), s.max_retries + 1));
                     if let Some(dead) = slot.take() {
-                        dead.handle.kill().await;
+                        W::kill(dead).await;
                     }
                     spent += fault.wall_s;
                     if attempt > s.max_retries {
@@ -157,24 +191,45 @@ pub async fn executor(index: usize, link: DispatcherLink, client: PolicyClient, 
         }
     }
     link.status(index, "done");
-    if let Some(s) = slot {
-        s.handle.shutdown(Duration::from_secs(5)).await;
+    if let Some(w) = slot {
+        W::shutdown(w, Duration::from_secs(5)).await;
     }
     Ok(())
 }
 
-/// A started worker in its slot, its simulator announced to the dispatcher; None: it retires.
-async fn start(s: &ExecutorSettings, index: usize, generation: &mut u32, link: &DispatcherLink) -> Result<Option<WorkerSlot>> {
+/// Why a worker is being started.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Need {
+    /// To take work: not needed any more once nothing is left to hand out.
+    ForWork,
+    /// For the episode this executor holds (a retry).
+    ForEpisode,
+}
+
+/// How starting a worker ended.
+enum Spawned<W> {
+    Worker(W),
+    /// It cannot be started: the executor retires.
+    Retire,
+    /// Nothing was left to hand out while it was trying ([`Need::ForWork`] only).
+    NotNeeded,
+}
+
+/// A started worker, its simulator announced to the dispatcher.
+async fn start<W: Workers>(
+    workers: &W,
+    s: &ExecutorSettings,
+    index: usize,
+    generation: &mut u32,
+    link: &DispatcherLink,
+    need: Need,
+) -> Result<Spawned<W::Worker>> {
     link.status(index, "starting worker");
-    let Some(handle) = spawn_with_retries(s, index, generation, link).await? else { return Ok(None) };
-    let mut simulator = handle.hello.header.get("versions").cloned().unwrap_or(Value::Null);
-    for key in ["render_backend", "gl"] {
-        if let Some(v) = handle.hello.header.get(key) {
-            simulator[key] = v.clone();
-        }
+    let spawned = spawn_with_retries(workers, s, index, generation, link, need).await?;
+    if let Spawned::Worker(worker) = &spawned {
+        link.send(ToDispatcher::Hello { simulator: W::simulator(worker) });
     }
-    link.send(ToDispatcher::Hello { simulator });
-    Ok(Some(WorkerSlot::new(handle, link.clone(), index)))
+    Ok(spawned)
 }
 
 fn retire(link: &DispatcherLink, index: usize) {
@@ -186,23 +241,29 @@ fn retire(link: &DispatcherLink, index: usize) {
 /// before any worker of the run has started, or cannot be spawned, or speaks another protocol)
 /// stops the run with the worker's own log tail. A flaky start (killed, hung, or any failure once
 /// another worker has started) is tried again after a back-off; a worker that still cannot start
-/// retires (None) and the run goes on with the others.
-async fn spawn_with_retries(
+/// retires and the run goes on with the others. A worker wanted only to take work stops trying
+/// as soon as nothing is left to hand out: it never holds up a run whose episodes are all taken.
+async fn spawn_with_retries<W: Workers>(
+    workers: &W,
     s: &ExecutorSettings,
     index: usize,
     generation: &mut u32,
     link: &DispatcherLink,
-) -> Result<Option<WorkerHandle>> {
+    need: Need,
+) -> Result<Spawned<W::Worker>> {
     use std::sync::atomic::Ordering;
     let mut tries = 0usize;
     loop {
+        if need == Need::ForWork && link.nothing_left() {
+            return Ok(Spawned::NotNeeded);
+        }
         tries += 1;
-        let result = WorkerHandle::spawn(&s.launch, index, *generation).await;
+        let result = workers.spawn(index, *generation, link).await;
         *generation += 1;
         let e = match result {
-            Ok(handle) => {
+            Ok(worker) => {
                 s.started.store(true, Ordering::SeqCst);
-                return Ok(Some(handle));
+                return Ok(Spawned::Worker(worker));
             }
             Err(e @ WorkerError::VersionMismatch { .. }) => return Err(anyhow!("{e}")),
             Err(e) if !e.is_worker_fault() => return Err(anyhow!("{e}\n  fix: run `fomo-eval doctor`")),
@@ -218,11 +279,15 @@ async fn spawn_with_retries(
             link.note(format!("worker w{index} failed to start (try {tries}): {e}"));
             continue;
         }
-        let Some(&wait) = FLAKY_START_WAITS.get(tries - 1) else {
+        let Some(&wait) = s.start_waits.get(tries - 1) else {
             link.note(format!("worker w{index} failed to start {tries} times, the last: {e}"));
-            return Ok(None);
+            return Ok(Spawned::Retire);
         };
-        link.note(format!("worker w{index} failed to start (try {tries}; trying again in {wait} s): {e}"));
-        tokio::time::sleep(Duration::from_secs(wait)).await;
+        link.note(format!("worker w{index} failed to start (try {tries}; trying again in {} s): {e}", wait.as_secs_f64()));
+        match need {
+            Need::ForWork if !link.wait_unless_nothing_left(wait).await => return Ok(Spawned::NotNeeded),
+            Need::ForWork => {}
+            Need::ForEpisode => tokio::time::sleep(wait).await,
+        }
     }
 }

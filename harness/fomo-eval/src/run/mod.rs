@@ -8,6 +8,9 @@ mod check;
 pub use crate::sequential::UntilDecided;
 mod dispatcher;
 mod executor;
+#[cfg(test)]
+mod tests;
+mod workers;
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -161,28 +164,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let socket_base = socket_base()?;
     let lock = prepare_out_dir(&opts.out, opts.resume)?;
     let (journal, mut done) = Journal::open(&opts.out.join("episodes.jsonl"))?;
-    let retried = if opts.retry_errors {
-        let errors: Vec<String> = done.iter().filter(|(_, r)| r.outcome == Outcome::Error).map(|(k, _)| k.clone()).collect();
-        errors.iter().for_each(|k| drop(done.remove(k)));
-        errors.len()
-    } else {
-        0
-    };
-    // Each planned episode's seed, by id: a journal record must be of one of them, with its seed.
-    let planned_seed: BTreeMap<String, u64> = plan.iter().map(|p| (p.id(), p.key.seed)).collect();
-    if let Some(stray) = done.keys().find(|k| !planned_seed.contains_key(*k)) {
-        bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", opts.out.display())));
-    }
-    // A journal record of another seed (a journal copied from another run, say) is not this run's.
-    if let Some((id, r)) = done.iter().find(|(id, r)| planned_seed.get(*id).is_some_and(|s| *s != r.seed)) {
-        bail!(BadInput(anyhow!(
-            "{}: episode {id} in the journal ran with seed {}, this run's plan has seed {}: the journal is not this run's",
-            opts.out.display(),
-            r.seed,
-            planned_seed[id]
-        )));
-    }
-    let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
+    let (remaining, retried) = still_to_run(&plan, &mut done, opts.retry_errors, &opts.out)?;
     refuse_what_is_no_longer_computed(config, &remaining, &opts.out)?;
 
     let inputs = inputs::digests(config).map_err(BadInput::from)?;
@@ -338,8 +320,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
         None => Dispatch::new(remaining),
     };
-    let dispatcher =
-        Dispatcher { queue, journal, reporter, records: done, simulator: None, retired: 0, check, in_flight: 0, parked: Vec::new() };
+    let dispatcher = Dispatcher::new(queue, journal, reporter, done, check);
     Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
 }
 
@@ -361,19 +342,70 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
         startup_timeout: Duration::from_secs(180),
         render_threads: render_threads(p.workers),
     };
-    let settings = ExecutorSettings { launch, episodes: p.settings.clone(), max_retries: opts.max_retries, started: Default::default() };
-    let client = crate::policy::runtime::start(p.policy.clone());
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-    let mut executors = JoinSet::new();
-    for index in 0..p.workers {
-        executors.spawn(executor::executor(index, DispatcherLink::new(tx.clone()), client.clone(), settings.clone()));
-    }
-    drop((tx, client));
-    let stop = p.dispatcher.serve(&mut rx, &mut executors).await;
-    executors.abort_all();
-    while executors.join_next().await.is_some() {}
+    let simulators = workers::Simulators { launch, episodes: p.settings.clone(), client: crate::policy::runtime::start(p.policy.clone()) };
+    let stop =
+        serve_executors(&mut p.dispatcher, simulators, p.workers, ExecutorSettings::new(opts.max_retries), dispatcher::interrupted()).await;
     let _ = std::fs::remove_dir_all(&sock_dir);
     stop
+}
+
+/// One executor per worker, served by the dispatcher until the work is done, one fails, or
+/// `interrupt` fires; then every executor is aborted (dropping a worker kills its process).
+async fn serve_executors<W: workers::Workers>(
+    dispatcher: &mut Dispatcher,
+    workers: W,
+    count: usize,
+    settings: ExecutorSettings,
+    interrupt: impl std::future::Future<Output = ()>,
+) -> Result<Stop> {
+    let workers = Arc::new(workers);
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut executors = JoinSet::new();
+    for index in 0..count {
+        let link = DispatcherLink::new(tx.clone(), dispatcher.nothing_left());
+        executors.spawn(executor::executor(index, link, workers.clone(), settings.clone()));
+    }
+    // The executors hold the only senders (and the real workers' policy client): when they are all
+    // gone, so is the channel and the policy's runtime.
+    drop((tx, workers));
+    let stop = dispatcher.serve(&mut rx, &mut executors, interrupt).await;
+    executors.abort_all();
+    while executors.join_next().await.is_some() {}
+    stop
+}
+
+/// What this session runs: the planned episodes the journal does not hold (`done`, from which
+/// `--retry-errors` first takes the `error` records), in plan order, and how many errors it took.
+/// A journal holding an episode this plan lacks, or one run with another seed, is not this run's.
+fn still_to_run(
+    plan: &[EpisodePlan],
+    done: &mut BTreeMap<String, EpisodeRecord>,
+    retry_errors: bool,
+    out: &Path,
+) -> Result<(VecDeque<EpisodePlan>, usize)> {
+    let retried = if retry_errors {
+        let errors: Vec<String> = done.iter().filter(|(_, r)| r.outcome == Outcome::Error).map(|(k, _)| k.clone()).collect();
+        errors.iter().for_each(|k| drop(done.remove(k)));
+        errors.len()
+    } else {
+        0
+    };
+    // Each planned episode's seed, by id: a journal record must be of one of them, with its seed.
+    let planned_seed: BTreeMap<String, u64> = plan.iter().map(|p| (p.id(), p.key.seed)).collect();
+    if let Some(stray) = done.keys().find(|k| !planned_seed.contains_key(*k)) {
+        bail!(BadInput(anyhow!("{} holds episode {stray}, which this run's plan does not contain", out.display())));
+    }
+    // A journal record of another seed (a journal copied from another run, say) is not this run's.
+    if let Some((id, r)) = done.iter().find(|(id, r)| planned_seed.get(*id).is_some_and(|s| *s != r.seed)) {
+        bail!(BadInput(anyhow!(
+            "{}: episode {id} in the journal ran with seed {}, this run's plan has seed {}: the journal is not this run's",
+            out.display(),
+            r.seed,
+            planned_seed[id]
+        )));
+    }
+    let remaining: VecDeque<EpisodePlan> = plan.iter().filter(|p| !done.contains_key(&p.id())).cloned().collect();
+    Ok((remaining, retried))
 }
 
 /// Writes results.json from the journal's records and the manifest's status, prints the table.
