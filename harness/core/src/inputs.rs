@@ -1,5 +1,6 @@
 //! The files a run reads besides the simulator, pinned by content: `--init-states`,
-//! `--policy-config`, `--classification` and the checkpoint of `fomovla:DIR`. run.json stores their
+//! `--policy-config`, `--classification` and the files of a checkpoint directory the policy
+//! loads (the binary knows which policy reads one: `fomovla:DIR`). run.json stores their
 //! digests; a resume whose files changed is refused, naming the file and both digests (a path says
 //! nothing about what is in it).
 
@@ -24,8 +25,8 @@ pub struct InputFile {
 }
 
 /// Every input file of `config`, by role (`init_states`, `policy_config`, `classification`,
-/// `checkpoint/FILE`).
-pub fn digests(config: &RunConfig) -> Result<BTreeMap<String, InputFile>> {
+/// `checkpoint/FILE` for each file of `checkpoint`, the directory the policy loads, if any).
+pub fn digests(config: &RunConfig, checkpoint: Option<&Path>) -> Result<BTreeMap<String, InputFile>> {
     let mut out = BTreeMap::new();
     for (role, path) in
         [("init_states", &config.init_states_file), ("policy_config", &config.policy_config), ("classification", &config.classification)]
@@ -34,9 +35,9 @@ pub fn digests(config: &RunConfig) -> Result<BTreeMap<String, InputFile>> {
             out.insert(role.to_string(), digest(p)?);
         }
     }
-    if let Some(dir) = config.policy.strip_prefix("fomovla:") {
+    if let Some(dir) = checkpoint {
         let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("cannot read the checkpoint {dir}"))?
+            .with_context(|| format!("cannot read the checkpoint {}", dir.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_file())
             .collect();

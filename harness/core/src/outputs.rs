@@ -57,7 +57,8 @@ pub struct DemosConfig {
 /// Where demonstrations start: LIBERO's fixed init states, or scenes the env's own reset draws
 /// from the BDDL's placement regions, which no official init state holds (held out from every
 /// evaluation on the official states).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Scenes {
     /// Trial k starts from official init state k (LIBERO's way of recording).

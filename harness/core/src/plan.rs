@@ -91,7 +91,8 @@ pub struct RunConfig {
 }
 
 /// Which scene trial k of a task starts in (docs/evaluation.md, "Reset schedule").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum ResetSchedule {
     /// The reference loop's: the scene of the (k+1)-th reset after seeding the task's env (LIBERO

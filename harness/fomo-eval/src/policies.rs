@@ -22,6 +22,11 @@ pub struct PolicyOptions<'a> {
     pub log_stages: bool,
 }
 
+/// The checkpoint directory a `--policy` spec loads (`fomovla:DIR`), whose files run.json pins.
+pub fn checkpoint_dir(spec: &str) -> Option<&std::path::Path> {
+    spec.strip_prefix("fomovla:").map(std::path::Path::new)
+}
+
 /// Builds a policy from its `--policy` spec. Remote clients connect here (blocking), so call it
 /// off the async threads.
 pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
@@ -42,7 +47,8 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
         };
         return Ok(Arc::new(remote::RemotePolicy::connect(spec, protocol, url, &ropts)?));
     }
-    let native = spec.strip_prefix("fomovla:").map(|d| (d, false)).or_else(|| spec.strip_prefix("fomovla-random:").map(|f| (f, true)));
+    let native =
+        checkpoint_dir(spec).map(|d| (d, false)).or_else(|| spec.strip_prefix("fomovla-random:").map(|f| (std::path::Path::new(f), true)));
     if let Some((path, random)) = native {
         if opts.config.is_some() {
             bail!("--policy-config applies to policy-server clients; a FoMoVLA checkpoint carries its own config.json");
@@ -54,7 +60,6 @@ pub fn from_spec(spec: &str, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
             log_stages: opts.log_stages,
             ..Default::default()
         };
-        let path = std::path::Path::new(path);
         return Ok(Arc::new(if random {
             fomovla::policy::FomoVlaPolicy::random(path, ropts)?
         } else {

@@ -211,8 +211,8 @@ fn flag_of(key: &str) -> &str {
 
 /// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
 fn absolute_policy_dir(spec: String) -> String {
-    match spec.strip_prefix("fomovla:") {
-        Some(dir) => format!("fomovla:{}", std::path::absolute(dir).map(|p| p.display().to_string()).unwrap_or_else(|_| dir.to_string())),
+    match crate::policies::checkpoint_dir(&spec) {
+        Some(dir) => format!("fomovla:{}", std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf()).display()),
         None => spec,
     }
 }

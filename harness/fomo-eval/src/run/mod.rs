@@ -167,7 +167,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let (remaining, retried) = still_to_run(&plan, &mut done, opts.retry_errors, &opts.out)?;
     refuse_what_is_no_longer_computed(config, &remaining, &opts.out)?;
 
-    let inputs = inputs::digests(config).map_err(BadInput::from)?;
+    let inputs = inputs::digests(config, policies::checkpoint_dir(&config.policy)).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
         let mut m = Manifest::load(&opts.out)?;
         let changed = m.config.differences(config);
