@@ -28,8 +28,7 @@ pub struct Manifest {
     pub machine: Machine,
     pub started_at: String,
     pub ended_at: Option<String>,
-    /// running | completed | decided (a sequential check stopped it early) | interrupted | failed
-    pub status: String,
+    pub status: RunStatus,
     /// Each (re)start of the run: `--resume` appends one.
     pub sessions: Vec<Session>,
     /// How this run applied the protocol where a reader could not guess it (zero-shot, which
@@ -84,7 +83,44 @@ pub struct Session {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub render_devices: Option<Vec<u32>>,
     pub ended_at: Option<String>,
-    pub status: String,
+    pub status: RunStatus,
+}
+
+/// Where a run (run.json `status`) or one of its sessions stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Being written, or its writer was killed (nothing else can tell: `status` reads the journal).
+    Running,
+    /// Every planned episode finished.
+    Completed,
+    /// A sequential check (`nightly` with `until_decided`) decided before the plan was run.
+    Decided,
+    /// Ctrl-C or SIGTERM; `--resume` continues it.
+    Interrupted,
+    /// A write failed or a worker could not start: the journal holds what finished.
+    Failed,
+    /// A merge of shards of which some are missing or not completed.
+    Incomplete,
+}
+
+impl RunStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunStatus::Running => "running",
+            RunStatus::Completed => "completed",
+            RunStatus::Decided => "decided",
+            RunStatus::Interrupted => "interrupted",
+            RunStatus::Failed => "failed",
+            RunStatus::Incomplete => "incomplete",
+        }
+    }
+}
+
+impl std::fmt::Display for RunStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -210,6 +246,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_run_status_reads_and_writes_as_its_name_and_an_unknown_one_is_refused() {
+        use RunStatus::*;
+        for s in [Running, Completed, Decided, Interrupted, Failed, Incomplete] {
+            let json = serde_json::to_string(&s).unwrap();
+            assert_eq!(json, format!("\"{s}\""));
+            assert_eq!(serde_json::from_str::<RunStatus>(&json).unwrap(), s);
+        }
+        let e = serde_json::from_str::<RunStatus>("\"done\"").unwrap_err().to_string();
+        assert!(e.contains("unknown variant `done`, expected one of `running`, `completed`"), "{e}");
+    }
+
     use super::*;
 
     #[test]

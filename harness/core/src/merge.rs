@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 
 use crate::journal::{self, EpisodeRecord, Outcome};
-use crate::manifest::{self, Manifest};
+use crate::manifest::{self, Manifest, RunStatus};
 use crate::results;
 use crate::rundir::RunLock;
 use crate::shard::{self, Merged, MergedShard, PlanDigest, PlannedEpisode, Shard};
@@ -137,7 +137,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, allow_missing: bool, expect: Option<u
         shard_rows.push(MergedShard {
             index: s.shard.index,
             dir: s.dir.display().to_string(),
-            status: s.manifest.status.clone(),
+            status: s.manifest.status,
             finished: held.len(),
             planned,
         });
@@ -197,8 +197,8 @@ fn write(
     }
     manifest.started_at = shards.iter().map(|s| s.manifest.started_at.clone()).min().unwrap_or_default();
     manifest.ended_at = shards.iter().filter_map(|s| s.manifest.ended_at.clone()).max();
-    let all_completed = shards.iter().all(|s| s.manifest.status == "completed");
-    manifest.status = if merged.complete && all_completed { "completed" } else { "incomplete" }.into();
+    let all_completed = shards.iter().all(|s| s.manifest.status == RunStatus::Completed);
+    manifest.status = if merged.complete && all_completed { RunStatus::Completed } else { RunStatus::Incomplete };
     manifest.merged = Some(merged.clone());
     manifest.save(out)?;
     if manifest.policy.name == "expert" {

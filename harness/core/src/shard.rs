@@ -119,7 +119,7 @@ pub struct MergedShard {
     /// The shard's run directory, as given to merge.
     pub dir: String,
     /// Its run.json status when merged.
-    pub status: String,
+    pub status: crate::manifest::RunStatus,
     /// Episodes its journal holds / its share of the plan.
     pub finished: usize,
     pub planned: usize,

@@ -9,7 +9,7 @@ use std::time::SystemTime;
 use anyhow::anyhow;
 
 use crate::journal::{self, Outcome};
-use crate::manifest::Manifest;
+use crate::manifest::{Manifest, RunStatus};
 use crate::shard;
 use crate::BadInput;
 
@@ -17,13 +17,32 @@ pub struct Row {
     /// None for an unsharded run.
     pub shard: Option<usize>,
     pub dir: Option<PathBuf>,
-    /// run.json's status, or `not started`.
-    pub status: String,
+    pub status: RowStatus,
     pub finished: usize,
     pub errors: usize,
     pub planned: Option<usize>,
     /// When its journal was last written.
     pub last_write: Option<SystemTime>,
+}
+
+/// A row's state: its run.json's status, or what stands in for one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowStatus {
+    Run(RunStatus),
+    /// A shard whose run directory does not exist yet.
+    NotStarted,
+    /// A journal that cannot be read (`fomo-eval repair`).
+    JournalDamaged,
+}
+
+impl std::fmt::Display for RowStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RowStatus::Run(s) => f.write_str(s.as_str()),
+            RowStatus::NotStarted => f.write_str("not started"),
+            RowStatus::JournalDamaged => f.write_str("journal damaged"),
+        }
+    }
 }
 
 pub struct Status {
@@ -39,7 +58,7 @@ impl Status {
 
     /// Every shard (or the run) completed with its whole share of the plan.
     pub fn done(&self) -> bool {
-        self.rows.iter().all(|r| r.status == "completed" && r.planned.is_none_or(|p| r.finished >= p))
+        self.rows.iter().all(|r| r.status == RowStatus::Run(RunStatus::Completed) && r.planned.is_none_or(|p| r.finished >= p))
             && self.planned.is_some_and(|p| self.finished() >= p)
     }
 }
@@ -72,9 +91,9 @@ pub fn read(dir: &Path, expected_shards: Option<usize>) -> Result<Status, BadInp
         }
         let journal = d.join("episodes.jsonl");
         let (status, records) = match journal::read_live(&journal) {
-            Ok(r) => (m.status.clone(), r),
-            Err(_) if !journal.exists() => (m.status.clone(), BTreeMap::new()),
-            Err(_) => ("journal damaged".into(), BTreeMap::new()),
+            Ok(r) => (RowStatus::Run(m.status), r),
+            Err(_) if !journal.exists() => (RowStatus::Run(m.status), BTreeMap::new()),
+            Err(_) => (RowStatus::JournalDamaged, BTreeMap::new()),
         };
         let shard = m.config.shard;
         if let Some(s) = shard {
@@ -97,7 +116,7 @@ pub fn read(dir: &Path, expected_shards: Option<usize>) -> Result<Status, BadInp
                 rows.push(Row {
                     shard: Some(i),
                     dir: None,
-                    status: "not started".into(),
+                    status: RowStatus::NotStarted,
                     finished: 0,
                     errors: 0,
                     planned,
@@ -125,13 +144,13 @@ pub fn render(s: &Status, now: SystemTime) -> String {
         let dir = r.dir.as_ref().map_or("-".into(), |d| d.display().to_string());
         out.push_str(&format!(
             "{shard:<8} {:<16} {:>10}  {:>6}  {ago:<14} {dir}\n",
-            r.status,
+            r.status.to_string(),
             format!("{}/{planned}", r.finished),
             r.errors
         ));
     }
-    let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
-    s.rows.iter().for_each(|r| *counts.entry(r.status.as_str()).or_default() += 1);
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    s.rows.iter().for_each(|r| *counts.entry(r.status.to_string()).or_default() += 1);
     let by_status: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
     let total = match s.planned {
         Some(p) if p > 0 => format!("{}/{p} episodes ({:.1}%)", s.finished(), 100.0 * s.finished() as f64 / p as f64),

@@ -251,7 +251,7 @@ fn merge_command(
         if m.complete { "" } else { " (INCOMPLETE)" },
         out.display()
     );
-    if m.complete && run.manifest.status == "completed" {
+    if m.complete && run.manifest.status == manifest::RunStatus::Completed {
         let db = history_db.unwrap_or_else(|| out.parent().unwrap_or(std::path::Path::new(".")).join("history.sqlite"));
         if let Err(e) = history::History::open(&db).and_then(|mut h| h.register(&run)) {
             eprintln!("warning: could not register the run in {}: {e:#}", db.display());
@@ -310,7 +310,8 @@ async fn demos_command(
     paths: paths::Paths,
 ) -> anyhow::Result<ExitCode> {
     let run_dir = out.join("run");
-    let done = manifest::Manifest::load(&run_dir).is_ok_and(|m| m.status == "completed") && out.join("demos.json").exists();
+    let done =
+        manifest::Manifest::load(&run_dir).is_ok_and(|m| m.status == manifest::RunStatus::Completed) && out.join("demos.json").exists();
     if done {
         // Merged files are complete and their parts are gone: nothing to record again.
         println!("{} already holds a completed recording (see {}); nothing to do", out.display(), out.join("demos.json").display());

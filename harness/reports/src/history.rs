@@ -115,7 +115,7 @@ impl History {
                 m.config.suite.name,
                 m.policy.name,
                 run.label,
-                m.status,
+                m.status.as_str(),
                 m.started_at,
                 crate::manifest::now(),
                 m.git_revision,

@@ -45,9 +45,9 @@ pub enum RunEvent {
     EpisodeFinished {
         record: Box<EpisodeRecord>,
     },
-    /// The run ended: `completed`, `interrupted` or `failed`.
+    /// The run ended (run.json's status: `completed`, `decided`, `interrupted` or `failed`).
     RunFinished {
-        status: String,
+        status: fomo_core::manifest::RunStatus,
         finished: usize,
         planned: usize,
         errors: usize,

@@ -26,7 +26,7 @@ use crate::dispatch::Dispatch;
 use crate::episode::{EpisodeSettings, Timeouts};
 use crate::inputs;
 use crate::journal::{EpisodeRecord, Journal, Outcome};
-use crate::manifest::{self, Machine, Manifest, Session};
+use crate::manifest::{self, Machine, Manifest, RunStatus, Session};
 use crate::paths::Paths;
 use crate::perturb::liberoplus;
 use crate::perturb::sensor::{Seeding, SensorNoise};
@@ -201,7 +201,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             )));
         }
         m.plan = Some(now);
-        m.status = "running".into();
+        m.status = RunStatus::Running;
         m.ended_at = None;
         m
     } else {
@@ -218,7 +218,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
             machine: Machine::detect(),
             started_at: manifest::now(),
             ended_at: None,
-            status: "running".into(),
+            status: RunStatus::Running,
             sessions: Vec::new(),
             protocol_notes: protocol_notes(config, classification.as_deref()),
             unavailable: unavailable.clone(),
@@ -241,7 +241,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
         render_devices: (!opts.render_devices.is_empty()).then(|| opts.render_devices.clone()),
         ended_at: None,
-        status: "running".into(),
+        status: RunStatus::Running,
     });
     manifest.save(&opts.out)?;
 
@@ -449,27 +449,22 @@ fn finalize(p: Prepared, stop: Result<Stop>, config: &RunConfig, opts: &RunOptio
     // `completed`; run.json keeps the night's check).
     let stopped_early = dispatcher.check.is_some() && manifest.sequential.as_ref().is_some_and(|c| c.episodes_saved > 0);
     let status = match (&failure, &stop) {
-        (Some(_), _) => "failed",
-        (None, Stop::Drained) if stopped_early => "decided",
-        (None, Stop::Drained) => "completed",
-        (None, Stop::Interrupted) => "interrupted",
+        (Some(_), _) => RunStatus::Failed,
+        (None, Stop::Drained) if stopped_early => RunStatus::Decided,
+        (None, Stop::Drained) => RunStatus::Completed,
+        (None, Stop::Interrupted) => RunStatus::Interrupted,
     };
-    manifest.status = status.into();
+    manifest.status = status;
     manifest.ended_at = Some(manifest::now());
     if let Some(s) = manifest.sessions.last_mut() {
         s.ended_at = manifest.ended_at.clone();
-        s.status = status.into();
+        s.status = status;
     }
     if let Err(e) = manifest.save(&opts.out) {
         failure.get_or_insert(e);
     }
     let errors = dispatcher.records.values().filter(|r| r.outcome == Outcome::Error).count();
-    dispatcher.reporter.event(&RunEvent::RunFinished {
-        status: status.into(),
-        finished: dispatcher.records.len(),
-        planned: plan_len,
-        errors,
-    });
+    dispatcher.reporter.event(&RunEvent::RunFinished { status, finished: dispatcher.records.len(), planned: plan_len, errors });
 
     dispatcher.reporter.print(&results::render_table(&table));
     dispatcher.reporter.print(&under_the_table(&manifest));

@@ -308,7 +308,7 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>, page_dir: &std::path:
             r.results.planned_episodes,
             esc(&cell_text(&r.results.overall)),
             suite_mean(r).map_or("-".into(), pct),
-            esc(&m.status),
+            esc(m.status.as_str()),
             if m.deviations.is_empty() { "none".into() } else { esc(&m.deviations.join("; ")) }
         ));
     }
