@@ -13,7 +13,7 @@ use crate::perturb::sensor::{Corruption, SensorNoise};
 use crate::plan::EpisodePlan;
 use crate::policy::runtime::PolicyClient;
 use crate::policy::{EpisodeEnd, Observation};
-use crate::run::DispatcherLink;
+use crate::reporter::EventSink;
 use crate::suite::Benchmark;
 use crate::worker::protocol::{self, LiberoplusInstance, LiberoproInstance, LoadTask, RawObservation};
 use crate::worker::{WorkerError, WorkerHandle};
@@ -53,15 +53,15 @@ pub struct Timeouts {
 pub struct WorkerSlot {
     pub handle: WorkerHandle,
     loaded: Option<(crate::suite::Benchmark, String, usize)>,
-    /// Where this episode's warnings go (the run's reporter, through the dispatcher).
-    notes: DispatcherLink,
+    /// Where this episode's warnings and step status go (the run's reporter, through the dispatcher).
+    notes: std::sync::Arc<dyn EventSink>,
     /// The executor's index, and what its status line says about the episode it runs.
     index: usize,
     pub status: String,
 }
 
 impl WorkerSlot {
-    pub fn new(handle: WorkerHandle, notes: DispatcherLink, index: usize) -> Self {
+    pub fn new(handle: WorkerHandle, notes: std::sync::Arc<dyn EventSink>, index: usize) -> Self {
         Self { handle, loaded: None, notes, index, status: String::new() }
     }
 
@@ -167,7 +167,7 @@ pub async fn run(
 /// Feeds the recorder, if any; a failing recorder is dropped (its partial file removed).
 fn feed_recorder(
     recorder: &mut Option<crate::recording::EpisodeRecorder>,
-    notes: &DispatcherLink,
+    notes: &dyn EventSink,
     plan: &EpisodePlan,
     f: impl FnOnce(&mut crate::recording::EpisodeRecorder) -> anyhow::Result<()>,
 ) {
@@ -336,7 +336,7 @@ async fn drive(
             None
         };
         if let Some(o) = &policy_obs {
-            feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.observation(e.steps, o));
+            feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.observation(e.steps, o));
         }
         let (k, executed) = if in_worker {
             // The expert acts inside the worker; it renders only when something records the frames.
@@ -351,7 +351,7 @@ async fn drive(
             let chunk = if e.recorder.is_some() {
                 let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
                 if let Some(v) = visuals {
-                    feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.visuals(e.steps, &v));
+                    feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.visuals(e.steps, &v));
                 }
                 chunk
             } else {
@@ -362,7 +362,7 @@ async fn drive(
             obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
             (k, chunk[..obs.executed.min(k)].to_vec())
         };
-        feed_recorder(&mut e.recorder, &slot.notes, plan, |r| r.actions(e.steps, &executed));
+        feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
         slot.show_step(e.steps, budget, &mut shown);
         e.observe(&mut obs);

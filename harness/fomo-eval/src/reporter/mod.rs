@@ -54,6 +54,21 @@ pub enum RunEvent {
     },
 }
 
+/// Where events raised away from the dispatcher go: an episode's warnings and step status leave
+/// it through one of these (an executor's link to the dispatcher), so the episode loop knows
+/// nothing of the runner.
+pub trait EventSink: Send + Sync {
+    fn event(&self, ev: RunEvent);
+
+    fn note(&self, text: String) {
+        self.event(RunEvent::Note { text });
+    }
+
+    fn status(&self, worker: usize, status: String) {
+        self.event(RunEvent::WorkerStatus { worker, status });
+    }
+}
+
 /// Something else that sees every event as it is shown (the runner's unit tests watch with one).
 pub type Tap = Box<dyn FnMut(&RunEvent) + Send>;
 

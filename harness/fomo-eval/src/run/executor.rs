@@ -14,7 +14,7 @@ use super::workers::Workers;
 use crate::dispatch::Held;
 use crate::journal::{EpisodeRecord, ErrorClass, Outcome};
 use crate::plan::EpisodePlan;
-use crate::reporter::RunEvent;
+use crate::reporter::{EventSink, RunEvent};
 use crate::worker::WorkerError;
 
 /// What an executor sends the dispatcher.
@@ -74,16 +74,22 @@ impl DispatcherLink {
         answer.await.ok().flatten()
     }
 
-    pub fn status(&self, worker: usize, status: impl Into<String>) {
-        self.send(ToDispatcher::Event(RunEvent::WorkerStatus { worker, status: status.into() }));
+    fn status(&self, worker: usize, status: impl Into<String>) {
+        EventSink::status(self, worker, status.into());
     }
 
-    pub fn note(&self, text: impl Into<String>) {
-        self.send(ToDispatcher::Event(RunEvent::Note { text: text.into() }));
+    fn note(&self, text: impl Into<String>) {
+        EventSink::note(self, text.into());
     }
 
     fn finished(&self, record: EpisodeRecord) {
         self.send(ToDispatcher::Event(RunEvent::EpisodeFinished { record: Box::new(record) }));
+    }
+}
+
+impl EventSink for DispatcherLink {
+    fn event(&self, ev: RunEvent) {
+        self.send(ToDispatcher::Event(ev));
     }
 }
 

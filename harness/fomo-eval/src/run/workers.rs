@@ -64,7 +64,7 @@ impl Workers for Simulators {
 
     async fn spawn(&self, index: usize, generation: u32, notes: &DispatcherLink) -> Result<WorkerSlot, WorkerError> {
         let handle = WorkerHandle::spawn(&self.launch, index, generation).await?;
-        Ok(WorkerSlot::new(handle, notes.clone(), index))
+        Ok(WorkerSlot::new(handle, std::sync::Arc::new(notes.clone()), index))
     }
 
     fn simulator(worker: &WorkerSlot) -> Value {
