@@ -103,26 +103,7 @@ struct Prepared {
 /// Builds the policy, reads the catalogues, checks the protocol against them, plans, opens the run
 /// directory and its journal and writes run.json with a new session.
 async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
-    let policy = {
-        let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
-        let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
-        let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
-        tokio::task::spawn_blocking(move || {
-            let popts = policies::PolicyOptions {
-                workers,
-                config: config_file.as_deref(),
-                connect_timeout,
-                request_timeout,
-                device: device.as_deref(),
-                dtype: dtype.as_deref(),
-                log_stages: false,
-            };
-            policies::from_spec(&spec, &popts)
-        })
-        .await
-        .map_err(|e| anyhow!("policy set-up panicked: {e}"))?
-        .map_err(BadInput::from)?
-    };
+    let policy = build_policy(config, opts).await?;
     let spec = policy.spec().clone();
     let policy_details = policy.describe();
     let resize = config.effective_resize(spec.resize);
@@ -131,28 +112,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         Some(p) => Some(read_init_states(p).map_err(BadInput::from)?),
     };
     let (catalogs, classification) = read_catalogs(config, &opts.paths).await?;
-    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark.is_perturbed());
-    if config.zero_shot {
-        if !perturbed {
-            bail!(BadInput(anyhow!(
-                "--zero-shot applies to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
-                config.suite.name
-            )));
-        }
-        // fomo-plus is measured against LIBERO-Plus-trained policies as LIBERO-Plus is.
-        if config.suite.members.iter().any(|m| m.benchmark != Benchmark::Liberopro) {
-            crate::perturb::check_zero_shot("LIBERO-Plus", &spec.name, &spec.training_data).map_err(BadInput::from)?;
-        }
-        if config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberopro) {
-            crate::perturb::check_zero_shot("LIBERO-PRO", &spec.name, &spec.training_data).map_err(BadInput::from)?;
-        }
-    }
-    if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
-        bail!(BadInput(anyhow!(
-            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
-            config.suite.name
-        )));
-    }
+    check_protocol(config, &spec)?;
     let plan = config.plan(&catalogs).map_err(BadInput::from)?;
     let full_plan = crate::shard::plan_text(&config.full_plan(&catalogs).map_err(BadInput::from)?, config.shard.map_or(1, |s| s.count));
     let unavailable = config.unavailable(&catalogs).map_err(BadInput::from)?;
@@ -169,41 +129,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
 
     let inputs = inputs::digests(config, policies::checkpoint_dir(&config.policy)).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
-        let mut m = Manifest::load(&opts.out)?;
-        let changed = m.config.differences(config);
-        if !changed.is_empty() {
-            let keys: Vec<&str> = changed.iter().map(|(k, _, _)| k.as_str()).collect();
-            bail!(BadInput(anyhow!(
-                "the configuration differs from the one stored in {}/run.json: {}",
-                opts.out.display(),
-                keys.join(", ")
-            )));
-        }
-        let changed = inputs::changed(&m.inputs, &inputs);
-        // A run.json written before inputs were pinned has none to compare: they are pinned now.
-        if !m.inputs.is_empty() && !changed.is_empty() {
-            bail!(BadInput(anyhow!(
-                "the input files of {} changed since the run started; restore them or start a new run:\n  {}",
-                opts.out.display(),
-                changed.join("\n  ")
-            )));
-        }
-        m.inputs = inputs;
-        let now = plan_digest(config, &full_plan, plan.len());
-        // A run.json written before plans were pinned has no digest: it is pinned now.
-        if let Some(was) = m.plan.as_ref().filter(|was| was.full_sha256 != now.full_sha256) {
-            bail!(BadInput(anyhow!(
-                "the plan of {} changed since the run started (the suite's task catalogue differs on this machine: \
-                 plan digest {}, now {}); resume it where it was started, or start a new run",
-                opts.out.display(),
-                &was.full_sha256[..12],
-                &now.full_sha256[..12]
-            )));
-        }
-        m.plan = Some(now);
-        m.status = RunStatus::Running;
-        m.ended_at = None;
-        m
+        resumed_manifest(config, opts, inputs, &full_plan, plan.len())?
     } else {
         Manifest {
             fomo_eval_version: crate::VERSION.into(),
@@ -231,18 +157,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     };
     manifest::write_atomic(&opts.out.join(crate::shard::PLAN_FILE), full_plan.as_bytes())?;
     let workers = opts.workers.min(remaining.len()).max(1);
-    manifest.sessions.push(Session {
-        started_at: manifest::now(),
-        workers,
-        workers_asked: Some(opts.workers),
-        retried_errors: (retried > 0).then_some(retried),
-        shard: config.shard.map(|s| s.index),
-        device: opts.device.clone(),
-        render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
-        render_devices: (!opts.render_devices.is_empty()).then(|| opts.render_devices.clone()),
-        ended_at: None,
-        status: RunStatus::Running,
-    });
+    manifest.sessions.push(session(config, opts, workers, retried));
     manifest.save(&opts.out)?;
 
     let mut reporter = Reporter::new(opts.message_format, plan.len(), done.len(), workers);
@@ -253,35 +168,141 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         already_finished: done.len(),
         workers,
     });
-    for w in manifest.warnings() {
-        reporter.note(format!("WARNING: {w}"));
-    }
-    if let Some(line) = unavailable_line(&unavailable) {
+    announce(&mut reporter, &manifest, &unavailable, done.len(), plan.len(), retried, &journal);
+    if let Some(line) = Machine::memory_available_gib().and_then(|gib| memory_warning(workers, gib)) {
         reporter.note(line);
     }
-    if !done.is_empty() {
-        reporter.note(format!("resuming: {} of {} episodes already finished", done.len(), plan.len()));
-    }
-    if retried > 0 {
-        reporter.note(format!("--retry-errors: running again {retried} episode(s) that ended in an error"));
-    }
-    if let Some(cut) = journal.cut() {
-        reporter.note(format!("warning: {cut}"));
-    }
-    if let Some(conflicts) = journal.conflicts() {
-        reporter.note(format!("warning: {conflicts}"));
-    }
-    if let Some(available) = Machine::memory_available_gib() {
-        let need = workers as f64 * WORKER_MEMORY_GIB;
-        if need > available {
-            reporter.note(format!(
-                "warning: {workers} workers need about {need:.0} GiB ({WORKER_MEMORY_GIB} GiB each) and {available:.1} GiB is available; \
-                 expect swapping or the OOM killer (--workers {} fits)",
-                ((available / WORKER_MEMORY_GIB).floor() as usize).max(1)
-            ));
+    let settings = Arc::new(episode_settings(config, opts, &spec, resize, init_states));
+    if let Some(r) = &settings.recording {
+        let stale = r.clean_partials()?;
+        if stale > 0 {
+            reporter.note(format!("removed {stale} partial recording(s) of episodes that did not finish"));
         }
     }
-    let settings = Arc::new(EpisodeSettings {
+    let (queue, check) = queue(config, opts, remaining, plan.len(), &mut reporter)?;
+    let dispatcher = Dispatcher::new(queue, journal, reporter, done, check);
+    Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
+}
+
+/// The run's policy, built off the async threads (remote clients connect here, blocking).
+async fn build_policy(config: &RunConfig, opts: &RunOptions) -> Result<std::sync::Arc<dyn crate::policy::Policy>> {
+    let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
+    let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
+    let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
+    let policy = tokio::task::spawn_blocking(move || {
+        let popts = policies::PolicyOptions {
+            workers,
+            config: config_file.as_deref(),
+            connect_timeout,
+            request_timeout,
+            device: device.as_deref(),
+            dtype: dtype.as_deref(),
+            log_stages: false,
+        };
+        policies::from_spec(&spec, &popts)
+    })
+    .await
+    .map_err(|e| anyhow!("policy set-up panicked: {e}"))?
+    .map_err(BadInput::from)?;
+    Ok(policy)
+}
+
+/// The run's protocol checked against its suite and policy before anything is planned: zero-shot
+/// suites refuse a policy trained on their benchmark's data, and the perturbation-only options
+/// apply to perturbation suites only.
+fn check_protocol(config: &RunConfig, spec: &fomo_core::policy_spec::PolicySpec) -> Result<()> {
+    let perturbed = config.suite.perturbations.is_some() || config.suite.members.iter().any(|m| m.benchmark.is_perturbed());
+    if config.zero_shot {
+        if !perturbed {
+            bail!(BadInput(anyhow!(
+                "--zero-shot applies to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
+                config.suite.name
+            )));
+        }
+        // fomo-plus is measured against LIBERO-Plus-trained policies as LIBERO-Plus is.
+        if config.suite.members.iter().any(|m| m.benchmark != Benchmark::Liberopro) {
+            crate::perturb::check_zero_shot("LIBERO-Plus", &spec.name, &spec.training_data).map_err(BadInput::from)?;
+        }
+        if config.suite.members.iter().any(|m| m.benchmark == Benchmark::Liberopro) {
+            crate::perturb::check_zero_shot("LIBERO-PRO", &spec.name, &spec.training_data).map_err(BadInput::from)?;
+        }
+    }
+    if !perturbed && (config.families.is_some() || config.sample.is_some() || config.upstream_prompts) {
+        bail!(BadInput(anyhow!(
+            "--families, --sample and --upstream-prompts apply to perturbation suites (libero-plus, libero-pro, fomo-plus), not {}",
+            config.suite.name
+        )));
+    }
+    Ok(())
+}
+
+/// run.json of the run being resumed, checked against this session: the same configuration,
+/// input files and plan (each refused naming what changed), its status running again.
+fn resumed_manifest(
+    config: &RunConfig,
+    opts: &RunOptions,
+    inputs: BTreeMap<String, inputs::InputFile>,
+    full_plan: &str,
+    planned: usize,
+) -> Result<Manifest> {
+    let mut m = Manifest::load(&opts.out)?;
+    let changed = m.config.differences(config);
+    if !changed.is_empty() {
+        let keys: Vec<&str> = changed.iter().map(|(k, _, _)| k.as_str()).collect();
+        bail!(BadInput(anyhow!("the configuration differs from the one stored in {}/run.json: {}", opts.out.display(), keys.join(", "))));
+    }
+    let changed = inputs::changed(&m.inputs, &inputs);
+    // A run.json written before inputs were pinned has none to compare: they are pinned now.
+    if !m.inputs.is_empty() && !changed.is_empty() {
+        bail!(BadInput(anyhow!(
+            "the input files of {} changed since the run started; restore them or start a new run:\n  {}",
+            opts.out.display(),
+            changed.join("\n  ")
+        )));
+    }
+    m.inputs = inputs;
+    let now = plan_digest(config, full_plan, planned);
+    // A run.json written before plans were pinned has no digest: it is pinned now.
+    if let Some(was) = m.plan.as_ref().filter(|was| was.full_sha256 != now.full_sha256) {
+        bail!(BadInput(anyhow!(
+            "the plan of {} changed since the run started (the suite's task catalogue differs on this machine: \
+         plan digest {}, now {}); resume it where it was started, or start a new run",
+            opts.out.display(),
+            &was.full_sha256[..12],
+            &now.full_sha256[..12]
+        )));
+    }
+    m.plan = Some(now);
+    m.status = RunStatus::Running;
+    m.ended_at = None;
+    Ok(m)
+}
+
+/// This session as run.json records it.
+fn session(config: &RunConfig, opts: &RunOptions, workers: usize, retried: usize) -> Session {
+    Session {
+        started_at: manifest::now(),
+        workers,
+        workers_asked: Some(opts.workers),
+        retried_errors: (retried > 0).then_some(retried),
+        shard: config.shard.map(|s| s.index),
+        device: opts.device.clone(),
+        render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
+        render_devices: (!opts.render_devices.is_empty()).then(|| opts.render_devices.clone()),
+        ended_at: None,
+        status: RunStatus::Running,
+    }
+}
+
+/// What every episode of this run shares.
+fn episode_settings(
+    config: &RunConfig,
+    opts: &RunOptions,
+    spec: &fomo_core::policy_spec::PolicySpec,
+    resize: crate::image::ResizeMethod,
+    init_states: Option<Vec<Vec<f64>>>,
+) -> EpisodeSettings {
+    EpisodeSettings {
         warmup_steps: config.suite.defaults.warmup_steps,
         warmup_action: config.suite.defaults.warmup_action.clone(),
         render_size: config.demos.as_ref().map_or(config.suite.defaults.render_size, |d| d.image_size),
@@ -298,16 +319,64 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         demos: config.demos.as_ref().map(|d| d.parts_dir()),
         drawn_scenes: config.demos.as_ref().is_some_and(|d| d.scenes == fomo_core::outputs::Scenes::Drawn),
         reset_schedule: config.reset_schedule,
-    });
-    if let Some(r) = &settings.recording {
-        let stale = r.clean_partials()?;
-        if stale > 0 {
-            reporter.note(format!("removed {stale} partial recording(s) of episodes that did not finish"));
-        }
     }
+}
+
+/// A warning when `workers` workers need more memory than is `available` (GiB).
+fn memory_warning(workers: usize, available: f64) -> Option<String> {
+    let need = workers as f64 * WORKER_MEMORY_GIB;
+    (need > available).then(|| {
+        format!(
+            "warning: {workers} workers need about {need:.0} GiB ({WORKER_MEMORY_GIB} GiB each) and {available:.1} GiB is available; \
+             expect swapping or the OOM killer (--workers {} fits)",
+            ((available / WORKER_MEMORY_GIB).floor() as usize).max(1)
+        )
+    })
+}
+
+/// What a reader of the log must know before the first episode: the manifest's warnings, what
+/// cannot run here, what this session resumes or retries, what opening the journal found.
+fn announce(
+    reporter: &mut Reporter,
+    manifest: &Manifest,
+    unavailable: &[crate::plan::Unavailable],
+    already: usize,
+    planned: usize,
+    retried: usize,
+    journal: &Journal,
+) {
+    for w in manifest.warnings() {
+        reporter.note(format!("WARNING: {w}"));
+    }
+    if let Some(line) = unavailable_line(unavailable) {
+        reporter.note(line);
+    }
+    if already > 0 {
+        reporter.note(format!("resuming: {already} of {planned} episodes already finished"));
+    }
+    if retried > 0 {
+        reporter.note(format!("--retry-errors: running again {retried} episode(s) that ended in an error"));
+    }
+    if let Some(cut) = journal.cut() {
+        reporter.note(format!("warning: {cut}"));
+    }
+    if let Some(conflicts) = journal.conflicts() {
+        reporter.note(format!("warning: {conflicts}"));
+    }
+}
+
+/// The episodes to hand out: all at once, or (`nightly` with `until_decided`) in rounds with the
+/// check that looks after each. A resumed run has no check: it runs what is left, as any run.
+fn queue(
+    config: &RunConfig,
+    opts: &RunOptions,
+    remaining: VecDeque<EpisodePlan>,
+    planned: usize,
+    reporter: &mut Reporter,
+) -> Result<(Dispatch, Option<check::Checker>)> {
     // A resumed run has no check: it runs what is left, as any run.
     let check = match (&opts.until_decided, opts.resume) {
-        (Some(asked), false) => Some(check::Checker::new(asked.clone(), config.trials, plan.len()).map_err(BadInput::from)?),
+        (Some(asked), false) => Some(check::Checker::new(asked.clone(), config.trials, planned).map_err(BadInput::from)?),
         _ => None,
     };
     let queue = match &check {
@@ -320,8 +389,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
         }
         None => Dispatch::new(remaining),
     };
-    let dispatcher = Dispatcher::new(queue, journal, reporter, done, check);
-    Ok(Prepared { _lock: lock, socket_base, dispatcher, manifest, plan_len: plan.len(), unavailable, policy, settings, workers, retried })
+    Ok((queue, check))
 }
 
 /// Starts one executor per worker and serves them until the plan is done, one fails, or the run is

@@ -407,3 +407,39 @@ fn a_resumed_run_runs_what_the_journal_does_not_hold_and_refuses_a_journal_of_an
     let e = still_to_run(&plan, &mut reseeded, false, out).unwrap_err().to_string();
     assert!(e.contains("episode libero_goal/0/0 in the journal ran with seed 8, this run's plan has seed 7"), "{e}");
 }
+
+/// The protocol a `fomo-eval run ARGS` command line makes.
+fn protocol_of(argv: &[&str]) -> crate::plan::RunConfig {
+    use clap::Parser;
+    let cli = crate::cli::Cli::try_parse_from(["fomo-eval", "run"].iter().chain(argv)).unwrap();
+    let crate::cli::Command::Run(args) = cli.command else { unreachable!() };
+    let suites = crate::suite::SuiteDir::load(&std::path::Path::new(crate::paths::BUILD_ROOT).join("suites")).unwrap();
+    crate::cli::request::RunRequest::from_args(args, &suites, crate::paths::Paths::resolve(None, None)).unwrap().protocol
+}
+
+#[test]
+fn the_protocol_is_checked_against_the_suite_and_the_policy_before_anything_is_planned() {
+    use crate::policy::Policy;
+    let mut spec = crate::policy::builtin::ZeroPolicy::new().spec().clone();
+    let refused = |argv: &[&str], spec: &fomo_core::policy_spec::PolicySpec| {
+        super::check_protocol(&protocol_of(argv), spec).expect_err("must be refused").to_string()
+    };
+    let e = refused(&["libero-goal", "--zero-shot"], &spec);
+    assert!(e.contains("--zero-shot applies to perturbation suites (libero-plus, libero-pro, fomo-plus), not libero-goal"), "{e}");
+    let e = refused(&["libero-goal", "--upstream-prompts"], &spec);
+    assert!(e.contains("--families, --sample and --upstream-prompts apply to perturbation suites"), "{e}");
+    assert!(super::check_protocol(&protocol_of(&["libero-plus", "--zero-shot"]), &spec).is_ok(), "no training data declared");
+
+    spec.training_data = vec!["libero_plus_mixdata".into()];
+    let e = refused(&["libero-plus", "--zero-shot"], &spec);
+    assert!(e.contains("declares LIBERO-Plus training data"), "{e}");
+    assert!(super::check_protocol(&protocol_of(&["libero-plus"]), &spec).is_ok(), "without --zero-shot, any policy runs");
+}
+
+#[test]
+fn more_workers_than_memory_holds_are_warned_of_with_a_count_that_fits() {
+    assert_eq!(super::memory_warning(2, 16.0), None);
+    let w = super::memory_warning(8, 10.0).unwrap();
+    assert!(w.contains("8 workers need about 21 GiB (2.6 GiB each) and 10.0 GiB is available") && w.contains("(--workers 3 fits)"), "{w}");
+    assert!(super::memory_warning(4, 1.0).unwrap().contains("(--workers 1 fits)"));
+}
