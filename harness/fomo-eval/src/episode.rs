@@ -108,8 +108,9 @@ pub async fn run(
     };
     let outcome = drive(slot, plan, settings, policy, &mut so_far).await;
     let SoFar { frames, steps, recorder, applied, phase, env_built, drawn_scene, start_state, worker_cpu_s, policy_s, goal } = so_far;
+    let actor = Actor::of(policy);
     // A policy's per-episode state (a vla-eval session) ends with the episode, whatever the outcome.
-    if !policy.spec.runs_in_worker {
+    if let Actor::Policy(policy) = actor {
         let end = EpisodeEnd { success: matches!(outcome, Ok((true, _))), steps, wall_s: started.elapsed().as_secs_f64() };
         policy.episode_end(plan.key.clone(), end).await;
     }
@@ -151,7 +152,7 @@ pub async fn run(
         drawn_scene,
         start_state_sha256: start_state,
         worker_cpu_s,
-        policy_s: (!policy.spec.runs_in_worker).then_some(policy_s),
+        policy_s: matches!(actor, Actor::Policy(_)).then_some(policy_s),
         failure: fomo_core::failure::classify(outcome, goal.as_ref()),
         goal,
         ..base
@@ -239,46 +240,130 @@ impl From<WorkerError> for EpisodeError {
     }
 }
 
-async fn drive(
+/// Who chooses an episode's actions.
+#[derive(Clone, Copy)]
+enum Actor<'a> {
+    /// A model: each observation goes to it (through the run's batching runtime), its chunk to
+    /// the worker.
+    Policy(&'a PolicyClient),
+    /// The expert: it acts inside the worker (bridge_py's planner), which needs no observation
+    /// from here; its episodes can be saved as demonstrations.
+    Expert,
+}
+
+impl<'a> Actor<'a> {
+    fn of(client: &'a PolicyClient) -> Self {
+        if client.spec.runs_in_worker {
+            Actor::Expert
+        } else {
+            Actor::Policy(client)
+        }
+    }
+
+    /// Whether each step needs the observation's images and a policy observation: a model
+    /// always, the expert only when they are recorded.
+    fn observes(self, recording: bool) -> bool {
+        matches!(self, Actor::Policy(_)) || recording
+    }
+
+    /// Asks for up to `left` actions and has the worker execute them: the next observation, the
+    /// actions it executed, and how many it was given.
+    async fn act(
+        self,
+        slot: &mut WorkerSlot,
+        observation: Option<Observation>,
+        left: usize,
+        s: &EpisodeSettings,
+        plan: &EpisodePlan,
+        e: &mut SoFar,
+    ) -> Result<(RawObservation, Vec<Vec<f64>>, usize), EpisodeError> {
+        match self {
+            Actor::Expert => {
+                // It renders only when something records the frames.
+                let k = s.replan_every.min(left);
+                let (next, actions) = protocol::expert_step(&mut slot.handle, k, e.recorder.is_some(), step_timeout(s, k)).await?;
+                e.phase = next.expert_phase.clone();
+                Ok((next, actions, k))
+            }
+            Actor::Policy(policy) => {
+                let o = observation.expect("built for model policies");
+                let asked = Instant::now();
+                let chunk = if e.recorder.is_some() {
+                    let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
+                    if let Some(v) = visuals {
+                        feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.visuals(e.steps, &v));
+                    }
+                    chunk
+                } else {
+                    policy.act(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?
+                };
+                e.policy_s += asked.elapsed().as_secs_f64();
+                let k = s.replan_every.min(chunk.len()).min(left);
+                let next = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
+                let executed = chunk[..next.executed.min(k)].to_vec();
+                Ok((next, executed, k))
+            }
+        }
+    }
+
+    /// A successful episode of the expert is kept as a demonstration when the run asks for them
+    /// (`fomo-eval demos`); writing one is a by-product and never changes the outcome.
+    async fn keep_demonstration(self, slot: &mut WorkerSlot, plan: &EpisodePlan, s: &EpisodeSettings) {
+        let (Actor::Expert, Some(dir)) = (self, &s.demos) else { return };
+        let path = crate::demos::part_path(dir, &plan.key.suite, &plan.task.name, plan.key.trial);
+        if let Err(e) = protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await {
+            slot.notes.note(format!("warning: demonstration of {} not saved: {e}", plan.id()));
+        }
+    }
+}
+
+/// Loads the plan's task into the worker unless it holds it already (consecutive episodes of a
+/// task skip `load_task`), and checks that the worker's catalogue is the plan's.
+async fn load(slot: &mut WorkerSlot, plan: &EpisodePlan, s: &EpisodeSettings, cameras: &[String]) -> Result<(), EpisodeError> {
+    let want = (plan.member.benchmark, plan.key.suite.clone(), plan.key.task_index);
+    if slot.loaded.as_ref() == Some(&want) {
+        return Ok(());
+    }
+    slot.loaded = None;
+    let (sim_index, sim_name) = plan.task.simulator_task();
+    let req = LoadTask {
+        benchmark: plan.member.benchmark,
+        suite: plan.member.suite.clone(),
+        task_index: sim_index,
+        cameras: cameras.to_vec(),
+        image_size: s.render_size,
+        // robosuite raises past its horizon; leave room for warm-up and the whole budget.
+        horizon: s.warmup_steps + plan.max_steps + 1,
+        liberoplus: (plan.member.benchmark == Benchmark::Liberoplus).then(|| LiberoplusInstance::of(&plan.task)),
+        liberopro: LiberoproInstance::of(&plan.task),
+    };
+    let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
+    // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.
+    if loaded.task_name != sim_name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
+        return Err(EpisodeError::Worker(WorkerError::Remote {
+            worker: slot.handle.id.clone(),
+            request: "load_task".into(),
+            error_type: "CatalogMismatch".into(),
+            message: format!(
+                "worker loaded {:?} ({} init states), the plan expected {:?} ({} init states)",
+                loaded.task_name, loaded.n_init_states, sim_name, plan.task.n_init_states
+            ),
+            traceback: String::new(),
+        }));
+    }
+    slot.loaded = Some(want);
+    Ok(())
+}
+
+/// Resets the env to the trial's scene and runs the warm-up: the policy's first observation.
+async fn start(
     slot: &mut WorkerSlot,
     plan: &EpisodePlan,
     s: &EpisodeSettings,
-    policy: &PolicyClient,
+    actor: Actor<'_>,
     e: &mut SoFar,
-) -> Result<(bool, String), EpisodeError> {
-    let want = (plan.member.benchmark, plan.key.suite.clone(), plan.key.task_index);
-    if slot.loaded.as_ref() != Some(&want) {
-        slot.loaded = None;
-        let (sim_index, sim_name) = plan.task.simulator_task();
-        let req = LoadTask {
-            benchmark: plan.member.benchmark,
-            suite: plan.member.suite.clone(),
-            task_index: sim_index,
-            cameras: policy.spec.cameras.clone(),
-            image_size: s.render_size,
-            // robosuite raises past its horizon; leave room for warm-up and the whole budget.
-            horizon: s.warmup_steps + plan.max_steps + 1,
-            liberoplus: (plan.member.benchmark == Benchmark::Liberoplus).then(|| LiberoplusInstance::of(&plan.task)),
-            liberopro: LiberoproInstance::of(&plan.task),
-        };
-        let loaded = protocol::load_task(&mut slot.handle, &req, s.timeouts.load).await?;
-        // The plan was made from the catalogue; a worker that disagrees has another LIBERO install.
-        if loaded.task_name != sim_name || loaded.n_init_states != plan.task.n_init_states || loaded.instruction != plan.task.instruction {
-            return Err(EpisodeError::Worker(WorkerError::Remote {
-                worker: slot.handle.id.clone(),
-                request: "load_task".into(),
-                error_type: "CatalogMismatch".into(),
-                message: format!(
-                    "worker loaded {:?} ({} init states), the plan expected {:?} ({} init states)",
-                    loaded.task_name, loaded.n_init_states, sim_name, plan.task.n_init_states
-                ),
-                traceback: String::new(),
-            }));
-        }
-        slot.loaded = Some(want);
-    }
-    // A model policy needs every observation's images; the expert only when they are recorded.
-    let renders = !policy.spec.runs_in_worker || e.recorder.is_some();
+) -> Result<RawObservation, EpisodeError> {
+    let renders = actor.observes(e.recorder.is_some());
     let init_state = s.init_states.as_ref().map(|rows| rows[plan.key.init_state_index % rows.len()].as_slice());
     // Only the native engine's parameters go to the worker: a LIBERO-Plus instance's are in its name.
     let perturbation = match &plan.task.perturbation {
@@ -292,7 +377,7 @@ async fn drive(
             perturbation,
             seed: plan.key.seed,
             render: s.warmup_steps == 0 && renders,
-            demo: s.demos.is_some() && policy.spec.runs_in_worker,
+            demo: s.demos.is_some() && matches!(actor, Actor::Expert),
             drawn_scene: s.drawn_scenes,
             trial: plan.key.trial,
             reset_schedule: s.reset_schedule,
@@ -321,13 +406,26 @@ async fn drive(
     hash_frames(&mut e.frames, &obs);
     e.observe(&mut obs);
     e.start_state = Some(obs.state_sha256.clone());
+    Ok(obs)
+}
+
+/// The episode: load, reset and warm up, then the actor's chunks until the BDDL success check
+/// fires or the step budget is spent. Ok: (success, the final state's digest).
+async fn drive(
+    slot: &mut WorkerSlot,
+    plan: &EpisodePlan,
+    s: &EpisodeSettings,
+    policy: &PolicyClient,
+    e: &mut SoFar,
+) -> Result<(bool, String), EpisodeError> {
+    let actor = Actor::of(policy);
+    load(slot, plan, s, &policy.spec.cameras).await?;
+    let mut obs = start(slot, plan, s, actor, e).await?;
     let budget = plan.max_steps as usize;
     let noise = SensorNoise::of(&plan.key.suite, &plan.task, plan.key.seed, plan.key.trial);
-    let in_worker = policy.spec.runs_in_worker;
     let mut shown = Instant::now();
     while e.steps < budget {
-        // The expert needs no observation from here; one is built only when it is recorded.
-        let policy_obs = if !in_worker || e.recorder.is_some() {
+        let observation = if actor.observes(e.recorder.is_some()) {
             // The images are this observation's only use of them: moved, never copied.
             let images = std::mem::take(&mut obs.images);
             let images = with_sensor_noise(&mut slot.handle, noise.as_ref(), e.steps, images, s.timeouts.step_base).await?;
@@ -335,48 +433,18 @@ async fn drive(
         } else {
             None
         };
-        if let Some(o) = &policy_obs {
+        if let Some(o) = &observation {
             feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.observation(e.steps, o));
         }
-        let (k, executed) = if in_worker {
-            // The expert acts inside the worker; it renders only when something records the frames.
-            let k = s.replan_every.min(budget - e.steps);
-            let (next, actions) = protocol::expert_step(&mut slot.handle, k, e.recorder.is_some(), step_timeout(s, k)).await?;
-            e.phase = next.expert_phase.clone();
-            obs = next;
-            (k, actions)
-        } else {
-            let o = policy_obs.expect("built for model policies");
-            let asked = Instant::now();
-            let chunk = if e.recorder.is_some() {
-                let (chunk, visuals) = policy.act_with_visuals(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?;
-                if let Some(v) = visuals {
-                    feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.visuals(e.steps, &v));
-                }
-                chunk
-            } else {
-                policy.act(o).await.map_err(|err| EpisodeError::Policy(format!("{err:#}")))?
-            };
-            e.policy_s += asked.elapsed().as_secs_f64();
-            let k = s.replan_every.min(chunk.len()).min(budget - e.steps);
-            obs = protocol::step(&mut slot.handle, &chunk[..k], true, step_timeout(s, k)).await?;
-            (k, chunk[..obs.executed.min(k)].to_vec())
-        };
+        let (next, executed, k) = actor.act(slot, observation, budget - e.steps, s, plan, e).await?;
+        obs = next;
         feed_recorder(&mut e.recorder, &*slot.notes, plan, |r| r.actions(e.steps, &executed));
         e.steps += obs.executed;
         slot.show_step(e.steps, budget, &mut shown);
         e.observe(&mut obs);
         hash_frames(&mut e.frames, &obs);
         if obs.done {
-            if let (Some(dir), true) = (&s.demos, in_worker) {
-                // A demonstration is a by-product: failing to write one never changes the outcome.
-                let path = crate::demos::part_path(dir, &plan.key.suite, &plan.task.name, plan.key.trial);
-                if let Err(e) =
-                    protocol::save_demo(&mut slot.handle, &path, &crate::demos::part_key(plan.key.trial), s.timeouts.reset).await
-                {
-                    slot.notes.note(format!("warning: demonstration of {} not saved: {e}", plan.id()));
-                }
-            }
+            actor.keep_demonstration(slot, plan, s).await;
             return Ok((true, obs.state_sha256));
         }
         if obs.executed < k {
