@@ -1,10 +1,64 @@
-//! What a policy needs from the harness (cameras, image size, chunk, batch), as run.json stores it.
-//! The policies themselves are `fomo_policy`; the spec lives here because the plan and the manifest
-//! are built from it.
+//! What a policy needs from the harness (cameras, image size, chunk, batch), as run.json stores it,
+//! and what crosses the policy boundary (an observation in, an action chunk and what the model can
+//! show about it out). The policies themselves are `fomo_policy`; these live here because the
+//! plan and the manifest are built from the spec, and the recorders read the rest.
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::image::ResizeMethod;
+use crate::image::{Image, ResizeMethod};
+use crate::plan::EpisodeKey;
+
+/// One observation as the policy sees it: images already rotated and resized.
+/// (The built-in policies ignore the content; model policies read all of it.)
+#[derive(Debug, Clone)]
+#[allow(dead_code)]
+pub struct Observation {
+    pub episode: EpisodeKey,
+    /// Policy steps executed so far in this episode (warm-up excluded).
+    pub step: usize,
+    pub instruction: String,
+    pub images: BTreeMap<String, Image>,
+    pub proprio: BTreeMap<String, Vec<f64>>,
+}
+
+/// T × D actions in the environment's convention (LIBERO: OSC_POSE deltas, gripper -1 open / +1 closed).
+pub type ActionChunk = Vec<Vec<f64>>;
+
+/// A chunk and what the model can show about it (`Policy::act_with_visuals`).
+pub type ChunkWithVisuals = (ActionChunk, Option<PolicyVisuals>);
+
+/// What a model predicts beside its actions, for recorders to draw (FoMoVLA's optional heads):
+/// one entry per camera the model read, in its camera order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PolicyVisuals {
+    pub cameras: Vec<CameraVisuals>,
+}
+
+/// Per-token predictions on one camera's image. Coordinates are fractions of the width and height
+/// of the image the policy saw (x right, y down, origin at its top-left corner), so they scale to
+/// any rendering of it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CameraVisuals {
+    pub camera: String,
+    /// (rows, cols) of the image-token grid; per-token values are listed row by row.
+    pub grid: [usize; 2],
+    pub tracks: Option<PointTracks>,
+    /// Predicted change per token: the cosine distance (0 = no change, up to 2) between the
+    /// token's current features and the foresight decoder's prediction of its future features.
+    pub change: Option<Vec<f32>>,
+}
+
+/// N point tracks, one from the centre of each image token, over T future frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PointTracks {
+    pub queries: Vec<[f32; 2]>,
+    /// N × T positions.
+    pub points: Vec<Vec<[f32; 2]>>,
+    /// N × T probabilities that the point is visible, when the model has a visibility head.
+    pub visibility: Option<Vec<Vec<f32>>>,
+}
 
 /// What the harness must provide to a policy and what it gets back.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -9,28 +9,11 @@ pub mod builtin;
 pub mod remote;
 pub mod runtime;
 
-use std::collections::BTreeMap;
-
 use anyhow::Result;
-use serde::Serialize;
-
-use crate::image::Image;
-
 pub use fomo_core::plan::EpisodeKey;
-pub use fomo_core::policy_spec::PolicySpec;
-
-/// One observation as the policy sees it: images already rotated and resized.
-/// (The built-in policies ignore the content; model policies read all of it.)
-#[derive(Debug, Clone)]
-#[allow(dead_code)]
-pub struct Observation {
-    pub episode: EpisodeKey,
-    /// Policy steps executed so far in this episode (warm-up excluded).
-    pub step: usize,
-    pub instruction: String,
-    pub images: BTreeMap<String, Image>,
-    pub proprio: BTreeMap<String, Vec<f64>>,
-}
+// What crosses the policy boundary, in core so that readers of it (the recorders) need no
+// policy code.
+pub use fomo_core::policy_spec::{ActionChunk, CameraVisuals, ChunkWithVisuals, Observation, PointTracks, PolicySpec, PolicyVisuals};
 
 /// How an episode ended, told to policies that keep per-episode state ([`Policy::episode_end`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -39,43 +22,6 @@ pub struct EpisodeEnd {
     /// Policy steps executed (warm-up excluded).
     pub steps: usize,
     pub wall_s: f64,
-}
-
-/// T × D actions in the environment's convention (LIBERO: OSC_POSE deltas, gripper -1 open / +1 closed).
-pub type ActionChunk = Vec<Vec<f64>>;
-
-/// A chunk and what the model can show about it (`Policy::act_with_visuals`).
-pub type ChunkWithVisuals = (ActionChunk, Option<PolicyVisuals>);
-
-/// What a model predicts beside its actions, for recorders to draw (FoMoVLA's optional heads):
-/// one entry per camera the model read, in its camera order.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct PolicyVisuals {
-    pub cameras: Vec<CameraVisuals>,
-}
-
-/// Per-token predictions on one camera's image. Coordinates are fractions of the width and height
-/// of the image the policy saw (x right, y down, origin at its top-left corner), so they scale to
-/// any rendering of it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CameraVisuals {
-    pub camera: String,
-    /// (rows, cols) of the image-token grid; per-token values are listed row by row.
-    pub grid: [usize; 2],
-    pub tracks: Option<PointTracks>,
-    /// Predicted change per token: the cosine distance (0 = no change, up to 2) between the
-    /// token's current features and the foresight decoder's prediction of its future features.
-    pub change: Option<Vec<f32>>,
-}
-
-/// N point tracks, one from the centre of each image token, over T future frames.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct PointTracks {
-    pub queries: Vec<[f32; 2]>,
-    /// N × T positions.
-    pub points: Vec<Vec<[f32; 2]>>,
-    /// N × T probabilities that the point is visible, when the model has a visibility head.
-    pub visibility: Option<Vec<Vec<f32>>>,
 }
 
 pub trait Policy: Send + Sync {

@@ -238,5 +238,5 @@ impl Drop for EpisodeRecorder {
 }
 
 // The modules of the crates below, under the names the modules here use.
+use fomo_core::policy_spec as policy;
 use fomo_core::{image, journal, plan, VERSION};
-use fomo_policy as policy;
