@@ -210,7 +210,6 @@ request_types!(
 
 /// Sent by the worker, unsolicited, once it has connected.
 #[derive(Debug, Deserialize, JsonSchema)]
-#[allow(dead_code)] // read as a raw header (the secret is compared in constant time); here for the schema
 pub struct Ready {
     pub protocol: u64,
     pub pid: u32,
@@ -218,9 +217,9 @@ pub struct Ready {
     pub secret: String,
 }
 
-/// The worker's answer to `hello`; the orchestrator copies `versions` into run.json.
-#[derive(Debug, Deserialize, JsonSchema)]
-#[allow(dead_code)] // kept as a raw header for run.json; here for the schema
+/// The worker's answer to `hello`; the orchestrator copies `versions`, `render_backend` and `gl`
+/// into run.json (`simulator`).
+#[derive(Debug, Clone, Default, Deserialize, JsonSchema)]
 pub struct HelloReply {
     pub protocol: u64,
     pub worker_version: String,
@@ -233,8 +232,7 @@ pub struct HelloReply {
     pub versions: BTreeMap<String, String>,
 }
 
-#[derive(Debug, Deserialize, JsonSchema)]
-#[allow(dead_code)] // kept as a raw header for run.json; here for the schema
+#[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
 pub struct GlInfo {
     pub vendor: String,
     pub renderer: String,
@@ -306,7 +304,6 @@ pub struct Closed {}
 
 /// Any exception while handling a request; the worker stays up.
 #[derive(Debug, Deserialize, JsonSchema)]
-#[allow(dead_code)] // read field by field into WorkerError::Remote; here for the schema
 pub struct ErrorReply {
     pub error_type: String,
     pub message: String,

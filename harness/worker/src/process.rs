@@ -98,7 +98,8 @@ pub struct WorkerHandle {
     rejected: usize,
     next_id: u64,
     log_path: PathBuf,
-    pub hello: Message,
+    /// The worker's answer to `hello` (its versions, renderer and OpenGL implementation).
+    pub hello: crate::messages::HelloReply,
     exited: Option<ExitStatus>,
 }
 
@@ -152,7 +153,7 @@ impl WorkerHandle {
             rejected: 0,
             next_id: 1,
             log_path,
-            hello: Message::default(),
+            hello: Default::default(),
             exited: None,
         };
         let ready = handle.receive("startup", launch.startup_timeout).await?;
@@ -168,6 +169,8 @@ impl WorkerHandle {
                 }
                 other => other,
             })?;
+        // The version first, from the raw header: a worker of another version may lack fields of
+        // this one's reply, and must be refused as such, not as a malformed reply.
         let theirs = hello.header.get("protocol").and_then(Value::as_u64);
         if theirs != Some(PROTOCOL_VERSION) {
             return Err(WorkerError::VersionMismatch {
@@ -175,7 +178,7 @@ impl WorkerHandle {
                 detail: format!("orchestrator speaks protocol {PROTOCOL_VERSION}, worker answered {theirs:?}"),
             });
         }
-        handle.hello = hello;
+        handle.hello = crate::protocol::header(&handle.id, &hello, "hello")?;
         Ok(handle)
     }
 
@@ -205,13 +208,13 @@ impl WorkerHandle {
                 continue;
             }
             if reply.kind() == "error" {
-                let text = |k: &str| reply.header.get(k).and_then(Value::as_str).unwrap_or("").to_string();
+                let e: crate::messages::ErrorReply = crate::protocol::header(&self.id, &reply, "error")?;
                 return Err(WorkerError::Remote {
                     worker: self.id.clone(),
                     request,
-                    error_type: text("error_type"),
-                    message: text("message"),
-                    traceback: text("traceback"),
+                    error_type: e.error_type,
+                    message: e.message,
+                    traceback: e.traceback.unwrap_or_default(),
                 });
             }
             return Ok(reply);
@@ -309,8 +312,10 @@ fn worker_secret() -> std::io::Result<String> {
 }
 
 /// Compared in constant time: how long a wrong guess takes says nothing about the secret.
+/// A `ready` that does not parse as one carries no secret.
 fn secret_matches(ready: &Message, secret: &str) -> bool {
-    let given = ready.header.get("secret").and_then(Value::as_str).unwrap_or("").as_bytes();
+    let ready: Option<crate::messages::Ready> = serde_json::from_value(Value::Object(ready.header.clone())).ok();
+    let given = ready.as_ref().map_or(&b""[..], |r| r.secret.as_bytes());
     given.len() == secret.len() && given.iter().zip(secret.as_bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
 }
 

@@ -113,7 +113,7 @@ pub async fn corrupt(w: &mut WorkerHandle, noise: u32, seed: u32, image: &Image,
 
 /// A reply's header as its typed form: every field the protocol requires must be there with its
 /// type, else the reply is malformed (a worker fault).
-fn header<T: DeserializeOwned>(worker: &str, reply: &Message, expected: &str) -> Result<T, WorkerError> {
+pub(crate) fn header<T: DeserializeOwned>(worker: &str, reply: &Message, expected: &str) -> Result<T, WorkerError> {
     let malformed = |detail: String| WorkerError::Malformed { worker: worker.into(), reply: expected.into(), detail };
     if reply.kind() != expected {
         return Err(malformed(format!("expected `{expected}`, got `{}`", reply.kind())));

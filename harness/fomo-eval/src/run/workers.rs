@@ -68,13 +68,10 @@ impl Workers for Simulators {
     }
 
     fn simulator(worker: &WorkerSlot) -> Value {
-        let hello = &worker.handle.hello.header;
-        let mut simulator = hello.get("versions").cloned().unwrap_or(Value::Null);
-        for key in ["render_backend", "gl"] {
-            if let Some(v) = hello.get(key) {
-                simulator[key] = v.clone();
-            }
-        }
+        let hello = &worker.handle.hello;
+        let mut simulator = serde_json::json!(hello.versions);
+        simulator["render_backend"] = hello.render_backend.clone().into();
+        simulator["gl"] = serde_json::json!(hello.gl);
         simulator
     }
 
