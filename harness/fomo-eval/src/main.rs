@@ -108,7 +108,7 @@ fn main() -> ExitCode {
                 let job = nightly::Job::load(&job).map_err(BadInput::from)?;
                 let stamp = manifest::now().replace(':', "-");
                 let out = job.runs_dir.join(format!("{}-{stamp}", job.name));
-                let mut args = RunArgs::for_nightly(&job, &out);
+                let mut args = RunArgs::for_nightly(&job, &out)?;
                 args.until_decided = job.until_decided(&out)?;
                 let code = run_command(args, paths).await?;
                 if code != ExitCode::SUCCESS {
@@ -261,13 +261,13 @@ fn merge_command(
 }
 
 async fn validate_command(mut args: RunArgs, paths: paths::Paths) -> anyhow::Result<ExitCode> {
-    if args.policy.as_deref().is_some_and(|p| p != "expert") {
+    if args.policy.as_ref().is_some_and(|p| !p.is_expert()) {
         return Err(
             BadInput(anyhow::anyhow!("validate always runs the expert; use `fomo-eval run --policy ...` for other policies")).into()
         );
     }
     if args.resume.is_none() {
-        args.policy = Some("expert".into());
+        args.policy = Some(policies::PolicyRef::expert());
         if args.out.is_none() {
             let name = args.suite.clone().unwrap_or_default();
             args.out = Some(PathBuf::from("runs").join(format!("{name}-validate-{}", manifest::now().replace(':', "-"))));
@@ -324,7 +324,7 @@ async fn demos_command(
         args.resume = Some(run_dir.clone());
     } else {
         args.suite = Some(suite.to_string());
-        args.policy = Some("expert".into());
+        args.policy = Some(policies::PolicyRef::expert());
         args.trials = Some(episodes);
         args.tasks = tasks;
         args.seed = seed;
@@ -354,7 +354,7 @@ async fn demos_command(
 }
 
 fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
-    let probe_args = |spec: String, requests: u64, batch: u64, device, dtype| probe::ProbeArgs {
+    let probe_args = |spec: policies::PolicyRef, requests: u64, batch: u64, device, dtype| probe::ProbeArgs {
         spec,
         requests: requests as usize,
         batch: batch as usize,
@@ -421,6 +421,7 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
                 t if t.ends_with(".json") => format!("fomovla-random:{t}"),
                 t => format!("fomovla:{t}"),
             };
+            let spec = spec.parse().map_err(BadInput::from)?;
             probe::bench(&probe_args(spec, calls, 1, device, dtype), &batch, warmup as usize, visuals, stages)
         }
     }

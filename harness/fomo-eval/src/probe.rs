@@ -12,7 +12,7 @@ use crate::policy::{EpisodeKey, Observation, Policy, PolicySpec};
 
 #[derive(Clone)]
 pub struct ProbeArgs {
-    pub spec: String,
+    pub spec: policies::PolicyRef,
     pub requests: usize,
     pub batch: usize,
     pub options_config: Option<std::path::PathBuf>,
@@ -86,7 +86,7 @@ fn pct(times: &[f64], p: f64) -> f64 {
 }
 
 pub fn run(args: &ProbeArgs) -> Result<()> {
-    let policy = policies::from_spec(&args.spec, &options(args)).map_err(crate::BadInput::from)?;
+    let policy = policies::from_ref(&args.spec, &options(args)).map_err(crate::BadInput::from)?;
     let spec = policy.spec().clone();
     println!("policy: {}", spec.name);
     println!("details: {}", policy.describe());
@@ -113,7 +113,7 @@ pub fn run(args: &ProbeArgs) -> Result<()> {
 pub fn bench(args: &ProbeArgs, batches: &[usize], warmup: usize, visuals: bool, stages: bool) -> Result<()> {
     let largest = batches.iter().copied().max().unwrap_or(1);
     let args = ProbeArgs { batch: largest, log_stages: stages, ..args.clone() };
-    let policy = policies::from_spec(&args.spec, &options(&args)).map_err(crate::BadInput::from)?;
+    let policy = policies::from_ref(&args.spec, &options(&args)).map_err(crate::BadInput::from)?;
     let spec = policy.spec().clone();
     println!("policy: {}", spec.name);
     println!("details: {}", policy.describe());

@@ -268,7 +268,7 @@ pub enum PolicyCommand {
     #[command(after_help = "Example:\n  fomo-eval policy probe openpi+ws://127.0.0.1:8000 --requests 100")]
     Probe {
         /// Policy spec, as for `run --policy`
-        spec: String,
+        spec: crate::policies::PolicyRef,
         /// Requests to time
         #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
         requests: u64,
@@ -445,7 +445,7 @@ pub struct RunArgs {
     /// gr00t+zmq://HOST:PORT | openvla+http://HOST:PORT | vlaeval+ws://HOST:PORT (see
     /// docs/fomovla.md, docs/policy-servers.md) [default: zero]
     #[arg(long)]
-    pub policy: Option<String>,
+    pub policy: Option<crate::policies::PolicyRef>,
     /// TOML overriding a policy-server client's preset (cameras, keys, image size, replanning, gripper, ...)
     #[arg(long, value_name = "TOML")]
     pub policy_config: Option<PathBuf>,
@@ -589,11 +589,12 @@ impl RunArgs {
         RunArgs::from_arg_matches(&matches).expect("a bare run has every default")
     }
 
-    /// The run of a nightly job (its keys were range-checked when it was loaded).
-    pub fn for_nightly(job: &crate::nightly::Job, out: &std::path::Path) -> Self {
+    /// The run of a nightly job (its keys were range-checked when it was loaded; its policy is
+    /// parsed here, as `--policy` is).
+    pub fn for_nightly(job: &crate::nightly::Job, out: &std::path::Path) -> Result<Self, crate::BadInput> {
         let mut a = Self::defaults();
         a.suite = Some(job.suite.clone());
-        a.policy = Some(job.policy.clone());
+        a.policy = Some(job.policy.parse().map_err(|e| crate::BadInput(anyhow::anyhow!("the job's policy: {e}")))?);
         a.workers = Some(job.workers);
         a.tasks = job.tasks.clone();
         a.trials = job.trials;
@@ -603,7 +604,7 @@ impl RunArgs {
         a.dtype = job.dtype.clone();
         a.policy_config = job.policy_config.clone();
         a.out = Some(out.to_path_buf());
-        a
+        Ok(a)
     }
 }
 

@@ -136,7 +136,12 @@ fn protocol(args: &RunArgs, suite_dir: &SuiteDir, stored: Option<&RunConfig>) ->
         trials: args.trials.or(stored.map(|s| s.trials)).unwrap_or(suite.defaults.trials),
         max_steps: args.max_steps.or(stored.and_then(|s| s.max_steps)),
         seed: args.seed.or(stored.map(|s| s.seed)).unwrap_or(suite.defaults.seed),
-        policy: args.policy.clone().map(absolute_policy_dir).or_else(|| stored.map(|s| s.policy.clone())).unwrap_or_else(|| "zero".into()),
+        policy: args
+            .policy
+            .clone()
+            .map(|p| p.absolute().to_string())
+            .or_else(|| stored.map(|s| s.policy.clone()))
+            .unwrap_or_else(|| "zero".into()),
         replan_every: args.replan_every.map(|k| k as usize).or(stored.and_then(|s| s.replan_every)),
         resize: args.resize.or(stored.and_then(|s| s.resize)),
         policy_config: args.policy_config.as_ref().map(absolute).or_else(|| stored.and_then(|s| s.policy_config.clone())),
@@ -209,14 +214,6 @@ fn flag_of(key: &str) -> &str {
     }
 }
 
-/// `fomovla:DIR` with DIR made absolute, so `--resume` works from any directory.
-fn absolute_policy_dir(spec: String) -> String {
-    match crate::policies::checkpoint_dir(&spec) {
-        Some(dir) => format!("fomovla:{}", std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf()).display()),
-        None => spec,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use clap::Parser;
@@ -254,7 +251,7 @@ mod tests {
             "suite = \"libero-goal\"\npolicy = \"random:1\"\ntasks = [0, 2]\ntrials = 3\nseed = 9\nmax_steps = 20\nworkers = 2\n",
         )
         .unwrap();
-        let typed = RunArgs::for_nightly(&job, Path::new("runs/n/x"));
+        let typed = RunArgs::for_nightly(&job, Path::new("runs/n/x")).unwrap();
         let argv = ["libero-goal", "--policy", "random:1", "--tasks", "0,2", "--trials", "3", "--seed", "9", "--max-steps", "20"];
         let parsed = args(&[&argv[..], &["--workers", "2", "--out", "runs/n/x"]].concat());
         assert_eq!(protocol(&typed, &suite_dir(), None).unwrap(), protocol(&parsed, &suite_dir(), None).unwrap());

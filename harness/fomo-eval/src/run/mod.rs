@@ -103,7 +103,8 @@ struct Prepared {
 /// Builds the policy, reads the catalogues, checks the protocol against them, plans, opens the run
 /// directory and its journal and writes run.json with a new session.
 async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
-    let policy = build_policy(config, opts).await?;
+    let policy_ref: policies::PolicyRef = config.policy.parse().map_err(BadInput::from)?;
+    let policy = build_policy(&policy_ref, config, opts).await?;
     let spec = policy.spec().clone();
     let policy_details = policy.describe();
     let resize = config.effective_resize(spec.resize);
@@ -127,7 +128,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
     let (remaining, retried) = still_to_run(&plan, &mut done, opts.retry_errors, &opts.out)?;
     refuse_what_is_no_longer_computed(config, &remaining, &opts.out)?;
 
-    let inputs = inputs::digests(config, policies::checkpoint_dir(&config.policy)).map_err(BadInput::from)?;
+    let inputs = inputs::digests(config, policy_ref.checkpoint_dir()).map_err(BadInput::from)?;
     let mut manifest = if opts.resume {
         resumed_manifest(config, opts, inputs, &full_plan, plan.len())?
     } else {
@@ -185,8 +186,12 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
 }
 
 /// The run's policy, built off the async threads (remote clients connect here, blocking).
-async fn build_policy(config: &RunConfig, opts: &RunOptions) -> Result<std::sync::Arc<dyn crate::policy::Policy>> {
-    let (spec, config_file, workers) = (config.policy.clone(), config.policy_config.clone(), opts.workers);
+async fn build_policy(
+    policy: &policies::PolicyRef,
+    config: &RunConfig,
+    opts: &RunOptions,
+) -> Result<std::sync::Arc<dyn crate::policy::Policy>> {
+    let (policy, config_file, workers) = (policy.clone(), config.policy_config.clone(), opts.workers);
     let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
     let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
     let policy = tokio::task::spawn_blocking(move || {
@@ -199,7 +204,7 @@ async fn build_policy(config: &RunConfig, opts: &RunOptions) -> Result<std::sync
             dtype: dtype.as_deref(),
             log_stages: false,
         };
-        policies::from_spec(&spec, &popts)
+        policies::from_ref(&policy, &popts)
     })
     .await
     .map_err(|e| anyhow!("policy set-up panicked: {e}"))?

@@ -25,7 +25,8 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Result};
 use rmpv::Value;
 
-use self::preset::{Preset, Protocol};
+use self::preset::Preset;
+pub use self::preset::Protocol;
 use self::transport::{CallError, Http, Timeouts, Ws, ZmqReq};
 use super::actions;
 use super::{ActionChunk, Observation, Policy, PolicySpec};
