@@ -31,10 +31,60 @@ impl std::str::FromStr for RecordEpisodes {
     }
 }
 
+/// A recording format (`--record`): run.json stores its name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RecordFormat {
+    /// Foxglove's well-known schemas, raw RGB frames.
+    #[serde(rename = "mcap")]
+    Mcap,
+    /// The same with JPEG frames (`foxglove.CompressedImage`).
+    #[serde(rename = "mcap:jpeg")]
+    McapJpeg,
+    /// A Rerun `.rrd` on a `step` timeline.
+    #[serde(rename = "rerun")]
+    Rerun,
+    /// An MP4 (H.264) of the cameras side by side.
+    #[serde(rename = "video")]
+    Video,
+}
+
+impl RecordFormat {
+    pub const ALL: [RecordFormat; 4] = [RecordFormat::Mcap, RecordFormat::McapJpeg, RecordFormat::Rerun, RecordFormat::Video];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordFormat::Mcap => "mcap",
+            RecordFormat::McapJpeg => "mcap:jpeg",
+            RecordFormat::Rerun => "rerun",
+            RecordFormat::Video => "video",
+        }
+    }
+
+    /// The extension of its file (after [`episode_stem`]).
+    pub fn extension(self) -> &'static str {
+        match self {
+            RecordFormat::Mcap | RecordFormat::McapJpeg => "mcap",
+            RecordFormat::Rerun => "rrd",
+            RecordFormat::Video => "mp4",
+        }
+    }
+}
+
+impl std::str::FromStr for RecordFormat {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let names: Vec<&str> = RecordFormat::ALL.iter().map(|f| f.name()).collect();
+        RecordFormat::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| anyhow::anyhow!("unknown recording format {s:?} ({})", names.join(", ")))
+    }
+}
+
 /// `--record` and `--record-episodes`, as stored in run.json.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecordConfig {
-    pub formats: Vec<String>,
+    pub formats: Vec<RecordFormat>,
     pub episodes: RecordEpisodes,
 }
 
@@ -108,4 +158,19 @@ pub fn part_path(parts: &Path, suite: &str, task_name: &str, trial: u32) -> Path
 
 pub fn part_key(trial: u32) -> String {
     format!("trial_{trial}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_format_reads_and_writes_as_its_name() {
+        for f in RecordFormat::ALL {
+            assert_eq!(f.name().parse::<RecordFormat>().unwrap(), f);
+            assert_eq!(serde_json::to_string(&f).unwrap(), format!("\"{}\"", f.name()), "run.json keeps the names");
+        }
+        let e = "mp4".parse::<RecordFormat>().unwrap_err().to_string();
+        assert_eq!(e, "unknown recording format \"mp4\" (mcap, mcap:jpeg, rerun, video)");
+    }
 }

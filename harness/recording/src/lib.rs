@@ -20,7 +20,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::image::Image;
 use crate::journal::EpisodeRecord;
 use crate::plan::EpisodePlan;
 use crate::policy::{Observation, PolicyVisuals};
@@ -31,24 +30,47 @@ const MCAP_JPEG_QUALITY: u8 = 90;
 /// LIBERO's control rate: video frames are shown at 20 / (actions per policy call) per second.
 const CONTROL_HZ: f64 = 20.0;
 
-pub use fomo_core::outputs::{episode_stem, RecordConfig, RecordEpisodes};
+pub use fomo_core::outputs::{episode_stem, RecordConfig, RecordEpisodes, RecordFormat};
 
-/// `--record` and `--record-episodes` checked: known formats, ffmpeg present for video.
-pub fn parse_config(formats: &[String], episodes: Option<RecordEpisodes>) -> Result<Option<RecordConfig>> {
+/// `--record` and `--record-episodes` checked: ffmpeg present for video.
+pub fn parse_config(formats: &[RecordFormat], episodes: Option<RecordEpisodes>) -> Result<Option<RecordConfig>> {
     if formats.is_empty() {
         if episodes.is_some() {
             bail!("--record-episodes needs --record FORMAT");
         }
         return Ok(None);
     }
-    for f in formats {
-        match f.as_str() {
-            "mcap" | "mcap:jpeg" | "rerun" => {}
-            "video" => video::check_ffmpeg()?,
-            other => bail!("unknown recording format {other:?} (mcap, mcap:jpeg, rerun, video)"),
-        }
+    if formats.contains(&RecordFormat::Video) {
+        video::check_ffmpeg()?;
     }
     Ok(Some(RecordConfig { formats: formats.to_vec(), episodes: episodes.unwrap_or(RecordEpisodes::All) }))
+}
+
+/// Each camera's image size (width, height) at the last observation: visual outputs are drawn in
+/// its pixels.
+type Sizes = BTreeMap<String, (usize, usize)>;
+
+/// One format's file of one episode: what a recording format implements (one module each).
+trait Sink: Send {
+    /// What the policy is about to see at `step`: its images and the proprio state.
+    fn observation(&mut self, step: usize, obs: &Observation) -> Result<()>;
+    /// What the policy predicted from the observation of `step` beside its actions.
+    fn visuals(&mut self, step: usize, v: &PolicyVisuals, sizes: &Sizes) -> Result<()>;
+    /// The actions executed from `step` on.
+    fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()>;
+    /// Writes the episode's end and closes the file.
+    fn finish(self: Box<Self>, rec: &EpisodeRecord, policy: &str) -> Result<()>;
+}
+
+/// The sink of `format` writing to `partial`.
+fn open_sink(format: RecordFormat, partial: &Path, plan: &EpisodePlan, fps: f64) -> Result<Box<dyn Sink>> {
+    let perturbation = plan.task.perturbation.as_ref();
+    Ok(match format {
+        RecordFormat::Mcap => Box::new(mcap_file::McapEpisode::create(partial, &plan.prompt, perturbation, None)?),
+        RecordFormat::McapJpeg => Box::new(mcap_file::McapEpisode::create(partial, &plan.prompt, perturbation, Some(MCAP_JPEG_QUALITY))?),
+        RecordFormat::Rerun => Box::new(rerun_file::RerunEpisode::create(partial, &plan.prompt, perturbation)?),
+        RecordFormat::Video => Box::new(video::VideoSink::new(partial.to_path_buf(), fps)),
+    })
 }
 
 /// Where one run's recordings go.
@@ -99,31 +121,17 @@ impl Recording {
         let dir = stem.parent().expect("recordings live in a suite directory");
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let mut r = EpisodeRecorder {
-            mcap: None,
-            rerun: None,
-            video: None,
-            pending_frame: Vec::new(),
+            sinks: Vec::new(),
             sizes: BTreeMap::new(),
             files: Vec::new(),
             failures_only: self.config.episodes == RecordEpisodes::Failures,
         };
-        let perturbation = plan.task.perturbation.as_ref();
-        for f in &self.config.formats {
-            let ext = match f.as_str() {
-                "mcap" | "mcap:jpeg" => "mcap",
-                "rerun" => "rrd",
-                _ => "mp4",
-            };
+        let fps = CONTROL_HZ / self.actions_per_frame as f64;
+        for &f in &self.config.formats {
+            let ext = f.extension();
             let partial = PathBuf::from(format!("{}.{ext}.partial", stem.display()));
             r.files.push((partial.clone(), stem.with_extension(ext)));
-            match ext {
-                "mcap" => {
-                    let jpeg = (f == "mcap:jpeg").then_some(MCAP_JPEG_QUALITY);
-                    r.mcap = Some(mcap_file::McapEpisode::create(&partial, &plan.prompt, perturbation, jpeg)?)
-                }
-                "rrd" => r.rerun = Some(rerun_file::RerunEpisode::create(&partial, &plan.prompt, perturbation)?),
-                _ => r.video = Some(video::VideoEpisode::new(partial, CONTROL_HZ / self.actions_per_frame as f64)),
-            }
+            r.sinks.push(open_sink(f, &partial, plan, fps)?);
         }
         Ok(Some(r))
     }
@@ -131,14 +139,8 @@ impl Recording {
 
 /// One episode's recording in every requested format.
 pub struct EpisodeRecorder {
-    mcap: Option<mcap_file::McapEpisode>,
-    rerun: Option<rerun_file::RerunEpisode>,
-    video: Option<video::VideoEpisode>,
-    /// The video frame of the last observation: written once the policy's visual outputs, if
-    /// any, are painted on it (at the next observation or the end).
-    pending_frame: Vec<(String, Image)>,
-    /// Each camera's image size at the last observation: visual outputs are drawn in its pixels.
-    sizes: BTreeMap<String, (usize, usize)>,
+    sinks: Vec<Box<dyn Sink>>,
+    sizes: Sizes,
     /// (partial, final) paths.
     files: Vec<(PathBuf, PathBuf)>,
     failures_only: bool,
@@ -147,54 +149,20 @@ pub struct EpisodeRecorder {
 impl EpisodeRecorder {
     /// What the policy is about to see at `step`: its images and the proprio state.
     pub fn observation(&mut self, step: usize, obs: &Observation) -> Result<()> {
-        if let Some(m) = self.mcap.as_mut() {
-            m.observation(step, obs)?;
-        }
-        if let Some(r) = self.rerun.as_mut() {
-            r.observation(step, obs)?;
-        }
         self.sizes = obs.images.iter().map(|(c, i)| (c.clone(), (i.width, i.height))).collect();
-        if self.video.is_some() {
-            self.flush_frame()?;
-            self.pending_frame = obs.images.iter().map(|(c, i)| (c.clone(), i.clone())).collect();
-        }
-        Ok(())
-    }
-
-    fn flush_frame(&mut self) -> Result<()> {
-        let frame = std::mem::take(&mut self.pending_frame);
-        match self.video.as_mut() {
-            Some(v) if !frame.is_empty() => v.frame(frame.iter().map(|(_, i)| i).collect::<Vec<_>>().as_slice()),
-            _ => Ok(()),
-        }
+        self.sinks.iter_mut().try_for_each(|s| s.observation(step, obs))
     }
 
     /// What the policy predicted from the observation of `step` beside its actions (tracks,
     /// change heatmap): native annotations in MCAP and Rerun, painted onto the video frame.
     pub fn visuals(&mut self, step: usize, v: &PolicyVisuals) -> Result<()> {
-        if let Some(m) = self.mcap.as_mut() {
-            m.visuals(step, v, &self.sizes)?;
-        }
-        if let Some(r) = self.rerun.as_mut() {
-            r.visuals(v, &self.sizes)?;
-        }
-        for cam in &v.cameras {
-            if let Some((_, img)) = self.pending_frame.iter_mut().find(|(c, _)| *c == cam.camera) {
-                overlay::paint(img, cam);
-            }
-        }
-        Ok(())
+        let sizes = &self.sizes;
+        self.sinks.iter_mut().try_for_each(|s| s.visuals(step, v, sizes))
     }
 
     /// The actions executed from `step` on.
     pub fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()> {
-        if let Some(m) = self.mcap.as_mut() {
-            m.actions(step, actions)?;
-        }
-        if let Some(r) = self.rerun.as_mut() {
-            r.actions(step, actions)?;
-        }
-        Ok(())
+        self.sinks.iter_mut().try_for_each(|s| s.actions(step, actions))
     }
 
     /// Closes every file and gives it its final name, or deletes them all when only failures are
@@ -203,15 +171,8 @@ impl EpisodeRecorder {
         if self.failures_only && rec.success {
             return Ok(Vec::new()); // Drop deletes the partial files.
         }
-        if let Some(m) = self.mcap.take() {
-            m.finish(rec, policy)?;
-        }
-        if let Some(r) = self.rerun.take() {
-            r.finish(rec)?;
-        }
-        self.flush_frame()?;
-        if let Some(v) = self.video.take() {
-            v.finish()?;
+        for sink in std::mem::take(&mut self.sinks) {
+            sink.finish(rec, policy)?;
         }
         let mut kept = Vec::new();
         for (partial, path) in std::mem::take(&mut self.files) {
@@ -228,12 +189,56 @@ impl Drop for EpisodeRecorder {
     /// An unfinished recording (a worker fault that retries the episode, a discarded success) is
     /// removed rather than left half-written.
     fn drop(&mut self) {
-        self.mcap.take();
-        self.rerun.take();
-        self.video.take();
+        self.sinks.clear();
         for (partial, _) in &self.files {
             let _ = std::fs::remove_file(partial);
         }
+    }
+}
+
+impl Sink for mcap_file::McapEpisode {
+    fn observation(&mut self, step: usize, obs: &Observation) -> Result<()> {
+        mcap_file::McapEpisode::observation(self, step, obs)
+    }
+    fn visuals(&mut self, step: usize, v: &PolicyVisuals, sizes: &Sizes) -> Result<()> {
+        mcap_file::McapEpisode::visuals(self, step, v, sizes)
+    }
+    fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()> {
+        mcap_file::McapEpisode::actions(self, step, actions)
+    }
+    fn finish(self: Box<Self>, rec: &EpisodeRecord, policy: &str) -> Result<()> {
+        mcap_file::McapEpisode::finish(*self, rec, policy)
+    }
+}
+
+impl Sink for rerun_file::RerunEpisode {
+    fn observation(&mut self, step: usize, obs: &Observation) -> Result<()> {
+        rerun_file::RerunEpisode::observation(self, step, obs)
+    }
+    fn visuals(&mut self, _step: usize, v: &PolicyVisuals, sizes: &Sizes) -> Result<()> {
+        rerun_file::RerunEpisode::visuals(self, v, sizes)
+    }
+    fn actions(&mut self, step: usize, actions: &[Vec<f64>]) -> Result<()> {
+        rerun_file::RerunEpisode::actions(self, step, actions)
+    }
+    fn finish(self: Box<Self>, rec: &EpisodeRecord, _policy: &str) -> Result<()> {
+        rerun_file::RerunEpisode::finish(*self, rec)
+    }
+}
+
+impl Sink for video::VideoSink {
+    fn observation(&mut self, _step: usize, obs: &Observation) -> Result<()> {
+        self.observation(obs)
+    }
+    fn visuals(&mut self, _step: usize, v: &PolicyVisuals, _sizes: &Sizes) -> Result<()> {
+        self.paint(v);
+        Ok(())
+    }
+    fn actions(&mut self, _step: usize, _actions: &[Vec<f64>]) -> Result<()> {
+        Ok(())
+    }
+    fn finish(self: Box<Self>, _rec: &EpisodeRecord, _policy: &str) -> Result<()> {
+        video::VideoSink::finish(*self)
     }
 }
 

@@ -9,6 +9,48 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use anyhow::{bail, Context, Result};
 
 use crate::image::Image;
+use crate::policy::{Observation, PolicyVisuals};
+
+/// The video of an episode: one frame per observation, written once the policy's visual outputs,
+/// if any, are painted on it (at the next observation or the end).
+pub struct VideoSink {
+    video: VideoEpisode,
+    pending: Vec<(String, Image)>,
+}
+
+impl VideoSink {
+    pub fn new(partial: PathBuf, fps: f64) -> Self {
+        VideoSink { video: VideoEpisode::new(partial, fps), pending: Vec::new() }
+    }
+
+    pub fn observation(&mut self, obs: &Observation) -> Result<()> {
+        self.flush()?;
+        self.pending = obs.images.iter().map(|(c, i)| (c.clone(), i.clone())).collect();
+        Ok(())
+    }
+
+    /// Paints the policy's predictions onto the pending frame's cameras.
+    pub fn paint(&mut self, v: &PolicyVisuals) {
+        for cam in &v.cameras {
+            if let Some((_, img)) = self.pending.iter_mut().find(|(c, _)| *c == cam.camera) {
+                crate::overlay::paint(img, cam);
+            }
+        }
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        let frame = std::mem::take(&mut self.pending);
+        if frame.is_empty() {
+            return Ok(());
+        }
+        self.video.frame(frame.iter().map(|(_, i)| i).collect::<Vec<_>>().as_slice())
+    }
+
+    pub fn finish(mut self) -> Result<()> {
+        self.flush()?;
+        self.video.finish()
+    }
+}
 
 pub fn check_ffmpeg() -> Result<()> {
     match Command::new("ffmpeg").arg("-version").stdout(Stdio::null()).stderr(Stdio::null()).status() {
@@ -17,19 +59,19 @@ pub fn check_ffmpeg() -> Result<()> {
     }
 }
 
-pub struct VideoEpisode {
+struct VideoEpisode {
     partial: PathBuf,
     fps: f64,
     encoder: Option<(Child, ChildStdin, usize, usize)>,
 }
 
 impl VideoEpisode {
-    pub fn new(partial: PathBuf, fps: f64) -> Self {
+    fn new(partial: PathBuf, fps: f64) -> Self {
         VideoEpisode { partial, fps, encoder: None }
     }
 
     /// Appends one frame: the cameras' images left to right (all of one height).
-    pub fn frame(&mut self, images: &[&Image]) -> Result<()> {
+    fn frame(&mut self, images: &[&Image]) -> Result<()> {
         let Some(first) = images.first() else { return Ok(()) };
         let (h, w) = (first.height, images.iter().map(|i| i.width).sum::<usize>());
         if images.iter().any(|i| i.height != h) {
@@ -65,7 +107,7 @@ impl VideoEpisode {
     }
 
     /// Ends the stream and waits for the encoder.
-    pub fn finish(mut self) -> Result<()> {
+    fn finish(mut self) -> Result<()> {
         let Some((child, stdin, _, _)) = self.encoder.take() else { return Ok(()) };
         drop(stdin);
         let out = child.wait_with_output().context("ffmpeg did not finish")?;

@@ -537,7 +537,7 @@ pub struct RunArgs {
     pub reset_timeout: f64,
     /// Record rollouts: mcap (Foxglove-readable), mcap:jpeg (same, JPEG frames), rerun (.rrd), video (MP4, H.264); see docs/recording.md
     #[arg(long, value_delimiter = ',', value_name = "FORMATS")]
-    pub record: Vec<String>,
+    pub record: Vec<recording::RecordFormat>,
     /// Which episodes to record: all | failures | N (the first N trials of each task) [default: all]
     #[arg(long, value_name = "WHICH")]
     pub record_episodes: Option<recording::RecordEpisodes>,

@@ -183,8 +183,9 @@ fn recorded_episodes(runs: &[RunData], page_dir: &std::path::Path) -> String {
                 continue;
             }
             let stem = fomo_core::outputs::episode_stem(&r.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial);
-            let files: Vec<std::path::PathBuf> =
-                ["mcap", "rrd", "mp4"].iter().map(|ext| stem.with_extension(ext)).filter(|f| f.exists()).collect();
+            let mut files: Vec<std::path::PathBuf> =
+                fomo_core::outputs::RecordFormat::ALL.iter().map(|f| stem.with_extension(f.extension())).filter(|f| f.exists()).collect();
+            files.dedup();
             if files.is_empty() {
                 continue;
             }
