@@ -434,6 +434,23 @@ fn ctrl_c_flushes_stops_workers_and_exits_130() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"), "{}", text(&o));
 }
 
+/// SIGTERM (Slurm's, a CI job's cancel) while the run prepares, here while its policy server is
+/// still down: exit 130 as for an interruption later on (the default action would be 143), at once.
+#[test]
+fn sigterm_while_the_run_prepares_exits_130_at_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = out_dir(&tmp, "run");
+    let args = ["run", "libero-goal", "--tasks", "0", "--trials", "1", "--policy", "openpi+ws://127.0.0.1:1", "--connect-timeout", "120"];
+    let child = spawn_piped(&[&args[..], &["--out", &out]].concat());
+    std::thread::sleep(Duration::from_secs(3));
+    let sent = std::time::Instant::now();
+    signal(child.id(), "TERM");
+    let o = wait_output(child, MIN);
+    assert_eq!(o.status.code(), Some(130), "{}", text(&o));
+    assert!(sent.elapsed() < Duration::from_secs(10), "it waited for the policy: {:?}", sent.elapsed());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("interrupted before the first episode ran"), "{}", text(&o));
+}
+
 #[test]
 fn a_goal_that_already_holds_is_a_success_through_the_real_bddl_check() {
     let tmp = tempfile::tempdir().unwrap();

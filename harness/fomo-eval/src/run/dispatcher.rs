@@ -207,12 +207,16 @@ impl Dispatcher {
     }
 }
 
-/// Ctrl-C or SIGTERM.
-pub async fn interrupted() {
+/// Ctrl-C or SIGTERM, listened for from the moment this is called (not from its first poll), so a
+/// run that is interrupted while it prepares is seen as interrupted too.
+pub fn interrupted() -> impl std::future::Future<Output = ()> {
     use tokio::signal::unix::{signal, SignalKind};
+    let mut int = signal(SignalKind::interrupt()).expect("SIGINT handler");
     let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = term.recv() => {}
+    async move {
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
     }
 }

@@ -78,8 +78,18 @@ pub enum RunExit {
 }
 
 pub async fn execute(config: RunConfig, opts: RunOptions) -> Result<RunExit> {
-    let mut prepared = prepare(&config, &opts).await?;
-    let stop = dispatch(&mut prepared, &opts).await;
+    // Listening from here: Ctrl-C or SIGTERM while the policy connects or the catalogues are
+    // read exits 130 as an interruption later does (the default action would make SIGTERM 143).
+    let mut interrupt = Box::pin(dispatcher::interrupted());
+    let mut prepared = tokio::select! {
+        prepared = prepare(&config, &opts) => prepared?,
+        _ = &mut interrupt => {
+            eprintln!("interrupted before the first episode ran; nothing was journaled (`--resume DIR` continues a run whose run.json exists)");
+            // Not a return: a policy still connecting on a blocking thread would hold the exit.
+            std::process::exit(130);
+        }
+    };
+    let stop = dispatch(&mut prepared, &opts, interrupt).await;
     finalize(prepared, stop, &config, &opts)
 }
 
@@ -400,7 +410,7 @@ fn queue(
 /// Starts one executor per worker and serves them until the plan is done, one fails, or the run is
 /// interrupted. Aborting an executor drops its WorkerHandle, which kills its process
 /// (kill_on_drop); in-flight episodes are simply not journaled and run again on --resume.
-async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
+async fn dispatch(p: &mut Prepared, opts: &RunOptions, interrupt: impl std::future::Future<Output = ()>) -> Result<Stop> {
     if p.dispatcher.queue.is_empty() {
         return Ok(Stop::Drained);
     }
@@ -416,8 +426,7 @@ async fn dispatch(p: &mut Prepared, opts: &RunOptions) -> Result<Stop> {
         render_threads: render_threads(p.workers),
     };
     let simulators = workers::Simulators { launch, episodes: p.settings.clone(), client: crate::policy::runtime::start(p.policy.clone()) };
-    let stop =
-        serve_executors(&mut p.dispatcher, simulators, p.workers, ExecutorSettings::new(opts.max_retries), dispatcher::interrupted()).await;
+    let stop = serve_executors(&mut p.dispatcher, simulators, p.workers, ExecutorSettings::new(opts.max_retries), interrupt).await;
     let _ = std::fs::remove_dir_all(&sock_dir);
     stop
 }
