@@ -66,11 +66,22 @@ pub struct RunLock {
 /// Why a run directory could not be locked.
 #[derive(Debug)]
 pub enum LockError {
-    /// Another process holds it; its pid, as it wrote it.
+    /// Another process holds it; its pid, as it wrote it (None: it took the lock a moment ago
+    /// and has not written it yet).
     Held {
-        pid: String,
+        pid: Option<u32>,
     },
     Io(std::io::Error),
+}
+
+impl LockError {
+    /// Who holds the lock, for a message: "another fomo-eval (pid N)".
+    pub fn holder(pid: Option<u32>) -> String {
+        match pid {
+            Some(pid) => format!("another fomo-eval (pid {pid})"),
+            None => "another fomo-eval, started a moment ago".into(),
+        }
+    }
 }
 
 impl RunLock {
@@ -84,9 +95,17 @@ impl RunLock {
         match file.try_lock() {
             Ok(()) => {}
             Err(std::fs::TryLockError::WouldBlock) => {
-                let mut pid = String::new();
-                let _ = file.read_to_string(&mut pid);
-                return Err(LockError::Held { pid: pid.trim().to_string() });
+                // The holder writes its pid right after it locks: a writer started at the same
+                // moment may read before that, so it looks again for a little while.
+                for _ in 0..20 {
+                    let mut pid = String::new();
+                    let _ = file.rewind().and_then(|_| file.read_to_string(&mut pid));
+                    if let Ok(pid) = pid.trim().parse::<u32>() {
+                        return Err(LockError::Held { pid: Some(pid) });
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                return Err(LockError::Held { pid: None });
             }
             Err(std::fs::TryLockError::Error(e)) => return Err(LockError::Io(e)),
         }
@@ -105,11 +124,25 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let first = RunLock::acquire(dir.path()).unwrap();
         match RunLock::acquire(dir.path()) {
-            Err(LockError::Held { pid }) => assert_eq!(pid, std::process::id().to_string()),
+            Err(LockError::Held { pid }) => assert_eq!(pid, Some(std::process::id())),
             Err(LockError::Io(e)) => panic!("{e}"),
             Ok(_) => panic!("two writers hold one run directory"),
         }
         drop(first);
         assert!(RunLock::acquire(dir.path()).is_ok());
+    }
+
+    #[test]
+    fn a_holder_that_has_not_written_its_pid_yet_is_named_without_one() {
+        let dir = tempfile::tempdir().unwrap();
+        // Locked, the pid not written: as a writer is between its lock and its write.
+        let held = std::fs::File::create(dir.path().join(RunLock::FILE)).unwrap();
+        held.try_lock().unwrap();
+        match RunLock::acquire(dir.path()) {
+            Err(LockError::Held { pid: None }) => {}
+            other => panic!("{:?}", other.map(|_| ())),
+        }
+        assert_eq!(LockError::holder(None), "another fomo-eval, started a moment ago");
+        assert_eq!(LockError::holder(Some(7)), "another fomo-eval (pid 7)");
     }
 }

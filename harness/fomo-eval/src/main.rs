@@ -436,7 +436,7 @@ fn repair_command(dir: &std::path::Path, dry_run: bool) -> anyhow::Result<ExitCo
     let _lock = match (!dry_run).then(|| rundir::RunLock::acquire(dir)).transpose() {
         Ok(lock) => lock,
         Err(rundir::LockError::Held { pid }) => {
-            return Err(BadInput(anyhow::anyhow!("{} is being written by another fomo-eval (pid {pid})", dir.display())).into())
+            return Err(BadInput(anyhow::anyhow!("{} is being written by {}", dir.display(), rundir::LockError::holder(pid))).into())
         }
         Err(rundir::LockError::Io(e)) => return Err(anyhow::anyhow!("cannot lock {}: {e}", dir.display())),
     };

@@ -711,8 +711,9 @@ fn prepare_out_dir(out: &Path, resume: bool) -> Result<RunLock> {
     let lock = match RunLock::acquire(out) {
         Ok(lock) => lock,
         Err(LockError::Held { pid }) => bail!(BadInput(anyhow!(
-            "{} is being written by another fomo-eval (pid {pid}); wait for it to finish or stop it, then --resume",
-            out.display()
+            "{} is being written by {}; wait for it to finish or stop it, then --resume",
+            out.display(),
+            LockError::holder(pid)
         ))),
         Err(LockError::Io(e)) => bail!("cannot lock {}: {e}", out.join(RunLock::FILE).display()),
     };
