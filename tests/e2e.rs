@@ -281,6 +281,11 @@ fn another_process_on_a_tcp_worker_endpoint_gets_no_request_and_the_run_is_unaff
     let child =
         spawn_piped(&["run", "libero-goal", "--tasks", "0", "--trials", "2", "--max-steps", "8", "--tcp", "127.0.0.1", "--out", &out]);
     let endpoint = worker_endpoint(child.id(), "tcp://");
+    // The worker's secret is not where any process of the user can read it.
+    for pid in worker_pids(child.id()) {
+        let environ = String::from_utf8_lossy(&std::fs::read(format!("/proc/{pid}/environ")).unwrap_or_default()).into_owned();
+        assert!(!environ.to_lowercase().contains("secret"), "a secret in /proc/{pid}/environ");
+    }
     // A rogue peer that announces a 2^62-byte frame: its connection is dropped, nothing else happens.
     send_huge_frames(&endpoint);
     // A rogue peer: connects, claims to be the worker (without its secret), and counts what it is sent.

@@ -249,9 +249,10 @@ def serve(endpoint: str, worker_id: str, parent_pid: int) -> int:
     poller = zmq.Poller()
     poller.register(sock, zmq.POLLIN)
     # The orchestrator binds and waits; announcing ourselves first means it never sends into the void.
-    # The secret (from our environment, which only this user can read) tells it we are the worker it
-    # started: it talks to no other peer of the endpoint. Children (the simulator) do not inherit it.
-    secret = os.environ.pop("FOMO_EVAL_WORKER_SECRET", "")
+    # The secret (the first line of our stdin, a pipe from the orchestrator that it then closes; not
+    # the environment, which /proc/PID/environ shows for the process's whole life) tells it we are
+    # the worker it started: it talks to no other peer of the endpoint.
+    secret = sys.stdin.readline().strip()
     ready = {"type": "ready", "protocol": PROTOCOL_VERSION, "pid": os.getpid(), "secret": secret}
     sock.send_multipart(encode(Message(ready)))
     try:

@@ -54,11 +54,16 @@ def test_a_real_worker_accepts_the_orchestrators_requests_and_answers_with_valid
     endpoint = f"ipc://{tempfile.mkdtemp(prefix='fomo-schema-')}/w0.sock"
     sock.bind(endpoint)
     secret = secrets.token_hex(16)
-    env = {**os.environ, "FOMO_EVAL_WORKER_SECRET": secret, "PYTHONPATH": os.path.join(ROOT, "bridge_py")}
+    env = {**os.environ, "PYTHONPATH": os.path.join(ROOT, "bridge_py")}
     worker = subprocess.Popen(
         [sys.executable, "-m", "fomo_bridge", "worker", "--endpoint", endpoint, "--worker-id", "w0", "--parent-pid", str(os.getpid())],
         env=env,
+        stdin=subprocess.PIPE,
     )
+    # As the orchestrator gives it: one line on stdin, then the pipe closes.
+    assert worker.stdin is not None
+    worker.stdin.write(f"{secret}\n".encode())
+    worker.stdin.close()
     seen = []
     last_frames: list = [None]
     try:

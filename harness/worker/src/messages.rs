@@ -213,7 +213,7 @@ request_types!(
 pub struct Ready {
     pub protocol: u64,
     pub pid: u32,
-    /// The value of FOMO_EVAL_WORKER_SECRET (docs/protocol.md, Transport).
+    /// The secret the orchestrator wrote to the worker's stdin (docs/protocol.md, Transport).
     pub secret: String,
 }
 

@@ -136,13 +136,19 @@ impl WorkerHandle {
         ]));
         let secret = worker_secret().map_err(|e| spawn_err(format!("cannot read /dev/urandom: {e}")))?;
         cmd.envs(launch.render_backend.env(crate::render::device_of(&launch.render_devices, index)));
-        cmd.env("FOMO_EVAL_WORKER_SECRET", &secret)
-            .env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
-            .stdin(Stdio::null())
+        cmd.env("LP_NUM_THREADS", std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| launch.render_threads.to_string()))
+            .stdin(Stdio::piped())
             .stdout(Stdio::from(log))
             .stderr(Stdio::from(log_err))
             .kill_on_drop(true);
-        let child = cmd.spawn().map_err(|e| spawn_err(format!("{}: {e}", launch.paths.python.display())))?;
+        let mut child = cmd.spawn().map_err(|e| spawn_err(format!("{}: {e}", launch.paths.python.display())))?;
+        // The secret goes down a pipe, one line, then the pipe closes: an environment variable
+        // would stay readable in /proc/PID/environ for the worker's whole life. A worker that
+        // died before reading it is reported by the handshake below.
+        if let Some(mut stdin) = child.stdin.take() {
+            use tokio::io::AsyncWriteExt;
+            let _ = stdin.write_all(format!("{secret}\n").as_bytes()).await;
+        }
 
         let mut handle = WorkerHandle {
             id: id.clone(),
