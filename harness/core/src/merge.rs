@@ -16,7 +16,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use crate::journal::{self, EpisodeRecord, Outcome};
 use crate::manifest::{self, Manifest, RunStatus};
 use crate::results;
-use crate::rundir::RunLock;
+use crate::rundir::{LockError, RunLock};
 use crate::shard::{self, Merged, MergedShard, PlanDigest, PlannedEpisode, Shard};
 use crate::BadInput;
 
@@ -167,6 +167,7 @@ fn write(
     merged: &Merged,
     out: &Path,
 ) -> Result<()> {
+    let _merging = merge_lock(out)?;
     prepare_out(out)?;
     let _lock = RunLock::acquire(out).map_err(|e| anyhow!("cannot lock {}: {e:?}", out.display()))?;
     let first = &shards[0];
@@ -215,6 +216,28 @@ fn write(
 }
 
 /// `--out` must be new, empty, or an earlier merge (replaced).
+/// One merge into `out` at a time. The lock is a hidden file beside it (`.NAME.merging`), since
+/// `out` itself may be an earlier merge that this one replaces; a second merge started meanwhile
+/// is refused, naming the first, before it touches anything.
+fn merge_lock(out: &Path) -> Result<RunLock> {
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    match RunLock::acquire_at(&parent.join(format!(".{name}.merging"))) {
+        Ok(lock) => Ok(lock),
+        Err(LockError::Held { pid }) => Err(BadInput(anyhow!(
+            "{} is being merged into by {}; wait for it to finish, then merge again",
+            out.display(),
+            LockError::holder(pid)
+        ))
+        .into()),
+        Err(LockError::Io(e)) => Err(anyhow!("cannot lock {}: {e}", parent.join(format!(".{name}.merging")).display())),
+    }
+}
+
 fn prepare_out(out: &Path) -> Result<()> {
     if out.exists() {
         if !out.is_dir() {

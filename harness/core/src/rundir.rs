@@ -88,10 +88,14 @@ impl RunLock {
     pub const FILE: &'static str = ".lock";
 
     pub fn acquire(dir: &Path) -> std::result::Result<Self, LockError> {
+        Self::acquire_at(&dir.join(Self::FILE))
+    }
+
+    /// The same lock on the file `path` (created if needed): for a writer of something that
+    /// cannot hold its own lock file (a directory `merge` replaces).
+    pub fn acquire_at(path: &Path) -> std::result::Result<Self, LockError> {
         use std::io::{Read, Seek, Write};
-        let path = dir.join(Self::FILE);
-        let mut file =
-            std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(LockError::Io)?;
+        let mut file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(path).map_err(LockError::Io)?;
         match file.try_lock() {
             Ok(()) => {}
             Err(std::fs::TryLockError::WouldBlock) => {
