@@ -184,10 +184,8 @@ fn shards_on_a_real_slurm_merge_to_the_unsharded_result_and_survive_the_time_lim
     assert_eq!(episodes(&twice).len(), 3);
     // A merge into that --out while another holds it (util-linux's flock takes the same flock(2)
     // lock): refused at once, naming the holder, the earlier merge untouched.
-    let mut holder = std::process::Command::new("flock")
-        .args([out.join(".merged-twice.merging").to_str().unwrap(), "sleep", "60"])
-        .spawn()
-        .unwrap();
+    let mut holder =
+        std::process::Command::new("flock").args([out.join(".merged-twice.merging").to_str().unwrap(), "sleep", "60"]).spawn().unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let busy = run(&["merge", out.join("shards").to_str().unwrap(), "--out", twice.to_str().unwrap()], Duration::from_secs(60));
     let _ = holder.kill().and_then(|_| holder.wait());

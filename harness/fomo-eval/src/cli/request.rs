@@ -186,9 +186,11 @@ fn only_members(mut suite: crate::suite::SuiteDef, names: &[String]) -> Result<c
     Ok(suite)
 }
 
-/// The command-line name of a stored protocol key.
+/// The command-line name of a stored protocol key (or, for a key no flag sets, what it is).
 fn flag_of(key: &str) -> &str {
     match key {
+        "robot_start" => "the LIBERO-Plus Robot start (fixed by the fomo-eval that started the run)",
+        "sensor_noise" => "the sensor-noise seeding (fixed by the fomo-eval that started the run)",
         "suite" => "SUITE",
         "max_steps" => "--max-steps",
         "replan_every" => "--replan-every",
@@ -231,6 +233,24 @@ mod tests {
 
     fn suite_dir() -> SuiteDir {
         SuiteDir::load(&Path::new(paths::BUILD_ROOT).join("suites")).unwrap()
+    }
+
+    #[test]
+    fn every_stored_protocol_key_is_named_by_a_flag_of_run() {
+        use clap::CommandFactory;
+        let cli = Cli::command();
+        let run = cli.find_subcommand("run").unwrap();
+        let longs: Vec<String> = run.get_arguments().filter_map(|a| a.get_long().map(|l| format!("--{l}"))).collect();
+        let config = serde_json::to_value(protocol(&args(&["libero-goal"]), &suite_dir(), None).unwrap()).unwrap();
+        let mut unnamed = Vec::new();
+        for key in config.as_object().unwrap().keys() {
+            let described = flag_of(key).starts_with("the ");
+            let named = described || flag_of(key).split('/').all(|f| f == "SUITE" || longs.iter().any(|l| l == f));
+            if !named {
+                unnamed.push(format!("{key} -> {}", flag_of(key)));
+            }
+        }
+        assert!(unnamed.is_empty(), "stored keys whose message would name no flag of `run`: {unnamed:?}");
     }
 
     #[test]
