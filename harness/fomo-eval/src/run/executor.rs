@@ -221,7 +221,17 @@ enum Spawned<W> {
     NotNeeded,
 }
 
-/// A started worker, its simulator announced to the dispatcher.
+fn retire(link: &DispatcherLink, index: usize) {
+    link.status(index, "retired");
+    link.send(ToDispatcher::Retire { why: format!("worker w{index} could not be started again; the run goes on with the other workers") });
+}
+
+/// Starts a worker and announces its simulator to the dispatcher. An environment that cannot start at all (the process exits with an error
+/// before any worker of the run has started, or cannot be spawned, or speaks another protocol)
+/// stops the run with the worker's own log tail. A flaky start (killed, hung, or any failure once
+/// another worker has started) is tried again after a back-off; a worker that still cannot start
+/// retires and the run goes on with the others. A worker wanted only to take work stops trying
+/// as soon as nothing is left to hand out: it never holds up a run whose episodes are all taken.
 async fn start<W: Workers>(
     workers: &W,
     s: &ExecutorSettings,
@@ -230,34 +240,8 @@ async fn start<W: Workers>(
     link: &DispatcherLink,
     need: Need,
 ) -> Result<Spawned<W::Worker>> {
-    link.status(index, "starting worker");
-    let spawned = spawn_with_retries(workers, s, index, generation, link, need).await?;
-    if let Spawned::Worker(worker) = &spawned {
-        link.send(ToDispatcher::Hello { simulator: W::simulator(worker) });
-    }
-    Ok(spawned)
-}
-
-fn retire(link: &DispatcherLink, index: usize) {
-    link.status(index, "retired");
-    link.send(ToDispatcher::Retire { why: format!("worker w{index} could not be started again; the run goes on with the other workers") });
-}
-
-/// Starting a worker. An environment that cannot start at all (the process exits with an error
-/// before any worker of the run has started, or cannot be spawned, or speaks another protocol)
-/// stops the run with the worker's own log tail. A flaky start (killed, hung, or any failure once
-/// another worker has started) is tried again after a back-off; a worker that still cannot start
-/// retires and the run goes on with the others. A worker wanted only to take work stops trying
-/// as soon as nothing is left to hand out: it never holds up a run whose episodes are all taken.
-async fn spawn_with_retries<W: Workers>(
-    workers: &W,
-    s: &ExecutorSettings,
-    index: usize,
-    generation: &mut u32,
-    link: &DispatcherLink,
-    need: Need,
-) -> Result<Spawned<W::Worker>> {
     use std::sync::atomic::Ordering;
+    link.status(index, "starting worker");
     let mut tries = 0usize;
     loop {
         if need == Need::ForWork && link.nothing_left() {
@@ -269,6 +253,7 @@ async fn spawn_with_retries<W: Workers>(
         let e = match result {
             Ok(worker) => {
                 s.started.store(true, Ordering::SeqCst);
+                link.send(ToDispatcher::Hello { simulator: W::simulator(&worker) });
                 return Ok(Spawned::Worker(worker));
             }
             Err(e @ WorkerError::VersionMismatch { .. }) => return Err(anyhow!("{e}")),

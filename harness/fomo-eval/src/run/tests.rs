@@ -221,6 +221,11 @@ fn run_fake(plan: Vec<EpisodePlan>, fake: Fake, setup: Setup) -> Ran {
     Ran { stop, dispatcher, events, journal: journal_lines(&path), log, _dir: dir }
 }
 
+/// The error a run that had to fail stopped with.
+fn failed(ran: &Ran) -> String {
+    format!("{:#}", ran.stop.as_ref().err().expect("the run must fail"))
+}
+
 fn drained(ran: &Ran) {
     match &ran.stop {
         Ok(Stop::Drained) => {}
@@ -311,7 +316,7 @@ fn a_worker_still_trying_to_start_does_not_hold_up_a_run_whose_episodes_are_all_
 fn a_broken_environment_stops_the_run_after_a_few_quick_tries() {
     let fake = Fake::new(|_, _| Start::Exits, |_, _| Act::Finish(Outcome::Success));
     let ran = run_fake(plan(2, 1), fake, Setup { workers: 1, ..Setup::default() });
-    let e = format!("{:#}", ran.stop.as_ref().err().expect("the run must fail"));
+    let e = failed(&ran);
     assert!(e.contains("no worker of this run could start; fix: run `fomo-eval doctor`"), "{e}");
     assert_eq!(ran.log.iter().filter(|l| l.starts_with("spawn")).count(), 3, "max_retries 2: three quick tries");
     assert!(ran.journal.is_empty());
@@ -333,7 +338,7 @@ fn once_a_worker_has_started_an_exiting_start_is_a_flaky_one() {
 fn a_worker_speaking_another_protocol_stops_the_run_at_once() {
     let fake = Fake::new(|_, _| Start::WrongProtocol, |_, _| Act::Finish(Outcome::Success));
     let ran = run_fake(plan(1, 1), fake, Setup { workers: 1, ..Setup::default() });
-    let e = format!("{:#}", ran.stop.as_ref().err().expect("the run must fail"));
+    let e = failed(&ran);
     assert!(e.contains("protocol version mismatch"), "{e}");
     assert_eq!(ran.log, ["spawn w0.0"], "never tried again");
 }
@@ -361,7 +366,7 @@ fn a_worker_that_cannot_be_replaced_errors_its_episode_and_retires() {
 fn when_every_worker_retires_with_work_left_the_run_fails_and_says_what_did_not_run() {
     let fake = Fake::new(|_, generation| if generation > 0 { Start::Killed } else { Start::Ok }, |_, _| Act::Fault(1));
     let ran = run_fake(plan(3, 1), fake, Setup::default());
-    let e = format!("{:#}", ran.stop.as_ref().err().expect("the run must fail"));
+    let e = failed(&ran);
     assert!(e.contains("every worker failed to start repeatedly (2 retired); 1 episode(s) did not run"), "{e}");
     assert_eq!(ran.journal.len(), 2, "each worker's episode is an error record");
     assert!(ran.journal.iter().all(|r| r.outcome == Outcome::Error));
