@@ -12,8 +12,11 @@ episode exactly once, and its results.json is byte-identical to an undisturbed r
   full-disk          the run's file system (a 2 MB tmpfs; root) filled after a random number of
                      episodes: exit 1, the journal holds whole records only; with room again, --resume
                      finishes the plan
+  bad-inputs         out-of-range values (docs/reliability.md): each refused with exit 2, no panic
 
-One line per drill (tries, outcome); exit 1 on a lost, duplicated or silently changed episode.
+One line per drill (tries, outcome), then the totals (kills and how many the runs survived,
+episodes lost and duplicated, bad inputs refused, panics of any fomo-eval it ran); exit 1 on a
+lost, duplicated or silently changed episode, an accepted bad input or a panic.
   python3 scripts/drill.py --kills 2 --no-full-disk   # the small drill `make test` runs
   python3 scripts/drill.py --kills 20         # the full one (docs/reliability.md)
 """
@@ -37,8 +40,29 @@ BIN = ROOT / "target" / "release" / "fomo-eval"
 PLAN = ["libero-goal", "--tasks", "2,3", "--trials", "2", "--max-steps", "8", "--policy", "random:5", "--workers", "2"]
 
 
+# What the drills did and found, for the totals line.
+TOTALS = {"kills": 0, "kills_survived": 0, "lost": 0, "duplicated": 0, "bad_inputs": 0, "bad_inputs_refused": 0, "panics": 0}
+
+# Values that must be refused where they become typed (exit 2), never panic, wrap or allocate.
+BAD_INPUTS = [
+    ["run", "libero-goal", "--connect-timeout", "1e20"],
+    ["run", "libero-goal", "--request-timeout", "inf"],
+    ["run", "libero-goal", "--shard", "0/99999999999"],
+    ["run", "libero-goal", "--trials", "4294967295"],
+    ["run", "libero-goal", "--max-steps", "4294967295"],
+    ["run", "libero-goal", "--tcp", "::1"],
+    ["run", "libero-goal", "--policy", "openpi+ws://nohost"],
+    ["run", "libero-goal", "--record", "hologram"],
+    ["merge", "/nonexistent", "--expect-shards", "0"],
+    ["slurm", "libero-goal", "--shards", "2", "--partition", "x\necho INJECTED", "--dry-run"],
+]
+
+
 def run(args: list[str], timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([str(BIN), *args], capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run([str(BIN), *args], capture_output=True, text=True, timeout=timeout)
+    if "panicked at" in r.stderr or r.returncode in (101, -signal.SIGABRT):
+        TOTALS["panics"] += 1
+    return r
 
 
 def journal(d: Path) -> list[dict]:
@@ -59,6 +83,8 @@ def start(d: Path) -> subprocess.Popen[bytes]:
 def check(d: Path, reference: bytes) -> str | None:
     """None if the run is whole: 4 episodes, each once, results identical to the reference."""
     keys = [(r["suite"], r["task_index"], r["trial"]) for r in journal(d)]
+    TOTALS["duplicated"] += len(keys) - len(set(keys))
+    TOTALS["lost"] += max(0, 4 - len(set(keys)))
     if len(keys) != len(set(keys)):
         return f"duplicated episodes: {sorted(keys)}"
     if len(set(keys)) != 4:
@@ -76,6 +102,7 @@ def orchestrator_kill(tmp: Path, reference: bytes, tries: int, rng: random.Rando
         workers = children(p.pid)
         p.send_signal(signal.SIGKILL)
         p.wait()
+        TOTALS["kills"] += 1
         deadline = time.time() + 20
         while any(Path(f"/proc/{w}").exists() for w in workers) and time.time() < deadline:
             time.sleep(0.1)
@@ -88,6 +115,7 @@ def orchestrator_kill(tmp: Path, reference: bytes, tries: int, rng: random.Rando
             return f"try {i}: resume failed ({r.returncode}): {r.stderr[-400:]}"
         if why := check(d, reference):
             return f"try {i}: {why}"
+        TOTALS["kills_survived"] += 1
     return None
 
 
@@ -96,12 +124,16 @@ def worker_kill(tmp: Path, reference: bytes, tries: int, rng: random.Random) -> 
         d = tmp / f"wkill{i}"
         p = start(d)
         time.sleep(rng.uniform(3.0, 10.0))
+        killed = False
         if workers := children(p.pid):
             os.kill(rng.choice(workers), signal.SIGKILL)
+            TOTALS["kills"] += 1
+            killed = True
         if p.wait(timeout=600) != 0:
             return f"try {i}: the run did not complete after a worker kill (exit {p.returncode})"
         if why := check(d, reference):
             return f"try {i}: {why}"
+        TOTALS["kills_survived"] += killed
     return None
 
 
@@ -128,6 +160,19 @@ def tampered_input(tmp: Path) -> str | None:
     r = run(["run", "--resume", str(d)])
     if r.returncode != 2 or "changed: sha256" not in r.stderr:
         return f"a changed input was not refused ({r.returncode}): {r.stderr[-300:]}"
+    return None
+
+
+def bad_inputs() -> str | None:
+    for args in BAD_INPUTS:
+        TOTALS["bad_inputs"] += 1
+        try:
+            r = run(args, timeout=60)
+        except subprocess.TimeoutExpired:
+            return f"{' '.join(args)!r} was accepted: it ran for a minute"
+        if r.returncode != 2 or "panicked" in r.stderr:
+            return f"{' '.join(args)!r} was not refused with exit 2 ({r.returncode}): {r.stderr[-300:]}"
+        TOTALS["bad_inputs_refused"] += 1
     return None
 
 
@@ -187,6 +232,7 @@ def main() -> int:
         ("worker-kill", max(1, args.kills // 2), lambda: worker_kill(tmp, reference, max(1, args.kills // 2), rng)),
         ("two-writers", 1, lambda: two_writers(tmp, reference)),
         ("tampered-input", 1, lambda: tampered_input(tmp)),
+        ("bad-inputs", len(BAD_INPUTS), bad_inputs),
     ]
     if not args.no_full_disk:
         drills.append(("full-disk", 1, lambda: full_disk(tmp, reference, rng)))
@@ -198,6 +244,12 @@ def main() -> int:
             continue
         failed |= why is not None
         print(f"{name:<18} tries {tries:<3} {'ok' if why is None else 'FAILED: ' + why}  ({time.time() - start:.0f} s)", flush=True)
+    t = TOTALS
+    print(
+        f"totals: {t['kills']} kills, {t['kills_survived']} survived; {t['lost']} episodes lost, "
+        f"{t['duplicated']} duplicated; {t['bad_inputs_refused']} of {t['bad_inputs']} bad inputs refused; {t['panics']} panics"
+    )
+    failed |= t["panics"] > 0
     print(f"seed {args.seed}, {time.time() - t0:.0f} s in all")
     shutil.rmtree(tmp, ignore_errors=True)
     return 1 if failed else 0
