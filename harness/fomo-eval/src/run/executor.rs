@@ -74,14 +74,6 @@ impl DispatcherLink {
         answer.await.ok().flatten()
     }
 
-    fn status(&self, worker: usize, status: impl Into<String>) {
-        EventSink::status(self, worker, status.into());
-    }
-
-    fn note(&self, text: impl Into<String>) {
-        EventSink::note(self, text.into());
-    }
-
     fn finished(&self, record: EpisodeRecord) {
         self.send(ToDispatcher::Event(RunEvent::EpisodeFinished { record: Box::new(record) }));
     }
@@ -106,7 +98,7 @@ pub struct ExecutorSettings {
 
 /// A flaky start is tried again after 2, 4, 8, 16, 30 s (then the worker retires): long enough for
 /// a briefly overloaded machine to recover, short against a run.
-pub const FLAKY_START_WAITS: [u64; 5] = [2, 4, 8, 16, 30];
+const FLAKY_START_WAITS: [u64; 5] = [2, 4, 8, 16, 30];
 
 impl ExecutorSettings {
     pub fn new(max_retries: u32) -> Self {
@@ -196,7 +188,7 @@ pub async fn executor<W: Workers>(index: usize, link: DispatcherLink, workers: A
             return Ok(());
         }
     }
-    link.status(index, "done");
+    link.status(index, "done".into());
     if let Some(w) = slot {
         W::shutdown(w, Duration::from_secs(5)).await;
     }
@@ -222,7 +214,7 @@ enum Spawned<W> {
 }
 
 fn retire(link: &DispatcherLink, index: usize) {
-    link.status(index, "retired");
+    link.status(index, "retired".into());
     link.send(ToDispatcher::Retire { why: format!("worker w{index} could not be started again; the run goes on with the other workers") });
 }
 
@@ -241,7 +233,7 @@ async fn start<W: Workers>(
     need: Need,
 ) -> Result<Spawned<W::Worker>> {
     use std::sync::atomic::Ordering;
-    link.status(index, "starting worker");
+    link.status(index, "starting worker".into());
     let mut tries = 0usize;
     loop {
         if need == Need::ForWork && link.nothing_left() {

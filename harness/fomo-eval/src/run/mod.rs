@@ -196,11 +196,7 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
 }
 
 /// The run's policy, built off the async threads (remote clients connect here, blocking).
-async fn build_policy(
-    policy: &policies::PolicyRef,
-    config: &RunConfig,
-    opts: &RunOptions,
-) -> Result<std::sync::Arc<dyn crate::policy::Policy>> {
+async fn build_policy(policy: &policies::PolicyRef, config: &RunConfig, opts: &RunOptions) -> Result<Arc<dyn crate::policy::Policy>> {
     let (policy, config_file, workers) = (policy.clone(), config.policy_config.clone(), opts.workers);
     let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
     let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
