@@ -883,4 +883,26 @@ mod tests {
         assert!(complete(&["fomo-eval", "ni"]).contains(&"nightly".to_string()));
         assert!(complete(&["fomo-eval", "policy", "in"]).contains(&"init-demo".to_string()));
     }
+
+    /// zsh's own completion system completes with the script: an interactive zsh under a
+    /// pseudo-terminal, the line typed and TAB pressed (tests/support/zsh_complete.zsh).
+    #[test]
+    fn zsh_completes_subcommands_and_their_flags() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("_fomo-eval"), completion_script(clap_complete::Shell::Zsh)).unwrap();
+        let driver = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/support/zsh_complete.zsh");
+        let complete = |line: &str| {
+            // `timeout`: a zsh that never finishes its completion would block the read forever.
+            let o =
+                std::process::Command::new("timeout").args(["60", "zsh", "-f"]).arg(&driver).arg(dir.path()).arg(line).output().unwrap();
+            // 127: no zsh (a test package: bash scripts/setup.sh --with-test-packages installs it).
+            assert!(o.status.success(), "zsh exited {:?}: {}", o.status.code(), String::from_utf8_lossy(&o.stderr));
+            let mut m: Vec<String> = String::from_utf8(o.stdout).unwrap().lines().map(str::to_string).collect();
+            m.sort();
+            m
+        };
+        assert_eq!(complete("fomo-eval run --rec"), ["--record", "--record-episodes"]);
+        assert!(complete("fomo-eval ni").contains(&"nightly".to_string()));
+        assert!(complete("fomo-eval policy in").contains(&"init-demo".to_string()));
+    }
 }
