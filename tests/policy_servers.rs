@@ -125,6 +125,30 @@ fn an_unreachable_server_is_a_clear_error_before_any_episode() {
     assert!(episodes(out.as_ref()).is_empty());
 }
 
+/// A server that is not up yet: the client says every 5 s what it waits for (the screen would
+/// otherwise stay silent for the whole --connect-timeout), and goes on once the server listens.
+#[test]
+fn a_server_that_comes_up_late_is_waited_for_and_announced() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let spec = format!("openpi+ws://127.0.0.1:{port}");
+    let probe = spawn_piped(&["policy", "probe", &spec, "--requests", "2", "--connect-timeout", "30"]);
+    std::thread::sleep(Duration::from_secs(7));
+    let port_arg = port.to_string();
+    let _server = Server::start("openpi_server.py", &["--port", &port_arg], tmp.path());
+    let o = wait_output(probe, MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let waiting: Vec<&str> = stderr.lines().filter(|l| l.starts_with("waiting for the policy server")).collect();
+    // At 5 s (not yet at 10 s: the server listened at about 7 s).
+    assert_eq!(waiting.len(), 1, "{}", text(&o));
+    assert!(
+        waiting[0].starts_with(&format!("waiting for the policy server at ws://127.0.0.1:{port} (5 s of 30, --connect-timeout): ")),
+        "{}",
+        waiting[0]
+    );
+}
+
 #[test]
 fn starvla_server_sets_the_chunk_and_unnorm_key_like_its_client() {
     let tmp = tempfile::tempdir().unwrap();
