@@ -449,6 +449,17 @@ fn repair_command(dir: &std::path::Path, dry_run: bool) -> anyhow::Result<ExitCo
     Ok(ExitCode::SUCCESS)
 }
 
+/// A missing asset's path split at the worker's `site-packages/`: (the install folder, the path
+/// from the package's own folder on), so that `list tasks` shows `liberoplus/assets/...` instead of
+/// the same long prefix on every line. Reasons that are not such paths come back whole.
+fn in_package(reason: &str) -> (Option<&str>, &str) {
+    const SITE: &str = "/site-packages/";
+    match reason.find(SITE) {
+        Some(i) if reason.starts_with('/') => (Some(&reason[..i + SITE.len() - 1]), &reason[i + SITE.len()..]),
+        _ => (None, reason),
+    }
+}
+
 async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths::Paths) -> anyhow::Result<()> {
     let suite_dir = suite::SuiteDir::load(&paths.suites_dir).map_err(BadInput::from)?;
     match (what, suite) {
@@ -483,6 +494,9 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
                     continue;
                 }
                 println!("{}:", m.suite);
+                if let Some(root) = tasks.iter().flat_map(|t| t.missing_assets.first()).find_map(|a| in_package(a).0) {
+                    println!("  (missing assets are named inside their package's folder under {root})");
+                }
                 for t in tasks {
                     // LIBERO-PRO: the package folder says what the dimension changed for this task.
                     let family = match (&t.family, &t.perturbation) {
@@ -490,11 +504,12 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
                         (Some(f), _) => format!("[{}] ", f.label()),
                         (None, _) => String::new(),
                     };
-                    // The first reason, in full: a missing asset's path or what is wrong with the files.
+                    // The first reason: a missing asset's path inside its package (the install
+                    // folder was said once above) or what is wrong with the files.
                     let missing = match t.missing_assets.as_slice() {
                         [] => String::new(),
-                        [one] => format!("  UNAVAILABLE: {one}"),
-                        [first, rest @ ..] => format!("  UNAVAILABLE: {first} (+{} more)", rest.len()),
+                        [one] => format!("  UNAVAILABLE: {}", in_package(one).1),
+                        [first, rest @ ..] => format!("  UNAVAILABLE: {} (+{} more)", in_package(first).1, rest.len()),
                     };
                     // A LIBERO-Plus instance is told apart by its name (the perturbation's parameters
                     // are in it); its instruction is the base task's, shared by hundreds.
@@ -512,4 +527,19 @@ async fn list_command(what: &str, suite: Option<&str>, json: bool, paths: &paths
         _ => return Err(BadInput(anyhow::anyhow!("`list tasks` needs a SUITE")).into()),
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::in_package;
+
+    #[test]
+    fn a_missing_asset_is_named_inside_its_package() {
+        let path = "/work/.venv/lib/python3.11/site-packages/liberoplus/liberoplus/assets/textures/x.png";
+        assert_eq!(in_package(path), (Some("/work/.venv/lib/python3.11/site-packages"), "liberoplus/liberoplus/assets/textures/x.png"));
+        assert_eq!(
+            in_package("problem class Foo (not registered by liberoplus)"),
+            (None, "problem class Foo (not registered by liberoplus)")
+        );
+    }
 }
