@@ -47,7 +47,7 @@ from make_dit_fixture import CONFIG as DIT_CONFIG, Head  # noqa: E402  (the PyTo
 
 ROOT = os.path.dirname(os.path.dirname(HERE))
 OUT = os.path.join(ROOT, "tests", "fixtures", "fomovla")
-DEMO_TOKENIZER = os.path.join(ROOT, "harness", "assets", "demo-tokenizer.json")
+DEMO_TOKENIZER = os.path.join(ROOT, "harness", "fomovla", "assets", "demo-tokenizer.json")
 
 # Qwen2's pre-tokenizer split (as in its tokenizer.json).
 QWEN_SPLIT = r"""(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*|\s*[\r\n]+|\s+(?!\S)|\s+"""
@@ -218,16 +218,8 @@ def fomovla_mask(input_ids: torch.Tensor, attn: torch.Tensor, foresight_id: int)
     return torch.where(pad_rows, eye, allowed)
 
 
-def main() -> None:
-    os.makedirs(OUT, exist_ok=True)
-    tok = build_tokenizer()
-    tok.save(os.path.join(OUT, "tokenizer.json"))
-    os.makedirs(os.path.dirname(DEMO_TOKENIZER), exist_ok=True)
-    shutil.copyfile(os.path.join(OUT, "tokenizer.json"), DEMO_TOKENIZER)
-    ids = {t: tok.token_to_id(t) for t in SPECIAL}
-    config = json.loads(json.dumps(CONFIG))
-    config["text"]["vocab_size"] = tok.get_vocab_size()
-
+def hf_config_of(config: dict, ids: dict[str, int]) -> Qwen3VLConfig:
+    """The HF Qwen3-VL config of a fixture config, eager attention everywhere."""
     v, t = config["vision"], config["text"]
     hf_config = Qwen3VLConfig(
         vision_config=dict(
@@ -252,6 +244,21 @@ def main() -> None:
     hf_config._attn_implementation = "eager"
     hf_config.vision_config._attn_implementation = "eager"
     hf_config.text_config._attn_implementation = "eager"
+    return hf_config
+
+
+def main() -> None:
+    os.makedirs(OUT, exist_ok=True)
+    tok = build_tokenizer()
+    tok.save(os.path.join(OUT, "tokenizer.json"))
+    os.makedirs(os.path.dirname(DEMO_TOKENIZER), exist_ok=True)
+    shutil.copyfile(os.path.join(OUT, "tokenizer.json"), DEMO_TOKENIZER)
+    ids = {t: tok.token_to_id(t) for t in SPECIAL}
+    config = json.loads(json.dumps(CONFIG))
+    config["text"]["vocab_size"] = tok.get_vocab_size()
+
+    v, t = config["vision"], config["text"]
+    hf_config = hf_config_of(config, ids)
     gen = torch.Generator().manual_seed(0)
     vlm = Qwen3VLForConditionalGeneration(hf_config).eval()
     randomize(vlm, gen)

@@ -364,4 +364,63 @@ mod tests {
         assert_eq!((p.grid_h, p.grid_w), (16, 16));
         close("first pixel rows", &p.pixel_values.narrow(0, 0, 4), &one_frame(&f.io["pixel_values_row0"]));
     }
+
+    fn refs(sets: &[Vec<Image>]) -> Vec<Vec<&Image>> {
+        sets.iter().map(|s| s.iter().collect()).collect()
+    }
+
+    /// One training step of the native trainer's objective against PyTorch
+    /// (tests/support/make_training_fixture.py: HF Qwen3-VL, the DiT reference, the foresight
+    /// decoder): the action and foresight loss terms and their weighted sum to 1e-4, the full
+    /// gradient of named parameters from every module group, and the gradient norm of every
+    /// parameter. The teacher is the student's copy, as at a run's first step.
+    #[test]
+    fn one_training_step_matches_pytorch() {
+        let f = fomovla_fixture();
+        let dir = fixtures().join("fomovla");
+        let tr = weights::read_tensors(&[&dir.join("training.safetensors")]).unwrap();
+        let expected: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("training.json")).unwrap()).unwrap();
+        let sets_of = |t: &Tensor| (0..t.size()[0]).map(|b| vec![image(&t.get(b))]).collect::<Vec<_>>();
+        let (now, future) = (sets_of(&f.io["images"]), sets_of(&tr["future_images"]));
+        let ins = instructions(&f);
+        let ins: Vec<&str> = ins.iter().map(String::as_str).collect();
+        let inputs = f.model.inputs(&refs(&now), &ins).unwrap();
+        let teacher = super::train::foresight::Teacher::from_student(&f.model, 0.999).unwrap();
+        let targets = teacher.targets(&f.model, &f.model.pixels(&refs(&future)).unwrap());
+        let losses = f.model.losses(&inputs, &tr["actions"], &tr["noise"], &tr["t"], Some(&targets)).unwrap();
+        let foresight = losses.foresight.as_ref().expect("the fixture checkpoint has a foresight decoder");
+        let loss = &losses.action + foresight * expected["foresight_weight"].as_f64().unwrap();
+        for (what, ours, key) in
+            [("L_action", &losses.action, "loss_action"), ("L_foresight", foresight, "loss_foresight"), ("L", &loss, "loss")]
+        {
+            let (a, b) = (ours.double_value(&[]), expected[key].as_f64().unwrap());
+            eprintln!("{what}: {a} (PyTorch {b})");
+            assert!((a - b).abs() <= 1e-4, "{what}: {a} against PyTorch's {b}");
+        }
+        loss.backward();
+        let vars: std::collections::HashMap<String, Tensor> = f.model.vs.variables().into_iter().collect();
+        let grad = |name: &str| vars.get(name).unwrap_or_else(|| panic!("the model has no {name}")).grad();
+        // Gradients span orders of magnitude: each is compared at 1e-4 of its own largest entry.
+        for name in expected["named"].as_array().unwrap().iter().map(|n| n.as_str().unwrap()) {
+            let reference = &tr[&format!("grad.{name}")];
+            let scale = reference.abs().max().double_value(&[]).max(1e-6);
+            let err = max_abs(&grad(name), reference);
+            eprintln!("grad {name}: max abs error {err:e} (largest entry {scale:e})");
+            assert!(err <= 1e-4 * scale, "grad {name}: max abs error {err} at a largest entry of {scale}");
+        }
+        let norms = expected["grad_norms"].as_object().unwrap();
+        for (name, reference) in norms {
+            let (ours, reference) = (grad(name).norm().double_value(&[]), reference.as_f64().unwrap());
+            // The absolute floor: a gradient that is zero in exact arithmetic (a key bias, which
+            // softmax cancels) is float noise of ~1e-8 on either side.
+            assert!((ours - reference).abs() <= 1e-4 * reference + 1e-6, "grad norm {name}: {ours} against PyTorch's {reference}");
+        }
+        // Nothing else receives a gradient (the unused heads, lm_head).
+        for (name, v) in &vars {
+            let g = v.grad();
+            if g.defined() && !norms.contains_key(name) {
+                assert_eq!(g.abs().max().double_value(&[]), 0.0, "{name} has a gradient PyTorch's step does not give it");
+            }
+        }
+    }
 }
