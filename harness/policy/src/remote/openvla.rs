@@ -219,4 +219,107 @@ mod tests {
             assert!((got - want.floor()).abs() <= 1.0, "column {x}: {got} vs {want}");
         }
     }
+
+    /// The golden bytes of OpenVLA's and OpenVLA-OFT's own code (tests/fixtures/peers/openvla/,
+    /// written by tests/support/openvla_peer_fixture.py): one raw LIBERO observation, its
+    /// renders as LIBERO gave them.
+    mod golden {
+        use super::*;
+        use crate::remote::peer_fixtures as peers;
+        use fomo_core::image::ResizeMethod;
+
+        /// The observation the episode loop hands the client: each raw 256² render through the
+        /// preset's policy view (rotated 180°, `tf_jpeg_lanczos3` to 224²), the proprio as read.
+        fn observation() -> Observation {
+            let raw: Value = serde_json::from_slice(&peers::bytes("openvla", "raw.json")).unwrap();
+            let view = |file: &str| {
+                Image::from_bytes(256, 256, peers::bytes("openvla", file)).policy_view(true, 224, 224, ResizeMethod::TfJpegLanczos3)
+            };
+            let proprio =
+                raw["proprio_f64le"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), peers::f64s(v.as_str().unwrap()))).collect();
+            Observation {
+                episode: crate::EpisodeKey { suite: "libero_goal".into(), task_index: 0, trial: 0, init_state_index: 0, seed: 7 },
+                step: 0,
+                instruction: peers::expected("openvla")["instruction"].as_str().unwrap().into(),
+                images: BTreeMap::from([
+                    ("agentview".to_string(), view("agentview.rgb")),
+                    ("robot0_eye_in_hand".to_string(), view("wrist.rgb")),
+                ]),
+                proprio,
+            }
+        }
+
+        /// OFT's `--policy-config`, as docs/policy-servers.md gives it (the block is read from there,
+        /// so the documented configuration is the tested one).
+        fn oft_preset() -> Preset {
+            let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/policy-servers.md")).unwrap();
+            let section = &doc[doc.find("- **OpenVLA-OFT.**").expect("the OFT bullet")..];
+            let start = section.find("```toml\n").expect("its toml block") + "```toml\n".len();
+            let toml: String =
+                section[start..start + section[start..].find("```").unwrap()].lines().map(|l| format!("{}\n", l.trim_start())).collect();
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("oft.toml");
+            std::fs::write(&path, toml).unwrap();
+            Preset::load(Protocol::Openvla, Some(&path)).unwrap()
+        }
+
+        /// Our body against the peer's, value by value (JSON objects compare without their key
+        /// order, which a FastAPI server cannot see); on a difference, which key and how many bytes.
+        fn assert_same_body(ours: &[u8], file: &str) {
+            let ours: Value = serde_json::from_slice(ours).unwrap();
+            let theirs: Value = serde_json::from_slice(&peers::bytes("openvla", file)).unwrap();
+            let (o, t) = (ours.as_object().unwrap(), theirs.as_object().unwrap());
+            assert_eq!(o.keys().collect::<std::collections::BTreeSet<_>>(), t.keys().collect(), "{file}: keys");
+            for (k, want) in t {
+                if want.get("__numpy__").is_some() {
+                    let (a, b) = (decode_array(&o[k]).unwrap(), decode_array(want).unwrap());
+                    assert_eq!((&a.dtype, &a.shape), (&b.dtype, &b.shape), "{file}: {k}");
+                    let differ = a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count();
+                    assert_eq!(differ, 0, "{file}: {differ} of {} bytes of {k} differ from the peer's", b.data.len());
+                } else {
+                    assert_eq!(&o[k], want, "{file}: {k}");
+                }
+            }
+        }
+
+        /// The env actions the peer's loop derives from its server's reply, float64 bits.
+        fn assert_env_actions(preset: &Preset, reply_file: &str, peer: &str) {
+            let mut chunk = reply(preset, &peers::bytes("openvla", reply_file)).unwrap();
+            crate::actions::gripper_to_env(&mut chunk, preset.action_dim - 1, preset.gripper);
+            let want: Vec<Vec<u64>> = peers::expected("openvla")[peer]["env_actions_f64le"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|h| peers::f64s(h.as_str().unwrap()).iter().map(|v| v.to_bits()).collect())
+                .collect();
+            let got: Vec<Vec<u64>> = chunk.iter().map(|a| a.iter().map(|v| v.to_bits()).collect()).collect();
+            assert_eq!(got, want, "{peer}: env actions");
+        }
+
+        /// OpenVLA's LIBERO client (get_libero_image, then get_vla_action's center crop) hands its
+        /// model these pixels and prompt; deploy.py, given this body, hands its model the same.
+        #[test]
+        fn openvla_requests_are_the_peer_clients_body() {
+            let preset = Preset::load(Protocol::Openvla, None).unwrap();
+            assert_same_body(&request(&preset, &observation()).unwrap(), "request_openvla.json");
+        }
+
+        /// OFT's LIBERO client (prepare_observation: both cameras and the 8-d state) and the
+        /// instruction, with the documented configuration.
+        #[test]
+        fn oft_requests_are_the_peer_clients_body() {
+            assert_same_body(&request(&oft_preset(), &observation()).unwrap(), "request_oft.json");
+        }
+
+        /// deploy.py's own answers (JSONResponse of the stand-in model's action, OFT's chunk of 8)
+        /// become the env actions the peers' loops step with, bit for bit: gripper values above,
+        /// below and at 0.5 (exactly 0.5 gives -0.0, no command, in both).
+        #[test]
+        fn replies_become_the_peer_loops_env_actions() {
+            assert_env_actions(&Preset::load(Protocol::Openvla, None).unwrap(), "reply_openvla.json", "openvla");
+            let oft = oft_preset();
+            assert_eq!(oft.replan_every, 8, "OFT executes its whole chunk");
+            assert_env_actions(&oft, "reply_oft.json", "oft");
+        }
+    }
 }
