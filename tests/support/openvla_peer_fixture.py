@@ -26,7 +26,8 @@ Two stages, each in the environment that has what it needs:
      the image and prompt the processor receives are what a deploy.py server must receive, so
      `request_openvla.json` is the body `{"image", "instruction", "unnorm_key"}` with that image
      (json_numpy), and deploy.py's own `OpenVLAServer.predict_action` is run on it: it must give its
-     processor the same prompt and pixels; its JSONResponse is `reply_openvla.json`; the env action
+     processor the same prompt and pixels; its JSONResponse is `reply_openvla.json` (and, for the
+     same body double-encoded as `{"encoded": text}`, `reply_openvla_encoded.json`); the env action
      is `normalize_gripper_action(binarize=True)` then `invert_gripper_action`.
    - OpenVLA-OFT (moojink/openvla-oft): `prepare_observation(obs, 224)` (rotation, then
      `resize_image_for_policy` for both cameras, the 8-d state), plus `instruction`: the body the
@@ -244,6 +245,12 @@ def openvla(root: str, expected: dict) -> None:
     assert server_rec.kwargs["unnorm_key"] == UNNORM_KEY
     with open(os.path.join(OUT, "reply_openvla.json"), "wb") as f:
         f.write(response.body)
+    # The double-encoded variant (for clients without json_numpy): the answer is a JSON string
+    # holding the json_numpy text.
+    encoded = server.predict_action({"encoded": open(os.path.join(OUT, "request_openvla.json")).read()})
+    assert server_rec.seen[1][1] == pixels
+    with open(os.path.join(OUT, "reply_openvla_encoded.json"), "wb") as f:
+        f.write(encoded.body)
 
     env_action = invert_gripper_action(normalize_gripper_action(np.array(action, dtype=np.float64), binarize=True))
     expected["openvla"] = {

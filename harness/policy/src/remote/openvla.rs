@@ -91,7 +91,8 @@ pub fn request(preset: &Preset, obs: &Observation) -> Result<Vec<u8>> {
     Ok(serde_json::to_vec(&Value::Object(body))?)
 }
 
-/// The answer: one action (`[D]`), a chunk (`[T, D]`), or OFT's list of `[D]` actions.
+/// The answer: one action (`[D]`), a chunk (`[T, D]`), or OFT's list of `[D]` actions, each as
+/// json_numpy, or all of it double-encoded as a JSON string.
 pub fn reply(preset: &Preset, body: &[u8]) -> Result<ActionChunk> {
     let v: Value = serde_json::from_slice(body).with_context(|| format!("the reply is not JSON: {}", snippet(body)))?;
     let dim = preset.action_dim;
@@ -107,6 +108,9 @@ pub fn reply(preset: &Preset, body: &[u8]) -> Result<ActionChunk> {
         Value::String(s) if s == "error" => {
             bail!("the OpenVLA server answered \"error\" (its model raised; the traceback is in the server's log)")
         }
+        // deploy.py's answer to a double-encoded request (`{"encoded": text}`): the json_numpy
+        // text as a JSON string (each level parsed shortens it, so this ends).
+        Value::String(text) => reply(preset, text.as_bytes()).context("reading the double-encoded answer"),
         Value::Object(_) => rows_of(&decode_array(&v)?),
         Value::Array(items) if items.iter().all(Value::is_number) => {
             let action: Vec<f64> = items.iter().filter_map(Value::as_f64).collect();
@@ -317,6 +321,7 @@ mod tests {
         #[test]
         fn replies_become_the_peer_loops_env_actions() {
             assert_env_actions(&Preset::load(Protocol::Openvla, None).unwrap(), "reply_openvla.json", "openvla");
+            assert_env_actions(&Preset::load(Protocol::Openvla, None).unwrap(), "reply_openvla_encoded.json", "openvla");
             let oft = oft_preset();
             assert_eq!(oft.replan_every, 8, "OFT executes its whole chunk");
             assert_env_actions(&oft, "reply_oft.json", "oft");
