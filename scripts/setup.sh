@@ -143,6 +143,9 @@ if [ $TESTS -eq 1 ]; then
   peer_venv .venv-vlaeval tests/servers/vlaeval-requirements.txt "vla-eval 0.8.0, for the vla-eval client's tests"
   # FastAPI, uvicorn and json-numpy, what OpenVLA's deploy.py serves with (tests/servers/openvla_server.py).
   peer_venv .venv-openvla tests/servers/openvla-requirements.txt "FastAPI + uvicorn + json-numpy, for the OpenVLA client's tests"
+  # The fomo_eval Python package in a virtualenv of its own with only numpy (and pytest): what a
+  # researcher's training venv adds when it installs it.
+  peer_venv .venv-pyapi python/tests/requirements.txt "the fomo_eval package with numpy only, for its tests"
 fi
 # The Python linter the tests run (ruff.toml), pinned; a venv of its own, as it belongs to no runtime.
 if [ $TESTS -eq 1 ] && [ "$(.venv-lint/bin/ruff --version 2>/dev/null)" != "ruff 0.17.5" ]; then

@@ -51,6 +51,8 @@ pytest_halves() {
   return $rc
 }
 stage pytest pytest_halves || status=1
+# The Python package (python/fomo_eval) in its numpy-only virtualenv, against the release binary.
+stage "pytest python package" .venv-pyapi/bin/python -m pytest -q -p no:cacheprovider python/tests || status=1
 # The reliability drill, small (docs/reliability.md has the full one and its last numbers).
 stage "drill (small)" .venv/bin/python scripts/drill.py --kills 2 --no-full-disk || status=1
 exit $status

@@ -33,7 +33,7 @@ from ._results import Rate, Results, TaskResult, read_results
 from ._server import Batch, PolicyFn, PolicyServer
 
 __version__ = "0.1.0"
-__all__ = ["evaluate", "start", "Evaluation", "Results", "Rate", "TaskResult", "Batch", "FomoEvalError", "find_binary"]
+__all__ = ["evaluate", "start", "Evaluation", "Results", "Rate", "TaskResult", "Batch", "PolicyFn", "FomoEvalError", "find_binary"]
 
 # The worker's camera names; the batch's image dict is keyed by them.
 CAMERAS = ("agentview", "robot0_eye_in_hand")
