@@ -145,3 +145,14 @@ def test_a_binary_of_another_version_is_refused_in_one_line(tmp_path: Path, monk
 def test_run_options_become_flags() -> None:
     flags = fomo_eval._flags({"max_steps": 50, "zero_shot": True, "strict": False, "families": ["Camera", "Robot"], "seed": None})
     assert flags == ["--max-steps", "50", "--zero-shot", "--families", "Camera", "--families", "Robot"]
+
+
+def test_the_docs_first_example_runs_as_written(tmp_path: Path) -> None:
+    doc = (ROOT / "docs" / "python.md").read_text()
+    code = doc.split("```python\n", 1)[1].split("```", 1)[0]
+    script = tmp_path / "example.py"
+    script.write_text(code)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    words = out.stdout.split()  # rate, interval, run directory
+    assert words[0] == "0.0%" and Path(words[-1], "results.json").exists(), out.stdout
