@@ -47,9 +47,13 @@ pub enum Command {
         dry_run: bool,
     },
     /// Evaluate a policy on a suite and write a run directory
-    #[command(after_help = "Examples:\n  fomo-eval run libero-goal --policy random:0 --trials 2 --workers 2\n  \
-        fomo-eval run libero --tasks 0,3 --max-steps 50 --out runs/smoke\n  \
-        fomo-eval run --resume runs/smoke\n\n\
+    #[command(after_help = "Examples:\n  \
+        fomo-eval run libero-spatial --policy fomovla:CKPT --trials 10 --workers 2      # a checkpoint on a suite\n  \
+        fomo-eval run libero-spatial --policy openpi+ws://127.0.0.1:8000 --workers 4   # a policy server\n  \
+        fomo-eval run libero-plus --zero-shot --sample 70 --policy fomovla:CKPT        # a LIBERO-Plus subset\n  \
+        fomo-eval run libero --tasks 0,3 --max-steps 50 --out runs/smoke               # a smoke run\n  \
+        fomo-eval run --resume runs/smoke                                              # after Ctrl-C or a crash\n  \
+        fomo-eval run libero-goal --policy fomovla:CKPT --record mp4 --record-episodes failures   # videos of failures\n\n\
         The run directory holds run.json (config, versions, deviations), episodes.jsonl (one line per\n\
         finished episode, appended as it finishes), results.json (rates with Wilson 95% intervals)\n\
         and workers/*.log (each worker's stdout and stderr).")]
