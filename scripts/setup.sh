@@ -79,8 +79,9 @@ log "prerequisites present: Python $pyver, Rust $have_rust (needs $need_rust)"
 # 1. Debian packages ---------------------------------------------------------------------------
 APT_PACKAGES=(libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6 libmagickwand-6.q16-6 ffmpeg)
 # chromium: the tests open the HTML report in it headless (tests/reports.rs); zsh: a test drives
-# its completion system with the generated script (cli/mod.rs). No run needs either.
-[ $TESTS -eq 1 ] && APT_PACKAGES+=(chromium zsh)
+# its completion system with the generated script (cli/mod.rs); openssl: a test makes a
+# self-signed certificate for a wss:// policy server (tests/policy_servers.rs). No run needs them.
+[ $TESTS -eq 1 ] && APT_PACKAGES+=(chromium zsh openssl)
 apt_install "${APT_PACKAGES[@]}"
 log "Debian packages present"
 

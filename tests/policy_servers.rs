@@ -125,6 +125,87 @@ fn an_unreachable_server_is_a_clear_error_before_any_episode() {
     assert!(episodes(out.as_ref()).is_empty());
 }
 
+/// openpi's client reaches hosted servers over wss:// with an API key: TLS with the system's
+/// roots (here SSL_CERT_FILE naming a CA made for the test), the key in the
+/// handshake's `Authorization: Api-Key` header. A missing key and an untrusted certificate are
+/// refused before any request, each naming why.
+#[test]
+fn openpi_over_wss_with_an_api_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A test CA and a server certificate it signs (webpki refuses a self-signed end entity).
+    let path = |name: &str| tmp.path().join(name).to_str().unwrap().to_string();
+    let (ca, cert, key) = (path("ca.pem"), path("cert.pem"), path("key.pem"));
+    std::fs::write(path("ext.cnf"), "subjectAltName=IP:127.0.0.1\nbasicConstraints=CA:FALSE\n").unwrap();
+    let openssl = |args: &[&str]| {
+        let o = std::process::Command::new("openssl")
+            .args(args)
+            .output()
+            .expect("openssl is a test package: bash scripts/setup.sh --with-test-packages installs it");
+        assert!(o.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    };
+    let ca_key = path("ca.key");
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=fomo-eval test CA",
+        "-keyout",
+        &ca_key,
+        "-out",
+        &ca,
+    ]);
+    let csr = path("server.csr");
+    openssl(&["req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout", &key, "-out", &csr]);
+    let ext = path("ext.cnf");
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        &csr,
+        "-CA",
+        &ca,
+        "-CAkey",
+        &ca_key,
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        &ext,
+        "-out",
+        &cert,
+    ]);
+    let args = ["--tls-cert", cert.as_str(), "--tls-key", key.as_str(), "--api-key", "s3cret"];
+    let server = Server::start("openpi_server.py", &args, tmp.path());
+    let spec = format!("openpi+wss://127.0.0.1:{}", server.port);
+    let with_key = tmp.path().join("key.toml");
+    std::fs::write(&with_key, "api_key = \"s3cret\"\n").unwrap();
+    let probe = |config: Option<&std::path::Path>, trust: bool| {
+        let mut cmd = fomo(&["policy", "probe", &spec, "--requests", "2", "--connect-timeout", "2"]);
+        if let Some(c) = config {
+            cmd.arg("--policy-config").arg(c);
+        }
+        if trust {
+            cmd.env("SSL_CERT_FILE", &ca);
+        }
+        wait_output(cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap(), MIN)
+    };
+    let o = probe(Some(&with_key), true);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(server.requests().len(), 2, "{}", text(&o));
+    let o = probe(None, true);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("401"), "{}", text(&o));
+    let o = probe(Some(&with_key), false);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("invalid peer certificate: UnknownIssuer"), "{}", text(&o));
+    assert_eq!(server.requests().len(), 2, "refused connections sent no request");
+}
+
 /// A server that is not up yet: the client says every 5 s what it waits for (the screen would
 /// otherwise stay silent for the whole --connect-timeout), and goes on once the server listens.
 #[test]

@@ -2,12 +2,16 @@
 real `openpi-client` codec: metadata frame first, msgpack observations in, {"actions": [H, D]} out;
 on an exception a text frame with the traceback, then close code 1011.
 
-Its policy checks the LIBERO element openpi's examples/libero/main.py sends.
+Its policy checks the LIBERO element openpi's examples/libero/main.py sends. With --tls-cert and
+--tls-key it serves wss:// (as openpi's hosted servers, which its client reaches with an API key);
+with --api-key it refuses (HTTP 401) a handshake without `Authorization: Api-Key KEY`.
 """
 
 from __future__ import annotations
 
 import asyncio
+import http
+import ssl
 import time
 
 import numpy as np
@@ -85,9 +89,20 @@ async def main(args) -> None:
                 await send_traceback_and_close(ws)
                 raise
 
+    tls = None
+    if args.tls_cert:
+        tls = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        tls.load_cert_chain(args.tls_cert, args.tls_key)
+
+    def check_key(connection, request):
+        if args.api_key and request.headers.get("Authorization") != f"Api-Key {args.api_key}":
+            return connection.respond(http.HTTPStatus.UNAUTHORIZED, "a valid API key is required\n")
+        return None
+
     port = args.port
     while True:
-        async with websockets.asyncio.server.serve(handler, "127.0.0.1", port, compression=None, max_size=None) as server:
+        async with websockets.asyncio.server.serve(handler, "127.0.0.1", port, compression=None, max_size=None, ssl=tls,
+                                                   process_request=check_key) as server:
             port = server.sockets[0].getsockname()[1]
             announce(port)
             await stop_serving.wait()
@@ -98,4 +113,8 @@ async def main(args) -> None:
 
 
 if __name__ == "__main__":
-    main_guard(lambda: asyncio.run(main(fault_args(__doc__).parse_args())))
+    parser = fault_args(__doc__)
+    parser.add_argument("--tls-cert", help="serve wss:// with this PEM certificate (and --tls-key)")
+    parser.add_argument("--tls-key")
+    parser.add_argument("--api-key", help="require this key in the handshake's Authorization header")
+    main_guard(lambda: asyncio.run(main(parser.parse_args())))

@@ -58,7 +58,7 @@ pub enum PolicyKind {
     },
 }
 
-const KNOWN: &str = "zero, random:SEED, expert, fomovla:DIR, openpi+ws://HOST:PORT, starvla+ws://HOST:PORT, \
+const KNOWN: &str = "zero, random:SEED, expert, fomovla:DIR, openpi+ws://HOST:PORT (or wss://), starvla+ws://HOST:PORT, \
                      gr00t+zmq://HOST:PORT, openvla+http://HOST:PORT, vlaeval+ws://HOST:PORT";
 
 impl std::str::FromStr for PolicyRef {

@@ -445,7 +445,7 @@ pub struct RunArgs {
     /// [default: 1; on --resume, the count the run was started with]
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     pub workers: Option<u64>,
-    /// Policy: zero | random:SEED | expert (the privileged scripted expert) | fomovla:DIR | openpi+ws://HOST:PORT | starvla+ws://HOST:PORT |
+    /// Policy: zero | random:SEED | expert (the privileged scripted expert) | fomovla:DIR | openpi+ws://HOST:PORT (wss:// for TLS) | starvla+ws://HOST:PORT |
     /// gr00t+zmq://HOST:PORT | openvla+http://HOST:PORT | vlaeval+ws://HOST:PORT (see
     /// docs/fomovla.md, docs/policy-servers.md) [default: zero]
     #[arg(long)]

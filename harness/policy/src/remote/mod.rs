@@ -186,10 +186,13 @@ pub fn parse_spec(spec: &str) -> Option<Result<(Protocol, String)>> {
     }
     let (kind, url) = spec.split_once('+')?;
     let parsed = match kind {
+        // wss://: TLS with the system's roots (openpi's client takes either scheme).
         "openpi" | "starvla" => url
             .strip_prefix("ws://")
-            .map(|hp| (if kind == "openpi" { Protocol::Openpi } else { Protocol::Starvla }, format!("ws://{hp}")))
-            .ok_or_else(|| anyhow!("{kind} servers speak websocket: use {kind}+ws://HOST:PORT, not {spec:?}")),
+            .map(|hp| format!("ws://{hp}"))
+            .or_else(|| url.strip_prefix("wss://").map(|hp| format!("wss://{hp}")))
+            .map(|u| (if kind == "openpi" { Protocol::Openpi } else { Protocol::Starvla }, u))
+            .ok_or_else(|| anyhow!("{kind} servers speak websocket: use {kind}+ws://HOST:PORT (or wss://), not {spec:?}")),
         "gr00t" => url
             .strip_prefix("zmq://")
             .or_else(|| url.strip_prefix("tcp://"))
@@ -293,6 +296,7 @@ mod tests {
     fn specs_parse() {
         assert_eq!(parse_spec("openpi+ws://127.0.0.1:8000").unwrap().unwrap(), (Protocol::Openpi, "ws://127.0.0.1:8000".into()));
         assert_eq!(parse_spec("gr00t+zmq://localhost:5555").unwrap().unwrap(), (Protocol::Gr00t, "tcp://localhost:5555".into()));
+        assert_eq!(parse_spec("openpi+wss://h.example:443").unwrap().unwrap(), (Protocol::Openpi, "wss://h.example:443".into()));
         assert!(parse_spec("openpi+http://x:1").unwrap().is_err());
         assert!(parse_spec("starvla+ws://nohost").unwrap().is_err());
         assert!(parse_spec("zero").is_none());

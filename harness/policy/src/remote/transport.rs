@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use tungstenite::client::IntoClientRequest;
 use tungstenite::protocol::WebSocketConfig;
+use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
 
 #[derive(Debug, thiserror::Error)]
@@ -124,12 +125,42 @@ impl Write for DeadlineStream {
     }
 }
 
-/// A websocket on a [`DeadlineStream`]: set its deadline before each request.
-pub type Socket = WebSocket<DeadlineStream>;
+/// A websocket on a [`DeadlineStream`], in TLS for `wss://` (the same deadline bounds the TLS
+/// records' reads and writes): set its deadline before each request.
+pub type Socket = WebSocket<MaybeTlsStream<DeadlineStream>>;
 
 /// Starts a request on `socket`: its send and every read up to its reply end within `timeout`.
 pub fn start_request(socket: &mut Socket, timeout: Duration) {
-    socket.get_mut().set_deadline(timeout);
+    match socket.get_mut() {
+        MaybeTlsStream::Plain(s) => s.set_deadline(timeout),
+        MaybeTlsStream::Rustls(tls) => tls.sock.set_deadline(timeout),
+        _ => unreachable!("only the plain and rustls streams are built"),
+    }
+}
+
+/// `HOST:PORT` of a `ws://` or `wss://` URL (`parse_spec` requires the port).
+fn host_port(url: &str) -> &str {
+    url.split_once("://").map_or(url, |(_, rest)| rest).split('/').next().unwrap_or_default()
+}
+
+/// The TLS client settings of `wss://`: the system's trusted roots (and `SSL_CERT_FILE`'s, which
+/// rustls-native-certs reads), with the aws-lc-rs provider named here (the build links more than
+/// one, so none is chosen by default).
+fn tls_connector() -> Result<tungstenite::Connector, String> {
+    let mut roots = rustls::RootCertStore::empty();
+    let found = rustls_native_certs::load_native_certs();
+    for cert in found.certs {
+        let _ = roots.add(cert);
+    }
+    if roots.is_empty() {
+        return Err(format!("no trusted TLS root certificates found ({:?}); set SSL_CERT_FILE", found.errors));
+    }
+    let config = rustls::ClientConfig::builder_with_provider(std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider()))
+        .with_safe_default_protocol_versions()
+        .map_err(|e| e.to_string())?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    Ok(tungstenite::Connector::Rustls(std::sync::Arc::new(config)))
 }
 
 pub struct Ws {
@@ -159,16 +190,17 @@ fn tcp_connect(hostport: &str) -> Result<TcpStream, String> {
 /// The handshake (and, for openpi's protocol, the metadata frame after it) must be done within one
 /// request timeout.
 fn handshake(url: &str, api_key: Option<&str>, t: &Timeouts) -> Result<Socket, String> {
-    let tcp = tcp_connect(url.trim_start_matches("ws://").split('/').next().unwrap_or_default())?;
+    let tcp = tcp_connect(host_port(url))?;
     let stream = DeadlineStream::new(tcp, t.request);
+    let connector = if url.starts_with("wss://") { tls_connector()? } else { tungstenite::Connector::Plain };
     let mut request = url.into_client_request().map_err(|e| e.to_string())?;
     if let Some(key) = api_key {
         let value = format!("Api-Key {key}").parse().map_err(|_| "the API key is not a valid header value".to_string())?;
         request.headers_mut().insert("Authorization", value);
     }
     let config = WebSocketConfig::default().max_message_size(Some(256 << 20)).max_frame_size(Some(256 << 20));
-    let (socket, _) =
-        tungstenite::client::client_with_config(request, stream, Some(config)).map_err(|e| format!("websocket handshake: {e}"))?;
+    let (socket, _) = tungstenite::client_tls_with_config(request, stream, Some(config), Some(connector))
+        .map_err(|e| format!("websocket handshake: {e}"))?;
     Ok(socket)
 }
 
