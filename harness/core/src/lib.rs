@@ -4,6 +4,7 @@
 //! Every other fomo-eval crate builds on this one; it builds and tests in seconds.
 
 pub mod catalog;
+pub mod compute;
 pub mod dispatch;
 pub mod failure;
 pub mod image;

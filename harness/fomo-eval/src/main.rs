@@ -409,7 +409,7 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
                 rotate_180: !no_rotate,
                 foresight: foresight.map(|weight| fomovla::train::ForesightOptions { weight, momentum: foresight_momentum }),
             };
-            train_command::run(&data, &init, &out, options, save_every, resume, &device)
+            train_command::run(&data, &init, &out, options, save_every, resume, device)
         }
         PolicyCommand::Info { dir, config } => fomovla::info::run(dir.as_deref(), config.as_deref()).map_err(|e| BadInput(e).into()),
         PolicyCommand::Bench { target, batch, calls, warmup, device, dtype, visuals, stages } => {

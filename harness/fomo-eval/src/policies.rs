@@ -16,9 +16,9 @@ pub struct PolicyOptions<'a> {
     pub config: Option<&'a std::path::Path>,
     pub connect_timeout: std::time::Duration,
     pub request_timeout: std::time::Duration,
-    /// In-process models: device (cpu, cuda, cuda:N, auto) and compute dtype (f32, bf16, f16).
-    pub device: Option<&'a str>,
-    pub dtype: Option<&'a str>,
+    /// In-process models: device and compute dtype (None: cpu, f32).
+    pub device: Option<fomo_core::compute::Device>,
+    pub dtype: Option<fomo_core::compute::Dtype>,
     /// In-process models: time every call's stages (`policy bench --stages`).
     pub log_stages: bool,
 }
@@ -128,6 +128,12 @@ impl PolicyRef {
 /// Builds the policy. Remote clients connect here (blocking), so call it off the async threads.
 pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Policy>> {
     let spec = policy.spec.as_str();
+    let in_process = matches!(policy.kind, PolicyKind::FomoVla { .. } | PolicyKind::FomoVlaRandom { .. });
+    if !in_process && (opts.device.is_some() || opts.dtype.is_some()) {
+        // A server computes where it was started; a silently ignored --device would be recorded
+        // in run.json as if it had been used.
+        bail!("--device and --dtype apply to in-process models (fomovla:DIR), not {spec:?}");
+    }
     match &policy.kind {
         PolicyKind::VlaEval { url } => {
             if opts.config.is_some() {
@@ -150,8 +156,8 @@ pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Poli
                 bail!("--policy-config applies to policy-server clients; a FoMoVLA checkpoint carries its own config.json");
             }
             let ropts = fomovla::policy::RuntimeOptions {
-                device: fomovla::policy::parse_device(opts.device.unwrap_or("cpu"))?,
-                kind: fomovla::policy::parse_dtype(opts.dtype.unwrap_or("f32"))?,
+                device: fomovla::policy::tch_device(opts.device.unwrap_or(fomo_core::compute::Device::Cpu))?,
+                kind: fomovla::policy::tch_kind(opts.dtype.unwrap_or(fomo_core::compute::Dtype::F32)),
                 max_batch: opts.workers.max(1),
                 log_stages: opts.log_stages,
                 ..Default::default()
@@ -160,9 +166,6 @@ pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Poli
                 PolicyKind::FomoVlaRandom { .. } => fomovla::policy::FomoVlaPolicy::random(path, ropts)?,
                 _ => fomovla::policy::FomoVlaPolicy::load(path, ropts)?,
             }))
-        }
-        PolicyKind::Zero | PolicyKind::Expert | PolicyKind::Random { .. } if opts.device.is_some() || opts.dtype.is_some() => {
-            bail!("--device and --dtype apply to in-process models (fomovla:DIR), not {spec:?}")
         }
         PolicyKind::Zero | PolicyKind::Expert | PolicyKind::Random { .. } if opts.config.is_some() => {
             bail!("--policy-config applies to policy-server clients (openpi+ws://, starvla+ws://, gr00t+zmq://), not {spec:?}")
@@ -176,6 +179,28 @@ pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Poli
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--device` / `--dtype` with a policy that does not compute here is refused before anything
+    /// connects (it used to be ignored for policy servers, and recorded in run.json).
+    #[test]
+    fn device_and_dtype_are_refused_where_nothing_computes_in_process() {
+        let opts = |device, dtype| PolicyOptions {
+            workers: 1,
+            config: None,
+            connect_timeout: std::time::Duration::from_secs(1),
+            request_timeout: std::time::Duration::from_secs(1),
+            device,
+            dtype,
+            log_stages: false,
+        };
+        for spec in ["openpi+ws://127.0.0.1:1", "vlaeval+ws://127.0.0.1:1", "gr00t+zmq://127.0.0.1:1", "zero", "expert"] {
+            let p: PolicyRef = spec.parse().unwrap();
+            for o in [opts(Some(fomo_core::compute::Device::Cuda(0)), None), opts(None, Some(fomo_core::compute::Dtype::Bf16))] {
+                let err = from_ref(&p, &o).err().expect("refused").to_string();
+                assert!(err.contains("apply to in-process models") && err.contains(spec), "{spec}: {err}");
+            }
+        }
+    }
 
     #[test]
     fn a_spec_is_parsed_once_into_what_it_names_and_keeps_its_text() {

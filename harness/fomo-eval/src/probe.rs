@@ -18,8 +18,8 @@ pub struct ProbeArgs {
     pub options_config: Option<std::path::PathBuf>,
     pub connect_timeout: Duration,
     pub request_timeout: Duration,
-    pub device: Option<String>,
-    pub dtype: Option<String>,
+    pub device: Option<fomo_core::compute::Device>,
+    pub dtype: Option<fomo_core::compute::Dtype>,
     pub log_stages: bool,
 }
 
@@ -29,8 +29,8 @@ fn options(args: &ProbeArgs) -> PolicyOptions<'_> {
         config: args.options_config.as_deref(),
         connect_timeout: args.connect_timeout,
         request_timeout: args.request_timeout,
-        device: args.device.as_deref(),
-        dtype: args.dtype.as_deref(),
+        device: args.device,
+        dtype: args.dtype,
         log_stages: args.log_stages,
     }
 }

@@ -53,7 +53,7 @@ pub fn run(
     options: TrainOptions,
     save_every: u64,
     resume: bool,
-    device: &str,
+    device: fomo_core::compute::Device,
 ) -> anyhow::Result<()> {
     check(&options).map_err(BadInput::from)?;
     let req = TrainRequest {
@@ -63,7 +63,7 @@ pub fn run(
         options,
         save_every,
         resume,
-        device: crate::fomovla::policy::parse_device(device).map_err(BadInput::from)?,
+        device: crate::fomovla::policy::tch_device(device).map_err(BadInput::from)?,
     };
     let tty = std::io::stderr().is_terminal();
     let bar = ProgressBar::with_draw_target(

@@ -30,20 +30,16 @@ impl Default for RuntimeOptions {
     }
 }
 
-pub fn parse_device(s: &str) -> Result<Device> {
-    Ok(match s {
-        "cpu" => Device::Cpu,
-        "cuda" => Device::Cuda(0),
-        "auto" => Device::cuda_if_available(),
-        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
-            Some(n) => Device::Cuda(n),
-            None => bail!("unknown device {other:?} (cpu, cuda, cuda:N, auto)"),
-        },
-    })
-    .and_then(|d| match d {
-        Device::Cuda(n) if cuda_devices() <= n => bail!("--device {s}: {}", Libtorch::linked().why_no_cuda_device(n)),
-        d => Ok(d),
-    })
+/// The libtorch device of `--device`; a CUDA device this libtorch cannot use is refused with what
+/// fixes it.
+pub fn tch_device(d: fomo_core::compute::Device) -> Result<Device> {
+    use fomo_core::compute::Device as Spec;
+    match d {
+        Spec::Cpu => Ok(Device::Cpu),
+        Spec::Auto => Ok(Device::cuda_if_available()),
+        Spec::Cuda(n) if cuda_devices() <= n => bail!("--device {d}: {}", Libtorch::linked().why_no_cuda_device(n)),
+        Spec::Cuda(n) => Ok(Device::Cuda(n)),
+    }
 }
 
 fn cuda_devices() -> usize {
@@ -136,13 +132,14 @@ pub fn nvidia_gpus() -> Vec<String> {
     gpus.into_iter().map(|(bus, model)| format!("{model} ({bus})")).collect()
 }
 
-pub fn parse_dtype(s: &str) -> Result<Kind> {
-    Ok(match s {
-        "f32" | "fp32" | "float32" => Kind::Float,
-        "bf16" | "bfloat16" => Kind::BFloat16,
-        "f16" | "fp16" | "float16" => Kind::Half,
-        other => bail!("unknown dtype {other:?} (f32, bf16, f16)"),
-    })
+/// The libtorch kind of `--dtype`.
+pub fn tch_kind(d: fomo_core::compute::Dtype) -> Kind {
+    use fomo_core::compute::Dtype;
+    match d {
+        Dtype::F32 => Kind::Float,
+        Dtype::Bf16 => Kind::BFloat16,
+        Dtype::F16 => Kind::Half,
+    }
 }
 
 pub struct FomoVlaPolicy {

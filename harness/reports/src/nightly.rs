@@ -31,9 +31,9 @@ pub struct Job {
     #[serde(default = "one")]
     pub workers: u64,
     #[serde(default)]
-    pub device: Option<String>,
+    pub device: Option<fomo_core::compute::Device>,
     #[serde(default)]
-    pub dtype: Option<String>,
+    pub dtype: Option<fomo_core::compute::Dtype>,
     #[serde(default)]
     pub policy_config: Option<PathBuf>,
     /// Where each night's run directory goes (`NAME-YYYY-MM-DDTHH-MM-SSZ`).

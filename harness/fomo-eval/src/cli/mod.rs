@@ -290,10 +290,10 @@ pub enum PolicyCommand {
         request_timeout: f64,
         /// Device of an in-process model: cpu | cuda | cuda:N | auto
         #[arg(long)]
-        device: Option<String>,
+        device: Option<fomo_core::compute::Device>,
         /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16
         #[arg(long)]
-        dtype: Option<String>,
+        dtype: Option<fomo_core::compute::Dtype>,
     },
     /// Write a tiny FoMoVLA checkpoint with deterministic RANDOM weights (real format, real inference
     /// path, meaningless actions) for trying the harness without a trained model
@@ -379,7 +379,7 @@ pub enum PolicyCommand {
         foresight_momentum: f64,
         /// cpu | cuda | cuda:N | auto
         #[arg(long, default_value = "cpu")]
-        device: String,
+        device: fomo_core::compute::Device,
     },
     /// Describe a FoMoVLA / StarVLA-GR00T checkpoint without loading it: config, layout, parameters
     /// per module (checkpoint vs config), dtypes, optional training-only heads
@@ -410,10 +410,10 @@ pub enum PolicyCommand {
         warmup: u64,
         /// Device of an in-process model: cpu | cuda | cuda:N | auto
         #[arg(long)]
-        device: Option<String>,
+        device: Option<fomo_core::compute::Device>,
         /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16
         #[arg(long)]
-        dtype: Option<String>,
+        dtype: Option<fomo_core::compute::Dtype>,
         /// Also compute the optional heads' outputs (tracks, heatmap), as a recorded episode does
         #[arg(long)]
         visuals: bool,
@@ -455,10 +455,10 @@ pub struct RunArgs {
     pub policy_config: Option<PathBuf>,
     /// Device of an in-process model (fomovla:DIR): cpu | cuda | cuda:N | auto [default: cpu]
     #[arg(long)]
-    pub device: Option<String>,
+    pub device: Option<fomo_core::compute::Device>,
     /// Compute dtype of an in-process model's VLM: f32 | bf16 | f16 (the action head stays f32) [default: f32]
     #[arg(long)]
-    pub dtype: Option<String>,
+    pub dtype: Option<fomo_core::compute::Dtype>,
     /// Seconds to wait for a policy server to come up (and to come back after a restart)
     #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
     pub connect_timeout: f64,
@@ -604,8 +604,8 @@ impl RunArgs {
         a.trials = job.trials;
         a.seed = job.seed;
         a.max_steps = job.max_steps;
-        a.device = job.device.clone();
-        a.dtype = job.dtype.clone();
+        a.device = job.device;
+        a.dtype = job.dtype;
         a.policy_config = job.policy_config.clone();
         a.out = Some(out.to_path_buf());
         Ok(a)

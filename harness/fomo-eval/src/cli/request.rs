@@ -80,7 +80,15 @@ impl RunRequest {
             request_timeout: seconds("--request-timeout", args.request_timeout)?,
             resume: stored.is_some(),
             workers: args.workers.map(|w| w as usize).or_else(|| last.map(|s| s.workers_asked.unwrap_or(s.workers))).unwrap_or(1),
-            device: args.device.clone().or_else(|| last.and_then(|s| s.device.clone())),
+            // A stored session's device was written by fomo-eval (a typed value's text).
+            device: match args.device {
+                Some(d) => Some(d),
+                None => last
+                    .and_then(|s| s.device.as_deref())
+                    .map(str::parse)
+                    .transpose()
+                    .map_err(|e: String| BadInput(anyhow!("run.json's device: {e}")))?,
+            },
             max_retries: args.max_retries,
             render_backend: args.render_backend,
             render_devices: args.render_devices,
@@ -147,7 +155,9 @@ fn protocol(args: &RunArgs, suite_dir: &SuiteDir, stored: Option<&RunConfig>) ->
         policy_config: args.policy_config.as_ref().map(absolute).or_else(|| stored.and_then(|s| s.policy_config.clone())),
         init_states_file: args.init_states.as_ref().map(absolute).or_else(|| stored.and_then(|s| s.init_states_file.clone())),
         shuffle: args.shuffle.or(stored.and_then(|s| s.shuffle)),
-        policy_dtype: args.dtype.clone().or_else(|| stored.and_then(|s| s.policy_dtype.clone())),
+        // Stored as text (a run.json's config digest covers it as written): a new value in its one
+        // spelling, a stored one as it was.
+        policy_dtype: args.dtype.map(|d| d.to_string()).or_else(|| stored.and_then(|s| s.policy_dtype.clone())),
         record,
         families: args.families.clone().or_else(|| stored.and_then(|s| s.families.clone())),
         sample: args.sample.map(|n| n as usize).or(stored.and_then(|s| s.sample)),

@@ -51,8 +51,8 @@ pub struct RunOptions {
     pub request_timeout: Duration,
     pub resume: bool,
     pub workers: usize,
-    /// `--device` of an in-process model (cpu, cuda, cuda:N, auto); None = cpu.
-    pub device: Option<String>,
+    /// `--device` of an in-process model; None = cpu.
+    pub device: Option<fomo_core::compute::Device>,
     pub max_retries: u32,
     pub render_backend: crate::worker::RenderBackend,
     /// `--render-devices`: EGL devices, round-robin over the workers (empty: the default one).
@@ -198,7 +198,8 @@ async fn prepare(config: &RunConfig, opts: &RunOptions) -> Result<Prepared> {
 /// The run's policy, built off the async threads (remote clients connect here, blocking).
 async fn build_policy(policy: &policies::PolicyRef, config: &RunConfig, opts: &RunOptions) -> Result<Arc<dyn crate::policy::Policy>> {
     let (policy, config_file, workers) = (policy.clone(), config.policy_config.clone(), opts.workers);
-    let (device, dtype) = (opts.device.clone(), config.policy_dtype.clone());
+    let dtype = config.policy_dtype.as_deref().map(str::parse).transpose().map_err(|e: String| BadInput(anyhow!("--dtype: {e}")))?;
+    let device = opts.device;
     let (connect_timeout, request_timeout) = (opts.connect_timeout, opts.request_timeout);
     let policy = tokio::task::spawn_blocking(move || {
         let popts = policies::PolicyOptions {
@@ -206,8 +207,8 @@ async fn build_policy(policy: &policies::PolicyRef, config: &RunConfig, opts: &R
             config: config_file.as_deref(),
             connect_timeout,
             request_timeout,
-            device: device.as_deref(),
-            dtype: dtype.as_deref(),
+            device,
+            dtype,
             log_stages: false,
         };
         policies::from_ref(&policy, &popts)
@@ -297,7 +298,7 @@ fn session(config: &RunConfig, opts: &RunOptions, workers: usize, retried: usize
         workers_asked: Some(opts.workers),
         retried_errors: (retried > 0).then_some(retried),
         shard: config.shard.map(|s| s.index),
-        device: opts.device.clone(),
+        device: opts.device.map(|d| d.to_string()),
         render_threads: std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| render_threads(workers).to_string()),
         render_devices: (!opts.render_devices.is_empty()).then(|| opts.render_devices.clone()),
         ended_at: None,
