@@ -101,7 +101,11 @@ def test_ctrl_c_stops_the_run_leaves_no_worker_and_resume_finishes_it(tmp_path: 
     resumes from the journal with every episode once."""
     run = tmp_path / "run"
     script = tmp_path / "eval.py"
+    # Python's own Ctrl-C handler, as an interactive session has it: a test run started in the
+    # background (`make test &`) inherits SIGINT ignored, and Python then installs none.
     script.write_text(textwrap.dedent(f"""
+        import signal
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         import numpy as np, fomo_eval
         def first(event):
             if event.get("event") == "episode_finished":
