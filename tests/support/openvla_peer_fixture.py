@@ -260,17 +260,21 @@ def openvla(root: str, expected: dict) -> None:
     }
 
 
+def oft_constants(root: str) -> None:
+    """OFT's platform constants (chunk 8, proprio 8, q01/q99 bounds for LIBERO) are plain Python:
+    its own file, not a stand-in; the enum its utilities compare against is the same one."""
+    constants = load_module(root, "prismatic/vla/constants.py", "prismatic.vla.constants")
+    data_utils = types.ModuleType("prismatic.vla.datasets.rlds.utils.data_utils")
+    data_utils.NormalizationType = constants.NormalizationType
+    sys.modules[data_utils.__name__] = data_utils
+
+
 def oft(root: str, expected: dict) -> None:
     import json_numpy
     import numpy as np
 
     with_repo(root)
-    # OFT's platform constants (chunk 8, proprio 8, q01/q99 bounds for LIBERO) are plain Python:
-    # its own file, not a stand-in; the enum it compares against is the same one.
-    constants = load_module(root, "prismatic/vla/constants.py", "prismatic.vla.constants")
-    data_utils = types.ModuleType("prismatic.vla.datasets.rlds.utils.data_utils")
-    data_utils.NormalizationType = constants.NormalizationType
-    sys.modules[data_utils.__name__] = data_utils
+    oft_constants(root)
     from experiments.robot.libero import run_libero_eval as loop
     from experiments.robot import openvla_utils
 
@@ -351,10 +355,7 @@ def serve(args) -> None:
 
     with_repo(args.repo)
     if args.peer == "oft":
-        constants = load_module(args.repo, "prismatic/vla/constants.py", "prismatic.vla.constants")
-        data_utils = types.ModuleType("prismatic.vla.datasets.rlds.utils.data_utils")
-        data_utils.NormalizationType = constants.NormalizationType
-        sys.modules[data_utils.__name__] = data_utils
+        oft_constants(args.repo)
     deploy = load_module(args.repo, "vla-scripts/deploy.py", "deploy")
     server = deploy.OpenVLAServer.__new__(deploy.OpenVLAServer)
     if args.peer == "openvla":

@@ -44,19 +44,6 @@ impl fmt::Display for Device {
     }
 }
 
-impl TryFrom<String> for Device {
-    type Error = String;
-    fn try_from(s: String) -> Result<Self, String> {
-        s.parse()
-    }
-}
-
-impl From<Device> for String {
-    fn from(d: Device) -> String {
-        d.to_string()
-    }
-}
-
 /// `--dtype`: the compute dtype of an in-process model's VLM (its action head stays float32).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
@@ -89,18 +76,27 @@ impl fmt::Display for Dtype {
     }
 }
 
-impl TryFrom<String> for Dtype {
-    type Error = String;
-    fn try_from(s: String) -> Result<Self, String> {
-        s.parse()
-    }
+/// Serde through the text form (`FromStr` / `Display`): what users write is what run.json and
+/// nightly files hold.
+macro_rules! serde_as_text {
+    ($t:ty) => {
+        impl TryFrom<String> for $t {
+            type Error = String;
+            fn try_from(s: String) -> Result<Self, String> {
+                s.parse()
+            }
+        }
+
+        impl From<$t> for String {
+            fn from(v: $t) -> String {
+                v.to_string()
+            }
+        }
+    };
 }
 
-impl From<Dtype> for String {
-    fn from(d: Dtype) -> String {
-        d.to_string()
-    }
-}
+serde_as_text!(Device);
+serde_as_text!(Dtype);
 
 #[cfg(test)]
 mod tests {
