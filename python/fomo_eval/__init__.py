@@ -165,7 +165,8 @@ class Evaluation:
             raise
         code = self._exit if self._exit is not None else -1
         try:
-            if code in (0, 3) or (code == 1 and (self.run_dir / "results.json").exists()):
+            # 0: done; 3: done, some episodes ended in an error (they are in `episodes`).
+            if code in (0, 3):
                 return read_results(self.run_dir, code)
             tail = self._stderr_path.read_text(errors="replace").strip().splitlines()[-12:]
             raise FomoEvalError(f"fomo-eval exited with {code}:\n" + "\n".join(tail))
