@@ -184,14 +184,29 @@ fn openpi_over_wss_with_an_api_key() {
     let spec = format!("openpi+wss://127.0.0.1:{}", server.port);
     let with_key = tmp.path().join("key.toml");
     std::fs::write(&with_key, "api_key = \"s3cret\"\n").unwrap();
+    // Another CA, trusted instead of the test CA: the refusal then needs no system trust store.
+    let (other_ca, other_key) = (path("other-ca.pem"), path("other-ca.key"));
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=another CA",
+        "-keyout",
+        &other_key,
+        "-out",
+        &other_ca,
+    ]);
     let probe = |config: Option<&std::path::Path>, trust: bool| {
         let mut cmd = fomo(&["policy", "probe", &spec, "--requests", "2", "--connect-timeout", "2"]);
         if let Some(c) = config {
             cmd.arg("--policy-config").arg(c);
         }
-        if trust {
-            cmd.env("SSL_CERT_FILE", &ca);
-        }
+        cmd.env("SSL_CERT_FILE", if trust { &ca } else { &other_ca });
         wait_output(cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap(), MIN)
     };
     let o = probe(Some(&with_key), true);
