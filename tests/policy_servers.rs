@@ -143,22 +143,12 @@ fn openpi_over_wss_with_an_api_key() {
             .expect("openssl is a test package: bash scripts/setup.sh --with-test-packages installs it");
         assert!(o.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&o.stderr));
     };
+    // A self-signed CA certificate and its key.
+    let new_ca = |subject: &str, key: &str, out: &str| {
+        openssl(&["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", subject, "-keyout", key, "-out", out]);
+    };
     let ca_key = path("ca.key");
-    openssl(&[
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=fomo-eval test CA",
-        "-keyout",
-        &ca_key,
-        "-out",
-        &ca,
-    ]);
+    new_ca("/CN=fomo-eval test CA", &ca_key, &ca);
     let csr = path("server.csr");
     openssl(&["req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout", &key, "-out", &csr]);
     let ext = path("ext.cnf");
@@ -185,22 +175,8 @@ fn openpi_over_wss_with_an_api_key() {
     let with_key = tmp.path().join("key.toml");
     std::fs::write(&with_key, "api_key = \"s3cret\"\n").unwrap();
     // Another CA, trusted instead of the test CA: the refusal then needs no system trust store.
-    let (other_ca, other_key) = (path("other-ca.pem"), path("other-ca.key"));
-    openssl(&[
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=another CA",
-        "-keyout",
-        &other_key,
-        "-out",
-        &other_ca,
-    ]);
+    let other_ca = path("other-ca.pem");
+    new_ca("/CN=another CA", &path("other-ca.key"), &other_ca);
     let probe = |config: Option<&std::path::Path>, trust: bool| {
         let mut cmd = fomo(&["policy", "probe", &spec, "--requests", "2", "--connect-timeout", "2"]);
         if let Some(c) = config {

@@ -145,22 +145,27 @@ fn host_port(url: &str) -> &str {
 
 /// The TLS client settings of `wss://`: the system's trusted roots (and `SSL_CERT_FILE`'s, which
 /// rustls-native-certs reads), with the aws-lc-rs provider named here (the build links more than
-/// one, so none is chosen by default).
+/// one, so none is chosen by default). Read once per process: every handshake, retry and
+/// reconnection of every worker shares them.
 fn tls_connector() -> Result<tungstenite::Connector, String> {
-    let mut roots = rustls::RootCertStore::empty();
-    let found = rustls_native_certs::load_native_certs();
-    for cert in found.certs {
-        let _ = roots.add(cert);
-    }
-    if roots.is_empty() {
-        return Err(format!("no trusted TLS root certificates found ({:?}); set SSL_CERT_FILE", found.errors));
-    }
-    let config = rustls::ClientConfig::builder_with_provider(std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider()))
-        .with_safe_default_protocol_versions()
-        .map_err(|e| e.to_string())?
-        .with_root_certificates(roots)
-        .with_no_client_auth();
-    Ok(tungstenite::Connector::Rustls(std::sync::Arc::new(config)))
+    static CONFIG: std::sync::OnceLock<Result<std::sync::Arc<rustls::ClientConfig>, String>> = std::sync::OnceLock::new();
+    let config = CONFIG.get_or_init(|| {
+        let mut roots = rustls::RootCertStore::empty();
+        let found = rustls_native_certs::load_native_certs();
+        for cert in found.certs {
+            let _ = roots.add(cert);
+        }
+        if roots.is_empty() {
+            return Err(format!("no trusted TLS root certificates found ({:?}); set SSL_CERT_FILE", found.errors));
+        }
+        let config = rustls::ClientConfig::builder_with_provider(std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider()))
+            .with_safe_default_protocol_versions()
+            .map_err(|e| e.to_string())?
+            .with_root_certificates(roots)
+            .with_no_client_auth();
+        Ok(std::sync::Arc::new(config))
+    });
+    config.clone().map(tungstenite::Connector::Rustls)
 }
 
 pub struct Ws {
