@@ -288,4 +288,26 @@ fn fomovla_predictions_are_drawn_in_every_recording() {
     assert_eq!(painted.len(), bare.len());
     let mean_diff = painted.iter().zip(&bare).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / painted.len() as f64;
     assert!(mean_diff > 10.0, "tracks and heatmap are painted on the video frame (mean difference {mean_diff:.1})");
+
+    // `view` of the two runs: the episode is one row, each run's video beside the other, and
+    // both decode in real headless Chromium (linked relative to the page, played from disk).
+    let page = tmp.path().join("view");
+    let o = run(&["view", out.to_str().unwrap(), out2.to_str().unwrap(), "--labels", "heads,plain", "--out", page.to_str().unwrap()], MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let script = "(async () => {\
+        const vs = [...document.querySelectorAll('#episodes tbody tr video')];\
+        await Promise.all(vs.map(v => v.readyState >= 2 ? null : new Promise((ok, no) => {\
+            v.addEventListener('loadeddata', ok); v.addEventListener('error', () => no(new Error('cannot play ' + v.src))); v.preload = 'auto'; v.load(); })));\
+        return JSON.stringify({rows: document.querySelectorAll('#episodes tbody tr').length,\
+            videos: vs.map(v => [v.getAttribute('src'), v.videoWidth, v.videoHeight])}); })()";
+    let r = chromium_check(page.join("index.html").to_str().unwrap(), Some(script));
+    assert_eq!((&r["console_errors"], &r["exceptions"]), (&serde_json::json!([]), &serde_json::json!([])), "{r}");
+    let got: serde_json::Value = serde_json::from_str(r["script"].as_str().expect("the script's JSON")).unwrap();
+    assert_eq!(
+        got,
+        serde_json::json!({"rows": 1, "videos": [
+            ["../run/recordings/libero_spatial/task00_trial00.mp4", 224, 224],
+            ["../run-plain/recordings/libero_spatial/task00_trial00.mp4", 224, 224]]}),
+        "{r}"
+    );
 }

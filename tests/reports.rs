@@ -132,16 +132,7 @@ fn html_report_renders_in_headless_chromium() {
     let out = tmp.path().join("report");
     let o = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--format", "html", "--out", out.to_str().unwrap()], MIN);
     assert!(o.status.success(), "{}", text(&o));
-    let check = |page: &Path| -> serde_json::Value {
-        let shot = page.with_extension("png");
-        let o = std::process::Command::new(python())
-            .arg(repo().join("tests/support/check_html.py"))
-            .args([page, &shot])
-            .output()
-            .expect("run check_html.py");
-        assert!(o.status.success(), "{}", text(&o));
-        serde_json::from_slice(&o.stdout).expect("one JSON report")
-    };
+    let check = |page: &Path| chromium_check(page.to_str().unwrap(), None);
     let r = check(&out.join("report.html"));
     assert_eq!(r["console_errors"], serde_json::json!([]), "{r}");
     assert_eq!(r["exceptions"], serde_json::json!([]), "{r}");
@@ -155,6 +146,115 @@ fn html_report_renders_in_headless_chromium() {
     let r = check(&bad);
     assert!(r["console_errors"].to_string().contains("boom") && !r["exceptions"].as_array().unwrap().is_empty(), "{r}");
     assert_eq!(r["requests"], serde_json::json!(["https://example.invalid/x.png"]), "{r}");
+}
+
+/// `fomo-eval view` of two runs in real headless Chromium: one row per episode with both runs'
+/// outcomes, and the page's own filters (outcome, task, failure class, disagreement, a filter
+/// given in the address) leave the rows they should; nothing is fetched, nothing throws.
+#[test]
+fn view_filters_the_episodes_of_two_runs_in_headless_chromium() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
+    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    // Three of a's failures on task 1 with a failure class, as the journal records it.
+    let journal = std::fs::read_to_string(a.join("episodes.jsonl")).unwrap();
+    let lines: Vec<String> = journal
+        .lines()
+        .map(|l| {
+            let mut r: serde_json::Value = serde_json::from_str(l).unwrap();
+            if r["task_index"] == 1 && r["trial"].as_u64().unwrap() < 3 {
+                r["failure"] = "never_grasped".into();
+            }
+            r.to_string()
+        })
+        .collect();
+    std::fs::write(a.join("episodes.jsonl"), lines.join("\n") + "\n").unwrap();
+    let out = tmp.path().join("view");
+    let args = ["view", a.to_str().unwrap(), b.to_str().unwrap(), "--labels", "base,cand", "--out", out.to_str().unwrap()];
+    let o = run(&args, MIN);
+    assert!(o.status.success(), "{}", text(&o));
+    let page = out.join("index.html");
+    assert!(text(&o).contains(&format!("wrote {}", page.display())), "{}", text(&o));
+    let script = "(async () => {\
+        const rows = () => document.querySelectorAll('#episodes tbody tr').length;\
+        const set = (id, v) => { const e = document.getElementById(id); if (e.type === 'checkbox') e.checked = v; else e.value = v; e.dispatchEvent(new Event('change')); };\
+        const out = {all: rows(), heads: [...document.querySelectorAll('#episodes thead th')].map(t => t.textContent), shown: document.getElementById('shown').textContent};\
+        set('f-outcome', 'failure'); out.failure = rows(); out.hash = location.hash; set('f-outcome', '');\
+        set('f-task', 'libero_spatial/1'); out.task1 = rows(); set('f-task', '');\
+        set('f-failure', 'never_grasped'); out.never_grasped = rows(); set('f-failure', '');\
+        set('f-disagree', true); out.disagree = rows(); out.disagree_shown = document.getElementById('shown').textContent; set('f-disagree', false);\
+        out.family_hidden = document.getElementById('l-family').hidden;\
+        return JSON.stringify(out); })()";
+    let r = chromium_check(page.to_str().unwrap(), Some(script));
+    assert_eq!(
+        (&r["console_errors"], &r["exceptions"], &r["requests"]),
+        (&serde_json::json!([]), &serde_json::json!([]), &serde_json::json!([])),
+        "{r}"
+    );
+    assert_eq!(r["title"], "fomo-eval view");
+    let got: serde_json::Value = serde_json::from_str(r["script"].as_str().expect("the script's JSON")).unwrap();
+    assert_eq!(got["heads"], serde_json::json!(["suite / task", "trial", "instruction", "base", "cand"]), "{got}");
+    assert_eq!(got["all"], 20, "{got}");
+    assert_eq!(got["shown"], "20 of 20 episodes shown. base: 8/20 succeeded; cand: 15/20 succeeded.", "{got}");
+    // Failed in some run: a's 2 on task 0 and 10 on task 1 (b's 5 failures there among them).
+    assert_eq!((got["failure"].as_u64(), got["hash"].as_str()), (Some(12), Some("#outcome=failure")), "{got}");
+    assert_eq!((got["task1"].as_u64(), got["never_grasped"].as_u64()), (Some(10), Some(3)), "{got}");
+    // Disagreements: task 0 trials 8-9 and task 1 trials 0-4.
+    assert_eq!(got["disagree"], 7, "{got}");
+    assert_eq!(got["disagree_shown"], "7 of 20 episodes shown. base: 0/7 succeeded; cand: 7/7 succeeded.", "{got}");
+    assert_eq!(got["family_hidden"], true, "libero_spatial has no perturbation families");
+    // A filter in the address applies when the page opens.
+    let r = chromium_check(
+        &format!("{}#task=libero_spatial%2F0&outcome=failure", page.display()),
+        Some("String(document.querySelectorAll('#episodes tbody tr').length)"),
+    );
+    assert_eq!(r["script"], "2", "{r}");
+    // Bad input: a folder that is not a run, named; nothing written.
+    let o = run(&["view", tmp.path().to_str().unwrap(), "--out", tmp.path().join("nothing").to_str().unwrap()], MIN);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(!tmp.path().join("nothing").exists());
+}
+
+/// `view --serve`: the page and the runs' files over HTTP on 127.0.0.1, byte ranges as a video
+/// element asks for them, nothing outside the runs and the page.
+#[test]
+fn view_serves_the_page_and_the_runs_over_http() {
+    use std::io::{BufRead, Read, Write};
+    let tmp = tempfile::tempdir().unwrap();
+    // Served: work/ (the deepest folder holding the run and the page); secret.txt beside it is not.
+    let a = tmp.path().join("work/runs/a");
+    run_dir(&a, 7, &[(0, 1, 1)]);
+    std::fs::write(tmp.path().join("secret.txt"), "not served").unwrap();
+    let out = tmp.path().join("work/view");
+    let mut child = spawn_piped(&["view", a.to_str().unwrap(), "--out", out.to_str().unwrap(), "--serve", "--port", "0"]);
+    let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+    let wrote = lines.next().unwrap().unwrap();
+    assert!(wrote.starts_with("wrote "), "{wrote}");
+    let serving = lines.next().unwrap().unwrap();
+    let url = serving.split(" on ").nth(1).and_then(|s| s.split(' ').next()).unwrap().to_string();
+    assert!(url.starts_with("http://127.0.0.1:") && url.ends_with("/view/index.html"), "{serving}");
+    let host = url.trim_start_matches("http://").split('/').next().unwrap().to_string();
+    let get = |path: &str, extra: &str| -> String {
+        let mut s = std::net::TcpStream::connect(&host).unwrap();
+        write!(s, "GET {path} HTTP/1.1\r\nHost: {host}\r\n{extra}\r\n").unwrap();
+        let mut answer = String::new();
+        s.read_to_string(&mut answer).unwrap();
+        answer
+    };
+    let page = get("/view/index.html", "");
+    assert!(page.starts_with("HTTP/1.1 200 OK") && page.contains("<title>fomo-eval view</title>"), "{page}");
+    let part = get("/runs/a/run.json", "Range: bytes=0-9\r\n");
+    let first10 = std::str::from_utf8(&std::fs::read(a.join("run.json")).unwrap()[..10]).unwrap().to_string();
+    assert!(
+        part.starts_with("HTTP/1.1 206") && part.contains("Content-Length: 10\r\n") && part.ends_with(&format!("\r\n\r\n{first10}")),
+        "{part}"
+    );
+    for outside in ["/../secret.txt", "/view/../../secret.txt", "/%2e%2e/secret.txt", "/runs/a/missing"] {
+        assert!(get(outside, "").starts_with("HTTP/1.1 404"), "{outside}");
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
 }
 
 /// A nightly job of zero-policy libero-spatial episodes of 4 steps, writing under `dir`: the job

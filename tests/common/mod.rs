@@ -234,3 +234,18 @@ pub fn assert_zero_shot_refused(suite: &str, training_data: &[&str], says: &str)
     assert!(text(&o).contains(says), "{}", text(&o));
     assert!(!out.join("episodes.jsonl").exists(), "nothing runs");
 }
+
+/// `page` (a path, with an optional `#fragment`) opened in real headless Chromium by
+/// tests/support/check_html.py: its JSON report (console errors, exceptions, requests, counts, a
+/// screenshot beside the page), with `script`'s value as `script` (a JSON text it returned).
+pub fn chromium_check(page: &str, script: Option<&str>) -> Value {
+    let shot = format!("{}.png", page.split('#').next().unwrap());
+    let mut cmd = Command::new(python());
+    cmd.arg(repo().join("tests/support/check_html.py")).args([page, &shot]);
+    if let Some(s) = script {
+        cmd.arg(s);
+    }
+    let o = cmd.output().expect("run check_html.py");
+    assert!(o.status.success(), "{}", text(&o));
+    serde_json::from_slice(&o.stdout).expect("one JSON report")
+}

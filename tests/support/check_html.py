@@ -2,7 +2,9 @@
 whether it rendered: console errors, uncaught exceptions, failed loads (any network request at all:
 a self-contained page makes none), the number of <svg> and <table> elements, and a screenshot.
 
-Usage: python check_html.py PAGE.html SCREENSHOT.png
+Usage: python check_html.py PAGE.html[#FRAGMENT] SCREENSHOT.png [SCRIPT]
+SCRIPT: a JavaScript expression evaluated in the page after it loaded (a promise is awaited); what it
+returns is the report's "script" (a page's own behaviour, e.g. its filters, is tested through it).
 Exit 0 when the page loaded (the caller judges the counts), 2 when Chromium could not be driven.
 """
 
@@ -52,7 +54,7 @@ def start(profile: str) -> tuple[subprocess.Popen, str]:
     raise RuntimeError("Chromium did not open its DevTools port")
 
 
-async def check(page: str, shot: str) -> dict:
+async def check(page: str, shot: str, script: str | None) -> dict:
     profile = tempfile.mkdtemp(prefix="fomo-chromium-")
     proc, base = start(profile)
     try:
@@ -98,7 +100,8 @@ async def check(page: str, shot: str) -> dict:
             task = asyncio.create_task(reader())
             for domain in ("Page", "Runtime", "Log", "Network"):
                 await call(f"{domain}.enable")
-            await call("Page.navigate", url="file://" + os.path.abspath(page))
+            path, _, fragment = page.partition("#")
+            await call("Page.navigate", url="file://" + os.path.abspath(path) + ("#" + fragment if fragment else ""))
             await asyncio.wait_for(loaded, 30)
             await asyncio.sleep(0.3)  # late console messages
             counts = await call(
@@ -108,6 +111,12 @@ async def check(page: str, shot: str) -> dict:
                 returnByValue=True,
             )
             report.update(json.loads(counts["result"]["result"]["value"]))
+            if script is not None:
+                done = await call("Runtime.evaluate", expression=script, awaitPromise=True, returnByValue=True)
+                result = done["result"]
+                if "exceptionDetails" in result:
+                    report["exceptions"].append(str(result["exceptionDetails"].get("exception", {}).get("description", "")))
+                report["script"] = result["result"].get("value")
             png = await call("Page.captureScreenshot", format="png", captureBeyondViewport=True)
             with open(shot, "wb") as f:
                 f.write(base64.b64decode(png["result"]["data"]))
@@ -122,7 +131,7 @@ async def check(page: str, shot: str) -> dict:
 
 def main() -> int:
     try:
-        report = asyncio.run(check(sys.argv[1], sys.argv[2]))
+        report = asyncio.run(check(sys.argv[1], sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else None))
     except Exception as exc:  # report why, never hang the test
         print(json.dumps({"error": f"{type(exc).__name__}: {exc}"}))
         return 2

@@ -18,7 +18,7 @@ use fomo_core::{
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_recording as recording;
-use fomo_reports::{compare, history, nightly, report};
+use fomo_reports::{compare, history, nightly, report, view};
 use fomo_worker as worker;
 
 use std::path::PathBuf;
@@ -66,6 +66,17 @@ fn main() -> ExitCode {
                 let files = report::write(&runs, &labels, &format, &out, oracle.as_deref()).map_err(BadInput::from)?;
                 for f in files {
                     println!("wrote {}", f.display());
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::View { runs, labels, out, serve, port } => {
+                refuse_repeated_runs(&runs)?;
+                let out = out.unwrap_or_else(|| if runs.len() == 1 { runs[0].join("view") } else { PathBuf::from("view") });
+                let page = view::write(&runs, &labels, &out).map_err(BadInput::from)?;
+                println!("wrote {}", page.display());
+                if serve {
+                    let root = view::common_root(&[&runs[..], &[out]].concat())?;
+                    view::serve(&root, &page, port, |url| println!("serving {} on {url} (Ctrl-C stops)", root.display()))?;
                 }
                 Ok(ExitCode::SUCCESS)
             }

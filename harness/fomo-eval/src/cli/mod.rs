@@ -189,6 +189,34 @@ pub enum Command {
         #[arg(long, value_name = "VALIDATE_RUN")]
         oracle: Option<PathBuf>,
     },
+    /// Write a page to browse run directories in a browser: the report's tables, then every
+    /// episode with its outcome in each run side by side, filtered by suite, task, family, outcome,
+    /// failure class, instruction text, recorded or not, and where the runs disagree; recorded
+    /// episodes' videos play inline. Self-contained: open DIR/index.html, no server needed
+    #[command(after_help = "The page links recordings (`run --record video,...`) relative to itself: keep it where\n\
+        it was written, or move it together with the runs. Filters are kept in the address (#...),\n\
+        so a filtered view can be bookmarked or sent.\n\n\
+        Examples:\n  fomo-eval view runs/main-20261214\n  \
+        fomo-eval view runs/a runs/b --labels baseline,candidate --out views/a-vs-b\n  \
+        fomo-eval view runs/a --serve --port 8765   # then ssh -L 8765:127.0.0.1:8765 this-host")]
+    View {
+        /// Run directories (`fomo-eval run --out`, merged or not); several: one column each
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Method names for the columns, one per run [default: the policy specs]
+        #[arg(long, value_delimiter = ',')]
+        labels: Vec<String>,
+        /// Output directory of index.html [default: RUN/view for one run, ./view for several]
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Then serve the page and the recordings over HTTP on 127.0.0.1 until Ctrl-C (for a
+        /// browser that refuses file:// video, or through an SSH tunnel)
+        #[arg(long)]
+        serve: bool,
+        /// The port of --serve (0: any free one, printed)
+        #[arg(long, default_value_t = 8765, requires = "serve")]
+        port: u16,
+    },
     /// Regression gate: compare a candidate run with a baseline run of the same protocol and
     /// instances, per task and suite: McNemar's exact test on episodes that started from the same
     /// scene, Fisher's exact test otherwise, task cells Holm-adjusted

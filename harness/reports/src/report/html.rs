@@ -56,7 +56,7 @@ use crate::results::Cell;
 
 const COLORS: [&str; 6] = ["#3b6ea8", "#d1793b", "#4f9a5b", "#a8478f", "#8c8c3b", "#5b5b5b"];
 
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
@@ -157,7 +157,7 @@ fn lengths(run: &RunData) -> String {
 
 /// `target` as a link from a page in `page_dir`: relative (the report folder can be moved or
 /// served with its runs), `file://` only where no relative path exists.
-fn link_from(page_dir: &std::path::Path, target: &std::path::Path) -> String {
+pub(crate) fn link_from(page_dir: &std::path::Path, target: &std::path::Path) -> String {
     use std::path::Component;
     let abs = |p: &std::path::Path| std::fs::canonicalize(p).or_else(|_| std::path::absolute(p)).unwrap_or_else(|_| p.to_path_buf());
     let (base, to) = (abs(page_dir), abs(target));
@@ -286,14 +286,30 @@ fn text_table(runs: &[RunData], rows: &[(String, Vec<String>)]) -> String {
 /// `flagged`: with `report --oracle`, the instances the expert could not solve.
 /// The page, to be written into `page_dir` (recordings are linked relative to it).
 pub fn render(runs: &[RunData], flagged: Option<&Flagged>, page_dir: &std::path::Path) -> String {
-    let mut s = String::from(
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval report</title><style>\
-         body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}\
-         table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;font-size:13px;text-align:left}\
-         th{background:#f3f3f3}.key span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}\
-         </style></head><body>\n<h1>fomo-eval report</h1>\n<p>Success rate in %, whiskers: Wilson 95% intervals. Episodes that ended in an error are not evaluated.</p>\n",
+    let mut s = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>fomo-eval report</title><style>{STYLE}</style></head><body>\n<h1>fomo-eval report</h1>\n"
     );
-    s.push_str("<p class=\"key\">");
+    s.push_str(&tables(runs, flagged));
+    s.push_str(&recorded_episodes(runs, page_dir));
+    s.push_str("<h2>Episode lengths</h2>\n<p>Policy steps per episode (green: successes, grey: failures and errors).</p>\n");
+    for r in runs {
+        s.push_str(&format!("<h3>{}</h3>\n{}\n", esc(&r.label), lengths(r)));
+    }
+    s.push_str("</body></html>\n");
+    s
+}
+
+/// The pages' shared style sheet (the report's and `fomo-eval view`'s).
+pub(crate) const STYLE: &str = "body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}\
+    table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;font-size:13px;text-align:left}\
+    th{background:#f3f3f3}.key span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}";
+
+/// The report's tables and charts, from the runs alone: runs, suites, families, tasks, failure
+/// classes, cost and, with `flagged`, the expert's ceiling.
+pub(crate) fn tables(runs: &[RunData], flagged: Option<&Flagged>) -> String {
+    let mut s = String::from(
+        "<p>Success rate in %, whiskers: Wilson 95% intervals. Episodes that ended in an error are not evaluated.</p>\n<p class=\"key\">",
+    );
     for (k, r) in runs.iter().enumerate() {
         s.push_str(&format!("<span style=\"background:{}\"></span>{}", COLORS[k % COLORS.len()], esc(&r.label)));
     }
@@ -350,12 +366,6 @@ pub fn render(runs: &[RunData], flagged: Option<&Flagged>, page_dir: &std::path:
     if let Some(f) = flagged {
         s.push_str(&oracle_section(f));
     }
-    s.push_str(&recorded_episodes(runs, page_dir));
-    s.push_str("<h2>Episode lengths</h2>\n<p>Policy steps per episode (green: successes, grey: failures and errors).</p>\n");
-    for r in runs {
-        s.push_str(&format!("<h3>{}</h3>\n{}\n", esc(&r.label), lengths(r)));
-    }
-    s.push_str("</body></html>\n");
     s
 }
 

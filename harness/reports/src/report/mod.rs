@@ -346,10 +346,10 @@ pub fn flagged_instances(runs: &[RunData], oracle: &crate::solvability::Solvabil
     }
 }
 
-/// Writes the requested formats into `out`; returns the files written.
-/// `oracle`: a `fomo-eval validate` run of the same suite; it becomes the last column (the
-/// expert's ceiling) and the Markdown and HTML reports flag the instances it could not solve.
-pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path, oracle: Option<&Path>) -> Result<Vec<PathBuf>> {
+/// The run directories, each with its label (`labels`, one per run, else the policy spec); a
+/// partial run (a merge made with --allow-missing) says so in its label, so that every table of
+/// every format, LaTeX and CSV included, shows it wherever the run's name appears.
+pub fn load_runs(dirs: &[PathBuf], labels: &[String]) -> Result<Vec<RunData>> {
     if dirs.is_empty() {
         bail!("give at least one run directory");
     }
@@ -362,14 +362,20 @@ pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path
         if let Some(l) = labels.get(i) {
             run.label = l.clone();
         }
-        // A partial run (a merge made with --allow-missing) says so wherever its name appears:
-        // in every table of every format, LaTeX and CSV included.
         let r = &run.results;
         if r.finished_episodes < r.planned_episodes {
             run.label = format!("{} (incomplete: {}/{} episodes)", run.label, r.finished_episodes, r.planned_episodes);
         }
         runs.push(run);
     }
+    Ok(runs)
+}
+
+/// Writes the requested formats into `out`; returns the files written.
+/// `oracle`: a `fomo-eval validate` run of the same suite; it becomes the last column (the
+/// expert's ceiling) and the Markdown and HTML reports flag the instances it could not solve.
+pub fn write(dirs: &[PathBuf], labels: &[String], formats: &[Format], out: &Path, oracle: Option<&Path>) -> Result<Vec<PathBuf>> {
+    let mut runs = load_runs(dirs, labels)?;
     let mut flagged = None;
     if let Some(dir) = oracle {
         let mut o = RunData::load(dir).with_context(|| format!("oracle run {}", dir.display()))?;
