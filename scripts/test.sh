@@ -25,6 +25,7 @@ stage setup bash scripts/setup.sh --with-test-packages || exit 1
 stage "slurm packages" bash scripts/slurm_local.sh install || status=1
 stage "rustfmt --check" cargo fmt --all -- --check || status=1
 stage "feature unification" bash scripts/check_feature_unification.sh || status=1
+stage "reports-only graph" bash scripts/check_reports_only_build.sh || status=1
 stage "clippy -D warnings" cargo clippy --release --locked --workspace --all-targets -q -- -D warnings || status=1
 # Every test binary in one cargo call (the crates compile in parallel); the stages below only run them.
 stage "build tests" cargo test --release --locked --workspace --no-run -q || status=1

@@ -1,4 +1,4 @@
-// Bakes the git revision into the binary for run manifests, and links libtorch.
+// Bakes the git revision into the binary for run manifests, and links libtorch (the `native` feature).
 include!("../libtorch_link.rs");
 
 fn main() {
@@ -15,7 +15,9 @@ fn main() {
         .ok()
         .is_some_and(|o| !o.stdout.is_empty());
     println!("cargo:rustc-env=FOMO_GIT_REVISION={rev}{}", if dirty { "-dirty" } else { "" });
-    link_libtorch();
+    if std::env::var_os("CARGO_FEATURE_NATIVE").is_some() {
+        link_libtorch();
+    }
     println!("cargo:rerun-if-changed=../../.git/HEAD");
     println!("cargo:rerun-if-changed=../../.git/index");
 }

@@ -63,9 +63,26 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
             checks.push(Check { name: "versions", result: Ok(v.to_string()) });
         }
     }
-    // The libtorch this binary runs with (`make setup` unpacks the CPU-only or, with an NVIDIA
-    // driver or FOMO_TORCH=cuda, the CUDA variant into .deps/libtorch; LIBTORCH at build time may
-    // name another, e.g. a CUDA torch install).
+    native_checks(&mut checks);
+    let mut failed = 0;
+    for c in &checks {
+        match &c.result {
+            Ok(v) => println!("ok    {:<18} {v}", c.name),
+            Err((what, fix)) => {
+                failed += 1;
+                println!("FAIL  {:<18} {what}\n      fix: {fix}", c.name);
+            }
+        }
+    }
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// The libtorch this binary runs with (`make setup` unpacks the CPU-only or, with an NVIDIA driver
+/// or FOMO_TORCH=cuda, the CUDA variant into .deps/libtorch; LIBTORCH at build time may name
+/// another, e.g. a CUDA torch install), and the GPUs, whether or not this libtorch can use them (a
+/// CPU-only install on a GPU machine is worth a line of its own).
+#[cfg(feature = "native")]
+fn native_checks(checks: &mut Vec<Check>) {
     use crate::fomovla::policy::{nvidia_driver, nvidia_gpus, Libtorch, CUDA_SETUP};
     let lib = Libtorch::linked();
     checks.push(Check {
@@ -77,8 +94,6 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
             None => Err(("libtorch_cpu.so is not among this process's libraries".into(), "run `make setup`, then rebuild".into())),
         },
     });
-    // The GPUs, whether or not this libtorch can use them (a CPU-only install on a GPU machine is
-    // worth a line of its own).
     let gpus = nvidia_gpus();
     checks.push(Check {
         name: "gpu",
@@ -93,15 +108,10 @@ pub async fn run(paths: &Paths, backend: RenderBackend) -> anyhow::Result<ExitCo
             ))
         },
     });
-    let mut failed = 0;
-    for c in &checks {
-        match &c.result {
-            Ok(v) => println!("ok    {:<18} {v}", c.name),
-            Err((what, fix)) => {
-                failed += 1;
-                println!("FAIL  {:<18} {what}\n      fix: {fix}", c.name);
-            }
-        }
-    }
-    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+#[cfg(not(feature = "native"))]
+fn native_checks(checks: &mut Vec<Check>) {
+    checks
+        .push(Check { name: "libtorch", result: Ok("not in this build (--no-default-features): fomovla:DIR policies are refused".into()) });
 }

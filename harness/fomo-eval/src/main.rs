@@ -9,12 +9,14 @@ mod probe;
 mod reporter;
 mod run;
 mod slurm;
+#[cfg(feature = "native")]
 mod train_command;
 
 // The library crates, under the names the modules here use (`crate::plan`, `crate::policy`, ...).
 use fomo_core::{
     catalog, dispatch, image, inputs, journal, manifest, paths, perturb, plan, results, rundir, sequential, shard, solvability, suite,
 };
+#[cfg(feature = "native")]
 use fomo_fomovla as fomovla;
 use fomo_policy as policy;
 use fomo_recording as recording;
@@ -386,12 +388,14 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             };
             probe::run(&args)
         }
+        #[cfg(feature = "native")]
         PolicyCommand::InitDemo { dir, seed } => {
             fomovla::demo::init_demo(&dir, seed).map_err(BadInput::from)?;
             println!("wrote a demo FoMoVLA checkpoint (random weights) to {}", dir.display());
             println!("try: fomo-eval run libero-spatial --policy fomovla:{} --tasks 0 --trials 1", dir.display());
             Ok(())
         }
+        #[cfg(feature = "native")]
         PolicyCommand::Train {
             data,
             init,
@@ -422,7 +426,12 @@ fn policy_command(cmd: PolicyCommand) -> anyhow::Result<()> {
             };
             train_command::run(&data, &init, &out, options, save_every, resume, device)
         }
+        #[cfg(feature = "native")]
         PolicyCommand::Info { dir, config } => fomovla::info::run(dir.as_deref(), config.as_deref()).map_err(|e| BadInput(e).into()),
+        #[cfg(not(feature = "native"))]
+        PolicyCommand::InitDemo { .. } | PolicyCommand::Train { .. } | PolicyCommand::Info { .. } => {
+            Err(BadInput(policies::without_native("policy init-demo, train and info")).into())
+        }
         PolicyCommand::Bench { target, batch, calls, warmup, device, dtype, visuals, stages } => {
             if batch.is_empty() || batch.contains(&0) {
                 return Err(BadInput(anyhow::anyhow!("--batch takes positive sizes, e.g. 1,2,4,8")).into());

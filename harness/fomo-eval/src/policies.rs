@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Result};
 
+#[cfg(feature = "native")]
 use crate::fomovla;
 use crate::policy::{builtin, remote, Policy};
 
@@ -20,6 +21,7 @@ pub struct PolicyOptions<'a> {
     pub device: Option<fomo_core::compute::Device>,
     pub dtype: Option<fomo_core::compute::Dtype>,
     /// In-process models: time every call's stages (`policy bench --stages`).
+    #[cfg_attr(not(feature = "native"), allow(dead_code))]
     pub log_stages: bool,
 }
 
@@ -151,6 +153,9 @@ pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Poli
             };
             Ok(Arc::new(remote::RemotePolicy::connect(spec, *protocol, url.clone(), &ropts)?))
         }
+        #[cfg(not(feature = "native"))]
+        PolicyKind::FomoVla { .. } | PolicyKind::FomoVlaRandom { .. } => Err(without_native(&format!("--policy {spec}"))),
+        #[cfg(feature = "native")]
         PolicyKind::FomoVla { dir: path } | PolicyKind::FomoVlaRandom { config: path } => {
             if opts.config.is_some() {
                 bail!("--policy-config applies to policy-server clients; a FoMoVLA checkpoint carries its own config.json");
@@ -174,6 +179,15 @@ pub fn from_ref(policy: &PolicyRef, opts: &PolicyOptions) -> Result<Arc<dyn Poli
         PolicyKind::Expert => Ok(Arc::new(builtin::ExpertPolicy::new())),
         PolicyKind::Random { seed } => Ok(Arc::new(builtin::RandomPolicy::new(*seed))),
     }
+}
+
+/// Why a FoMoVLA checkpoint cannot run here: this binary was built without the `native` feature.
+#[cfg(not(feature = "native"))]
+pub fn without_native(what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{what}: FoMoVLA runs in process, and this fomo-eval was built without it (--no-default-features: no libtorch); \
+         build the default one: cargo build --release --locked"
+    )
 }
 
 #[cfg(test)]

@@ -107,6 +107,17 @@ pub fn run(args: &ProbeArgs) -> Result<()> {
     Ok(())
 }
 
+/// The threads of this process's libtorch (what an in-process model computes with).
+#[cfg(feature = "native")]
+fn torch_threads() -> String {
+    tch::get_num_threads().to_string()
+}
+
+#[cfg(not(feature = "native"))]
+fn torch_threads() -> String {
+    "none (built without the native feature)".into()
+}
+
 /// `fomo-eval policy bench`: latency and throughput per batch size, and the gain of one batched
 /// call over as many single calls.
 /// `stages`: also print each stage's p50 per batch size (in-process models).
@@ -119,7 +130,7 @@ pub fn bench(args: &ProbeArgs, batches: &[usize], warmup: usize, visuals: bool, 
     println!("details: {}", policy.describe());
     println!(
         "torch threads: {}, {} calls per batch size after {warmup} warm-up calls{}",
-        tch::get_num_threads(),
+        torch_threads(),
         args.requests,
         if visuals { ", with the visual outputs (as in a recorded episode)" } else { "" }
     );
