@@ -45,6 +45,14 @@ fn run_dir_scenes(dir: &Path, seed: u64, cells: &[(usize, u32, u32)], scenes: bo
     std::fs::write(dir.join("episodes.jsonl"), lines).unwrap();
 }
 
+/// Two runs of the same plan under `dir` (a: 8/10 and 0/10 on tasks 0 and 1; b: 10/10 and 5/10).
+fn two_runs(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
+    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    (a, b)
+}
+
 #[test]
 fn compare_exits_1_on_a_regression_0_otherwise_2_when_incomparable() {
     let tmp = tempfile::tempdir().unwrap();
@@ -101,9 +109,7 @@ fn compare_exits_1_on_a_regression_0_otherwise_2_when_incomparable() {
 #[test]
 fn report_writes_every_format_for_a_comparison() {
     let tmp = tempfile::tempdir().unwrap();
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
-    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    let (a, b) = two_runs(tmp.path());
     let out = tmp.path().join("report");
     let o = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--labels", "base,cand", "--out", out.to_str().unwrap()], MIN);
     assert!(o.status.success(), "{}", text(&o));
@@ -126,9 +132,7 @@ fn report_writes_every_format_for_a_comparison() {
 #[test]
 fn html_report_renders_in_headless_chromium() {
     let tmp = tempfile::tempdir().unwrap();
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
-    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    let (a, b) = two_runs(tmp.path());
     let out = tmp.path().join("report");
     let o = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--format", "html", "--out", out.to_str().unwrap()], MIN);
     assert!(o.status.success(), "{}", text(&o));
@@ -154,9 +158,7 @@ fn html_report_renders_in_headless_chromium() {
 #[test]
 fn view_filters_the_episodes_of_two_runs_in_headless_chromium() {
     let tmp = tempfile::tempdir().unwrap();
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    run_dir(&a, 7, &[(0, 8, 2), (1, 0, 10)]);
-    run_dir(&b, 7, &[(0, 10, 0), (1, 5, 5)]);
+    let (a, b) = two_runs(tmp.path());
     // Three of a's failures on task 1 with a failure class, as the journal records it.
     let journal = std::fs::read_to_string(a.join("episodes.jsonl")).unwrap();
     let lines: Vec<String> = journal

@@ -106,7 +106,10 @@ pub fn reply(preset: &Preset, body: &[u8]) -> Result<ActionChunk> {
     };
     match &v {
         Value::String(s) if s == "error" => {
-            bail!("the OpenVLA server answered \"error\" (its model raised; the traceback is in the server's log)")
+            bail!(
+                "the OpenVLA server answered \"error\" (its model raised; the traceback is in the server's log: under \
+                 fomo_eval.evaluate, the stderr of the Python process serving the callable)"
+            )
         }
         // deploy.py's answer to a double-encoded request (`{"encoded": text}`): the json_numpy
         // text as a JSON string (each level parsed shortens it, so this ends).
