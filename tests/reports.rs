@@ -229,8 +229,16 @@ fn view_serves_the_page_and_the_runs_over_http() {
     run_dir(&a, 7, &[(0, 1, 1)]);
     std::fs::write(tmp.path().join("secret.txt"), "not served").unwrap();
     let out = tmp.path().join("work/view");
-    let mut child = spawn_piped(&["view", a.to_str().unwrap(), "--out", out.to_str().unwrap(), "--serve", "--port", "0"]);
-    let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+    // Killed when the test ends, failed assertions included: a server left behind never exits.
+    struct Server(std::process::Child);
+    impl Drop for Server {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut server = Server(spawn_piped(&["view", a.to_str().unwrap(), "--out", out.to_str().unwrap(), "--serve", "--port", "0"]));
+    let mut lines = std::io::BufReader::new(server.0.stdout.take().unwrap()).lines();
     let wrote = lines.next().unwrap().unwrap();
     assert!(wrote.starts_with("wrote "), "{wrote}");
     let serving = lines.next().unwrap().unwrap();
@@ -255,8 +263,6 @@ fn view_serves_the_page_and_the_runs_over_http() {
     for outside in ["/../secret.txt", "/view/../../secret.txt", "/%2e%2e/secret.txt", "/runs/a/missing"] {
         assert!(get(outside, "").starts_with("HTTP/1.1 404"), "{outside}");
     }
-    child.kill().unwrap();
-    child.wait().unwrap();
 }
 
 /// A nightly job of zero-policy libero-spatial episodes of 4 steps, writing under `dir`: the job
