@@ -171,6 +171,16 @@ pub(crate) fn link_from(page_dir: &std::path::Path, target: &std::path::Path) ->
     ups.chain(downs).collect::<Vec<_>>().join("/")
 }
 
+/// The recordings of one episode of `run` that exist (one file per format; MCAP's two flavours
+/// share one file).
+pub(crate) fn recordings(run: &RunData, rec: &fomo_core::journal::EpisodeRecord) -> Vec<std::path::PathBuf> {
+    let stem = fomo_core::outputs::episode_stem(&run.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial);
+    let mut files: Vec<std::path::PathBuf> =
+        fomo_core::outputs::RecordFormat::ALL.iter().map(|f| stem.with_extension(f.extension())).filter(|f| f.exists()).collect();
+    files.dedup();
+    files
+}
+
 /// One successful and one failed recorded episode per task, where recordings exist: every
 /// recording of it linked (MCAP for Foxglove, .rrd for Rerun, MP4), the video inline.
 fn recorded_episodes(runs: &[RunData], page_dir: &std::path::Path) -> String {
@@ -182,10 +192,7 @@ fn recorded_episodes(runs: &[RunData], page_dir: &std::path::Path) -> String {
             if seen.contains(&(rec.suite.clone(), rec.task_index, kind)) {
                 continue;
             }
-            let stem = fomo_core::outputs::episode_stem(&r.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial);
-            let mut files: Vec<std::path::PathBuf> =
-                fomo_core::outputs::RecordFormat::ALL.iter().map(|f| stem.with_extension(f.extension())).filter(|f| f.exists()).collect();
-            files.dedup();
+            let files = recordings(r, rec);
             if files.is_empty() {
                 continue;
             }

@@ -14,10 +14,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use crate::report::html::{esc, link_from, tables, STYLE};
+use crate::report::html::{esc, link_from, recordings, tables, STYLE};
 use crate::report::{layout, RunData};
 use fomo_core::journal::{EpisodeRecord, Outcome};
-use fomo_core::outputs::{episode_stem, RecordFormat};
 
 pub use serve::{common_root, serve};
 
@@ -28,11 +27,10 @@ struct ViewData {
     episodes: Vec<EpisodeRow>,
 }
 
+/// The page reads only the label (the run's name in the column header and the counts).
 #[derive(Debug, Serialize)]
 struct RunColumn {
     label: String,
-    suite: String,
-    policy: String,
 }
 
 /// One episode of the plan (suite, task, trial) and what each run made of it.
@@ -90,9 +88,7 @@ fn rows(runs: &[RunData], page_dir: &Path) -> Vec<EpisodeRow> {
 }
 
 fn run_episode(run: &RunData, rec: &EpisodeRecord, page_dir: &Path) -> RunEpisode {
-    let stem = episode_stem(&run.dir.join("recordings"), &rec.suite, rec.task_index, rec.trial);
-    let mut recorded: Vec<PathBuf> = RecordFormat::ALL.iter().map(|f| stem.with_extension(f.extension())).filter(|f| f.exists()).collect();
-    recorded.dedup();
+    let recorded = recordings(run, rec);
     let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     RunEpisode {
         outcome: rec.outcome,
@@ -109,17 +105,7 @@ fn run_episode(run: &RunData, rec: &EpisodeRecord, page_dir: &Path) -> RunEpisod
 /// The page: the filters and the episode table (filled by view.js from the JSON beside it), then
 /// the report's tables.
 fn page(runs: &[RunData], page_dir: &Path) -> Result<String> {
-    let data = ViewData {
-        runs: runs
-            .iter()
-            .map(|r| RunColumn {
-                label: r.label.clone(),
-                suite: r.manifest.config.suite.name.clone(),
-                policy: r.manifest.policy.name.clone(),
-            })
-            .collect(),
-        episodes: rows(runs, page_dir),
-    };
+    let data = ViewData { runs: runs.iter().map(|r| RunColumn { label: r.label.clone() }).collect(), episodes: rows(runs, page_dir) };
     // Inside <script>, "</" would end the element early; "<\/" is the same JSON string.
     let json = serde_json::to_string(&data)?.replace("</", "<\\/");
     let sources: Vec<String> = runs.iter().map(|r| format!("<code>{}</code>", esc(&r.dir.display().to_string()))).collect();
